@@ -1,0 +1,70 @@
+"""The ``ltmap`` command: offline work on maps, bags, evaluations and benchmarks.
+
+Each subcommand lives in its own module, which exposes ``add_arguments(parser)`` and
+``run(args) -> int``; modules are imported only when their subcommand runs, so ``ltmap --help``
+stays fast and a missing optional dependency only affects the command that needs it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from typing import Sequence
+
+from ltmap_ros.core.errors import LtmapError
+
+# name -> (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    'make-bag': ('ltmap_ros.bag.make_bag_cli',
+                 'drive a route in a synthetic world and record a rosbag2 MCAP bag'),
+    'bag-info': ('ltmap_ros.bag.bag_info_cli', 'topics, types, counts and duration of a bag'),
+    'teach': ('ltmap_ros.teach_cli', 'build an LT-Map from the images in a bag'),
+    'repeat-sim': ('ltmap_ros.sim.repeat_sim_cli',
+                   'repeat a taught route in closed loop in the synthetic world'),
+    'info': ('ltmap_ros.map_cli', 'statistics of a map by level, and a drawing of its tree'),
+    'prune': ('ltmap_ros.map_prune_cli', 'prune a map to a level or an entry budget'),
+    'evaluate': ('ltmap_ros.sim.evaluate_cli',
+                 "the paper's Section III experiments, over many seeds, with a report"),
+    'demo': ('ltmap_ros.demo_cli', 'the end-to-end demo on a synthetic world'),
+    'bench': ('ltmap_ros.bench_cli', 'per-stage cost, as ratios against a baseline in the same run'),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the parser of ``ltmap`` with every subcommand registered."""
+    parser = argparse.ArgumentParser(
+        prog='ltmap', description='Landmark-Tree Map: teach, prune, repeat and evaluate.')
+    subparsers = parser.add_subparsers(dest='command', metavar='COMMAND', required=True)
+    for name, (module_name, summary) in COMMANDS.items():
+        sub = subparsers.add_parser(name, help=summary, description=summary)
+        sub.set_defaults(_module=module_name)
+        try:
+            module = importlib.import_module(module_name)
+        except ImportError as error:
+            sub.set_defaults(_import_error=str(error))
+            continue
+        module.add_arguments(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``ltmap`` with ``argv`` (default: the process arguments); return the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if getattr(args, '_import_error', None):
+        print(f'ltmap {args.command}: not available: {args._import_error}', file=sys.stderr)
+        return 2
+    module = importlib.import_module(args._module)
+    try:
+        return int(module.run(args) or 0)
+    except LtmapError as error:
+        print(f'ltmap {args.command}: error: {error}', file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f'ltmap {args.command}: interrupted', file=sys.stderr)
+        return 130
+
+
+if __name__ == '__main__':
+    sys.exit(main())
