@@ -3,16 +3,11 @@
 from ltmap_ros.core.errors import (BagError, CameraModelError, ConfigError, LtmapError,
                                    MapFormatError, NavigationError, ViewframeError)
 from ltmap_ros.core.matching import Matches, match_landmarks, match_viewframes
+from ltmap_ros.core.tree import LandmarkTree, TreeConfig, TreeNode, TreeStats
 from ltmap_ros.core.viewframe import normalize_bearings, Viewframe
 
 __all__ = [
     'BagError', 'CameraModelError', 'ConfigError', 'LtmapError', 'MapFormatError',
     'NavigationError', 'ViewframeError', 'Matches', 'match_landmarks', 'match_viewframes',
-    'normalize_bearings', 'Viewframe',
+    'LandmarkTree', 'TreeConfig', 'TreeNode', 'TreeStats', 'normalize_bearings', 'Viewframe',
 ]
-
-try:  # filled in as the core grows; the public API of DESIGN.md
-    from ltmap_ros.core.tree import LandmarkTree, TreeConfig, TreeNode  # noqa: F401
-    __all__ += ['LandmarkTree', 'TreeConfig', 'TreeNode']
-except ImportError:  # pragma: no cover - only while tree.py is being written
-    pass

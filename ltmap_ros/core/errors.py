@@ -29,3 +29,11 @@ class BagError(LtmapError):
 
 class NavigationError(LtmapError):
     """Route following cannot start (empty map, start or goal out of range)."""
+
+
+class MessageError(LtmapError, ValueError):
+    """A ROS message cannot be converted (image size or encoding wrong, non-finite values)."""
+
+
+class ImageError(LtmapError, ValueError):
+    """An image has the wrong size, type or channel count for the camera that should see it."""

@@ -1,0 +1,146 @@
+# Parameters of the repeat node (ros2 run ltmap_ros repeat --ros-args --params-file ...) and of
+# `ltmap repeat-sim --params config/repeat.yaml`. Every parameter, with what it does, its unit and
+# its allowed range; the table is ltmap_ros.repeat.RepeatParameters (the single source of truth).
+# Angles are in degrees here (*_deg) and radians inside the code.
+repeat:
+  ros__parameters:
+    # Topic of the omnidirectional camera images (sensor_msgs/Image mono8/bgr8/rgb8, or
+    # sensor_msgs/CompressedImage if compressed). (string, read-only)
+    image_topic: /camera/image_raw
+    # Subscribe to sensor_msgs/CompressedImage instead of sensor_msgs/Image. (bool, read-only)
+    compressed: false
+    # QoS reliability of the image subscription: best_effort for a live camera, reliable when no
+    # frame may be dropped (replaying a bag to teach a map). (string, one of best_effort|reliable,
+    # read-only)
+    image_reliability: best_effort
+    # How views are rotated into the map frame: odometry (yaw of odom_topic), imu (orientation of
+    # imu_topic), visual (ORB rotation estimate against the map), none (assume aligned). (string,
+    # one of odometry|imu|visual|none, read-only)
+    compass: odometry
+    # nav_msgs/Odometry topic whose orientation yaw is the compass (compass: odometry). (string,
+    # read-only)
+    odom_topic: /odom
+    # sensor_msgs/Imu topic whose orientation yaw is the compass (compass: imu). (string,
+    # read-only)
+    imu_topic: /imu
+    # Camera model YAML (see config/camera_catadioptric.yaml). Empty: the camera.yaml beside the
+    # bag (ltmap teach), else the package's config/camera_catadioptric.yaml. (string, read-only)
+    camera_yaml: ''
+    # Largest number of ORB landmarks extracted per image. (int, [1, 100000])
+    orb_n_features: 800
+    # FAST corner threshold of the ORB detector [grey levels]. (int, [1, 255])
+    orb_fast_threshold: 20
+    # Scale factor between ORB pyramid levels. (float, [1.01, 4.0])
+    orb_scale_factor: 1.2
+    # Number of ORB pyramid levels. (int, [1, 32])
+    orb_n_levels: 8
+    # ORB border (no features closer to the image edge) [px]. (int, [0, 256])
+    orb_edge_threshold: 31
+    # ORB descriptor patch size [px]. (int, [2, 256])
+    orb_patch_size: 31
+    # The camera mask is eroded by this much before detection, so the mirror ring's own edges give
+    # no corners [px]. (int, [0, 64])
+    orb_border_margin: 4
+    # Rank ORB keypoints by the Harris score (else the FAST score). (bool)
+    orb_score_harris: true
+    # Largest descriptor distance of a match used by the visual compass [bits]. (int, [0, 256])
+    compass_max_hamming: 60
+    # Fewest matches the visual compass needs; with fewer the last yaw is kept. (int, [2, 10000])
+    compass_min_matches: 8
+    # Visual compass: a match is an inlier if its bearings agree within this angle after rotation
+    # [deg]. (float, [0.01, 90.0])
+    compass_inlier_angle_deg: 1.0
+    # Visual compass: robust (RANSAC) iterations. (int, [1, 100000])
+    compass_iterations: 200
+    # Visual compass: seed of its random sampling (results are reproducible). (int, [0,
+    # 2147483647])
+    compass_seed: 0
+    # The taught map (.ltmap) to repeat. (string, read-only)
+    map_path: route.ltmap
+    # Prune the loaded map to tree levels <= this before following it (root is 0). 0: the whole
+    # map. (int, [0, 1000], read-only)
+    prune_level: 0
+    # Prune the loaded map until it holds at most this many landmark entries (after prune_level).
+    # 0: no budget [entries]. (int, [0, 2147483647], read-only)
+    max_entries: 0
+    # forward: from the start towards the end of the route; reverse: retrace it back home towards
+    # its first viewframe. (string, one of forward|reverse)
+    direction: forward
+    # Index of the viewframe the robot starts at; -1: localise in the map from the first images.
+    # (int, [-1, 2147483647])
+    start: -1
+    # Index of the goal viewframe; -1: the last viewframe (forward) or the first (reverse). (int,
+    # [-1, 2147483647])
+    goal: -1
+    # Start following as soon as the node runs (otherwise wait for ~/start). (bool)
+    autostart: true
+    # Robot type: differential (turns towards the homing direction, linear.x and angular.z) or
+    # holonomic (moves along it, linear.x/y/z). (string, one of differential|holonomic, read-only)
+    drive: differential
+    # Speed limit of the command [m/s]. (float, [0.001, 10.0])
+    max_linear_speed: 0.5
+    # Turn rate limit of the command [rad/s]. (float, [0.001, 10.0])
+    max_angular_speed: 1.0
+    # Differential drive: turn rate per radian of heading error [1/s]. (float, [0.001, 100.0])
+    heading_gain: 1.5
+    # Differential drive: with a larger heading error the robot only turns [deg]. (float, [1.0,
+    # 180.0])
+    turn_in_place_angle_deg: 90.0
+    # Differential drive: drive backwards to a target behind the robot instead of turning round.
+    # (bool)
+    allow_backwards: false
+    # Speed factor while homing on the goal viewframe (final approach). (float, [0.01, 1.0])
+    approach_speed_fraction: 0.5
+    # Weight of the previous homing direction in an exponential filter of the direction (0: no
+    # filter). (float, [0.0, 0.99])
+    homing_smoothing: 0.0
+    # Publish geometry_msgs/TwistStamped (as Jazzy Nav2 does) instead of geometry_msgs/Twist.
+    # (bool, read-only)
+    stamped_cmd_vel: true
+    # Topic of the velocity commands. (string, read-only)
+    cmd_vel_topic: /cmd_vel
+    # frame_id of TwistStamped commands and of ~/homing. (string, read-only)
+    base_frame: base_link
+    # Rate of the command timer (publishes the latest command, or zero when the images are stale)
+    # [Hz]. (float, [0.1, 1000.0], read-only)
+    control_rate: 20.0
+    # The command drops to zero when the last image is older than this [s]. (float, [0.001, 60.0])
+    image_timeout: 0.5
+    # Navigator: largest descriptor distance of a match [bits]. (int, [0, 256])
+    nav_max_hamming: 50
+    # Navigator: largest bearing change of a match used for homing (the robot is displaced, so
+    # bearings move; rejects mismatches). 0: no gate [deg]. (float, [0.0, 180.0])
+    nav_homing_max_angle_deg: 30.0
+    # Navigator: Pseudo-Huber width b of the similarity, in chord length. (float, [1e-06, 10.0])
+    nav_huber_b: 0.1
+    # Navigator: a target viewframe counts as reached below this similarity. (float, [1e-09,
+    # 100.0])
+    nav_arrival_threshold: 0.004
+    # Navigator: the goal counts as reached below this similarity (<= nav_arrival_threshold).
+    # (float, [1e-09, 100.0])
+    nav_goal_threshold: 0.0005
+    # Navigator: near the goal, arrive after this many frames without a new best similarity
+    # [frames]. (int, [1, 100000])
+    nav_goal_patience: 5
+    # Navigator: relative improvement of the best goal similarity that counts as progress. (float,
+    # [0.0, 0.99])
+    nav_goal_min_improvement: 0.02
+    # Navigator: a frame with fewer matches is weak (no homing from it). (int, [1, 100000])
+    nav_min_matches: 12
+    # Navigator: this many consecutive weak frames -> lost (the robot stops) [frames]. (int, [1,
+    # 100000])
+    nav_max_weak_frames: 20
+    # Navigator: viewframes beyond the target tested each frame for skipping ahead. (int, [0,
+    # 1000])
+    nav_lookahead: 3
+    # Navigator: skip to a viewframe further along when its similarity is below this times the
+    # target's. (float, [0.01, 1.0])
+    nav_skip_margin: 1.0
+    # Navigator: bearing gate of the matches during localisation [deg]. (float, [0.01, 180.0])
+    nav_localise_max_angle_deg: 20.0
+    # Navigator: localisation descends into a tree node when this fraction of its landmarks match.
+    # (float, [0.0, 1.0])
+    nav_localise_min_fraction: 0.3
+    # Navigator: partial root-to-node paths kept per tree level while localising. (int, [1,
+    # 100000])
+    nav_localise_beam_width: 8

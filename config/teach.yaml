@@ -1,0 +1,92 @@
+# Parameters of the teach node (ros2 run ltmap_ros teach --ros-args --params-file ...) and of
+# `ltmap teach BAG --params config/teach.yaml`: both read this file, so a bag taught offline and the
+# same bag replayed into the node give the same map. Every parameter, with what it does, its unit
+# and its allowed range; the table is ltmap_ros.teach.TeachParameters (the single source of truth).
+# Angles are in degrees here (*_deg) and radians inside the code.
+teach:
+  ros__parameters:
+    # Topic of the omnidirectional camera images (sensor_msgs/Image mono8/bgr8/rgb8, or
+    # sensor_msgs/CompressedImage if compressed). (string, read-only)
+    image_topic: /camera/image_raw
+    # Subscribe to sensor_msgs/CompressedImage instead of sensor_msgs/Image. (bool, read-only)
+    compressed: false
+    # QoS reliability of the image subscription: best_effort for a live camera, reliable when no
+    # frame may be dropped (replaying a bag to teach a map). (string, one of best_effort|reliable,
+    # read-only)
+    image_reliability: best_effort
+    # How views are rotated into the map frame: odometry (yaw of odom_topic), imu (orientation of
+    # imu_topic), visual (ORB rotation estimate against the map), none (assume aligned). (string,
+    # one of odometry|imu|visual|none, read-only)
+    compass: odometry
+    # nav_msgs/Odometry topic whose orientation yaw is the compass (compass: odometry). (string,
+    # read-only)
+    odom_topic: /odom
+    # sensor_msgs/Imu topic whose orientation yaw is the compass (compass: imu). (string,
+    # read-only)
+    imu_topic: /imu
+    # Camera model YAML (see config/camera_catadioptric.yaml). Empty: the camera.yaml beside the
+    # bag (ltmap teach), else the package's config/camera_catadioptric.yaml. (string, read-only)
+    camera_yaml: ''
+    # Largest number of ORB landmarks extracted per image. (int, [1, 100000])
+    orb_n_features: 800
+    # FAST corner threshold of the ORB detector [grey levels]. (int, [1, 255])
+    orb_fast_threshold: 20
+    # Scale factor between ORB pyramid levels. (float, [1.01, 4.0])
+    orb_scale_factor: 1.2
+    # Number of ORB pyramid levels. (int, [1, 32])
+    orb_n_levels: 8
+    # ORB border (no features closer to the image edge) [px]. (int, [0, 256])
+    orb_edge_threshold: 31
+    # ORB descriptor patch size [px]. (int, [2, 256])
+    orb_patch_size: 31
+    # The camera mask is eroded by this much before detection, so the mirror ring's own edges give
+    # no corners [px]. (int, [0, 64])
+    orb_border_margin: 4
+    # Rank ORB keypoints by the Harris score (else the FAST score). (bool)
+    orb_score_harris: true
+    # Largest descriptor distance of a match used by the visual compass [bits]. (int, [0, 256])
+    compass_max_hamming: 60
+    # Fewest matches the visual compass needs; with fewer the last yaw is kept. (int, [2, 10000])
+    compass_min_matches: 8
+    # Visual compass: a match is an inlier if its bearings agree within this angle after rotation
+    # [deg]. (float, [0.01, 90.0])
+    compass_inlier_angle_deg: 1.0
+    # Visual compass: robust (RANSAC) iterations. (int, [1, 100000])
+    compass_iterations: 200
+    # Visual compass: seed of its random sampling (results are reproducible). (int, [0,
+    # 2147483647])
+    compass_seed: 0
+    # Where the map is saved (~/save_map, and on shutdown). (string)
+    map_path: route.ltmap
+    # Frame of the viewframe markers (~/viewframes): the frame the compass yaw and the stored
+    # positions are in. (string)
+    map_frame: odom
+    # Keep only tree levels <= this (root is 0); set at run time it prunes at once. 0: no pruning.
+    # (int, [0, 1000])
+    prune_level: 0
+    # Landmark entry budget kept while teaching (the deepest levels are pruned after each insert
+    # until the map fits). 0: no budget [entries]. (int, [0, 2147483647])
+    max_entries: 0
+    # Tree: largest descriptor distance of the same landmark in two viewframes [bits]. (int, [0,
+    # 256])
+    tree_max_hamming: 50
+    # Tree: largest bearing change of the same landmark ('same element' gate: landmarks that move
+    # less are shared by consecutive viewframes) [deg]. (float, [0.01, 180.0])
+    tree_max_angle_deg: 2.0
+    # Acquire a new viewframe when the similarity (Pseudo-Huber cost) to the last one exceeds this.
+    # (float, [1e-09, 100.0])
+    acquire_threshold: 0.004
+    # Pseudo-Huber width b of the similarity, in chord length of the bearing change. (float,
+    # [1e-06, 10.0])
+    acquire_huber_b: 0.1
+    # Largest descriptor distance of a match between the current and the last acquired view [bits].
+    # (int, [0, 256])
+    acquire_max_hamming: 50
+    # Largest bearing change of a match between the current and the last acquired view [deg].
+    # (float, [0.01, 180.0])
+    acquire_max_angle_deg: 20.0
+    # Acquire a new viewframe when fewer landmarks than this match the last one. (int, [0, 100000])
+    acquire_min_matches: 20
+    # Acquire a new viewframe when fewer than this fraction of the last one's landmarks match.
+    # (float, [0.0, 1.0])
+    acquire_min_match_fraction: 0.3

@@ -1,0 +1,486 @@
+"""Route following on an LT-Map: localise top-down, home on the target viewframe, advance, skip
+ahead, make a final approach to the goal, and say when the route is lost. Pure numpy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import math
+
+import numpy as np
+
+from ltmap_ros.core.errors import ConfigError, NavigationError
+from ltmap_ros.core.homing import pseudo_huber, secant_homing, similarity
+from ltmap_ros.core.matching import match_landmarks, match_viewframes, Matches
+from ltmap_ros.core.tree import LandmarkTree, TreeNode
+from ltmap_ros.core.viewframe import DESCRIPTOR_BYTES, Viewframe
+
+IDLE = 'idle'
+LOCALISING = 'localising'
+FOLLOWING = 'following'
+ARRIVED = 'arrived'
+LOST = 'lost'
+STATES = (IDLE, LOCALISING, FOLLOWING, ARRIVED, LOST)
+
+
+def _is_int(value: object) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+
+
+def _is_real(value: object) -> bool:
+    return (isinstance(value, (int, float, np.integer, np.floating)) and
+            not isinstance(value, bool) and math.isfinite(float(value)))
+
+
+def _require(condition: bool, message: str) -> None:
+    if not condition:
+        raise ConfigError(message)
+
+
+@dataclass(frozen=True)
+class NavigatorConfig:
+    """Parameters of :class:`Navigator`. Similarities are the Pseudo-Huber costs of
+    :func:`ltmap_ros.core.homing.similarity` (0 for identical views, growing with displacement).
+
+    The thresholds must sit above the similarity's noise floor at the viewframe's own position
+    (set by the bearing noise and by outliers; the homing gate lowers it by dropping outliers),
+    or the target is never "reached" by threshold. Following still moves on by skip-ahead, and
+    the final approach still ends by the stall rule, once the similarity is below
+    ``arrival_threshold``.
+
+    :param max_hamming: largest Hamming distance of a descriptor match [bits], in [0, 256].
+    :param homing_max_angle: angular gate for the matches used for homing and similarity [rad],
+        in (0, pi], or ``None`` for no gate. It must be large: the robot is displaced from the
+        viewframe, so bearings move; it rejects outliers and mismatches that point elsewhere.
+    :param huber_b: Pseudo-Huber ``b`` of the similarity [chord length], > 0.
+    :param arrival_threshold: a target viewframe counts as reached when the similarity to it
+        drops below this; > 0.
+    :param goal_threshold: the goal counts as reached when the similarity drops below this;
+        in (0, arrival_threshold].
+    :param goal_patience: final-approach stall rule: once the similarity to the goal is below
+        ``arrival_threshold``, the robot has arrived after this many consecutive frames without
+        a new best similarity (improved by more than ``goal_min_improvement``); >= 1.
+    :param goal_min_improvement: relative improvement of the best goal similarity that counts
+        as progress in the stall rule, in [0, 1).
+    :param min_matches: a frame with fewer matches to every candidate viewframe is "weak"
+        (no homing from it); >= 1.
+    :param max_weak_frames: this many consecutive weak frames -> ``lost``; >= 1.
+    :param lookahead: how many viewframes beyond the target are tested for skipping ahead
+        each frame; >= 0.
+    :param skip_margin: skip to a viewframe further along when its similarity is below
+        ``skip_margin`` times the target's, in (0, 1].
+    :param localise_max_angle: angular gate for matches during localisation [rad], in (0, pi]:
+        a landmark counts for a node only when it is seen within this angle of the stored
+        bearing.
+    :param localise_min_fraction: descend into a node when at least this fraction of its
+        landmarks match, in [0, 1].
+    :param localise_beam_width: most partial root-to-node paths kept per tree level; >= 1.
+    """
+
+    max_hamming: int = 40
+    homing_max_angle: float | None = math.radians(30.0)
+    huber_b: float = 0.05
+    arrival_threshold: float = 0.01
+    goal_threshold: float = 0.002
+    goal_patience: int = 5
+    goal_min_improvement: float = 0.02
+    min_matches: int = 8
+    max_weak_frames: int = 10
+    lookahead: int = 3
+    skip_margin: float = 1.0
+    localise_max_angle: float = math.radians(20.0)
+    localise_min_fraction: float = 0.3
+    localise_beam_width: int = 8
+
+    def __post_init__(self) -> None:
+        bits = 8 * DESCRIPTOR_BYTES
+        _require(_is_int(self.max_hamming) and 0 <= self.max_hamming <= bits,
+                 f'max_hamming must be an integer in [0, {bits}] bits, got {self.max_hamming}')
+        _require(self.homing_max_angle is None or
+                 (_is_real(self.homing_max_angle) and 0.0 < self.homing_max_angle <= math.pi),
+                 f'homing_max_angle must be None or in (0, pi] rad, got {self.homing_max_angle}')
+        _require(_is_real(self.huber_b) and self.huber_b > 0.0,
+                 f'huber_b must be a finite number > 0, got {self.huber_b}')
+        _require(_is_real(self.arrival_threshold) and self.arrival_threshold > 0.0,
+                 f'arrival_threshold must be a finite number > 0, got {self.arrival_threshold}')
+        _require(_is_real(self.goal_threshold) and
+                 0.0 < self.goal_threshold <= self.arrival_threshold,
+                 f'goal_threshold must be in (0, arrival_threshold={self.arrival_threshold}], '
+                 f'got {self.goal_threshold}')
+        _require(_is_int(self.goal_patience) and self.goal_patience >= 1,
+                 f'goal_patience must be an integer >= 1 [frames], got {self.goal_patience}')
+        _require(_is_real(self.goal_min_improvement) and 0.0 <= self.goal_min_improvement < 1.0,
+                 f'goal_min_improvement must be in [0, 1), got {self.goal_min_improvement}')
+        _require(_is_int(self.min_matches) and self.min_matches >= 1,
+                 f'min_matches must be an integer >= 1, got {self.min_matches}')
+        _require(_is_int(self.max_weak_frames) and self.max_weak_frames >= 1,
+                 f'max_weak_frames must be an integer >= 1 [frames], got {self.max_weak_frames}')
+        _require(_is_int(self.lookahead) and self.lookahead >= 0,
+                 f'lookahead must be an integer >= 0 [viewframes], got {self.lookahead}')
+        _require(_is_real(self.skip_margin) and 0.0 < self.skip_margin <= 1.0,
+                 f'skip_margin must be in (0, 1], got {self.skip_margin}')
+        _require(_is_real(self.localise_max_angle) and
+                 0.0 < self.localise_max_angle <= math.pi,
+                 f'localise_max_angle must be in (0, pi] rad, got {self.localise_max_angle}')
+        _require(_is_real(self.localise_min_fraction) and
+                 0.0 <= self.localise_min_fraction <= 1.0,
+                 f'localise_min_fraction must be in [0, 1], got {self.localise_min_fraction}')
+        _require(_is_int(self.localise_beam_width) and self.localise_beam_width >= 1,
+                 f'localise_beam_width must be an integer >= 1, got {self.localise_beam_width}')
+
+
+@dataclass(frozen=True, eq=False)
+class NavigationStep:
+    """What the navigator concluded from one frame.
+
+    :param state: 'localising', 'following', 'arrived' or 'lost' ('idle' is only the state of
+        a navigator that has not been stepped yet).
+    :param target: index of the viewframe homed on; -1 while localising (none chosen yet).
+    :param goal: index of the goal viewframe.
+    :param homing: (3,) secant homing vector in the map frame (not normalised; see
+        :func:`ltmap_ros.core.homing.secant_homing`); zeros when there is nothing to home on
+        (localising, weak frame, arrived, lost).
+    :param similarity: similarity of the current view to the target (``inf`` when nothing
+        matched); for 'arrived'/'lost' repeats, the value of the last active frame.
+    :param matches: landmarks matched to the target in this frame (0 for repeats).
+    """
+
+    state: str
+    target: int
+    goal: int
+    homing: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    similarity: float = math.inf
+    matches: int = 0
+
+
+@dataclass(frozen=True, eq=False)
+class _Evaluation:
+    """The current view against one viewframe of the route."""
+
+    index: int
+    matches: int
+    similarity: float
+    homing: np.ndarray
+
+
+@dataclass(eq=False)
+class _Partial:
+    """A partial root-to-node path of the localisation beam."""
+
+    node: TreeNode
+    matched: int
+    entries: int
+
+    @property
+    def score(self) -> float:
+        return self.matched / self.entries if self.entries else 0.0
+
+
+class Navigator:
+    """Follows the route stored in a (possibly pruned) LT-Map, one camera frame at a time.
+
+    The route is the leaf sequence of the tree. Forward goes from ``start`` to ``goal``
+    (default: the last viewframe); ``reverse`` retraces towards the first viewframe (home,
+    default goal 0). Without ``start`` the first frames localise the robot top-down in the tree
+    (:meth:`localise`); the localised viewframe (or the goal, if the robot is already beyond
+    it) becomes the first target.
+
+    Each frame (:meth:`step`) the current view, already rotated into the map frame, is matched
+    against the target and up to ``lookahead`` viewframes after it (towards the goal):
+
+    - weak frame: if no candidate has ``min_matches`` matches, the frame gives no homing;
+      ``max_weak_frames`` consecutive weak frames -> ``lost`` (a good frame resets the count);
+    - skip ahead: if a candidate further along has a similarity below ``skip_margin`` times
+      the target's (or the target itself is weak), the best such candidate becomes the target;
+    - advance: while the target is not the goal and its similarity is below
+      ``arrival_threshold``, the next viewframe becomes the target;
+    - final approach (target == goal): ``arrived`` when the similarity drops below
+      ``goal_threshold``, or, once it is below ``arrival_threshold``, when it has not reached a
+      new best (by ``goal_min_improvement``) for ``goal_patience`` consecutive frames, i.e. the
+      robot is as close as its noisy view allows and circles there. A frame at or above
+      ``arrival_threshold`` resets the stall count, so arrival is never declared far away.
+
+    After ``arrived`` or ``lost`` every step returns that state with zero homing.
+
+    :param tree: the map; it must not change while the navigator uses it.
+    :param config: thresholds (default :class:`NavigatorConfig`).
+    :param start: viewframe index the robot starts at, or ``None`` to localise.
+    :param goal: goal viewframe index, default the last (forward) or the first (reverse).
+    :param reverse: follow the route backwards, towards viewframe 0.
+    :raises NavigationError: if the map has no viewframe, ``start`` or ``goal`` is out of range,
+        or the goal lies behind the start for the chosen direction.
+    :raises ConfigError: if ``config`` is not a :class:`NavigatorConfig`.
+    """
+
+    def __init__(self, tree: LandmarkTree, config: NavigatorConfig | None = None,
+                 start: int | None = None, goal: int | None = None,
+                 reverse: bool = False) -> None:
+        config = NavigatorConfig() if config is None else config
+        if not isinstance(config, NavigatorConfig):
+            raise ConfigError(f'config must be a NavigatorConfig, got {type(config).__name__}')
+        count = len(tree)
+        if count == 0:
+            raise NavigationError('the map holds no viewframe: nothing to follow')
+        self._tree = tree
+        self._config = config
+        self._count = count
+        self._revision = tree.revision
+        self._direction = -1 if reverse else 1
+        if goal is None:
+            goal = 0 if reverse else count - 1
+        self._goal = self._check_index(goal, 'goal')
+        self._start = None if start is None else self._check_index(start, 'start')
+        if self._start is not None and (self._goal - self._start) * self._direction < 0:
+            raise NavigationError(
+                f'goal {self._goal} lies behind start {self._start} for '
+                f'{"reverse" if reverse else "forward"} following')
+        self._state = IDLE
+        self._target = -1 if self._start is None else self._start
+        self._weak_frames = 0
+        self._best_goal_similarity = math.inf
+        self._stall_frames = 0
+        self._last_similarity = math.inf
+        self._leaf_of = {id(leaf): i for i, leaf in enumerate(tree.leaves())}
+
+    def _check_index(self, index: int, name: str) -> int:
+        if not _is_int(index) or not 0 <= index < self._count:
+            raise NavigationError(
+                f'{name} {index!r} out of range: the map has {self._count} viewframes '
+                f'(0..{self._count - 1})')
+        return int(index)
+
+    # ----------------------------------------------------------------- read-only facts
+
+    @property
+    def config(self) -> NavigatorConfig:
+        """Return the configuration."""
+        return self._config
+
+    @property
+    def state(self) -> str:
+        """Return the current state (one of :data:`STATES`)."""
+        return self._state
+
+    @property
+    def target(self) -> int:
+        """Return the target viewframe index (-1 before localisation)."""
+        return self._target
+
+    @property
+    def goal(self) -> int:
+        """Return the goal viewframe index."""
+        return self._goal
+
+    @property
+    def reverse(self) -> bool:
+        """Return whether the route is followed backwards (towards viewframe 0)."""
+        return self._direction < 0
+
+    # ----------------------------------------------------------------- localisation
+
+    def _node_matches(self, current: Viewframe, node: TreeNode) -> int:
+        if len(node) == 0 or len(current) == 0:
+            return 0
+        matches = match_landmarks(current.bearings, current.descriptors, node.bearings,
+                                  node.descriptors, self._config.max_hamming,
+                                  self._config.localise_max_angle)
+        return len(matches)
+
+    def _candidate_leaves(self, current: Viewframe) -> list[int]:
+        """Return the leaf indices reached by the beam search from the root (top-down)."""
+        config = self._config
+        frontier = [_Partial(self._tree.root, 0, 0)]
+        leaves: list[int] = []
+        while frontier:
+            expanded: list[_Partial] = []
+            for partial in frontier:
+                for child in partial.node.children:
+                    size = len(child)
+                    matched = self._node_matches(current, child)
+                    if size and matched < config.localise_min_fraction * size:
+                        continue
+                    if size and matched == 0:
+                        continue
+                    expanded.append(_Partial(child, partial.matched + matched,
+                                             partial.entries + size))
+            if not expanded:
+                break
+            expanded.sort(key=lambda p: p.score, reverse=True)
+            expanded = expanded[:config.localise_beam_width]
+            frontier = []
+            for partial in expanded:
+                if partial.node.is_leaf:
+                    leaves.append(self._leaf_of[id(partial.node)])
+                else:
+                    frontier.append(partial)
+        return leaves
+
+    def _path_score(self, current: Viewframe, index: int) -> tuple[float, float, int]:
+        """Return (truncated score, similarity, matches) of the current view on a full path.
+
+        The score is the mean over *all* the path's landmarks of the Pseudo-Huber cost of the
+        secant, a landmark that is not matched within the localisation gate costing as much as
+        one at the gate. Plain similarity over the matched landmarks alone would prefer a path
+        on which only a handful of far landmarks happen to match well.
+        """
+        reference = self._tree.viewframe(index)
+        if len(reference) == 0:
+            return math.inf, math.inf, 0
+        matches = match_viewframes(current, reference, self._config.max_hamming,
+                                   self._config.localise_max_angle)
+        gate_chord = 2.0 * math.sin(min(self._config.localise_max_angle, math.pi) / 2.0)
+        ceiling = float(pseudo_huber(np.array(gate_chord), self._config.huber_b))
+        if len(matches) == 0:
+            return ceiling, math.inf, 0
+        costs = pseudo_huber(np.linalg.norm(current.bearings[matches.query] -
+                                            reference.bearings[matches.reference], axis=1),
+                             self._config.huber_b)
+        score = (float(np.sum(costs)) + ceiling * (len(reference) - len(matches))) \
+            / len(reference)
+        return score, float(np.mean(costs)), len(matches)
+
+    def localise(self, current: Viewframe) -> tuple[int | None, float]:
+        """Return the viewframe the current view was most likely taken at, searched top-down.
+
+        The view is matched against the root's children (the upper nodes, far landmarks shared
+        by long stretches of the route); the search descends into every child of which at
+        least ``localise_min_fraction`` of the landmarks match within ``localise_max_angle``
+        (empty nodes pass through), keeping the ``localise_beam_width`` best partial paths per
+        level (ranked by the fraction of their landmarks matched). Every leaf reached is then
+        scored on its complete root-to-leaf path by the truncated similarity of
+        :meth:`_path_score`; the best one wins. Cost: a few nodes per level instead of every
+        viewframe.
+
+        :param current: the view, rotated into the map frame.
+        :returns: ``(index, similarity)`` of the best viewframe (similarity over its matched
+            landmarks, within the localisation gate), or ``(None, inf)`` when no leaf is
+            reached with at least ``min_matches`` matches.
+        """
+        best: tuple[float, int, float] | None = None
+        for index in self._candidate_leaves(current):
+            score, value, matched = self._path_score(current, index)
+            if matched < self._config.min_matches:
+                continue
+            if best is None or score < best[0]:
+                best = (score, index, value)
+        if best is None:
+            return None, math.inf
+        return best[1], best[2]
+
+    # ----------------------------------------------------------------- following
+
+    def _evaluate(self, current: Viewframe, index: int) -> _Evaluation:
+        reference = self._tree.viewframe(index)
+        matches: Matches = match_viewframes(current, reference, self._config.max_hamming,
+                                            self._config.homing_max_angle)
+        stored = reference.bearings[matches.reference]
+        seen = current.bearings[matches.query]
+        return _Evaluation(index, len(matches), similarity(stored, seen, self._config.huber_b),
+                           secant_homing(stored, seen))
+
+    def _result(self, state: str, evaluation: _Evaluation | None = None) -> NavigationStep:
+        self._state = state
+        if evaluation is None or state in (ARRIVED, LOST, LOCALISING):
+            homing = np.zeros(3)
+        else:
+            homing = evaluation.homing
+        if evaluation is not None:
+            self._last_similarity = evaluation.similarity
+        return NavigationStep(state, self._target, self._goal, homing,
+                              self._last_similarity if evaluation is None
+                              else evaluation.similarity,
+                              0 if evaluation is None else evaluation.matches)
+
+    def _weak(self, evaluation: _Evaluation | None) -> NavigationStep:
+        """Count a weak frame; return 'lost' after too many, else the current state."""
+        self._weak_frames += 1
+        state = self._state if self._state in (LOCALISING, FOLLOWING) else LOCALISING
+        if self._weak_frames >= self._config.max_weak_frames:
+            state = LOST
+        result = self._result(state, evaluation)
+        return NavigationStep(result.state, result.target, result.goal, np.zeros(3),
+                              result.similarity, result.matches)
+
+    def _beyond(self, index: int, reference: int) -> bool:
+        """Return whether ``index`` lies further along the route than ``reference``."""
+        return (index - reference) * self._direction > 0
+
+    def step(self, current: Viewframe) -> NavigationStep:
+        """Process one view and return the state, the target and the homing vector.
+
+        :param current: the landmarks seen now, bearings rotated into the map frame.
+        :returns: see :class:`NavigationStep`.
+        :raises NavigationError: if the tree changed since the navigator was made.
+        """
+        if self._tree.revision != self._revision:
+            raise NavigationError('the map changed while navigating: make a new Navigator')
+        if self._state in (ARRIVED, LOST):
+            return NavigationStep(self._state, self._target, self._goal, np.zeros(3),
+                                  self._last_similarity, 0)
+        config = self._config
+        if self._target < 0:
+            index, value = self.localise(current)
+            if index is None:
+                self._state = LOCALISING
+                self._last_similarity = value
+                return self._weak(None)
+            if self._beyond(index, self._goal):
+                index = self._goal
+            self._target = index
+            self._state = FOLLOWING
+        self._state = FOLLOWING
+
+        cache: dict[int, _Evaluation] = {}
+
+        def evaluate(index: int) -> _Evaluation:
+            if index not in cache:
+                cache[index] = self._evaluate(current, index)
+            return cache[index]
+
+        window = [self._target]
+        while len(window) <= config.lookahead and window[-1] != self._goal:
+            window.append(window[-1] + self._direction)
+        evaluations = [evaluate(index) for index in window]
+        good = [e for e in evaluations if e.matches >= config.min_matches]
+        if not good:
+            return self._weak(evaluations[0])
+        self._weak_frames = 0
+
+        # Skip ahead to a viewframe further along that already matches better.
+        target = evaluations[0]
+        ahead = [e for e in good if self._beyond(e.index, target.index)]
+        if ahead:
+            best = min(ahead, key=lambda e: e.similarity)
+            if target.matches < config.min_matches or \
+                    best.similarity < config.skip_margin * target.similarity:
+                target = best
+        # Advance past targets already reached.
+        while target.index != self._goal and target.similarity < config.arrival_threshold:
+            target = evaluate(target.index + self._direction)
+        if target.index != self._target:
+            self._target = target.index
+            self._best_goal_similarity = math.inf
+            self._stall_frames = 0
+
+        if self._target == self._goal:
+            return self._final_approach(target)
+        return self._result(FOLLOWING, target)
+
+    def _final_approach(self, evaluation: _Evaluation) -> NavigationStep:
+        config = self._config
+        value = evaluation.similarity
+        if evaluation.matches < config.min_matches:
+            return self._result(FOLLOWING, evaluation)
+        if value < config.goal_threshold:
+            return self._result(ARRIVED, evaluation)
+        if value >= config.arrival_threshold:
+            self._stall_frames = 0
+            return self._result(FOLLOWING, evaluation)
+        if value < self._best_goal_similarity * (1.0 - config.goal_min_improvement):
+            self._best_goal_similarity = value
+            self._stall_frames = 0
+        else:
+            self._stall_frames += 1
+            if self._stall_frames >= config.goal_patience:
+                return self._result(ARRIVED, evaluation)
+        return self._result(FOLLOWING, evaluation)

@@ -1,0 +1,779 @@
+"""The Landmark-Tree Map: Algorithm 1 of the paper (insert), read-back, pruning and statistics.
+
+A path from the root to a leaf is one viewframe; leaves are kept in insertion (teach) order.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+import numbers
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from ltmap_ros.core.errors import ConfigError, ViewframeError
+from ltmap_ros.core.matching import match_landmarks
+from ltmap_ros.core.viewframe import DESCRIPTOR_BYTES, Viewframe
+
+
+def _is_integer(value: Any) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
+def _is_real(value: Any) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+@dataclass(frozen=True)
+class TreeConfig:
+    """How the tree decides that a landmark of a new viewframe is one it already stores.
+
+    A landmark of the new viewframe and one stored in a node are the *same element* when their
+    descriptors are mutual nearest neighbours within ``max_hamming`` bits **and** their bearings
+    differ by at most ``max_angle``. The angular gate is what sorts landmarks from global to
+    local: far landmarks keep their bearing along the route and stay shared in the upper nodes,
+    near ones move out of the gate and are stored again further down.
+
+    :param max_hamming: largest Hamming distance [bits] (of 256 for ORB) between the
+        descriptors of the same element, in ``[0, 256]``. The default 50 is a common acceptance
+        threshold for ORB matches; random 256-bit descriptors are about 128 bits apart.
+    :param max_angle: largest angle [rad] between the bearings of the same element, in
+        ``(0, pi]``. Default 5 deg (0.0873 rad): about twice the paper's realistic bearing
+        noise (variance 5 deg^2, sigma 2.24 deg); the learning walk's acquisition threshold and
+        this gate together set how deep the tree grows.
+    :param dimension: 2 for a planar world (bearings with z = 0), 3 otherwise. Informative
+        only: stored in the map file's header, not used by the algorithm.
+    :raises ConfigError: if a value is out of its range.
+    """
+
+    max_hamming: int = 50
+    max_angle: float = math.radians(5.0)
+    dimension: int = 3
+
+    def __post_init__(self) -> None:
+        if not _is_integer(self.max_hamming) or not 0 <= self.max_hamming <= 8 * DESCRIPTOR_BYTES:
+            raise ConfigError(
+                f'TreeConfig.max_hamming must be an integer in [0, {8 * DESCRIPTOR_BYTES}] '
+                f'bits, got {self.max_hamming!r}')
+        if not _is_real(self.max_angle) or not 0.0 < float(self.max_angle) <= math.pi:
+            raise ConfigError(
+                f'TreeConfig.max_angle must be an angle in (0, pi] rad, got {self.max_angle!r}')
+        if not _is_integer(self.dimension) or self.dimension not in (2, 3):
+            raise ConfigError(f'TreeConfig.dimension must be 2 or 3, got {self.dimension!r}')
+        object.__setattr__(self, 'max_hamming', int(self.max_hamming))
+        object.__setattr__(self, 'max_angle', float(self.max_angle))
+        object.__setattr__(self, 'dimension', int(self.dimension))
+
+    @property
+    def max_angle_deg(self) -> float:
+        """Return the angular gate in degrees (for display)."""
+        return math.degrees(self.max_angle)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Return the configuration as a JSON-ready dict (angles in radians)."""
+        return {'max_hamming': self.max_hamming, 'max_angle': self.max_angle,
+                'dimension': self.dimension}
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> TreeConfig:
+        """Return the configuration written by :meth:`to_dict`.
+
+        :param values: keys ``max_hamming``, ``max_angle`` [rad], ``dimension``; missing keys
+            take their defaults.
+        :raises ConfigError: on an unknown key or a value out of range.
+        """
+        known = {'max_hamming', 'max_angle', 'dimension'}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ConfigError(f'unknown TreeConfig keys {unknown}; known: {sorted(known)}')
+        return cls(**dict(values))
+
+
+@dataclass(frozen=True)
+class TreeStats:
+    """Size of a landmark tree.
+
+    :param viewframes: number of leaves (each leaf ends one viewframe's path).
+    :param entries: landmark entries stored over all nodes (a bearing + a descriptor each).
+    :param edges: parent-child links (number of nodes minus one).
+    :param depth: largest leaf depth (root depth 0; 0 for an empty tree).
+    :param nbytes: bytes of the arrays a map file stores for this tree (the payload, without
+        the JSON header and the zip container): ``8 * nodes + 44 * entries + 32 * viewframes``.
+    :param entries_by_level: entries stored in the nodes of depth 0, 1, ..., depth.
+    """
+
+    viewframes: int
+    entries: int
+    edges: int
+    depth: int
+    nbytes: int
+    entries_by_level: tuple[int, ...]
+
+    @property
+    def nodes(self) -> int:
+        """Return the number of nodes, the root included."""
+        return self.edges + 1
+
+    def to_dict(self) -> dict[str, Any]:
+        """Return the statistics as a JSON-ready dict."""
+        return {'viewframes': self.viewframes, 'entries': self.entries, 'edges': self.edges,
+                'depth': self.depth, 'nbytes': self.nbytes,
+                'entries_by_level': list(self.entries_by_level)}
+
+
+def payload_nbytes(nodes: int, entries: int, viewframes: int) -> int:
+    """Return the bytes of the arrays a map file stores (see :class:`TreeStats`).
+
+    Per node an int32 parent and an int32 entry count; per entry float32 (3,) bearing and 32
+    descriptor bytes; per leaf a float64 stamp and a float64 (3,) position.
+    """
+    return 8 * nodes + (3 * 4 + DESCRIPTOR_BYTES) * entries + 4 * 8 * viewframes
+
+
+def _stored_bearings(bearings: np.ndarray) -> np.ndarray:
+    """Return bearings rounded to float32 precision (held as float64), read-only.
+
+    Nodes keep exactly the values a map file stores, so a saved and reloaded tree is identical
+    to the one in memory (and matches new viewframes identically).
+    """
+    stored = np.asarray(bearings, dtype=np.float64).reshape(-1, 3)
+    stored = stored.astype(np.float32).astype(np.float64)
+    stored.setflags(write=False)
+    return stored
+
+
+def _stored_descriptors(descriptors: np.ndarray) -> np.ndarray:
+    stored = np.array(descriptors, dtype=np.uint8, copy=True).reshape(-1, DESCRIPTOR_BYTES)
+    stored.setflags(write=False)
+    return stored
+
+
+def _stored_position(position: np.ndarray | None) -> np.ndarray | None:
+    if position is None:
+        return None
+    stored = np.array(position, dtype=np.float64, copy=True).reshape(3)
+    stored.setflags(write=False)
+    return stored
+
+
+_EMPTY_BEARINGS = _stored_bearings(np.zeros((0, 3)))
+_EMPTY_DESCRIPTORS = _stored_descriptors(np.zeros((0, DESCRIPTOR_BYTES), dtype=np.uint8))
+
+
+class TreeNode:
+    """One node of the landmark tree: the landmark entries it stores, and its children.
+
+    Nodes are read-only from outside: only :class:`LandmarkTree` changes them. The entries of a
+    node were all measured in the viewframe of the node's first (leftmost) descendant leaf.
+
+    :param bearings: (k, 3) unit bearings; stored rounded to float32 precision.
+    :param descriptors: (k, 32) uint8 descriptors.
+    :param parent: the parent node, ``None`` for the root.
+    """
+
+    __slots__ = ('_bearings', '_descriptors', '_children', '_parent', '_stamp', '_position')
+
+    def __init__(self, bearings: np.ndarray, descriptors: np.ndarray,
+                 parent: TreeNode | None = None) -> None:
+        self._bearings = _stored_bearings(bearings) if len(bearings) else _EMPTY_BEARINGS
+        self._descriptors = (_stored_descriptors(descriptors) if len(descriptors)
+                             else _EMPTY_DESCRIPTORS)
+        self._children: list[TreeNode] = []
+        self._parent = parent
+        self._stamp: float | None = None
+        self._position: np.ndarray | None = None
+
+    @classmethod
+    def _empty(cls, parent: TreeNode | None = None) -> TreeNode:
+        return cls(_EMPTY_BEARINGS, _EMPTY_DESCRIPTORS, parent)
+
+    @property
+    def bearings(self) -> np.ndarray:
+        """Return the (k, 3) float64 unit bearings of this node's entries (read-only)."""
+        return self._bearings
+
+    @property
+    def descriptors(self) -> np.ndarray:
+        """Return the (k, 32) uint8 descriptors of this node's entries (read-only)."""
+        return self._descriptors
+
+    @property
+    def children(self) -> list[TreeNode]:
+        """Return the children, oldest first (a copy: change the tree only through its API)."""
+        return list(self._children)
+
+    @property
+    def latest_child(self) -> TreeNode | None:
+        """Return the most recent child (the one Algorithm 1 compares with), or ``None``."""
+        return self._children[-1] if self._children else None
+
+    @property
+    def parent(self) -> TreeNode | None:
+        """Return the parent node, ``None`` for the root."""
+        return self._parent
+
+    @property
+    def depth(self) -> int:
+        """Return the number of links from the root (root 0)."""
+        depth, node = 0, self._parent
+        while node is not None:
+            depth, node = depth + 1, node._parent
+        return depth
+
+    @property
+    def is_leaf(self) -> bool:
+        """Return whether the node has no children (the root of an empty tree counts too)."""
+        return not self._children
+
+    @property
+    def is_root(self) -> bool:
+        """Return whether the node is the root."""
+        return self._parent is None
+
+    @property
+    def stamp(self) -> float | None:
+        """Return the stamp [s] of the viewframe a leaf ends (``None`` if unknown or inner)."""
+        return self._stamp
+
+    @property
+    def position(self) -> np.ndarray | None:
+        """Return the (3,) position [m] of the viewframe a leaf ends (``None`` if unknown)."""
+        return self._position
+
+    def __len__(self) -> int:
+        """Return the number of landmark entries k stored in this node."""
+        return int(self._bearings.shape[0])
+
+    def __repr__(self) -> str:
+        """Return a short description (entries, children)."""
+        return f'TreeNode(entries={len(self)}, children={len(self._children)})'
+
+    def _append(self, child: TreeNode) -> TreeNode:
+        child._parent = self
+        self._children.append(child)
+        return child
+
+    def _take_pose_from(self, other: TreeNode) -> None:
+        self._stamp, self._position = other._stamp, other._position
+        other._stamp, other._position = None, None
+
+    def _first_leaf(self) -> TreeNode:
+        node = self
+        while node._children:
+            node = node._children[0]
+        return node
+
+
+class _Index:
+    """Derived, cached facts about a tree (rebuilt after every change)."""
+
+    def __init__(self, root: TreeNode) -> None:
+        nodes: list[TreeNode] = []
+        depths: list[int] = []
+        stack = [(root, 0)]
+        while stack:
+            node, depth = stack.pop()
+            nodes.append(node)
+            depths.append(depth)
+            stack.extend((child, depth + 1) for child in reversed(node._children))
+        self.nodes = nodes
+        self.depths = np.asarray(depths, dtype=np.int64)
+        self.position = {id(node): i for i, node in enumerate(nodes)}
+        self.leaves = [node for node in nodes[1:] if not node._children]
+        self.leaf_index = {id(leaf): i for i, leaf in enumerate(self.leaves)}
+        # Leaves of each node's subtree form the range [start, stop) in leaf order.
+        start = np.zeros(len(nodes), dtype=np.int64)
+        stop = np.zeros(len(nodes), dtype=np.int64)
+        for i in range(len(nodes) - 1, -1, -1):
+            node = nodes[i]
+            if node._children:
+                start[i] = start[self.position[id(node._children[0])]]
+                stop[i] = stop[self.position[id(node._children[-1])]]
+            elif i > 0:
+                start[i] = self.leaf_index[id(node)]
+                stop[i] = start[i] + 1
+        self.leaf_start, self.leaf_stop = start, stop
+        self.counts = np.fromiter((len(node) for node in nodes), dtype=np.int64,
+                                  count=len(nodes))
+        self.viewframes: dict[int, Viewframe] = {}
+        self.stats: TreeStats | None = None
+
+
+class LandmarkTree:
+    """The Landmark-Tree Map (LT-Map): viewframes stored as root-to-leaf paths of a tree.
+
+    Landmarks shared by consecutive viewframes (same descriptor, bearing within the gate) are
+    stored once, as high in the tree as they stay shared; each leaf ends one viewframe, and the
+    leaves are in insertion order. The root is always the empty node. Not thread-safe: a caller
+    that inserts from one thread and reads from another must hold a lock.
+
+    :param config: the same-element gates; ``None`` for the defaults of :class:`TreeConfig`.
+    """
+
+    def __init__(self, config: TreeConfig | None = None) -> None:
+        if config is None:
+            config = TreeConfig()
+        if not isinstance(config, TreeConfig):
+            raise ConfigError(f'config must be a TreeConfig, got {type(config).__name__}')
+        self._config = config
+        self._root = TreeNode._empty()
+        self._revision = 0
+        self._leaf_count = 0
+        self._index_cache: _Index | None = None
+
+    # ----------------------------------------------------------------- reading
+
+    @property
+    def config(self) -> TreeConfig:
+        """Return the configuration the tree is built with."""
+        return self._config
+
+    @property
+    def root(self) -> TreeNode:
+        """Return the root (the empty node; depth 0)."""
+        return self._root
+
+    @property
+    def revision(self) -> int:
+        """Return a counter that grows with every change (insert, prune): for callers' caches."""
+        return self._revision
+
+    def __len__(self) -> int:
+        """Return the number of viewframes (leaves)."""
+        return self._leaf_count
+
+    def __repr__(self) -> str:
+        """Return a short description (the statistics)."""
+        stats = self.stats()
+        return (f'LandmarkTree(viewframes={stats.viewframes}, entries={stats.entries}, '
+                f'edges={stats.edges}, depth={stats.depth})')
+
+    @property
+    def _index(self) -> _Index:
+        if self._index_cache is None:
+            self._index_cache = _Index(self._root)
+        return self._index_cache
+
+    def _changed(self) -> None:
+        self._index_cache = None
+        self._revision += 1
+
+    def _recount(self) -> None:
+        self._changed()
+        self._leaf_count = len(self._index.leaves)
+
+    def _leaf_position(self, index: int) -> int:
+        count = len(self._index.leaves)
+        if not _is_integer(index):
+            raise TypeError(f'viewframe index must be an integer, got {index!r}')
+        if not -count <= index < count:
+            raise IndexError(f'viewframe index {index} out of range for {count} viewframes')
+        return int(index) % count
+
+    def leaves(self) -> list[TreeNode]:
+        """Return the leaves in leaf (insertion) order: leaf ``i`` ends viewframe ``i``."""
+        return list(self._index.leaves)
+
+    def nodes(self) -> list[TreeNode]:
+        """Return every node in depth-first pre-order (root first, children oldest first)."""
+        return list(self._index.nodes)
+
+    def path(self, index: int) -> list[TreeNode]:
+        """Return the nodes from the root (first) to leaf ``index`` (last).
+
+        :param index: viewframe index in ``[-len, len)``.
+        :raises IndexError: if the index is out of range.
+        """
+        node: TreeNode | None = self._index.leaves[self._leaf_position(index)]
+        path = []
+        while node is not None:
+            path.append(node)
+            node = node._parent
+        return path[::-1]
+
+    def viewframe(self, index: int) -> Viewframe:
+        """Return viewframe ``index``, rebuilt from its root-to-leaf path (cached).
+
+        Landmarks are ordered from the root down (upper, far landmarks first). Shared landmarks
+        carry the bearing and descriptor stored when they were first seen, rounded to float32
+        precision. Stamp and position are the leaf's.
+
+        :param index: viewframe index in ``[-len, len)``.
+        :raises IndexError: if the index is out of range.
+        """
+        position = self._leaf_position(index)
+        cache = self._index.viewframes
+        viewframe = cache.get(position)
+        if viewframe is None:
+            path = self.path(position)
+            leaf = path[-1]
+            viewframe = Viewframe(np.concatenate([node._bearings for node in path]),
+                                  np.concatenate([node._descriptors for node in path]),
+                                  leaf._stamp, leaf._position)
+            cache[position] = viewframe
+        return viewframe
+
+    def viewframes(self) -> list[Viewframe]:
+        """Return every viewframe in leaf (teach) order (see :meth:`viewframe`)."""
+        return [self.viewframe(i) for i in range(len(self))]
+
+    def entry_depths(self, index: int) -> np.ndarray:
+        """Return, for each landmark of viewframe ``index``, the depth of its node.
+
+        Small depths are the shared, translation-invariant landmarks (a visual compass can use
+        them alone).
+
+        :returns: (N,) int64 depths >= 1, in the landmark order of :meth:`viewframe`.
+        """
+        path = self.path(index)
+        return np.repeat(np.arange(len(path), dtype=np.int64),
+                         [len(node) for node in path])
+
+    def leaf_index(self, node: TreeNode) -> int:
+        """Return the viewframe index of a leaf of this tree.
+
+        :raises ValueError: if ``node`` is not a leaf of this tree.
+        """
+        index = self._index.leaf_index.get(id(node))
+        if index is None or self._index.leaves[index] is not node:
+            raise ValueError('node is not a leaf of this tree')
+        return index
+
+    def leaf_range(self, node: TreeNode) -> tuple[int, int]:
+        """Return ``(start, stop)``: the viewframes whose paths pass through ``node``.
+
+        :raises ValueError: if ``node`` is not a node of this tree.
+        """
+        index = self._index
+        position = index.position.get(id(node))
+        if position is None or index.nodes[position] is not node:
+            raise ValueError('node is not a node of this tree')
+        return int(index.leaf_start[position]), int(index.leaf_stop[position])
+
+    def stats(self) -> TreeStats:
+        """Return the size of the tree (cached until the next change)."""
+        index = self._index
+        if index.stats is None:
+            depth = int(index.depths.max())
+            by_level = np.bincount(index.depths, weights=index.counts, minlength=depth + 1)
+            entries = int(index.counts.sum())
+            index.stats = TreeStats(
+                viewframes=len(index.leaves), entries=entries, edges=len(index.nodes) - 1,
+                depth=depth, nbytes=payload_nbytes(len(index.nodes), entries, len(index.leaves)),
+                entries_by_level=tuple(int(round(v)) for v in by_level))
+        return index.stats
+
+    def level_stats(self) -> list[TreeStats]:
+        """Return the statistics the tree would have pruned at each level, without pruning.
+
+        :returns: element ``k - 1`` is ``self.pruned(k).stats()`` for ``k = 1 .. depth`` (the
+            last one is the full tree); empty for an empty tree.
+        """
+        index = self._index
+        full = self.stats()
+        nodes_by_depth = np.bincount(index.depths, minlength=full.depth + 1)
+        is_leaf = np.zeros(len(index.nodes), dtype=bool)
+        is_leaf[1:] = [not node._children for node in index.nodes[1:]]
+        leaves_by_depth = np.bincount(index.depths[is_leaf], minlength=full.depth + 1)
+        result = []
+        for level in range(1, full.depth + 1):
+            nodes = int(nodes_by_depth[:level + 1].sum())
+            entries = int(sum(full.entries_by_level[:level + 1]))
+            viewframes = int(leaves_by_depth[:level].sum() + nodes_by_depth[level])
+            result.append(TreeStats(viewframes=viewframes, entries=entries, edges=nodes - 1,
+                                    depth=level, nbytes=payload_nbytes(nodes, entries, viewframes),
+                                    entries_by_level=full.entries_by_level[:level + 1]))
+        return result
+
+    # ----------------------------------------------------------------- Algorithm 1
+
+    def insert(self, viewframe: Viewframe) -> int:
+        """Append a viewframe to the tree (Algorithm 1) and return its index in leaf order.
+
+        On each level the viewframe's remaining landmarks are compared with the *latest* child
+        only (same element: see :class:`TreeConfig`):
+
+        - nothing shared: the remaining landmarks become a new child;
+        - the latest child is contained in the viewframe and has children: descend into it
+          with the landmarks it does not hold;
+        - the latest child is a leaf contained in the viewframe: it gets an empty child (the
+          earlier viewframe's leaf) and a child with the remaining landmarks;
+        - partial overlap: the latest child keeps the shared entries; a new node with its other
+          entries takes over its children; a new child takes the remaining landmarks.
+
+        The cases the printed algorithm leaves open give the viewframe its own leaf as well: a
+        viewframe equal to the latest leaf (two empty children under it), one that ends exactly
+        at an inner node (an empty leaf under that node) and one that is a strict subset of the
+        latest child (a split with an empty new child). Shared landmarks keep the node's stored
+        bearing and descriptor. Every insert adds exactly one leaf, the last in leaf order,
+        which takes the viewframe's stamp and position.
+
+        :param viewframe: landmarks in the common (compass-aligned) map frame, at least one.
+        :returns: the new viewframe's index (== the number of viewframes inserted before it,
+            if the tree was never pruned).
+        :raises ViewframeError: if ``viewframe`` is not a :class:`Viewframe` or is empty (the
+            paper's precondition: an empty view carries nothing to navigate by; every path of
+            the tree holds at least one landmark).
+        """
+        if not isinstance(viewframe, Viewframe):
+            raise ViewframeError(f'expected a Viewframe, got {type(viewframe).__name__}')
+        if len(viewframe) == 0:
+            raise ViewframeError('cannot insert an empty viewframe (no landmarks)')
+        config = self._config
+        bearings, descriptors = viewframe.bearings, viewframe.descriptors
+        current = self._root
+        while True:
+            latest = current.latest_child
+            if latest is None:  # only the root of an empty tree has no latest child
+                leaf = current._append(TreeNode(bearings, descriptors))
+                break
+            matches = match_landmarks(bearings, descriptors, latest._bearings,
+                                      latest._descriptors, config.max_hamming,
+                                      config.max_angle)
+            if len(matches) == 0:  # no shared elements: a new child with the rest
+                leaf = current._append(TreeNode(bearings, descriptors))
+                break
+            rest = np.ones(len(bearings), dtype=bool)
+            rest[matches.query] = False
+            bearings, descriptors = bearings[rest], descriptors[rest]
+            if len(matches) == len(latest):  # the latest child is contained in the view
+                if latest._children:
+                    if len(bearings) == 0:  # open case: the view ends at an inner node
+                        leaf = latest._append(TreeNode._empty())
+                        break
+                    current = latest
+                    continue
+                # A contained leaf; with nothing remaining (open case: the view equals the
+                # latest leaf) the new leaf is empty too.
+                earlier = latest._append(TreeNode._empty())
+                earlier._take_pose_from(latest)
+                leaf = latest._append(TreeNode(bearings, descriptors))
+                break
+            # Partial overlap: split the latest child (an empty new child when the view is a
+            # strict subset of it).
+            shared = np.zeros(len(latest), dtype=bool)
+            shared[matches.reference] = True
+            temporary = TreeNode(latest._bearings[~shared], latest._descriptors[~shared])
+            for child in latest._children:
+                temporary._append(child)
+            temporary._take_pose_from(latest)
+            latest._bearings = _stored_bearings(latest._bearings[shared])
+            latest._descriptors = _stored_descriptors(latest._descriptors[shared])
+            latest._children = []
+            latest._append(temporary)
+            leaf = latest._append(TreeNode(bearings, descriptors))
+            break
+        leaf._stamp = viewframe.stamp
+        leaf._position = _stored_position(viewframe.position)
+        self._leaf_count += 1
+        self._changed()
+        return self._leaf_count - 1
+
+    # ----------------------------------------------------------------- pruning
+
+    @staticmethod
+    def _check_level(level: int) -> int:
+        if not _is_integer(level) or level < 1:
+            raise ConfigError(f'prune level must be an integer >= 1 (root depth 0), '
+                              f'got {level!r}')
+        return int(level)
+
+    def _mapping(self, level: int) -> list[int]:
+        """Return, for each current leaf, the index of its leaf after pruning at ``level``."""
+        index = self._index
+        mapping = np.zeros(len(index.leaves), dtype=np.int64)
+        new = 0
+        for i, node in enumerate(index.nodes):
+            depth = index.depths[i]
+            if i == 0 or depth > level or (node._children and depth < level):
+                continue
+            mapping[index.leaf_start[i]:index.leaf_stop[i]] = new
+            new += 1
+        return [int(v) for v in mapping]
+
+    def prune(self, level: int) -> list[int]:
+        """Keep only the nodes of depth <= ``level`` (root depth 0), in place.
+
+        The nodes of depth ``level`` become leaves; each takes the stamp and position of its
+        first (leftmost) former descendant leaf, because its landmarks (and those above it)
+        were measured in that viewframe.
+
+        :param level: deepest depth kept, >= 1. Level 3 keeps less than level 5.
+        :returns: for each former viewframe index, its viewframe index after pruning.
+        :raises ConfigError: if ``level`` is not an integer >= 1.
+        """
+        level = self._check_level(level)
+        mapping = self._mapping(level)
+        index = self._index
+        changed = False
+        for i, node in enumerate(index.nodes):
+            if index.depths[i] == level and node._children:
+                node._take_pose_from(node._first_leaf())
+                for child in node._children:
+                    child._parent = None
+                node._children = []
+                changed = True
+        if changed:
+            self._recount()
+        return mapping
+
+    def _copy(self, max_depth: int | None = None) -> LandmarkTree:
+        """Return a copy holding the nodes of depth <= ``max_depth`` (all when ``None``)."""
+        tree = LandmarkTree(self._config)
+        stack = [(self._root, tree._root, 0)]
+        while stack:
+            source, target, depth = stack.pop()
+            if max_depth is not None and depth == max_depth and source._children:
+                pose = source._first_leaf()
+                target._stamp, target._position = pose._stamp, pose._position
+                continue
+            target._stamp, target._position = source._stamp, source._position
+            for child in source._children:
+                copy = target._append(TreeNode(_EMPTY_BEARINGS, _EMPTY_DESCRIPTORS))
+                copy._bearings, copy._descriptors = child._bearings, child._descriptors
+                stack.append((child, copy, depth + 1))
+        tree._recount()
+        return tree
+
+    def copy(self) -> LandmarkTree:
+        """Return an independent copy (node arrays are read-only and shared)."""
+        return self._copy()
+
+    def pruned(self, level: int) -> LandmarkTree:
+        """Return a copy pruned at ``level`` (see :meth:`prune`); this tree is unchanged."""
+        return self._copy(self._check_level(level))
+
+    def pruned_with_mapping(self, level: int) -> tuple[LandmarkTree, list[int]]:
+        """Return :meth:`pruned` and, for each viewframe index here, its index in the copy."""
+        level = self._check_level(level)
+        return self._copy(level), self._mapping(level)
+
+    def budget_level(self, max_entries: int) -> int | None:
+        """Return the deepest prune level whose tree holds <= ``max_entries`` entries.
+
+        :returns: ``None`` if the whole tree fits; otherwise the level, or 0 if even level 1
+            holds more than ``max_entries``.
+        :raises ConfigError: if ``max_entries`` is not an integer >= 0.
+        """
+        if not _is_integer(max_entries) or max_entries < 0:
+            raise ConfigError(f'max_entries must be an integer >= 0, got {max_entries!r}')
+        stats = self.stats()
+        if stats.entries <= max_entries:
+            return None
+        cumulative = np.cumsum(stats.entries_by_level)
+        fitting = np.nonzero(cumulative[1:] <= max_entries)[0]
+        return int(fitting[-1]) + 1 if len(fitting) else 0
+
+    def fit_budget(self, max_entries: int, strict: bool = False) -> int | None:
+        """Prune the deepest levels until the tree holds at most ``max_entries`` entries.
+
+        Cost O(nodes), so a teach session may call it after every insert: the map then keeps
+        growing along the route under a fixed budget, losing local detail first. Level 1 (the
+        root's children) is never cut: if it alone exceeds the budget, the tree is pruned to
+        level 1 and stays over budget (``strict=False``; check :meth:`stats`), or nothing
+        changes and :class:`ConfigError` is raised (``strict=True``).
+
+        :param max_entries: budget of landmark entries, >= 0.
+        :param strict: raise instead of keeping level 1 over budget.
+        :returns: the level pruned at, or ``None`` if the tree fitted already.
+        :raises ConfigError: if ``max_entries`` is invalid, or ``strict`` and level 1 does not
+            fit.
+        """
+        level = self.budget_level(max_entries)
+        if level is None:
+            return None
+        if level == 0:
+            if strict:
+                first = self.stats().entries_by_level[1]
+                raise ConfigError(f'max_entries {max_entries} is below the {first} entries '
+                                  f'of level 1, the smallest tree that can be kept')
+            level = 1
+        self.prune(level)
+        return level
+
+    # ----------------------------------------------------------------- arrays and files
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """Return the flat arrays a map file stores (nodes in depth-first pre-order).
+
+        :returns: ``node_parent`` (M,) int32 (-1 for the root), ``node_count`` (M,) int32
+            entries per node, ``bearings`` (E, 3) float32, ``descriptors`` (E, 32) uint8 (node
+            order), ``leaf_stamp`` (L,) float64 [s] and ``leaf_position`` (L, 3) float64 [m],
+            NaN where unknown.
+        """
+        index = self._index
+        nodes = index.nodes
+        parent = np.fromiter((-1 if node._parent is None else index.position[id(node._parent)]
+                              for node in nodes), dtype=np.int32, count=len(nodes))
+        leaves = index.leaves
+        stamps = np.array([np.nan if leaf._stamp is None else leaf._stamp for leaf in leaves],
+                          dtype=np.float64).reshape(-1)
+        positions = np.full((len(leaves), 3), np.nan)
+        for i, leaf in enumerate(leaves):
+            if leaf._position is not None:
+                positions[i] = leaf._position
+        return {
+            'node_parent': parent,
+            'node_count': index.counts.astype(np.int32),
+            'bearings': np.concatenate([node._bearings for node in nodes]).astype(np.float32),
+            'descriptors': np.concatenate([node._descriptors for node in nodes]),
+            'leaf_stamp': stamps,
+            'leaf_position': positions,
+        }
+
+    @classmethod
+    def from_arrays(cls, config: TreeConfig, node_parent: np.ndarray, node_count: np.ndarray,
+                    bearings: np.ndarray, descriptors: np.ndarray, leaf_stamp: np.ndarray,
+                    leaf_position: np.ndarray) -> LandmarkTree:
+        """Return the tree described by the arrays of :meth:`to_arrays`.
+
+        The arrays must be consistent (pre-order parents, counts summing to the entries, one
+        stamp and position per leaf, unit bearings): :func:`ltmap_ros.core.mapfile.load_tree`
+        checks that before it calls this; other callers must too.
+
+        :raises ValueError: if the arrays' sizes disagree.
+        """
+        node_parent = np.asarray(node_parent)
+        offsets = np.concatenate([[0], np.cumsum(node_count, dtype=np.int64)])
+        if offsets[-1] != len(bearings) or len(bearings) != len(descriptors):
+            raise ValueError('node entry counts disagree with the bearings/descriptors')
+        tree = cls(config)
+        nodes = [tree._root]
+        for i in range(1, len(node_parent)):
+            start, stop = offsets[i], offsets[i + 1]
+            node = TreeNode(_EMPTY_BEARINGS, _EMPTY_DESCRIPTORS)
+            if stop > start:
+                node._bearings = _stored_bearings(bearings[start:stop])
+                node._descriptors = _stored_descriptors(descriptors[start:stop])
+            nodes[int(node_parent[i])]._append(node)
+            nodes.append(node)
+        leaves = [node for node in nodes[1:] if not node._children]
+        if len(leaves) != len(leaf_stamp) or len(leaves) != len(leaf_position):
+            raise ValueError(f'{len(leaves)} leaves but {len(leaf_stamp)} stamps and '
+                             f'{len(leaf_position)} positions')
+        for leaf, stamp, position in zip(leaves, leaf_stamp, leaf_position):
+            leaf._stamp = None if math.isnan(stamp) else float(stamp)
+            if np.all(np.isfinite(position)):
+                leaf._position = _stored_position(position)
+        tree._recount()
+        return tree
+
+    def save(self, path: str | Path) -> None:
+        """Write the tree to a ``.ltmap`` file, atomically (see :mod:`ltmap_ros.core.mapfile`).
+
+        :raises OSError: if the file cannot be written (an existing file is left intact).
+        """
+        from ltmap_ros.core.mapfile import save_tree
+        save_tree(self, path)
+
+    @classmethod
+    def load(cls, path: str | Path) -> LandmarkTree:
+        """Read a tree written by :meth:`save`.
+
+        :raises MapFormatError: if the file is missing, not a map, truncated, corrupted, from a
+            newer format version or inconsistent; the message names the file and the problem.
+        """
+        from ltmap_ros.core.mapfile import load_tree
+        return load_tree(path)

@@ -1,0 +1,75 @@
+"""``ltmap prune``: cut a map down to a prune level or an entry budget, into a new file."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+import sys
+from typing import TYPE_CHECKING
+
+from ltmap_ros.core.errors import ConfigError
+
+if TYPE_CHECKING:
+    from ltmap_ros.core.tree import TreeStats
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Register the options of ``ltmap prune``."""
+    parser.add_argument('map', type=Path, metavar='MAP', help='the .ltmap file to prune')
+    how = parser.add_mutually_exclusive_group(required=True)
+    how.add_argument('--level', type=int, metavar='K',
+                     help='keep the nodes of depth <= K (root depth 0; K >= 1)')
+    how.add_argument('--max-entries', type=int, metavar='N',
+                     help='prune the deepest levels until at most N landmark entries remain')
+    parser.add_argument('--out', type=Path, required=True, metavar='NEW',
+                        help='where to write the pruned map (never the input file)')
+    parser.add_argument('--force', action='store_true',
+                        help='replace NEW if it exists (the input is never replaced)')
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.resolve() == b.resolve() or (b.exists() and a.samefile(b))
+    except OSError:
+        return False
+
+
+def _describe(stats: TreeStats) -> str:
+    return (f'{stats.viewframes} viewframes, {stats.entries} entries, {stats.edges} edges, '
+            f'depth {stats.depth}, {stats.nbytes} bytes')
+
+
+def run(args: argparse.Namespace) -> int:
+    """Prune the map and write it to ``--out``; print the sizes before and after."""
+    from ltmap_ros.core.tree import LandmarkTree
+
+    if _same_file(args.map, args.out):
+        print(f'ltmap prune: error: --out {args.out} is the input map; write the pruned map '
+              f'to a new file', file=sys.stderr)
+        return 1
+    if args.out.exists() and not args.force:
+        print(f'ltmap prune: error: {args.out} exists; pass --force to replace it',
+              file=sys.stderr)
+        return 1
+    tree = LandmarkTree.load(args.map)
+    before = tree.stats()
+    if args.level is not None:
+        if args.level < 1:
+            raise ConfigError(f'--level must be >= 1 (root depth 0), got {args.level}')
+        tree.prune(args.level)
+        how = f'pruned at level {args.level}'
+    else:
+        level = tree.fit_budget(args.max_entries, strict=True)
+        how = (f'fits {args.max_entries} entries unpruned' if level is None else
+               f'pruned at level {level} to fit {args.max_entries} entries')
+    after = tree.stats()
+    try:
+        tree.save(args.out)
+    except OSError as error:
+        print(f'ltmap prune: error: cannot write {args.out}: {error}', file=sys.stderr)
+        return 1
+    fraction = 100.0 * after.entries / before.entries if before.entries else 100.0
+    print(f'before: {_describe(before)}')
+    print(f'after:  {_describe(after)} ({fraction:.1f} % of the entries; {how})')
+    print(f'written to {args.out}')
+    return 0

@@ -1,0 +1,556 @@
+"""Repeating a taught route: images (+ compass) -> navigator -> velocity commands.
+
+:class:`RepeatController` is the one code path behind ``ltmap repeat-sim`` and the ``repeat``
+ROS node: each image is turned into landmarks, rotated into the map frame by the compass, handed
+to the :class:`~ltmap_ros.core.navigator.Navigator`, and the homing vector it returns (map frame)
+is rotated into base_link and turned into a :class:`VelocityCommand` for a differential or a
+holonomic robot, within the configured limits. The command is zero whenever the robot must not
+move: before :meth:`RepeatController.start`, after :meth:`~RepeatController.stop`, on arrival,
+when lost, and when the last image is older than ``image_timeout`` (checked by
+:meth:`RepeatController.command_at`, which the node's timer calls).
+
+Parameters (single source of truth): :class:`RepeatParameters` is the parameter table of the
+``repeat`` node and of ``config/repeat.yaml`` (field names ARE the ROS parameter names; see
+:mod:`ltmap_ros.params`). It builds the tuning classes: :class:`RepeatConfig` (driving),
+``NavigatorConfig`` (route following), ``OrbConfig`` and the compass settings.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ltmap_ros.core.errors import ConfigError, LtmapError, NavigationError
+from ltmap_ros.core.viewframe import normalize_bearings, Viewframe
+from ltmap_ros.params import parameter, validate_fields
+from ltmap_ros.teach import CameraInputParameters, Compass, CompassConfig, yaw_rotation
+
+DRIVES = ('differential', 'holonomic')
+DIRECTIONS = ('forward', 'reverse')
+STATES = ('idle', 'localising', 'following', 'arrived', 'lost', 'stopped')
+REPEAT_NODE_NAME = 'repeat'
+
+
+@dataclass(frozen=True, eq=False)
+class VelocityCommand:
+    """A velocity command in base_link, as a geometry_msgs/Twist carries it.
+
+    :param linear: (3,) linear velocity [m/s] (x forward, y left, z up).
+    :param angular: (3,) angular velocity [rad/s] (about x, y, z).
+    """
+
+    linear: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    angular: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def __post_init__(self) -> None:
+        for name in ('linear', 'angular'):
+            value = np.asarray(getattr(self, name), dtype=np.float64).reshape(-1)
+            if value.shape != (3,) or not np.all(np.isfinite(value)):
+                raise LtmapError(f'velocity command {name} must be 3 finite numbers, got '
+                                 f'{getattr(self, name)}')
+            value = value.copy()
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+
+    @classmethod
+    def zero(cls) -> VelocityCommand:
+        """Return the command that stops the robot."""
+        return cls()
+
+    @property
+    def is_zero(self) -> bool:
+        """Return True if every component is exactly 0."""
+        return not (np.any(self.linear) or np.any(self.angular))
+
+    def as_dict(self) -> dict[str, list[float]]:
+        """Return ``{"linear": [x, y, z], "angular": [x, y, z]}`` (JSON-ready)."""
+        return {'linear': [float(v) for v in self.linear],
+                'angular': [float(v) for v in self.angular]}
+
+
+@dataclass(frozen=True)
+class RepeatConfig:
+    """How a homing direction becomes a velocity command, and when the command goes to zero.
+
+    Differential drive: turn towards the homing direction with ``omega = heading_gain * e``
+    (``e`` the heading error [rad], clipped to ``max_angular_speed``) and drive forwards at
+    ``max_linear_speed * max(0, cos e) ** 2``, i.e. slower the further off the heading is and
+    not at all beyond ``turn_in_place_angle``; never backwards unless ``allow_backwards``
+    (then a target behind the robot is approached backwards). Holonomic: move along the homing
+    direction at ``max_linear_speed``, no rotation. Near the goal (the navigator's target is the
+    goal viewframe) the speed is scaled by ``approach_speed_fraction``.
+
+    :param drive: ``differential`` or ``holonomic``.
+    :param max_linear_speed: speed limit [m/s], > 0.
+    :param max_angular_speed: turn rate limit [rad/s], > 0.
+    :param heading_gain: proportional gain of the turn rate on the heading error [1/s], > 0.
+    :param turn_in_place_angle: heading error above which a differential robot only turns
+        [rad], in (0, pi].
+    :param allow_backwards: differential: drive backwards to targets behind the robot.
+    :param approach_speed_fraction: speed factor while homing on the goal viewframe, (0, 1].
+    :param homing_smoothing: weight of the previous homing direction in an exponential
+        filter of the direction, [0, 1) (0: no filter).
+    :param planar: holonomic: keep the command in the horizontal plane (z = 0).
+    :param image_timeout: an image older than this stops the robot [s], > 0.
+    """
+
+    drive: str = 'differential'
+    max_linear_speed: float = 0.5
+    max_angular_speed: float = 1.0
+    heading_gain: float = 1.5
+    turn_in_place_angle: float = math.radians(90.0)
+    allow_backwards: bool = False
+    approach_speed_fraction: float = 0.5
+    homing_smoothing: float = 0.0
+    planar: bool = True
+    image_timeout: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.drive not in DRIVES:
+            raise ConfigError(f'drive is {self.drive!r}; allowed: {"|".join(DRIVES)}')
+        for name in ('max_linear_speed', 'max_angular_speed', 'heading_gain', 'image_timeout'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ConfigError(f'{name} is {value}; allowed: a finite number > 0')
+        if not 0.0 < self.turn_in_place_angle <= math.pi:
+            raise ConfigError(f'turn_in_place_angle is {self.turn_in_place_angle}; allowed '
+                              '(0, pi] rad')
+        if not 0.0 < self.approach_speed_fraction <= 1.0:
+            raise ConfigError(f'approach_speed_fraction is {self.approach_speed_fraction}; '
+                              'allowed (0, 1]')
+        if not 0.0 <= self.homing_smoothing < 1.0:
+            raise ConfigError(f'homing_smoothing is {self.homing_smoothing}; allowed [0, 1)')
+
+
+def velocity_command(homing_base: np.ndarray, config: RepeatConfig,
+                     speed_scale: float = 1.0) -> VelocityCommand:
+    """Return the command that moves the robot along a homing direction given in base_link.
+
+    :param homing_base: (3,) homing vector in base_link (any length; its direction counts).
+    :param config: drive type and limits.
+    :param speed_scale: factor on the linear speed, in [0, 1].
+    :returns: the command; zero when the direction is undefined (zero or non-finite vector).
+    """
+    homing = np.asarray(homing_base, dtype=np.float64).reshape(3)
+    if not np.all(np.isfinite(homing)):
+        return VelocityCommand.zero()
+    speed = config.max_linear_speed * min(max(speed_scale, 0.0), 1.0)
+    if config.drive == 'holonomic':
+        direction = homing.copy()
+        if config.planar:
+            direction[2] = 0.0
+        norm = float(np.linalg.norm(direction))
+        if norm <= 1e-12:
+            return VelocityCommand.zero()
+        return VelocityCommand(linear=direction / norm * speed)
+    if math.hypot(homing[0], homing[1]) <= 1e-12:
+        return VelocityCommand.zero()
+    error = math.atan2(homing[1], homing[0])
+    sign = 1.0
+    if config.allow_backwards and abs(error) > math.pi / 2:
+        sign = -1.0
+        error = error - math.copysign(math.pi, error)   # heading error of the robot's back
+    omega = min(max(config.heading_gain * error, -config.max_angular_speed),
+                config.max_angular_speed)
+    forward = 0.0
+    if abs(error) < config.turn_in_place_angle:
+        forward = sign * speed * max(0.0, math.cos(error)) ** 2
+    return VelocityCommand(linear=np.array([forward, 0.0, 0.0]),
+                           angular=np.array([0.0, 0.0, omega]))
+
+
+@dataclass(frozen=True)
+class RepeatStep:
+    """What the controller did with one image.
+
+    :param state: navigator/controller state (one of :data:`STATES`).
+    :param target: index of the target viewframe (-1 before localisation).
+    :param goal: index of the goal viewframe.
+    :param similarity: similarity to the target (inf when nothing matched).
+    :param matches: landmarks matched with the target.
+    :param homing_map: (3,) homing vector in the map frame.
+    :param homing_base: (3,) homing vector in base_link.
+    :param command: the velocity command for this image.
+    :param yaw: yaw used to align the view into the map frame [rad].
+    :param landmarks: landmarks extracted from the image.
+    """
+
+    state: str
+    target: int
+    goal: int
+    similarity: float
+    matches: int
+    homing_map: np.ndarray
+    homing_base: np.ndarray
+    command: VelocityCommand
+    yaw: float
+    landmarks: int
+
+
+class RepeatController:
+    """Follows a taught route on images: the plain class the repeat node and the simulator use.
+
+    :param tree: the map (a ``LandmarkTree``, possibly pruned).
+    :param navigator_config: the ``NavigatorConfig`` of route following.
+    :param config: driving and timeout settings.
+    :param extractor: turns an image into a base_link viewframe (``OrbLandmarkExtractor``);
+        only needed by :meth:`add_image`.
+    :param compass: how views are aligned into the map frame.
+    :param start: start viewframe index, or None to localise.
+    :param goal: goal viewframe index, or None for the end of the route in that direction.
+    :param reverse: retrace the route towards its first viewframe (home).
+    """
+
+    def __init__(self, tree: Any, navigator_config: Any, config: RepeatConfig | None = None,
+                 extractor: Any = None, compass: CompassConfig | None = None,
+                 start: int | None = None, goal: int | None = None,
+                 reverse: bool = False) -> None:
+        if tree.stats().viewframes == 0:
+            raise NavigationError('the map holds no viewframe: nothing to repeat')
+        self.tree = tree
+        self.navigator_config = navigator_config
+        self.config = config or RepeatConfig()
+        self.extractor = extractor
+        self.compass = Compass(compass or CompassConfig())
+        self.start_index = start
+        self.goal_index = goal
+        self.reverse = reverse
+        self._navigator: Any = None
+        self._running = False
+        self._state = 'idle'
+        self._target = -1
+        self._goal = -1
+        self._similarity = math.inf
+        self._matches = 0
+        self._command = VelocityCommand.zero()
+        self._last_image: float | None = None
+        self._smoothed: np.ndarray | None = None
+        self._upper: list[Viewframe] | None = None
+
+    # -- life cycle -------------------------------------------------------------------------
+    def start(self) -> None:
+        """Start (or restart) following the route from the beginning: a fresh navigator.
+
+        :raises NavigationError: if start or goal are out of range.
+        """
+        from ltmap_ros.core.navigator import Navigator
+
+        self._navigator = Navigator(self.tree, self.navigator_config, start=self.start_index,
+                                    goal=self.goal_index, reverse=self.reverse)
+        self._running = True
+        self._state = 'localising' if self.start_index is None else 'following'
+        self._target = -1 if self.start_index is None else int(self.start_index)
+        self._goal = int(getattr(self._navigator, 'goal', -1))
+        self._similarity = math.inf
+        self._matches = 0
+        self._command = VelocityCommand.zero()
+        self._smoothed = None
+        self.compass.reset()
+
+    def stop(self) -> None:
+        """Stop: the command is zero until :meth:`start` is called again."""
+        self._running = False
+        self._state = 'stopped'
+        self._command = VelocityCommand.zero()
+
+    @property
+    def running(self) -> bool:
+        """Return True between :meth:`start` and arrival, lost, or :meth:`stop`."""
+        return self._running
+
+    @property
+    def state(self) -> dict[str, Any]:
+        """Return the ~/state content: ``{"state", "target", "goal", "similarity", "matches"}``.
+
+        ``similarity`` is a finite float (a large sentinel replaces inf so the JSON is valid:
+        ``1e9`` when nothing matched).
+        """
+        similarity = self._similarity if math.isfinite(self._similarity) else 1e9
+        return {'state': self._state, 'target': int(self._target), 'goal': int(self._goal),
+                'similarity': float(similarity), 'matches': int(self._matches)}
+
+    # -- per image ----------------------------------------------------------------------------
+    def add_image(self, image: np.ndarray, stamp: float, yaw: float | None = None) -> RepeatStep:
+        """Process one camera image taken at ``stamp`` [s]; return what was decided.
+
+        :param image: (H, W) uint8 grey (or (H, W, 3)) omnidirectional image.
+        :param yaw: robot yaw [rad] from odometry or the IMU (compass odometry/imu).
+        """
+        if self.extractor is None:
+            raise LtmapError('this repeat controller has no landmark extractor (images need one)')
+        return self.add_viewframe(self.extractor.extract(image), stamp, yaw)
+
+    def add_viewframe(self, view: Viewframe, stamp: float,
+                      yaw: float | None = None) -> RepeatStep:
+        """Process the base_link landmarks of one frame (see :meth:`add_image`)."""
+        self._last_image = float(stamp)
+        zero3 = np.zeros(3)
+        if not self._running:
+            self._command = VelocityCommand.zero()
+            return RepeatStep(self._state, self._target, self._goal, self._similarity,
+                              self._matches, zero3, zero3, self._command, self.compass.yaw,
+                              len(view))
+        aligned, used_yaw, _ = self.compass.align(view, yaw, self._references())
+        step = self._navigator.step(aligned)
+        self._state = str(step.state)
+        self._target = int(step.target)
+        self._goal = int(step.goal)
+        self._similarity = float(step.similarity)
+        self._matches = int(step.matches)
+        homing_map = np.asarray(step.homing, dtype=np.float64).reshape(3)
+        if not np.all(np.isfinite(homing_map)):
+            homing_map = zero3
+        homing_base = yaw_rotation(used_yaw).T @ homing_map
+        if self._state in ('arrived', 'lost'):
+            self._running = False
+            self._command = VelocityCommand.zero()
+        elif self._state != 'following':
+            self._command = VelocityCommand.zero()
+        else:
+            direction = self._smooth(homing_base)
+            scale = self.config.approach_speed_fraction if self._target == self._goal else 1.0
+            self._command = velocity_command(direction, self.config, scale)
+        return RepeatStep(self._state, self._target, self._goal, self._similarity,
+                          self._matches, homing_map, homing_base, self._command, used_yaw,
+                          len(view))
+
+    def command_at(self, now: float) -> VelocityCommand:
+        """Return the command to publish at time ``now`` [s] (the node's timer calls this).
+
+        Zero unless running, following, and the last image is at most ``image_timeout`` old.
+        """
+        if not self._running or self._state != 'following' or self._last_image is None:
+            return VelocityCommand.zero()
+        if now - self._last_image > self.config.image_timeout:
+            return VelocityCommand.zero()
+        return self._command
+
+    def stale(self, now: float) -> bool:
+        """Return True if no image arrived within ``image_timeout`` before ``now`` [s]."""
+        return self._last_image is None or now - self._last_image > self.config.image_timeout
+
+    # -- helpers ------------------------------------------------------------------------------
+    def _smooth(self, homing_base: np.ndarray) -> np.ndarray:
+        norm = float(np.linalg.norm(homing_base))
+        if norm <= 1e-12:
+            return homing_base
+        direction = homing_base / norm
+        alpha = self.config.homing_smoothing
+        if alpha > 0.0 and self._smoothed is not None:
+            direction = alpha * self._smoothed + (1.0 - alpha) * direction
+            norm = float(np.linalg.norm(direction))
+            direction = direction / norm if norm > 1e-12 else direction
+        self._smoothed = direction
+        return direction
+
+    def _references(self) -> list[Viewframe]:
+        """Visual compass references, best first: the target viewframe, then the upper levels."""
+        if self.compass.config.mode != 'visual':
+            return []
+        references = []
+        if self._target >= 0:
+            references.append(self.tree.viewframe(self._target))
+        if self._upper is None:
+            self._upper = upper_level_viewframes(self.tree)
+        return references + self._upper
+
+
+def upper_level_viewframes(tree: Any) -> list[Viewframe]:
+    """Return one viewframe per child of the root: the map's upper, far landmarks.
+
+    The root's children hold the landmarks shared by many consecutive viewframes
+    (translation-invariant, far away): the visual compass's best references before the robot
+    knows where on the route it is.
+    """
+    views = []
+    for child in tree.root.children:
+        if len(child.bearings):
+            views.append(Viewframe(normalize_bearings(child.bearings),
+                                   np.asarray(child.descriptors, dtype=np.uint8)))
+    views.sort(key=len, reverse=True)
+    return views
+
+
+@dataclass(frozen=True)
+class RepeatParameters(CameraInputParameters):
+    """Every parameter of the ``repeat`` node (and of ``ltmap repeat-sim --params``)."""
+
+    map_path: str = parameter('route.ltmap', 'The taught map (.ltmap) to repeat.',
+                              read_only=True)
+    prune_level: int = parameter(
+        0, 'Prune the loaded map to tree levels <= this before following it (root is 0). '
+        '0: the whole map.', low=0, high=1000, read_only=True)
+    max_entries: int = parameter(
+        0, 'Prune the loaded map until it holds at most this many landmark entries '
+        '(after prune_level). 0: no budget.', unit='entries', low=0, high=2 ** 31 - 1,
+        read_only=True)
+    direction: str = parameter(
+        'forward', 'forward: from the start towards the end of the route; reverse: retrace '
+        'it back home towards its first viewframe.', choices=DIRECTIONS)
+    start: int = parameter(
+        -1, 'Index of the viewframe the robot starts at; -1: localise in the map from the '
+        'first images.', low=-1, high=2 ** 31 - 1)
+    goal: int = parameter(
+        -1, 'Index of the goal viewframe; -1: the last viewframe (forward) or the first '
+        '(reverse).', low=-1, high=2 ** 31 - 1)
+    autostart: bool = parameter(
+        True, 'Start following as soon as the node runs (otherwise wait for ~/start).')
+    drive: str = parameter(
+        'differential', 'Robot type: differential (turns towards the homing direction, '
+        'linear.x and angular.z) or holonomic (moves along it, linear.x/y/z).',
+        choices=DRIVES, read_only=True)
+    max_linear_speed: float = parameter(
+        0.5, 'Speed limit of the command.', unit='m/s', low=0.001, high=10.0)
+    max_angular_speed: float = parameter(
+        1.0, 'Turn rate limit of the command.', unit='rad/s', low=0.001, high=10.0)
+    heading_gain: float = parameter(
+        1.5, 'Differential drive: turn rate per radian of heading error.', unit='1/s',
+        low=0.001, high=100.0)
+    turn_in_place_angle_deg: float = parameter(
+        90.0, 'Differential drive: with a larger heading error the robot only turns.',
+        unit='deg', low=1.0, high=180.0)
+    allow_backwards: bool = parameter(
+        False, 'Differential drive: drive backwards to a target behind the robot instead of '
+        'turning round.')
+    approach_speed_fraction: float = parameter(
+        0.5, 'Speed factor while homing on the goal viewframe (final approach).',
+        low=0.01, high=1.0)
+    homing_smoothing: float = parameter(
+        0.0, 'Weight of the previous homing direction in an exponential filter of the '
+        'direction (0: no filter).', low=0.0, high=0.99)
+    stamped_cmd_vel: bool = parameter(
+        True, 'Publish geometry_msgs/TwistStamped (as Jazzy Nav2 does) instead of '
+        'geometry_msgs/Twist.', read_only=True)
+    cmd_vel_topic: str = parameter('/cmd_vel', 'Topic of the velocity commands.',
+                                   read_only=True)
+    base_frame: str = parameter('base_link', 'frame_id of TwistStamped commands and of '
+                                '~/homing.', read_only=True)
+    control_rate: float = parameter(
+        20.0, 'Rate of the command timer (publishes the latest command, or zero when the '
+        'images are stale).', unit='Hz', low=0.1, high=1000.0, read_only=True)
+    image_timeout: float = parameter(
+        0.5, 'The command drops to zero when the last image is older than this.', unit='s',
+        low=0.001, high=60.0)
+    nav_max_hamming: int = parameter(
+        50, 'Navigator: largest descriptor distance of a match.', unit='bits', low=0,
+        high=256)
+    nav_homing_max_angle_deg: float = parameter(
+        30.0, 'Navigator: largest bearing change of a match used for homing (the robot is '
+        'displaced, so bearings move; rejects mismatches). 0: no gate.', unit='deg',
+        low=0.0, high=180.0)
+    nav_huber_b: float = parameter(
+        0.1, 'Navigator: Pseudo-Huber width b of the similarity, in chord length.',
+        low=1e-6, high=10.0)
+    nav_arrival_threshold: float = parameter(
+        0.004, 'Navigator: a target viewframe counts as reached below this similarity.',
+        low=1e-9, high=100.0)
+    nav_goal_threshold: float = parameter(
+        0.0005, 'Navigator: the goal counts as reached below this similarity '
+        '(<= nav_arrival_threshold).', low=1e-9, high=100.0)
+    nav_goal_patience: int = parameter(
+        5, 'Navigator: near the goal, arrive after this many frames without a new best '
+        'similarity.', unit='frames', low=1, high=100000)
+    nav_goal_min_improvement: float = parameter(
+        0.02, 'Navigator: relative improvement of the best goal similarity that counts as '
+        'progress.', low=0.0, high=0.99)
+    nav_min_matches: int = parameter(
+        12, 'Navigator: a frame with fewer matches is weak (no homing from it).', low=1,
+        high=100000)
+    nav_max_weak_frames: int = parameter(
+        20, 'Navigator: this many consecutive weak frames -> lost (the robot stops).',
+        unit='frames', low=1, high=100000)
+    nav_lookahead: int = parameter(
+        3, 'Navigator: viewframes beyond the target tested each frame for skipping ahead.',
+        low=0, high=1000)
+    nav_skip_margin: float = parameter(
+        1.0, 'Navigator: skip to a viewframe further along when its similarity is below '
+        'this times the target\'s.', low=0.01, high=1.0)
+    nav_localise_max_angle_deg: float = parameter(
+        20.0, 'Navigator: bearing gate of the matches during localisation.', unit='deg',
+        low=0.01, high=180.0)
+    nav_localise_min_fraction: float = parameter(
+        0.3, 'Navigator: localisation descends into a tree node when this fraction of its '
+        'landmarks match.', low=0.0, high=1.0)
+    nav_localise_beam_width: int = parameter(
+        8, 'Navigator: partial root-to-node paths kept per tree level while localising.',
+        low=1, high=100000)
+
+    def __post_init__(self) -> None:
+        validate_fields(self)
+        self.navigator_config()   # cross-field checks (goal <= arrival threshold)
+
+    def navigator_config(self) -> Any:
+        """Return the ``NavigatorConfig`` these parameters describe.
+
+        :raises ConfigError: if the values do not fit together.
+        """
+        from ltmap_ros.core.navigator import NavigatorConfig
+
+        homing_gate = self.nav_homing_max_angle_deg
+        try:
+            return NavigatorConfig(
+                max_hamming=self.nav_max_hamming,
+                homing_max_angle=math.radians(homing_gate) if homing_gate > 0.0 else None,
+                huber_b=self.nav_huber_b, arrival_threshold=self.nav_arrival_threshold,
+                goal_threshold=self.nav_goal_threshold, goal_patience=self.nav_goal_patience,
+                goal_min_improvement=self.nav_goal_min_improvement,
+                min_matches=self.nav_min_matches, max_weak_frames=self.nav_max_weak_frames,
+                lookahead=self.nav_lookahead, skip_margin=self.nav_skip_margin,
+                localise_max_angle=math.radians(self.nav_localise_max_angle_deg),
+                localise_min_fraction=self.nav_localise_min_fraction,
+                localise_beam_width=self.nav_localise_beam_width)
+        except ConfigError as error:
+            raise ConfigError(f'navigator parameters: {error}') from error
+
+    def repeat_config(self) -> RepeatConfig:
+        """Return the :class:`RepeatConfig` these parameters describe."""
+        return RepeatConfig(drive=self.drive, max_linear_speed=self.max_linear_speed,
+                            max_angular_speed=self.max_angular_speed,
+                            heading_gain=self.heading_gain,
+                            turn_in_place_angle=math.radians(self.turn_in_place_angle_deg),
+                            allow_backwards=self.allow_backwards,
+                            approach_speed_fraction=self.approach_speed_fraction,
+                            homing_smoothing=self.homing_smoothing,
+                            image_timeout=self.image_timeout)
+
+    def load_map(self, path: str | None = None) -> Any:
+        """Return the map at ``path`` (default ``map_path``), pruned by ``prune_level`` and
+        ``max_entries``.
+
+        :raises MapFormatError: if the file is not a valid map.
+        """
+        from ltmap_ros.core.tree import LandmarkTree
+
+        tree = LandmarkTree.load(path or self.map_path)
+        return prepare_map(tree, self.prune_level, self.max_entries)
+
+
+def prepare_map(tree: Any, prune_level: int = 0, max_entries: int = 0) -> Any:
+    """Return ``tree`` pruned to ``prune_level`` (0: not) and then to ``max_entries`` (0: not).
+
+    The tree is pruned in place and returned.
+    """
+    if prune_level:
+        tree.prune(prune_level)
+    if max_entries:
+        tree.fit_budget(max_entries)
+    return tree
+
+
+def controller_from_parameters(params: RepeatParameters, tree: Any,
+                               extractor: Any = None) -> RepeatController:
+    """Return the :class:`RepeatController` the repeat node runs for these parameters.
+
+    :param tree: the (prepared) map, see :meth:`RepeatParameters.load_map`.
+    :param extractor: the landmark extractor; default built from the parameters.
+    """
+    if extractor is None:
+        extractor = params.make_extractor()
+    return RepeatController(tree, params.navigator_config(), params.repeat_config(),
+                            extractor, params.compass_config(),
+                            start=None if params.start < 0 else params.start,
+                            goal=None if params.goal < 0 else params.goal,
+                            reverse=params.direction == 'reverse')

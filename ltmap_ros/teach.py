@@ -1,0 +1,573 @@
+"""Teaching a route: images (+ compass) -> aligned ORB viewframes -> the LT-Map.
+
+:class:`TeachSession` is the one code path behind ``ltmap teach BAG`` and the ``teach`` ROS node,
+so a bag taught offline and the same bag replayed into the node give the same map.
+
+Parameters (single source of truth): :class:`TeachParameters` is the parameter table of the
+``teach`` node and of ``config/teach.yaml``; its field names ARE the ROS parameter names, and
+each field's metadata holds its description, unit and range (see :mod:`ltmap_ros.params`).
+:class:`CameraInputParameters` holds the parameters the teach and repeat nodes share (image
+input, camera, ORB, compass). The tuning classes the session uses (:class:`TeachConfig`,
+``OrbConfig``, ``TreeConfig``, ``RotationConfig``) are built from it by
+:meth:`TeachParameters.teach_config` and friends.
+
+Compass (how a view is rotated into the map frame before it is compared or stored):
+
+- ``odometry`` / ``imu``: the caller passes the robot's yaw [rad] in the odometry (or IMU)
+  frame; ``map_from_base = Rz(yaw)``. The map frame is that frame.
+- ``visual``: the yaw is estimated from ORB matches against a reference already in the map
+  frame (teach: the last acquired viewframe; repeat: the target viewframe), with the robust
+  planar rotation estimate of :func:`ltmap_ros.core.homing.estimate_rotation`. The map frame is
+  the base frame of the first viewframe.
+- ``none``: the views are assumed aligned (``map_from_base = I``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from ltmap_ros.core.errors import ConfigError, LtmapError
+from ltmap_ros.core.matching import match_viewframes
+from ltmap_ros.core.viewframe import normalize_bearings, Viewframe
+from ltmap_ros.params import parameter, parameter_specs, validate_fields
+
+COMPASS_MODES = ('odometry', 'imu', 'visual', 'none')
+RELIABILITIES = ('best_effort', 'reliable')
+
+
+def yaw_rotation(yaw: float) -> np.ndarray:
+    """Return the (3, 3) rotation about +z by ``yaw`` [rad] (REP-103: counter-clockwise)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def wrap_angle(angle: float) -> float:
+    """Return ``angle`` [rad] wrapped into [-pi, pi)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@dataclass(frozen=True)
+class CameraInputParameters:
+    """Parameters shared by the teach and repeat nodes: image input, camera, ORB, compass."""
+
+    image_topic: str = parameter(
+        '/camera/image_raw', 'Topic of the omnidirectional camera images '
+        '(sensor_msgs/Image mono8/bgr8/rgb8, or sensor_msgs/CompressedImage if compressed).',
+        read_only=True)
+    compressed: bool = parameter(
+        False, 'Subscribe to sensor_msgs/CompressedImage instead of sensor_msgs/Image.',
+        read_only=True)
+    image_reliability: str = parameter(
+        'best_effort', 'QoS reliability of the image subscription: best_effort for a live '
+        'camera, reliable when no frame may be dropped (replaying a bag to teach a map).',
+        choices=RELIABILITIES, read_only=True)
+    compass: str = parameter(
+        'odometry', 'How views are rotated into the map frame: odometry (yaw of odom_topic), '
+        'imu (orientation of imu_topic), visual (ORB rotation estimate against the map), '
+        'none (assume aligned).', choices=COMPASS_MODES, read_only=True)
+    odom_topic: str = parameter(
+        '/odom', 'nav_msgs/Odometry topic whose orientation yaw is the compass '
+        '(compass: odometry).', read_only=True)
+    imu_topic: str = parameter(
+        '/imu', 'sensor_msgs/Imu topic whose orientation yaw is the compass (compass: imu).',
+        read_only=True)
+    camera_yaml: str = parameter(
+        '', "Camera model YAML (see config/camera_catadioptric.yaml). Empty: the camera.yaml "
+        "beside the bag (ltmap teach), else the package's config/camera_catadioptric.yaml.",
+        read_only=True)
+    orb_n_features: int = parameter(
+        800, 'Largest number of ORB landmarks extracted per image.', low=1, high=100000)
+    orb_fast_threshold: int = parameter(
+        20, 'FAST corner threshold of the ORB detector.', unit='grey levels', low=1, high=255)
+    orb_scale_factor: float = parameter(
+        1.2, 'Scale factor between ORB pyramid levels.', low=1.01, high=4.0)
+    orb_n_levels: int = parameter(8, 'Number of ORB pyramid levels.', low=1, high=32)
+    orb_edge_threshold: int = parameter(
+        31, 'ORB border (no features closer to the image edge).', unit='px', low=0, high=256)
+    orb_patch_size: int = parameter(
+        31, 'ORB descriptor patch size.', unit='px', low=2, high=256)
+    orb_border_margin: int = parameter(
+        4, 'The camera mask is eroded by this much before detection, so the mirror ring\'s '
+        'own edges give no corners.', unit='px', low=0, high=64)
+    orb_score_harris: bool = parameter(
+        True, 'Rank ORB keypoints by the Harris score (else the FAST score).')
+    compass_max_hamming: int = parameter(
+        60, 'Largest descriptor distance of a match used by the visual compass.',
+        unit='bits', low=0, high=256)
+    compass_min_matches: int = parameter(
+        8, 'Fewest matches the visual compass needs; with fewer the last yaw is kept.',
+        low=2, high=10000)
+    compass_inlier_angle_deg: float = parameter(
+        1.0, 'Visual compass: a match is an inlier if its bearings agree within this angle '
+        'after rotation.', unit='deg', low=0.01, high=90.0)
+    compass_iterations: int = parameter(
+        200, 'Visual compass: robust (RANSAC) iterations.', low=1, high=100000)
+    compass_seed: int = parameter(
+        0, 'Visual compass: seed of its random sampling (results are reproducible).',
+        low=0, high=2 ** 31 - 1)
+
+    def __post_init__(self) -> None:
+        validate_fields(self)
+
+    def orb_config(self) -> Any:
+        """Return the ``ltmap_ros.vision.orb.OrbConfig`` these parameters describe."""
+        from ltmap_ros.vision.orb import OrbConfig
+
+        return OrbConfig(n_features=self.orb_n_features, fast_threshold=self.orb_fast_threshold,
+                         scale_factor=self.orb_scale_factor, n_levels=self.orb_n_levels,
+                         edge_threshold=self.orb_edge_threshold, patch_size=self.orb_patch_size,
+                         border_margin=self.orb_border_margin,
+                         score_harris=self.orb_score_harris)
+
+    def compass_config(self) -> CompassConfig:
+        """Return the :class:`CompassConfig` these parameters describe."""
+        return CompassConfig(mode=self.compass, max_hamming=self.compass_max_hamming,
+                             min_matches=self.compass_min_matches,
+                             inlier_angle=math.radians(self.compass_inlier_angle_deg),
+                             iterations=self.compass_iterations, seed=self.compass_seed)
+
+    def resolve_camera_yaml(self, beside: str | Path | None = None) -> Path:
+        """Return the camera YAML to load (see the ``camera_yaml`` parameter).
+
+        :param beside: a bag folder (or file) whose ``camera.yaml`` is used when
+            ``camera_yaml`` is empty.
+        :raises ConfigError: if no camera YAML can be found.
+        """
+        if self.camera_yaml:
+            return Path(self.camera_yaml)
+        if beside is not None:
+            folder = Path(beside)
+            folder = folder if folder.is_dir() else folder.parent
+            if (folder / 'camera.yaml').is_file():
+                return folder / 'camera.yaml'
+        return default_camera_yaml()
+
+    def make_extractor(self, beside: str | Path | None = None) -> Any:
+        """Return the ``OrbLandmarkExtractor`` for this camera and these ORB parameters."""
+        from ltmap_ros.vision.camera import load_camera
+        from ltmap_ros.vision.orb import OrbLandmarkExtractor
+
+        return OrbLandmarkExtractor(load_camera(self.resolve_camera_yaml(beside)),
+                                    self.orb_config())
+
+
+def default_camera_yaml() -> Path:
+    """Return the package's default camera YAML (source tree, else the installed share dir).
+
+    :raises ConfigError: if neither exists.
+    """
+    here = Path(__file__).resolve().parents[1] / 'config' / 'camera_catadioptric.yaml'
+    if here.is_file():
+        return here
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        shared = Path(get_package_share_directory('ltmap_ros')) / 'config' / \
+            'camera_catadioptric.yaml'
+    except Exception as error:  # noqa: BLE001 - ament raises its own lookup errors
+        raise ConfigError(f'no camera_yaml given and the default camera {here} is missing '
+                          f'({error})') from error
+    if not shared.is_file():
+        raise ConfigError(f'no camera_yaml given and the default camera {shared} is missing')
+    return shared
+
+
+@dataclass(frozen=True)
+class CompassConfig:
+    """How views are rotated into the map frame (see the module docstring).
+
+    :param mode: ``odometry``, ``imu``, ``visual`` or ``none``.
+    :param max_hamming: visual: largest descriptor distance of a match [bits].
+    :param min_matches: visual: fewest matches for an estimate (else the last yaw is kept).
+    :param inlier_angle: visual: inlier gate of the rotation estimate [rad].
+    :param iterations: visual: robust iterations.
+    :param seed: visual: seed of the robust sampling.
+    """
+
+    mode: str = 'odometry'
+    max_hamming: int = 60
+    min_matches: int = 8
+    inlier_angle: float = math.radians(1.0)
+    iterations: int = 200
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.mode not in COMPASS_MODES:
+            raise ConfigError(f'compass mode is {self.mode!r}; allowed: {"|".join(COMPASS_MODES)}')
+        if not 0 <= self.max_hamming <= 256:
+            raise ConfigError(f'compass max_hamming is {self.max_hamming}; allowed [0, 256] bits')
+        if self.min_matches < 2:
+            raise ConfigError(f'compass min_matches is {self.min_matches}; allowed >= 2')
+        if not 0.0 < self.inlier_angle <= math.pi / 2:
+            raise ConfigError(f'compass inlier_angle is {self.inlier_angle}; allowed '
+                              '(0, pi/2] rad')
+        if self.iterations < 1:
+            raise ConfigError(f'compass iterations is {self.iterations}; allowed >= 1')
+
+
+class Compass:
+    """Rotates base_link views into the map frame with the configured compass.
+
+    :param config: the compass settings.
+    """
+
+    def __init__(self, config: CompassConfig) -> None:
+        self.config = config
+        self._yaw = 0.0          # last yaw used [rad], map_from_base
+        self._rotation_config: Any = None
+
+    @property
+    def yaw(self) -> float:
+        """Return the last yaw used [rad] (map_from_base = Rz(yaw))."""
+        return self._yaw
+
+    def reset(self, yaw: float = 0.0) -> None:
+        """Forget the visual compass's state; the next estimate starts from ``yaw`` [rad]."""
+        self._yaw = float(yaw)
+
+    def needs_yaw(self) -> bool:
+        """Return True if :meth:`align` needs a yaw from odometry or an IMU."""
+        return self.config.mode in ('odometry', 'imu')
+
+    def align(self, view: Viewframe, yaw: float | None,
+              references: list[Viewframe] | None = None) -> tuple[Viewframe, float, bool]:
+        """Return ``view`` rotated into the map frame, the yaw used [rad] and whether it is new.
+
+        :param view: landmarks in base_link.
+        :param yaw: odometry/IMU yaw [rad] (needed for those modes, ignored otherwise).
+        :param references: visual mode: viewframes already in the map frame to estimate the
+            rotation against, best first; the first that gives ``min_matches`` inlier matches
+            is used. None or empty (e.g. the first frame): the last yaw is kept.
+        :returns: (aligned view, yaw [rad], True if the yaw was measured this frame).
+        :raises LtmapError: if the mode needs a yaw and none is given.
+        """
+        mode = self.config.mode
+        fresh = False
+        if mode in ('odometry', 'imu'):
+            if yaw is None or not math.isfinite(yaw):
+                raise LtmapError(f'compass {mode!r} needs a yaw for every image; none was given '
+                                 f'(is the {mode} topic published?)')
+            self._yaw, fresh = float(yaw), True
+        elif mode == 'visual':
+            estimate = self._visual_yaw(view, references or [])
+            if estimate is not None:
+                self._yaw, fresh = estimate, True
+        else:
+            self._yaw, fresh = 0.0, True
+        if self._yaw == 0.0:
+            return view, 0.0, fresh
+        return view.rotated(yaw_rotation(self._yaw)), self._yaw, fresh
+
+    def _visual_yaw(self, view: Viewframe, references: list[Viewframe]) -> float | None:
+        from ltmap_ros.core.homing import estimate_rotation
+
+        if len(view) < self.config.min_matches:
+            return None
+        for reference in references:
+            if len(reference) < self.config.min_matches:
+                continue
+            matches = match_viewframes(view, reference, self.config.max_hamming)
+            if len(matches) < self.config.min_matches:
+                continue
+            estimate = estimate_rotation(reference.bearings[matches.reference],
+                                         view.bearings[matches.query], planar=True,
+                                         config=self._rotation())
+            if int(np.count_nonzero(estimate.inliers)) >= self.config.min_matches:
+                return wrap_angle(float(estimate.yaw))
+        return None
+
+    def _rotation(self) -> Any:
+        if self._rotation_config is None:
+            from ltmap_ros.core.homing import RotationConfig
+
+            self._rotation_config = RotationConfig(inlier_angle=self.config.inlier_angle,
+                                                   iterations=self.config.iterations,
+                                                   seed=self.config.seed)
+        return self._rotation_config
+
+
+@dataclass(frozen=True)
+class TeachConfig:
+    """When the teach session acquires a viewframe.
+
+    A frame is acquired when it is the first, when its similarity to the last acquired
+    viewframe (Pseudo-Huber cost over matched bearings, :func:`ltmap_ros.core.homing.similarity`)
+    exceeds ``acquire_threshold``, when fewer than ``min_matches`` landmarks match it, or when
+    fewer than ``min_match_fraction`` of the last acquired viewframe's landmarks match (the view
+    has changed too much to home on), and as the last frame on :meth:`TeachSession.finish`.
+
+    :param acquire_threshold: similarity above which a new viewframe is acquired [unitless,
+        same scale as the navigator's arrival threshold].
+    :param huber_b: Pseudo-Huber width b of the similarity [unitless, chord length].
+    :param max_hamming: largest descriptor distance of a match [bits].
+    :param max_angle: angular gate of a match between the current and the last acquired
+        view [rad]: wide enough for the bearing change between two viewframes.
+    :param min_matches: fewer matches than this -> acquire.
+    :param min_match_fraction: fewer than this fraction of the last viewframe's landmarks
+        matched -> acquire, in [0, 1].
+    :param max_entries: entry budget kept after every insert with ``fit_budget`` (0: none).
+    """
+
+    acquire_threshold: float = 0.004
+    huber_b: float = 0.1
+    max_hamming: int = 50
+    max_angle: float = math.radians(20.0)
+    min_matches: int = 20
+    min_match_fraction: float = 0.3
+    max_entries: int = 0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.acquire_threshold) and self.acquire_threshold > 0.0):
+            raise ConfigError(f'acquire_threshold is {self.acquire_threshold}; allowed > 0')
+        if not (math.isfinite(self.huber_b) and self.huber_b > 0.0):
+            raise ConfigError(f'huber_b is {self.huber_b}; allowed > 0')
+        if not 0 <= self.max_hamming <= 256:
+            raise ConfigError(f'max_hamming is {self.max_hamming}; allowed [0, 256] bits')
+        if not 0.0 < self.max_angle <= math.pi:
+            raise ConfigError(f'max_angle is {self.max_angle}; allowed (0, pi] rad')
+        if self.min_matches < 0:
+            raise ConfigError(f'min_matches is {self.min_matches}; allowed >= 0')
+        if not 0.0 <= self.min_match_fraction <= 1.0:
+            raise ConfigError(f'min_match_fraction is {self.min_match_fraction}; allowed [0, 1]')
+        if self.max_entries < 0:
+            raise ConfigError(f'max_entries is {self.max_entries}; allowed >= 0 (0: no budget)')
+
+
+@dataclass(frozen=True)
+class TeachParameters(CameraInputParameters):
+    """Every parameter of the ``teach`` node (and of ``ltmap teach --params``)."""
+
+    map_path: str = parameter(
+        'route.ltmap', 'Where the map is saved (~/save_map, and on shutdown).')
+    map_frame: str = parameter(
+        'odom', 'Frame of the viewframe markers (~/viewframes): the frame the compass yaw '
+        'and the stored positions are in.')
+    prune_level: int = parameter(
+        0, 'Keep only tree levels <= this (root is 0); set at run time it prunes at once. '
+        '0: no pruning.', low=0, high=1000)
+    max_entries: int = parameter(
+        0, 'Landmark entry budget kept while teaching (the deepest levels are pruned after '
+        'each insert until the map fits). 0: no budget.', unit='entries', low=0,
+        high=2 ** 31 - 1)
+    tree_max_hamming: int = parameter(
+        50, 'Tree: largest descriptor distance of the same landmark in two viewframes.',
+        unit='bits', low=0, high=256)
+    tree_max_angle_deg: float = parameter(
+        2.0, "Tree: largest bearing change of the same landmark ('same element' gate: "
+        'landmarks that move less are shared by consecutive viewframes).', unit='deg',
+        low=0.01, high=180.0)
+    acquire_threshold: float = parameter(
+        0.004, 'Acquire a new viewframe when the similarity (Pseudo-Huber cost) to the last '
+        'one exceeds this.', low=1e-9, high=100.0)
+    acquire_huber_b: float = parameter(
+        0.1, 'Pseudo-Huber width b of the similarity, in chord length of the bearing change.',
+        low=1e-6, high=10.0)
+    acquire_max_hamming: int = parameter(
+        50, 'Largest descriptor distance of a match between the current and the last '
+        'acquired view.', unit='bits', low=0, high=256)
+    acquire_max_angle_deg: float = parameter(
+        20.0, 'Largest bearing change of a match between the current and the last acquired '
+        'view.', unit='deg', low=0.01, high=180.0)
+    acquire_min_matches: int = parameter(
+        20, 'Acquire a new viewframe when fewer landmarks than this match the last one.',
+        low=0, high=100000)
+    acquire_min_match_fraction: float = parameter(
+        0.3, 'Acquire a new viewframe when fewer than this fraction of the last one\'s '
+        'landmarks match.', low=0.0, high=1.0)
+
+    def teach_config(self) -> TeachConfig:
+        """Return the :class:`TeachConfig` these parameters describe."""
+        return TeachConfig(acquire_threshold=self.acquire_threshold,
+                           huber_b=self.acquire_huber_b, max_hamming=self.acquire_max_hamming,
+                           max_angle=math.radians(self.acquire_max_angle_deg),
+                           min_matches=self.acquire_min_matches,
+                           min_match_fraction=self.acquire_min_match_fraction,
+                           max_entries=self.max_entries)
+
+    def tree_config(self) -> Any:
+        """Return the ``TreeConfig`` these parameters describe."""
+        from ltmap_ros.core.tree import TreeConfig
+
+        return TreeConfig(max_hamming=self.tree_max_hamming,
+                          max_angle=math.radians(self.tree_max_angle_deg))
+
+
+TEACH_NODE_NAME = 'teach'
+
+
+@dataclass(frozen=True)
+class TeachFrame:
+    """What the teach session did with one image.
+
+    :param frame: index of the frame in this session (0-based).
+    :param stamp: the image time [s].
+    :param acquired: True if the frame became a viewframe of the map.
+    :param leaf: its leaf index in the map (None if not acquired).
+    :param similarity: similarity to the last acquired viewframe (inf for the first frame or
+        when nothing matched).
+    :param matches: landmarks matched with the last acquired viewframe.
+    :param landmarks: landmarks extracted from the image.
+    :param yaw: yaw used to align it into the map frame [rad].
+    :param reason: why it was acquired (``first``, ``similarity``, ``matches``, ``fraction``,
+        ``final``), or ``''``.
+    """
+
+    frame: int
+    stamp: float
+    acquired: bool
+    leaf: int | None
+    similarity: float
+    matches: int
+    landmarks: int
+    yaw: float
+    reason: str = ''
+
+
+class TeachSession:
+    """Builds an LT-Map from a stream of images (or base_link viewframes) and compass yaws.
+
+    :param extractor: turns an image into a base_link :class:`Viewframe`
+        (``OrbLandmarkExtractor``); only needed by :meth:`add_image`.
+    :param tree_config: the tree's ``TreeConfig``.
+    :param config: when to acquire viewframes, and the entry budget.
+    :param compass: how views are aligned into the map frame.
+    """
+
+    def __init__(self, extractor: Any, tree_config: Any, config: TeachConfig | None = None,
+                 compass: CompassConfig | None = None) -> None:
+        from ltmap_ros.core.tree import LandmarkTree
+
+        self.extractor = extractor
+        self.config = config or TeachConfig()
+        self.compass = Compass(compass or CompassConfig())
+        self.tree = LandmarkTree(tree_config)
+        self._frames = 0
+        self._last_acquired: Viewframe | None = None
+        # the last frame not acquired: (aligned view, yaw, similarity, matches, landmarks, frame)
+        self._pending: tuple[Viewframe, float, float, int, int, int] | None = None
+        self.on_acquired: Callable[[TeachFrame], None] | None = None
+
+    @classmethod
+    def from_parameters(cls, params: TeachParameters,
+                        beside: str | Path | None = None) -> TeachSession:
+        """Return a session configured by the teach node's parameters.
+
+        :param beside: a bag whose ``camera.yaml`` is used when ``camera_yaml`` is empty.
+        """
+        return cls(params.make_extractor(beside), params.tree_config(), params.teach_config(),
+                   params.compass_config())
+
+    @property
+    def frames(self) -> int:
+        """Return how many frames were processed."""
+        return self._frames
+
+    def add_image(self, image: np.ndarray, stamp: float, yaw: float | None = None,
+                  position: np.ndarray | None = None) -> TeachFrame:
+        """Process one camera image.
+
+        :param image: (H, W) uint8 grey (or (H, W, 3) uint8) omnidirectional image.
+        :param stamp: its time [s].
+        :param yaw: robot yaw [rad] from odometry or the IMU (compass odometry/imu).
+        :param position: (3,) robot position [m], stored for pictures/evaluation only.
+        """
+        if self.extractor is None:
+            raise LtmapError('this teach session has no landmark extractor (images need one)')
+        return self.add_viewframe(self.extractor.extract(image), stamp, yaw, position)
+
+    def add_viewframe(self, view: Viewframe, stamp: float, yaw: float | None = None,
+                      position: np.ndarray | None = None) -> TeachFrame:
+        """Process the landmarks of one frame, in base_link (see :meth:`add_image`)."""
+        aligned, used_yaw, _ = self.compass.align(view, yaw, self._compass_references())
+        aligned = aligned.with_pose(stamp, position)
+        frame = self._frames
+        self._frames += 1
+        if self._last_acquired is None:
+            return self._acquire(aligned, frame, used_yaw, math.inf, 0, len(view), 'first')
+        last = self._last_acquired
+        matches = match_viewframes(aligned, last, self.config.max_hamming, self.config.max_angle)
+        n = len(matches)
+        similarity = math.inf
+        if n:
+            from ltmap_ros.core.homing import similarity as cost
+
+            similarity = float(cost(last.bearings[matches.reference],
+                                    aligned.bearings[matches.query], self.config.huber_b))
+        reason = ''
+        if n < self.config.min_matches:
+            reason = 'matches'
+        elif n < self.config.min_match_fraction * len(last):
+            reason = 'fraction'
+        elif similarity > self.config.acquire_threshold:
+            reason = 'similarity'
+        if reason:
+            return self._acquire(aligned, frame, used_yaw, similarity, n, len(view), reason)
+        self._pending = (aligned, used_yaw, similarity, n, len(view), frame)
+        return TeachFrame(frame, float(stamp), False, None, similarity, n, len(view), used_yaw)
+
+    def _compass_references(self) -> list[Viewframe]:
+        """Visual compass reference: the last acquired viewframe (already in the map frame).
+
+        The tree's upper nodes are not used: a shared landmark keeps the bearing it was first
+        stored with, up to the tree's angular gate away from where it is seen now, which
+        biases the estimate more than the parallax since the last viewframe does.
+        """
+        if self.compass.config.mode != 'visual' or self._last_acquired is None:
+            return []
+        return [self._last_acquired]
+
+    def _acquire(self, aligned: Viewframe, frame: int, yaw: float, similarity: float,
+                 matches: int, landmarks: int, reason: str) -> TeachFrame:
+        leaf = self.tree.insert(aligned)
+        if self.config.max_entries:
+            self.tree.fit_budget(self.config.max_entries)
+            leaf = self.tree.stats().viewframes - 1
+        self._last_acquired = aligned
+        self._pending = None
+        result = TeachFrame(frame, float(aligned.stamp or 0.0), True, leaf, similarity,
+                            matches, landmarks, yaw, reason)
+        if self.on_acquired is not None:
+            self.on_acquired(result)
+        return result
+
+    def finish(self) -> TeachFrame | None:
+        """Acquire the last processed frame if it was not acquired (the route's goal).
+
+        :returns: what was acquired, or None if the last frame already was a viewframe.
+        """
+        if self._pending is None:
+            return None
+        aligned, yaw, similarity, matches, landmarks, frame = self._pending
+        return self._acquire(aligned, frame, yaw, similarity, matches, landmarks, 'final')
+
+    def prune(self, level: int) -> None:
+        """Prune the map in place to tree levels <= ``level`` (root 0).
+
+        :raises ConfigError: if ``level`` < 1.
+        """
+        self.tree.prune(level)
+        if self._last_acquired is not None and self.tree.stats().viewframes:
+            self._last_acquired = self.tree.viewframe(self.tree.stats().viewframes - 1)
+
+    def save(self, path: str | Path) -> None:
+        """Save the map atomically to ``path`` (``.ltmap``)."""
+        self.tree.save(path)
+
+    def summary(self) -> dict[str, Any]:
+        """Return the map's size as a JSON-ready dict (viewframes, entries, edges, depth,
+        bytes, entries by level, frames processed)."""
+        stats = self.tree.stats()
+        return {'frames': self._frames, 'viewframes': int(stats.viewframes),
+                'entries': int(stats.entries), 'edges': int(stats.edges),
+                'depth': int(stats.depth), 'bytes': int(stats.nbytes),
+                'entries_by_level': [int(n) for n in stats.entries_by_level]}
+
+
+def teach_parameter_specs() -> tuple:
+    """Return the teach node's parameter table (see :mod:`ltmap_ros.params`)."""
+    return parameter_specs(TeachParameters)

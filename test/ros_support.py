@@ -1,0 +1,308 @@
+"""Helpers for tests that talk to rclpy: a Context and a spinning executor per test, deadline
+waits, and a runner for the installed node executables (what ``ros2 run`` starts).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.task import Future
+
+PACKAGE = 'ltmap_ros'
+POLL_S = 0.02
+
+
+def wait_for(predicate: Callable[[], Any], timeout_s: float, poll_s: float = POLL_S) -> bool:
+    """Poll ``predicate`` until it returns true or ``timeout_s`` [s] have passed.
+
+    :param predicate: condition to wait for (called in the test thread).
+    :param timeout_s: deadline [s].
+    :param poll_s: time between polls [s].
+    :returns: True if the condition held before the deadline.
+    """
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if predicate():
+            return True
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(poll_s)
+
+
+class RosTestContext:
+    """A fresh rclpy Context with a SingleThreadedExecutor spinning in a background thread.
+
+    Use as a context manager: on exit the spin thread is stopped and joined, every node
+    destroyed, the executor shut down, and only then the context shut down.
+    """
+
+    def __init__(self) -> None:
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self._nodes: list[Node] = []
+        self._stop = threading.Event()
+        self.spin_errors: list[BaseException] = []
+        self._thread = threading.Thread(target=self._spin, name='ros-test-spin', daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop.is_set() and self.context.ok():
+            try:
+                self.executor.spin_once(timeout_sec=0.05)
+            except (ExternalShutdownException, KeyboardInterrupt):
+                return
+            except Exception as error:  # noqa: BLE001 - reported by the test via spin_errors
+                self.spin_errors.append(error)
+                return
+
+    def add(self, node: Node) -> Node:
+        """Spin ``node`` in this context's executor and destroy it at the end.
+
+        :param node: a node created with ``context=self.context``.
+        :returns: the node.
+        """
+        self._nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def node(self, name: str, **kwargs: Any) -> Node:
+        """Create, add and return a plain helper node in this context.
+
+        :param name: node name.
+        :param kwargs: passed to :class:`rclpy.node.Node`.
+        :returns: the node.
+        """
+        return self.add(Node(name, context=self.context, **kwargs))
+
+    def wait_for_future(self, future: Future, timeout_s: float) -> bool:
+        """Wait until ``future`` is done (the spin thread completes it) or the deadline.
+
+        :param future: e.g. from ``client.call_async`` or set in a subscription callback.
+        :param timeout_s: deadline [s].
+        :returns: True if done in time.
+        """
+        return wait_for(future.done, timeout_s)
+
+    def close(self) -> None:
+        """Stop spinning, join the thread, destroy the nodes, shut everything down."""
+        self._stop.set()
+        self._thread.join(timeout=10.0)
+        for node in self._nodes:
+            try:
+                self.executor.remove_node(node)
+            except Exception:  # noqa: BLE001 - best effort on teardown
+                pass
+            node.destroy_node()
+        self._nodes.clear()
+        self.executor.shutdown(timeout_sec=5.0)
+        self.context.try_shutdown()
+
+    def __enter__(self) -> RosTestContext:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def package_prefix() -> Path:
+    """Return the install prefix of ltmap_ros from the ament index (``install/ltmap_ros``).
+
+    :returns: the prefix.
+    :raises ament_index_python.packages.PackageNotFoundError: if the package is not installed
+        or ``install/setup.bash`` was not sourced.
+    """
+    from ament_index_python.packages import get_package_prefix
+    return Path(get_package_prefix(PACKAGE))
+
+
+def executable(name: str) -> Path:
+    """Return the installed console script ``lib/ltmap_ros/<name>``.
+
+    :param name: teach, repeat, simulate or replay.
+    :returns: its path (as ``ros2 run ltmap_ros <name>`` would find it).
+    """
+    return package_prefix() / 'lib' / PACKAGE / name
+
+
+def config_file(name: str) -> Path:
+    """Return the installed parameter file ``share/ltmap_ros/config/<name>``.
+
+    :param name: file name, e.g. ``replay.yaml``.
+    :returns: its path.
+    """
+    from ament_index_python.packages import get_package_share_directory
+    return Path(get_package_share_directory(PACKAGE)) / 'config' / name
+
+
+def ros_args(params_file: Path | None = None, parameters: dict[str, str] | None = None,
+             remaps: dict[str, str] | None = None) -> list[str]:
+    """Return a ``--ros-args`` command-line tail.
+
+    :param params_file: a ``--params-file`` to load.
+    :param parameters: ``-p name:=value`` overrides (values in YAML syntax).
+    :param remaps: ``-r from:=to`` remappings.
+    :returns: the argument list (empty if nothing is given).
+    """
+    args: list[str] = []
+    if params_file is not None:
+        args += ['--params-file', str(params_file)]
+    for name, value in (parameters or {}).items():
+        args += ['-p', f'{name}:={value}']
+    for source, target in (remaps or {}).items():
+        args += ['-r', f'{source}:={target}']
+    return ['--ros-args', *args] if args else []
+
+
+class NodeProcess:
+    """An installed node executable run as a child process, as ``ros2 run`` would.
+
+    The child inherits the environment (ROS_DOMAIN_ID, RMW, discovery range); its output goes
+    to ``<log_dir>/<name>.log`` (a file, so a chatty child never blocks on a full pipe).
+    :meth:`stop` sends SIGINT, then SIGTERM, then SIGKILL at its deadlines.
+
+    :param name: the executable (teach, repeat, simulate, replay).
+    :param args: arguments after the executable, e.g. from :func:`ros_args`.
+    :param log_dir: folder for the log file.
+    :param env: extra environment variables.
+    """
+
+    def __init__(self, name: str, args: Sequence[str], log_dir: Path,
+                 env: dict[str, str] | None = None) -> None:
+        self.name = name
+        self.command = [str(executable(name)), *args]
+        self.log_path = Path(log_dir) / f'{name}.log'
+        child_env = dict(os.environ)
+        child_env.setdefault('PYTHONUNBUFFERED', '1')
+        child_env.update(env or {})
+        self._log = open(self.log_path, 'wb')
+        self.process = subprocess.Popen(self.command, stdout=self._log,
+                                        stderr=subprocess.STDOUT, env=child_env)
+
+    def running(self) -> bool:
+        """Return True while the child has not exited."""
+        return self.process.poll() is None
+
+    def output(self) -> str:
+        """Return what the child has written to stdout and stderr so far."""
+        if not self._log.closed:
+            self._log.flush()
+        return self.log_path.read_text(errors='replace')
+
+    def stop(self, timeout_s: float = 20.0) -> int:
+        """Stop the child: SIGINT, then SIGTERM and SIGKILL if it overruns ``timeout_s``.
+
+        :param timeout_s: time allowed after SIGINT (and again after SIGTERM) [s].
+        :returns: the exit code (negative: killed by that signal).
+        """
+        for sig, wait_s in ((signal.SIGINT, timeout_s), (signal.SIGTERM, 5.0),
+                            (signal.SIGKILL, 5.0)):
+            if self.process.poll() is not None:
+                break
+            self.process.send_signal(sig)
+            try:
+                self.process.wait(timeout=wait_s)
+            except subprocess.TimeoutExpired:
+                continue
+        code = self.process.wait()
+        self._log.close()
+        return code
+
+    def __enter__(self) -> NodeProcess:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.process.poll() is None:
+            self.stop()
+        elif not self._log.closed:
+            self._log.close()
+
+
+def write_string_bag(path: Path, topics: dict[str, int], period_ns: int = 10_000_000,
+                     start_ns: int = 1_000_000_000) -> Path:
+    """Write a small MCAP bag of ``std_msgs/String`` messages (``'<topic> <i>'``).
+
+    Messages of all topics interleave, one every ``period_ns`` per topic.
+
+    :param path: bag folder to create (must not exist).
+    :param topics: ``{topic: number of messages}``.
+    :param period_ns: time between two messages of a topic [ns].
+    :param start_ns: log time of the first messages [ns].
+    :returns: ``path``.
+    """
+    from ltmap_ros.bag.messages import typestore
+    from ltmap_ros.bag.writer import BagWriter
+
+    string = typestore().types['std_msgs/msg/String']
+    with BagWriter(path) as writer:
+        for topic in topics:
+            writer.add_topic(topic, 'std_msgs/msg/String')
+        for i in range(max(topics.values(), default=0)):
+            for topic, count in topics.items():
+                if i < count:
+                    writer.write(topic, start_ns + i * period_ns, string(data=f'{topic} {i}'))
+    return path
+
+
+class Collector:
+    """Subscribes to a topic and keeps every message received, thread-safely.
+
+    :param node: the node to subscribe with (spun by a :class:`RosTestContext`).
+    :param msg_type: message class, or None to receive raw serialised bytes of ``raw_type``.
+    :param topic: topic name.
+    :param qos: QoS profile or depth.
+    :param raw_type: message class when ``raw=True``.
+    :param raw: receive serialised bytes instead of messages.
+    """
+
+    def __init__(self, node: Node, msg_type: Any, topic: str, qos: Any = 10,
+                 raw: bool = False) -> None:
+        self._lock = threading.Lock()
+        self._messages: list[Any] = []
+        self.subscription = node.create_subscription(msg_type, topic, self._on_message, qos,
+                                                     raw=raw)
+
+    def _on_message(self, msg: Any) -> None:
+        with self._lock:
+            self._messages.append(msg)
+
+    @property
+    def messages(self) -> list[Any]:
+        """Return a copy of the messages received so far."""
+        with self._lock:
+            return list(self._messages)
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._messages)
+
+    def last(self) -> Any:
+        """Return the latest message, or None."""
+        with self._lock:
+            return self._messages[-1] if self._messages else None
+
+    def wait(self, count: int, timeout_s: float) -> bool:
+        """Wait until at least ``count`` messages arrived or ``timeout_s`` [s] passed."""
+        return wait_for(lambda: len(self) >= count, timeout_s)
+
+    def wait_until(self, predicate: Callable[[Any], bool], timeout_s: float) -> Any:
+        """Wait for a message satisfying ``predicate``; return it, or None at the deadline."""
+        found: list[Any] = []
+
+        def check() -> bool:
+            for msg in self.messages:
+                if predicate(msg):
+                    found.append(msg)
+                    return True
+            return False
+        return found[0] if wait_for(check, timeout_s) else None

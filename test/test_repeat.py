@@ -1,0 +1,209 @@
+"""Repeat controller: velocity commands, limits, zero-command rules, closed loop on bearings."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+import sys
+
+import numpy as np
+import pytest
+
+from ltmap_ros.core.errors import ConfigError, LtmapError, NavigationError
+from ltmap_ros.core.navigator import NavigatorConfig
+from ltmap_ros.core.tree import LandmarkTree, TreeConfig
+from ltmap_ros.repeat import (RepeatConfig, RepeatController, RepeatParameters,
+                              controller_from_parameters, prepare_map, STATES,
+                              velocity_command, VelocityCommand)
+from ltmap_ros.teach import CompassConfig, TeachConfig, TeachSession
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from teach_repeat_support import PointWorld, unicycle  # noqa: E402
+
+NAV = RepeatParameters().navigator_config()
+TREE = TreeConfig(max_hamming=50, max_angle=math.radians(2.0))
+DT = 0.1
+
+
+@pytest.fixture(scope='module')
+def world() -> PointWorld:
+    return PointWorld(11)
+
+
+@pytest.fixture(scope='module')
+def route(world) -> LandmarkTree:
+    """A map taught along y = 0 from x = -8 to x = 8 [m]."""
+    session = TeachSession(None, TREE, TeachConfig(), CompassConfig(mode='odometry'))
+    for i in range(81):
+        x = -8.0 + 0.2 * i
+        session.add_viewframe(world.view(x, 0.0, 0.0), DT * i, 0.0, np.array([x, 0.0, 0.0]))
+    session.finish()
+    return session.tree
+
+
+def drive(controller: RepeatController, world: PointWorld, pose: np.ndarray,
+          frames: int = 500) -> tuple[np.ndarray, list]:
+    """Close the loop: view -> controller -> unicycle, until arrived/lost or ``frames``."""
+    steps = []
+    for k in range(frames):
+        step = controller.add_viewframe(world.view(*pose), DT * k, float(pose[2]))
+        steps.append(step)
+        command = controller.command_at(DT * k)
+        assert np.all(np.isfinite(command.linear)) and np.all(np.isfinite(command.angular))
+        assert abs(command.linear[0]) <= controller.config.max_linear_speed + 1e-12
+        assert abs(command.angular[2]) <= controller.config.max_angular_speed + 1e-12
+        if step.state in ('arrived', 'lost'):
+            break
+        pose = unicycle(pose, float(command.linear[0]), float(command.angular[2]), DT)
+    return pose, steps
+
+
+# ------------------------------------------------------------------ commands
+
+def test_differential_command_turns_towards_the_homing_direction():
+    config = RepeatConfig(max_linear_speed=0.5, max_angular_speed=1.0, heading_gain=2.0)
+    ahead = velocity_command(np.array([1.0, 0.0, 0.0]), config)
+    assert ahead.linear[0] == pytest.approx(0.5) and ahead.angular[2] == pytest.approx(0.0)
+    left = velocity_command(np.array([1.0, 0.3, 0.2]), config)
+    assert left.angular[2] > 0.0 and 0.0 < left.linear[0] < 0.5
+    right = velocity_command(np.array([1.0, -0.3, 0.0]), config)
+    assert right.angular[2] == pytest.approx(-left.angular[2])
+    behind = velocity_command(np.array([-1.0, 0.01, 0.0]), config)
+    assert behind.linear[0] == 0.0 and behind.angular[2] == pytest.approx(1.0)
+    assert np.all(left.linear[1:] == 0.0) and np.all(left.angular[:2] == 0.0)
+
+
+def test_backwards_only_when_allowed():
+    config = RepeatConfig(allow_backwards=True, heading_gain=1.0)
+    back = velocity_command(np.array([-1.0, -0.1, 0.0]), config)
+    assert back.linear[0] < 0.0
+    assert back.angular[2] == pytest.approx(math.atan2(-0.1, -1.0) + math.pi, abs=1e-9)
+    forward_only = velocity_command(np.array([-1.0, -0.1, 0.0]), RepeatConfig())
+    assert forward_only.linear[0] == 0.0
+
+
+def test_holonomic_command_moves_along_the_direction():
+    config = RepeatConfig(drive='holonomic', max_linear_speed=0.4)
+    command = velocity_command(np.array([-3.0, 4.0, 5.0]), config)
+    np.testing.assert_allclose(command.linear, [-0.24, 0.32, 0.0])
+    assert np.all(command.angular == 0.0)
+    spatial = velocity_command(np.array([0.0, 0.0, 2.0]), RepeatConfig(drive='holonomic',
+                                                                       planar=False))
+    np.testing.assert_allclose(spatial.linear, [0.0, 0.0, 0.5])
+
+
+def test_limits_hold_and_nothing_is_nan_for_any_input(rng):
+    configs = [RepeatConfig(max_linear_speed=0.3, max_angular_speed=0.7, heading_gain=5.0),
+               RepeatConfig(allow_backwards=True, max_linear_speed=2.0),
+               RepeatConfig(drive='holonomic', max_linear_speed=0.8)]
+    vectors = np.vstack([rng.normal(size=(300, 3)) * 10.0 ** rng.uniform(-12, 3, (300, 1)),
+                         np.zeros((1, 3)), [[np.nan, 0, 0]], [[np.inf, 1, 0]]])
+    for config in configs:
+        for vector in vectors:
+            command = velocity_command(vector, config, speed_scale=float(rng.uniform(0, 1.5)))
+            assert np.all(np.isfinite(command.linear)) and np.all(np.isfinite(command.angular))
+            assert np.linalg.norm(command.linear) <= config.max_linear_speed + 1e-12
+            assert abs(command.angular[2]) <= config.max_angular_speed + 1e-12
+    assert velocity_command(np.zeros(3), RepeatConfig()).is_zero
+    assert velocity_command(np.array([np.nan, 1.0, 0.0]), RepeatConfig()).is_zero
+
+
+def test_config_and_command_validation():
+    for bad in ({'drive': 'tracked'}, {'max_linear_speed': 0.0}, {'image_timeout': -1.0},
+                {'approach_speed_fraction': 1.5}, {'homing_smoothing': 1.0},
+                {'turn_in_place_angle': 4.0}, {'max_angular_speed': math.nan}):
+        with pytest.raises(ConfigError):
+            RepeatConfig(**bad)
+    with pytest.raises(LtmapError):
+        VelocityCommand(linear=np.array([np.nan, 0.0, 0.0]))
+    assert VelocityCommand.zero().as_dict() == {'linear': [0.0] * 3, 'angular': [0.0] * 3}
+
+
+# ------------------------------------------------------------------ controller states
+
+def test_zero_before_start_after_stop_and_when_images_are_stale(world, route):
+    controller = RepeatController(route, NAV, RepeatConfig(image_timeout=0.5),
+                                  compass=CompassConfig(mode='odometry'), start=0)
+    assert controller.state['state'] == 'idle'
+    step = controller.add_viewframe(world.view(-8.0, 0.3, 0.4), 0.0, 0.4)
+    assert step.command.is_zero and controller.command_at(0.0).is_zero
+    controller.start()
+    controller.add_viewframe(world.view(-7.5, 0.3, 0.4), 1.0, 0.4)
+    moving = controller.command_at(1.0)
+    assert not moving.is_zero
+    assert controller.command_at(1.5) is moving          # exactly at the timeout: still fresh
+    assert controller.command_at(1.5001).is_zero           # stale image
+    assert controller.stale(1.6) and not controller.stale(1.2)
+    controller.add_viewframe(world.view(-7.4, 0.3, 0.4), 2.0, 0.4)
+    assert not controller.command_at(2.1).is_zero
+    controller.stop()
+    assert controller.state['state'] == 'stopped' and controller.command_at(2.1).is_zero
+    step = controller.add_viewframe(world.view(-7.4, 0.3, 0.4), 2.2, 0.4)
+    assert step.command.is_zero and step.state == 'stopped'
+    controller.start()                                    # a restart follows again
+    controller.add_viewframe(world.view(-7.4, 0.3, 0.4), 2.3, 0.4)
+    assert controller.state['state'] == 'following' and not controller.command_at(2.3).is_zero
+
+
+def test_state_message_content(world, route):
+    controller = RepeatController(route, NAV, compass=CompassConfig(mode='odometry'))
+    controller.start()
+    controller.add_viewframe(world.view(-2.0, 0.2, 0.0), 0.0, 0.0)
+    state = controller.state
+    assert set(state) == {'state', 'target', 'goal', 'similarity', 'matches'}
+    assert state['state'] in STATES and state['goal'] == len(route) - 1
+    assert 0 <= state['target'] < len(route) and state['matches'] > 0
+    json.dumps(state, allow_nan=False)
+    lost = RepeatController(route, NAV, compass=CompassConfig(mode='odometry'))
+    lost.start()
+    json.dumps(lost.state, allow_nan=False)   # inf similarity is sent as a finite sentinel
+
+
+def test_forward_and_reverse_reach_their_goals(world, route):
+    goal_x = {False: 8.0, True: -8.0}
+    for reverse, pose in ((False, np.array([-8.0, 0.6, 0.5])),
+                          (True, np.array([8.0, -0.6, math.pi - 0.4]))):
+        controller = RepeatController(route, NAV, RepeatConfig(),
+                                      compass=CompassConfig(mode='odometry'), reverse=reverse)
+        controller.start()
+        end, steps = drive(controller, world, pose)
+        assert steps[-1].state == 'arrived', (reverse, steps[-1])
+        assert math.hypot(end[0] - goal_x[reverse], end[1]) < 0.5
+        assert controller.command_at(DT * len(steps)).is_zero
+        assert controller.state['target'] == controller.state['goal']
+
+
+def test_pruned_map_and_visual_compass_still_arrive(world, route):
+    pruned = prepare_map(route.copy(), max_entries=route.stats().entries // 3)
+    assert pruned.stats().entries <= route.stats().entries // 3
+    controller = RepeatController(pruned, NAV, RepeatConfig(),
+                                  compass=CompassConfig(mode='visual'))
+    controller.start()
+    # visual: map frame = teach heading 0; the robot starts turned by 0.3 rad, no odometry
+    end, steps = drive(controller, world, np.array([-7.5, 0.3, 0.3]))
+    assert steps[-1].state == 'arrived'
+    assert math.hypot(end[0] - 8.0, end[1]) < 0.6
+
+
+def test_unrelated_views_end_lost_with_zero_command(route):
+    controller = RepeatController(route, NAV, compass=CompassConfig(mode='odometry'))
+    controller.start()
+    elsewhere = PointWorld(99)
+    steps = [controller.add_viewframe(elsewhere.view(0.0, 0.0, 0.0), DT * k, 0.0)
+             for k in range(NAV.max_weak_frames + 2)]
+    assert steps[-1].state == 'lost' and steps[-1].command.is_zero
+    assert not controller.running and controller.command_at(DT * len(steps)).is_zero
+
+
+def test_controller_from_parameters_and_bad_goal(route):
+    params = RepeatParameters(direction='reverse', goal=2, max_linear_speed=0.2)
+    controller = controller_from_parameters(params, route, extractor=object())
+    controller.start()
+    assert controller.reverse and controller.state['goal'] == 2
+    assert controller.config.max_linear_speed == 0.2
+    bad = controller_from_parameters(RepeatParameters(goal=10 ** 6), route, extractor=object())
+    with pytest.raises(NavigationError):
+        bad.start()
+    with pytest.raises(LtmapError, match='extractor'):
+        RepeatController(route, NAV).add_image(np.zeros((4, 4), np.uint8), 0.0, 0.0)

@@ -1,0 +1,257 @@
+"""Teach session, node parameter tables and parameter files (config/teach.yaml)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+import sys
+
+import numpy as np
+import pytest
+
+from ltmap_ros.core.errors import ConfigError, LtmapError
+from ltmap_ros.core.tree import TreeConfig
+from ltmap_ros.params import (from_mapping, load_parameters, parameter_specs,
+                              read_parameter_file, render_parameter_file)
+from ltmap_ros.repeat import RepeatParameters
+from ltmap_ros.teach import (CompassConfig, TEACH_NODE_NAME, TeachConfig, TeachParameters,
+                             TeachSession, wrap_angle)
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from teach_repeat_support import PointWorld  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+TREE = TreeConfig(max_hamming=50, max_angle=math.radians(2.0))
+
+
+def teach_line(world: PointWorld, mode: str = 'odometry', frames: int = 81,
+               yaw_of=lambda i: 0.0, config: TeachConfig | None = None) -> TeachSession:
+    """Teach a straight 16 m route along x, the robot's heading wobbling by ``yaw_of(i)``."""
+    session = TeachSession(None, TREE, config or TeachConfig(), CompassConfig(mode=mode))
+    for i in range(frames):
+        x, yaw = -8.0 + 0.2 * i, yaw_of(i)
+        session.add_viewframe(world.view(x, 0.0, yaw), 0.1 * i, yaw, np.array([x, 0.0, 0.0]))
+    session.finish()
+    return session
+
+
+# ------------------------------------------------------------------ parameter tables and files
+
+@pytest.mark.parametrize('cls, node, name', [(TeachParameters, 'teach', 'teach.yaml'),
+                                             (RepeatParameters, 'repeat', 'repeat.yaml')])
+def test_config_file_holds_every_parameter_with_its_default(cls, node, name):
+    path = REPO / 'config' / name
+    values = read_parameter_file(path, node)
+    names = [spec.name for spec in parameter_specs(cls)]
+    assert sorted(values) == sorted(names)
+    for spec in parameter_specs(cls):
+        assert values[spec.name] == spec.default, spec.name
+        assert type(values[spec.name]) is spec.kind, spec.name
+    text = path.read_text()
+    for spec in parameter_specs(cls):   # each parameter has a comment line right above it
+        lines = text.splitlines()
+        at = next(i for i, line in enumerate(lines) if line.strip().startswith(spec.name + ':'))
+        assert lines[at - 1].strip().startswith('#'), spec.name
+
+
+def test_parameter_table_documents_units_and_ranges():
+    specs = {spec.name: spec for spec in parameter_specs(RepeatParameters)}
+    assert specs['max_linear_speed'].unit == 'm/s'
+    assert specs['max_angular_speed'].unit == 'rad/s'
+    assert specs['image_timeout'].unit == 's'
+    assert specs['drive'].choices == ('differential', 'holonomic')
+    assert specs['direction'].choices == ('forward', 'reverse')
+    assert specs['compass'].choices == ('odometry', 'imu', 'visual', 'none')
+    for spec in specs.values():
+        assert spec.description
+        kwargs = spec.ros_kwargs()
+        assert set(kwargs) == {'name', 'default', 'description', 'read_only', 'minimum',
+                               'maximum', 'choices'}
+        if spec.unit:
+            assert f'[{spec.unit}]' in kwargs['description']
+    assert {'image_topic', 'compressed', 'image_reliability', 'compass', 'map_path',
+            'camera_yaml', 'prune_level', 'max_entries', 'direction', 'goal', 'drive',
+            'max_linear_speed', 'max_angular_speed', 'stamped_cmd_vel',
+            'image_timeout'} <= set(specs)
+    teach = {spec.name for spec in parameter_specs(TeachParameters)}
+    assert {'image_topic', 'compressed', 'image_reliability', 'compass', 'map_path',
+            'camera_yaml', 'prune_level', 'max_entries'} <= teach
+
+
+def test_render_then_read_round_trips(tmp_path):
+    values = {'tree_max_angle_deg': 3.5, 'compass': 'visual', 'max_entries': 1000,
+              'camera_yaml': 'my: camera.yaml', 'map_frame': 'true'}
+    path = tmp_path / 'teach.yaml'
+    path.write_text(render_parameter_file(TeachParameters, 'teach', 'a header', values))
+    params = load_parameters(TeachParameters, path, TEACH_NODE_NAME)
+    for name, value in values.items():
+        assert getattr(params, name) == value
+
+
+def test_wildcard_section_nested_names_and_node_priority(tmp_path):
+    path = tmp_path / 'p.yaml'
+    path.write_text('/**:\n  ros__parameters:\n    use_sim_time: true\n    max_entries: 7\n'
+                    '/teach:\n  ros__parameters:\n    max_entries: 9\n'
+                    '    nested:\n      value: 1\n')
+    assert read_parameter_file(path, 'teach') == {'use_sim_time': True, 'max_entries': 9,
+                                                  'nested.value': 1}
+    only_wildcard = tmp_path / 'w.yaml'
+    only_wildcard.write_text('/**:\n  ros__parameters:\n    max_entries: 7\n    foo: 1\n')
+    assert load_parameters(TeachParameters, only_wildcard, 'teach').max_entries == 7
+    with pytest.raises(ConfigError, match='unknown parameter'):
+        load_parameters(TeachParameters, path, 'teach')   # nested.value is no teach parameter
+
+
+@pytest.mark.parametrize('text, match', [
+    ('teach:\n  ros__parameters:\n    tree_max_angle_deg: 500.0\n', r'tree_max_angle_deg.*180'),
+    ('teach:\n  ros__parameters:\n    compass: magnetic\n', r'compass.*odometry\|imu'),
+    ('teach:\n  ros__parameters:\n    compressed: 1\n', r'compressed.*bool'),
+    ('teach:\n  ros__parameters:\n    max_entries: 2.5\n', r'max_entries.*integer'),
+    ('teach:\n  ros__parameters:\n    orb_n_features: "800"\n', r'orb_n_features.*number'),
+    ('teach:\n  ros__parameters:\n    tree_max_angel_deg: 2.0\n', r'unknown.*tree_max_angel'),
+    ('repeat:\n  ros__parameters:\n    max_linear_speed: 1.0\n', r'no section for node'),
+    ('teach: [1, 2]\n', r'ros__parameters'),
+    ('teach:\n  ros__parameters: {a: [\n', r'not valid YAML'),
+])
+def test_bad_parameter_files_are_refused_with_a_reason(tmp_path, text, match):
+    path = tmp_path / 'bad.yaml'
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=match):
+        load_parameters(TeachParameters, path, 'teach')
+
+
+def test_missing_file_and_cross_field_checks(tmp_path):
+    with pytest.raises(ConfigError, match='cannot read'):
+        load_parameters(TeachParameters, tmp_path / 'none.yaml', 'teach')
+    with pytest.raises(ConfigError, match='goal_threshold'):
+        from_mapping(RepeatParameters, {'nav_goal_threshold': 0.1,
+                                        'nav_arrival_threshold': 0.01})
+    params = from_mapping(RepeatParameters, {'max_linear_speed': 1})   # int for float
+    assert params.max_linear_speed == 1.0 and isinstance(params.max_linear_speed, float)
+    assert params.repeat_config().max_linear_speed == 1.0
+
+
+def test_parameters_build_the_component_configs():
+    params = TeachParameters(tree_max_angle_deg=4.0, acquire_max_angle_deg=10.0,
+                             max_entries=500, compass='visual',
+                             compass_inlier_angle_deg=2.0)
+    assert params.tree_config().max_angle == pytest.approx(math.radians(4.0))
+    assert params.teach_config().max_angle == pytest.approx(math.radians(10.0))
+    assert params.teach_config().max_entries == 500
+    compass = params.compass_config()
+    assert compass.mode == 'visual' and compass.inlier_angle == pytest.approx(math.radians(2))
+    nav = RepeatParameters(nav_homing_max_angle_deg=0.0).navigator_config()
+    assert nav.homing_max_angle is None
+    with pytest.raises(ConfigError):
+        TeachConfig(min_match_fraction=1.5)
+    with pytest.raises(ConfigError):
+        CompassConfig(mode='magnetic')
+
+
+# ------------------------------------------------------------------ the teach session
+
+def test_first_and_last_frames_are_acquired_and_leaves_follow_the_route():
+    session = teach_line(PointWorld(1))
+    stats = session.tree.stats()
+    assert 5 <= stats.viewframes <= 60
+    xs = [leaf.position[0] for leaf in session.tree.leaves()]
+    assert xs[0] == pytest.approx(-8.0) and xs[-1] == pytest.approx(8.0)
+    assert np.all(np.diff(xs) > 0)
+    assert session.summary()['frames'] == 81
+    assert session.finish() is None   # the last frame already is a viewframe
+
+
+def test_acquisition_follows_the_similarity_threshold():
+    world = PointWorld(2)
+    coarse = teach_line(world, config=TeachConfig(acquire_threshold=0.01))
+    fine = teach_line(world, config=TeachConfig(acquire_threshold=0.001))
+    assert fine.tree.stats().viewframes > coarse.tree.stats().viewframes + 3
+    session = TeachSession(None, TREE, TeachConfig(acquire_threshold=0.004),
+                           CompassConfig(mode='none'))
+    results = [session.add_viewframe(world.view(-8.0 + 0.2 * i, 0.0, 0.0), 0.1 * i)
+               for i in range(40)]
+    assert results[0].acquired and results[0].reason == 'first'
+    for result in results[1:]:
+        if result.reason == 'similarity':
+            assert result.similarity > 0.004
+        if not result.acquired:
+            assert result.similarity <= 0.004 and result.leaf is None
+
+
+def test_unrelated_view_is_acquired_for_lack_of_matches():
+    session = TeachSession(None, TREE, TeachConfig(), CompassConfig(mode='none'))
+    session.add_viewframe(PointWorld(3).view(0.0, 0.0, 0.0), 0.0)
+    result = session.add_viewframe(PointWorld(4).view(0.0, 0.0, 0.0), 0.1)
+    assert result.acquired and result.reason == 'matches' and result.matches < 20
+
+
+def test_odometry_compass_makes_the_map_independent_of_the_heading():
+    world = PointWorld(5)
+    straight = teach_line(world, 'odometry')
+    wobbly = teach_line(world, 'odometry', yaw_of=lambda i: 0.6 * math.sin(i / 7.0))
+    a, b = straight.tree.stats(), wobbly.tree.stats()
+    assert (a.viewframes, a.entries, a.depth) == (b.viewframes, b.entries, b.depth)
+    for va, vb in zip(straight.tree.viewframes(), wobbly.tree.viewframes()):
+        np.testing.assert_allclose(va.bearings, vb.bearings, atol=1e-6)
+    unaligned = teach_line(world, 'none', yaw_of=lambda i: 0.6 * math.sin(i / 7.0))
+    assert unaligned.tree.stats().viewframes > a.viewframes
+
+
+def test_visual_compass_tracks_the_heading_from_far_landmarks():
+    world = PointWorld(6)
+    yaw_of = lambda i: 0.5 + 0.8 * math.sin(i / 15.0)   # noqa: E731
+    session = TeachSession(None, TREE, TeachConfig(), CompassConfig(mode='visual'))
+    errors = []
+    for i in range(81):
+        x = -8.0 + 0.2 * i
+        result = session.add_viewframe(world.view(x, 0.0, yaw_of(i)), 0.1 * i)
+        # map frame = base frame of the first view, so the yaw is relative to yaw_of(0)
+        errors.append(abs(wrap_angle(result.yaw - (yaw_of(i) - yaw_of(0)))))
+    assert max(errors) < math.radians(1.0)
+
+
+def test_compass_odometry_needs_a_yaw():
+    session = TeachSession(None, TREE, TeachConfig(), CompassConfig(mode='odometry'))
+    with pytest.raises(LtmapError, match='needs a yaw'):
+        session.add_viewframe(PointWorld(7).view(0.0, 0.0, 0.0), 0.0, None)
+    with pytest.raises(LtmapError, match='extractor'):
+        session.add_image(np.zeros((8, 8), np.uint8), 0.0, 0.0)
+
+
+def test_budget_is_kept_while_teaching_and_prune_on_request():
+    world = PointWorld(8)
+    full = teach_line(world)
+    budget = full.tree.stats().entries // 3
+    session = TeachSession(None, TREE, TeachConfig(max_entries=budget),
+                           CompassConfig(mode='odometry'))
+    level_one = []
+    for i in range(81):
+        x = -8.0 + 0.2 * i
+        result = session.add_viewframe(world.view(x, 0.0, 0.0), 0.1 * i, 0.0,
+                                       np.array([x, 0.0, 0.0]))
+        stats = session.tree.stats()
+        level_one.append(stats.entries_by_level[1] if len(stats.entries_by_level) > 1 else 0)
+        if level_one[-1] <= budget:
+            assert stats.entries <= budget
+        if result.acquired:
+            assert result.leaf == stats.viewframes - 1
+    assert session.tree.stats().entries < full.tree.stats().entries
+    depth = full.tree.stats().depth
+    full.prune(3)
+    assert full.tree.stats().depth <= 3 < depth
+    with pytest.raises(ConfigError):
+        full.prune(0)
+
+
+def test_same_input_gives_the_same_map(tmp_path):
+    from ltmap_ros.core.tree import LandmarkTree
+
+    world = PointWorld(9)
+    first, second = teach_line(world, 'visual'), teach_line(world, 'visual')
+    first.save(tmp_path / 'a.ltmap')
+    second.save(tmp_path / 'b.ltmap')
+    a, b = LandmarkTree.load(tmp_path / 'a.ltmap'), LandmarkTree.load(tmp_path / 'b.ltmap')
+    assert a.stats() == b.stats() == first.tree.stats()
+    for va, vb in zip(a.viewframes(), b.viewframes()):
+        np.testing.assert_array_equal(va.descriptors, vb.descriptors)
+        np.testing.assert_array_equal(va.bearings, vb.bearings)

@@ -1,0 +1,238 @@
+"""Property tests of the landmark tree: random viewframe sequences from a pool of landmarks."""
+
+from __future__ import annotations
+
+import math
+
+from hypothesis import given, HealthCheck, settings, strategies as st
+import numpy as np
+
+from ltmap_ros.core import LandmarkTree, TreeConfig, Viewframe
+from ltmap_ros.core.matching import hamming_distances
+
+POOL = 24
+MAX_HAMMING = 40
+GATE = math.radians(6.0)
+SETTINGS = settings(max_examples=60, deadline=None, derandomize=True,
+                    suppress_health_check=[HealthCheck.too_slow])
+
+
+class World:
+    """A pool of landmarks: distinct random descriptors and random bearings (2D or 3D)."""
+
+    def __init__(self, seed: int, dimension: int) -> None:
+        rng = np.random.default_rng(seed)
+        while True:
+            descriptors = rng.integers(0, 256, (POOL, 32), dtype=np.uint8)
+            distances = hamming_distances(descriptors, descriptors)
+            np.fill_diagonal(distances, 256)
+            if distances.min() > 3 * MAX_HAMMING:  # noise can never turn one into another
+                break
+        bearings = rng.standard_normal((POOL, 3))
+        if dimension == 2:
+            bearings[:, 2] = 0.0
+        self.bearings = bearings / np.linalg.norm(bearings, axis=1, keepdims=True)
+        self.descriptors = descriptors
+        self.rng = rng
+        self.dimension = dimension
+
+    def view(self, ids: list[int], moves: list[int], stamp: float) -> Viewframe:
+        """Return a view of ``ids``; ``moves[k]``: 0 exact, 1 inside the gate, 2 beyond it."""
+        bearings = self.bearings[ids].copy()
+        descriptors = self.descriptors[ids].copy()
+        for k, move in enumerate(moves):
+            if move:
+                angle = GATE * (self.rng.uniform(0.1, 0.9) if move == 1 else
+                                self.rng.uniform(1.2, 3.0))
+                bearings[k] = self._turn(bearings[k], angle)
+                bits = self.rng.choice(256, size=int(self.rng.integers(0, 12)), replace=False)
+                for bit in bits:  # a few flipped descriptor bits, far below MAX_HAMMING
+                    descriptors[k, bit // 8] ^= np.uint8(1 << (bit % 8))
+        return Viewframe(bearings, descriptors, stamp=stamp,
+                         position=[stamp, 0.0, 0.0] if int(stamp) % 3 else None)
+
+    def _turn(self, bearing: np.ndarray, angle: float) -> np.ndarray:
+        axis = np.array([0.0, 0.0, 1.0]) if self.dimension == 2 else self.rng.standard_normal(3)
+        axis = axis - axis @ bearing * bearing
+        axis /= np.linalg.norm(axis)
+        return math.cos(angle) * bearing + math.sin(angle) * axis
+
+    def identify(self, descriptors: np.ndarray) -> np.ndarray:
+        """Return the pool id of each descriptor (nearest pool descriptor)."""
+        return np.argmin(hamming_distances(descriptors, self.descriptors), axis=1)
+
+
+@st.composite
+def scenarios(draw):
+    """Draw a world and a sequence of views in which landmarks appear, move and vanish."""
+    seed = draw(st.integers(0, 2 ** 16))
+    dimension = draw(st.sampled_from([2, 3]))
+    count = draw(st.integers(1, 12))
+    start = draw(st.integers(0, POOL - 1))
+    views = []
+    for _ in range(count):
+        # A window that drifts along the pool (landmarks appear and vanish), with holes.
+        start = (start + draw(st.integers(-1, 4))) % POOL
+        width = draw(st.integers(1, 10))
+        window = [(start + k) % POOL for k in range(width)]
+        keep = draw(st.lists(st.booleans(), min_size=width, max_size=width))
+        ids = [i for i, kept in zip(window, keep) if kept] or window[:1]
+        moves = draw(st.lists(st.sampled_from([0, 0, 1, 2]), min_size=len(ids),
+                              max_size=len(ids)))
+        views.append((ids, moves))
+    return seed, dimension, views
+
+
+def teach(seed: int, dimension: int, views) -> tuple[World, LandmarkTree, list[Viewframe]]:
+    world = World(seed, dimension)
+    tree = LandmarkTree(TreeConfig(max_hamming=MAX_HAMMING, max_angle=GATE,
+                                   dimension=dimension))
+    inserted = []
+    for k, (ids, moves) in enumerate(views):
+        viewframe = world.view(ids, moves, stamp=float(k))
+        assert tree.insert(viewframe) == k
+        inserted.append(viewframe)
+    return world, tree, inserted
+
+
+def recount(tree: LandmarkTree) -> dict:
+    """Count leaves, entries, edges, depth and entries per depth by walking the nodes."""
+    by_depth: dict[int, int] = {}
+    leaves = edges = 0
+    stack = [(tree.root, 0)]
+    while stack:
+        node, depth = stack.pop()
+        by_depth[depth] = by_depth.get(depth, 0) + len(node)
+        children = node.children
+        edges += len(children)
+        if not children and depth > 0:
+            leaves += 1
+        stack.extend((child, depth + 1) for child in children)
+    depth = max(by_depth)
+    return {'viewframes': leaves, 'entries': sum(by_depth.values()), 'edges': edges,
+            'depth': depth, 'entries_by_level': tuple(by_depth.get(d, 0)
+                                                      for d in range(depth + 1))}
+
+
+def assert_stats_recount(tree: LandmarkTree) -> None:
+    stats = tree.stats()
+    assert {key: getattr(stats, key) for key in recount(tree)} == recount(tree)
+    assert stats.nbytes == sum(array.nbytes for array in tree.to_arrays().values())
+    assert len(tree) == stats.viewframes == len(tree.viewframes())
+
+
+def assert_comes_back(world: World, tree: LandmarkTree, inserted: list[Viewframe]) -> None:
+    """Each viewframe's path holds the same landmarks as the view, bearings within the gate."""
+    for k, original in enumerate(inserted):
+        got = tree.viewframe(k)
+        assert got.stamp == original.stamp
+        if original.position is None:
+            assert got.position is None
+        else:
+            np.testing.assert_array_equal(got.position, original.position)
+        got_ids, original_ids = world.identify(got.descriptors), world.identify(
+            original.descriptors)
+        assert sorted(got_ids.tolist()) == sorted(original_ids.tolist())
+        order = {int(i): n for n, i in enumerate(original_ids)}
+        pairs = np.array([order[int(i)] for i in got_ids], dtype=np.intp)
+        cosines = np.sum(got.bearings * original.bearings[pairs], axis=1)
+        assert np.all(cosines >= math.cos(GATE) - 1e-6)
+        distances = np.bitwise_count(got.descriptors ^ original.descriptors[pairs]).sum(axis=1)
+        assert np.all(distances <= MAX_HAMMING)
+
+
+@SETTINGS
+@given(scenarios())
+def test_every_viewframe_comes_back_in_insertion_order(scenario):
+    world, tree, inserted = teach(*scenario)
+    assert_comes_back(world, tree, inserted)
+    assert [leaf.stamp for leaf in tree.leaves()] == [float(k) for k in range(len(inserted))]
+    assert_stats_recount(tree)
+
+
+@SETTINGS
+@given(scenarios())
+def test_pruning_keeps_prefixes_and_shrinks_with_the_level(scenario):
+    _, tree, _ = teach(*scenario)
+    depth = tree.stats().depth
+    previous = 0
+    for level in range(1, depth + 2):
+        pruned, mapping = tree.pruned_with_mapping(level)
+        stats = pruned.stats()
+        assert stats.entries >= previous
+        previous = stats.entries
+        assert stats.depth == min(level, depth)
+        assert_stats_recount(pruned)
+        if level <= depth:
+            assert tree.level_stats()[level - 1] == stats
+        assert mapping == sorted(mapping) and set(mapping) == set(range(len(pruned)))
+        for original, new in enumerate(mapping):
+            old_path, new_path = tree.path(original), pruned.path(new)
+            assert len(new_path) == min(len(old_path), level + 1)
+            for old_node, new_node in zip(old_path, new_path):
+                np.testing.assert_array_equal(old_node.bearings, new_node.bearings)
+                np.testing.assert_array_equal(old_node.descriptors, new_node.descriptors)
+        for new in range(len(pruned)):  # the first former leaf gives the stamp
+            assert pruned.leaves()[new].stamp == float(mapping.index(new))
+    assert previous == tree.stats().entries
+
+
+@SETTINGS
+@given(scenarios(), st.integers(0, 200))
+def test_fit_budget_uses_the_deepest_level_that_fits(scenario, budget):
+    _, tree, _ = teach(*scenario)
+    full = tree.stats()
+    copy = tree.copy()
+    level = copy.fit_budget(budget)
+    stats = copy.stats()
+    assert_stats_recount(copy)
+    if full.entries <= budget:
+        assert level is None and stats == full
+        return
+    assert level is not None and level >= 1
+    assert stats == tree.pruned(level).stats()
+    if stats.entries > budget:  # only allowed when even level 1 does not fit
+        assert level == 1 and full.entries_by_level[1] > budget
+    if level < full.depth:
+        assert tree.pruned(level + 1).stats().entries > budget
+
+
+@SETTINGS
+@given(scenarios(), st.integers(0, 40))
+def test_teaching_with_a_budget_after_every_insert(scenario, budget):
+    seed, dimension, views = scenario
+    world = World(seed, dimension)
+    tree = LandmarkTree(TreeConfig(max_hamming=MAX_HAMMING, max_angle=GATE))
+    for k, (ids, moves) in enumerate(views):
+        assert tree.insert(world.view(ids, moves, stamp=float(k))) == len(tree) - 1
+        tree.fit_budget(budget)
+        stats = tree.stats()
+        assert stats.entries <= budget or stats.depth == 1
+        assert tree.leaves()[-1].stamp == float(k)
+        stamps = [leaf.stamp for leaf in tree.leaves()]
+        assert stamps == sorted(stamps)
+    assert_stats_recount(tree)
+
+
+@settings(max_examples=25, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(scenarios())
+def test_save_load_round_trips_exactly(tmp_path, scenario):
+    world, tree, inserted = teach(*scenario)
+    path = tmp_path / 'map.ltmap'
+    tree.save(path)
+    loaded = LandmarkTree.load(path)
+    assert loaded.config == tree.config
+    for name, array in tree.to_arrays().items():
+        np.testing.assert_array_equal(loaded.to_arrays()[name], array)
+    for k in range(len(tree)):
+        a, b = tree.viewframe(k), loaded.viewframe(k)
+        np.testing.assert_array_equal(a.bearings, b.bearings)
+        np.testing.assert_array_equal(a.descriptors, b.descriptors)
+        assert a.stamp == b.stamp
+    assert_comes_back(world, loaded, inserted)
+    # Teaching goes on identically from the loaded map.
+    extra = world.view(list(range(POOL // 2)), [1] * (POOL // 2), stamp=99.0)
+    assert tree.insert(extra) == loaded.insert(extra)
+    for name, array in tree.to_arrays().items():
+        np.testing.assert_array_equal(loaded.to_arrays()[name], array)
