@@ -119,12 +119,21 @@ repeat:
     # Navigator: the goal counts as reached below this similarity (<= nav_arrival_threshold).
     # (float, [1e-09, 100.0])
     nav_goal_threshold: 0.0005
+    # Navigator: an intermediate target also counts as reached after this many frames without a new
+    # best similarity to it [frames]. (int, [1, 100000])
+    nav_advance_patience: 3
     # Navigator: near the goal, arrive after this many frames without a new best similarity
     # [frames]. (int, [1, 100000])
     nav_goal_patience: 5
-    # Navigator: relative improvement of the best goal similarity that counts as progress. (float,
-    # [0.0, 0.99])
-    nav_goal_min_improvement: 0.02
+    # Navigator: relative drop of the best similarity to a target that counts as progress in the
+    # patience rules. (float, [0.0, 0.99])
+    nav_min_improvement: 0.02
+    # Navigator: the robot counts as circling the goal when the mean of its recent unit homing
+    # directions is shorter than this (0: test off). (float, [0.0, 1.0])
+    nav_circling_resultant: 0.5
+    # Navigator: in the final approach, home on the goal viewframe's own entries (measured at the
+    # goal) rather than its whole root-to-leaf path. (bool)
+    nav_goal_own_entries: true
     # Navigator: a frame with fewer matches is weak (no homing from it). (int, [1, 100000])
     nav_min_matches: 12
     # Navigator: this many consecutive weak frames -> lost (the robot stops) [frames]. (int, [1,

@@ -450,12 +450,21 @@ class RepeatParameters(CameraInputParameters):
     nav_goal_threshold: float = parameter(
         0.0005, 'Navigator: the goal counts as reached below this similarity '
         '(<= nav_arrival_threshold).', low=1e-9, high=100.0)
+    nav_advance_patience: int = parameter(
+        3, 'Navigator: an intermediate target also counts as reached after this many frames '
+        'without a new best similarity to it.', unit='frames', low=1, high=100000)
     nav_goal_patience: int = parameter(
         5, 'Navigator: near the goal, arrive after this many frames without a new best '
         'similarity.', unit='frames', low=1, high=100000)
-    nav_goal_min_improvement: float = parameter(
-        0.02, 'Navigator: relative improvement of the best goal similarity that counts as '
-        'progress.', low=0.0, high=0.99)
+    nav_min_improvement: float = parameter(
+        0.02, 'Navigator: relative drop of the best similarity to a target that counts as '
+        'progress in the patience rules.', low=0.0, high=0.99)
+    nav_circling_resultant: float = parameter(
+        0.5, 'Navigator: the robot counts as circling the goal when the mean of its recent '
+        'unit homing directions is shorter than this (0: test off).', low=0.0, high=1.0)
+    nav_goal_own_entries: bool = parameter(
+        True, "Navigator: in the final approach, home on the goal viewframe's own entries "
+        '(measured at the goal) rather than its whole root-to-leaf path.')
     nav_min_matches: int = parameter(
         12, 'Navigator: a frame with fewer matches is weak (no homing from it).', low=1,
         high=100000)
@@ -485,23 +494,25 @@ class RepeatParameters(CameraInputParameters):
     def navigator_config(self) -> Any:
         """Return the ``NavigatorConfig`` these parameters describe.
 
+        Parameter ``nav_<field>`` sets ``NavigatorConfig.<field>``; ``nav_<field>_deg`` sets an
+        angle field in degrees (0 means None where the field allows it). Fields without a
+        parameter keep the navigator's default (test_repeat checks there are none).
+
         :raises ConfigError: if the values do not fit together.
         """
+        import dataclasses
+
         from ltmap_ros.core.navigator import NavigatorConfig
 
-        homing_gate = self.nav_homing_max_angle_deg
+        values: dict[str, Any] = {}
+        for item in dataclasses.fields(NavigatorConfig):
+            if hasattr(self, f'nav_{item.name}_deg'):     # angles: degrees at the edge
+                degrees = getattr(self, f'nav_{item.name}_deg')
+                values[item.name] = math.radians(degrees) if degrees > 0.0 else None
+            elif hasattr(self, f'nav_{item.name}'):
+                values[item.name] = getattr(self, f'nav_{item.name}')
         try:
-            return NavigatorConfig(
-                max_hamming=self.nav_max_hamming,
-                homing_max_angle=math.radians(homing_gate) if homing_gate > 0.0 else None,
-                huber_b=self.nav_huber_b, arrival_threshold=self.nav_arrival_threshold,
-                goal_threshold=self.nav_goal_threshold, goal_patience=self.nav_goal_patience,
-                goal_min_improvement=self.nav_goal_min_improvement,
-                min_matches=self.nav_min_matches, max_weak_frames=self.nav_max_weak_frames,
-                lookahead=self.nav_lookahead, skip_margin=self.nav_skip_margin,
-                localise_max_angle=math.radians(self.nav_localise_max_angle_deg),
-                localise_min_fraction=self.nav_localise_min_fraction,
-                localise_beam_width=self.nav_localise_beam_width)
+            return NavigatorConfig(**values)
         except ConfigError as error:
             raise ConfigError(f'navigator parameters: {error}') from error
 

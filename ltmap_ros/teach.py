@@ -16,9 +16,10 @@ Compass (how a view is rotated into the map frame before it is compared or store
 - ``odometry`` / ``imu``: the caller passes the robot's yaw [rad] in the odometry (or IMU)
   frame; ``map_from_base = Rz(yaw)``. The map frame is that frame.
 - ``visual``: the yaw is estimated from ORB matches against a reference already in the map
-  frame (teach: the last acquired viewframe; repeat: the target viewframe), with the robust
-  planar rotation estimate of :func:`ltmap_ros.core.homing.estimate_rotation`. The map frame is
-  the base frame of the first viewframe.
+  frame (teach: the last acquired viewframe; repeat: the target viewframe, else the tree's
+  upper nodes) by :class:`ltmap_ros.vision.compass.VisualCompass` (the robust planar rotation
+  estimate of :func:`ltmap_ros.core.homing.estimate_rotation`). The map frame is the base
+  frame of the first viewframe.
 - ``none``: the views are assumed aligned (``map_from_base = I``).
 """
 
@@ -219,7 +220,7 @@ class Compass:
     def __init__(self, config: CompassConfig) -> None:
         self.config = config
         self._yaw = 0.0          # last yaw used [rad], map_from_base
-        self._rotation_config: Any = None
+        self._estimator: Any = None   # the visual compass, made on first use
 
     @property
     def yaw(self) -> float:
@@ -264,31 +265,31 @@ class Compass:
         return view.rotated(yaw_rotation(self._yaw)), self._yaw, fresh
 
     def _visual_yaw(self, view: Viewframe, references: list[Viewframe]) -> float | None:
-        from ltmap_ros.core.homing import estimate_rotation
-
+        """Return the map_from_base yaw [rad] from the first reference that gives a trusted
+        estimate of :class:`ltmap_ros.vision.compass.VisualCompass`, or None."""
         if len(view) < self.config.min_matches:
             return None
+        compass = self._visual_compass()
         for reference in references:
             if len(reference) < self.config.min_matches:
                 continue
-            matches = match_viewframes(view, reference, self.config.max_hamming)
-            if len(matches) < self.config.min_matches:
-                continue
-            estimate = estimate_rotation(reference.bearings[matches.reference],
-                                         view.bearings[matches.query], planar=True,
-                                         config=self._rotation())
-            if int(np.count_nonzero(estimate.inliers)) >= self.config.min_matches:
-                return wrap_angle(float(estimate.yaw))
+            result = compass.estimate(reference, view)
+            if result.valid:
+                return wrap_angle(float(result.yaw))
         return None
 
-    def _rotation(self) -> Any:
-        if self._rotation_config is None:
+    def _visual_compass(self) -> Any:
+        if self._estimator is None:
             from ltmap_ros.core.homing import RotationConfig
+            from ltmap_ros.vision.compass import CompassConfig as VisualCompassConfig
+            from ltmap_ros.vision.compass import VisualCompass
 
-            self._rotation_config = RotationConfig(inlier_angle=self.config.inlier_angle,
-                                                   iterations=self.config.iterations,
-                                                   seed=self.config.seed)
-        return self._rotation_config
+            rotation = RotationConfig(inlier_angle=self.config.inlier_angle,
+                                      iterations=self.config.iterations, seed=self.config.seed)
+            self._estimator = VisualCompass(VisualCompassConfig(
+                max_hamming=self.config.max_hamming, min_inliers=self.config.min_matches,
+                rotation=rotation))
+        return self._estimator
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,7 @@ import subprocess
 import threading
 import time
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Sequence
 
 import rclpy
 from rclpy.context import Context
@@ -43,7 +43,9 @@ class RosTestContext:
     """A fresh rclpy Context with a SingleThreadedExecutor spinning in a background thread.
 
     Use as a context manager: on exit the spin thread is stopped and joined, every node
-    destroyed, the executor shut down, and only then the context shut down.
+    destroyed, the executor shut down, and only then the context shut down. An exception
+    raised by a callback does not stop the spinning; it is kept in ``spin_errors`` and fails
+    the test when the context closes.
     """
 
     def __init__(self) -> None:
@@ -62,9 +64,8 @@ class RosTestContext:
                 self.executor.spin_once(timeout_sec=0.05)
             except (ExternalShutdownException, KeyboardInterrupt):
                 return
-            except Exception as error:  # noqa: BLE001 - reported by the test via spin_errors
+            except Exception as error:  # noqa: BLE001 - reported when the context closes
                 self.spin_errors.append(error)
-                return
 
     def add(self, node: Node) -> Node:
         """Spin ``node`` in this context's executor and destroy it at the end.
@@ -111,8 +112,10 @@ class RosTestContext:
     def __enter__(self) -> RosTestContext:
         return self
 
-    def __exit__(self, *exc: object) -> None:
+    def __exit__(self, exc_type: object, *exc: object) -> None:
         self.close()
+        if exc_type is None and self.spin_errors:
+            raise AssertionError(f'a callback raised while spinning: {self.spin_errors[0]!r}')
 
 
 def package_prefix() -> Path:

@@ -58,7 +58,7 @@ DISTORTED = dict(width=400, height=300, fx=110.0, fy=112.0, cx=201.3, cy=148.7, 
                  outer_radius=140.0)
 
 
-# -- the unified model ---------------------------------------------------------------------------
+# -- the unified model ----------------------------------------------------------------------------
 
 def test_default_camera_is_the_documented_catadioptric():
     camera = load_camera(DEFAULT)
@@ -279,7 +279,7 @@ def test_impossible_unified_cameras_are_refused(bad, message):
         UnifiedCamera(**dict(DISTORTED, **bad))
 
 
-# -- the equirectangular model -------------------------------------------------------------------
+# -- the equirectangular model --------------------------------------------------------------------
 
 def test_equirectangular_pixel_convention():
     camera = load_camera(CONFIG / 'camera_equirect.yaml')
@@ -321,7 +321,7 @@ def test_equirectangular_round_trip_and_wrap(rng):
         EquirectangularCamera(10, 10, 0.5, 0.2)
 
 
-# -- YAML ------------------------------------------------------------------------------------------
+# -- YAML -----------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize('path', sorted(CONFIG.glob('camera_*.yaml')), ids=lambda p: p.name)
 def test_every_camera_yaml_loads_and_round_trips(path, tmp_path):
@@ -369,7 +369,7 @@ def test_minimal_yaml_uses_defaults(tmp_path):
     (GOOD.replace('model: unified', 'model: fisheye'), "'model'"),
     (GOOD.replace('fx: 20.0, ', ''), "'intrinsics.fx'"),
     (GOOD.replace('fx: 20.0', 'fx: twenty'), "'intrinsics.fx'"),
-    (GOOD.replace('xi: 1.0', 'xi: 1.0, zeta: 2'), "'zeta'"),
+    (GOOD.replace('xi: 1.0', 'xi: 1.0, zeta: 2'), "'intrinsics.zeta'"),
     (GOOD.replace('width: 64', 'width: -3'), "'width'"),
     (GOOD.replace('height: 64\n', ''), "'height'"),
     (GOOD + 'lens: wide\n', "'lens'"),

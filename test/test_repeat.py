@@ -207,3 +207,22 @@ def test_controller_from_parameters_and_bad_goal(route):
         bad.start()
     with pytest.raises(LtmapError, match='extractor'):
         RepeatController(route, NAV).add_image(np.zeros((4, 4), np.uint8), 0.0, 0.0)
+
+
+def test_every_navigator_field_is_a_node_parameter():
+    import dataclasses
+
+    from ltmap_ros.params import parameter_specs
+
+    names = {spec.name for spec in parameter_specs(RepeatParameters)}
+    fields = {item.name for item in dataclasses.fields(NavigatorConfig)}
+    for name in fields:
+        assert f'nav_{name}' in names or f'nav_{name}_deg' in names, name
+    for name in names:
+        if name.startswith('nav_'):
+            field = name[4:].removesuffix('_deg')
+            assert field in fields, name
+    params = RepeatParameters(nav_lookahead=7, nav_localise_max_angle_deg=10.0)
+    config = params.navigator_config()
+    assert config.lookahead == 7
+    assert config.localise_max_angle == pytest.approx(math.radians(10.0))

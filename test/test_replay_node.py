@@ -8,17 +8,19 @@ import math
 from pathlib import Path
 from typing import Any, Iterator
 
+import numpy as np
 import pytest
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from ltmap_ros.bag.reader import BagReader, TopicInfo
 from ltmap_ros.core.errors import BagError, ConfigError
-from ltmap_ros.ros.common import latched_qos, parse_json_message, time_ns
+from ltmap_ros.ros.common import image_to_gray, latched_qos, parse_json_message, time_ns
 from ltmap_ros.ros.replay_node import (PlaybackClock, ReplayConfig, ReplayNode, message_class,
                                        plan_topics)
 from ros_support import Collector, RosTestContext, wait_for, write_string_bag
@@ -124,6 +126,34 @@ def test_replays_recorded_bytes_unchanged_with_renames(ros: RosTestContext,
     assert [m.data for m in renamed.messages] == [f'b {i}' for i in range(20)]
 
 
+def test_replays_full_size_images_and_compressed_images_intact(ros: RosTestContext,
+                                                                tmp_path: Path,
+                                                                rng: np.random.Generator) -> None:
+    from ltmap_ros.bag.messages import compressed_image_message, image_message
+    from ltmap_ros.bag.writer import BagWriter
+
+    frames = [rng.integers(0, 256, size=(640, 640), dtype=np.uint8) for _ in range(4)]
+    with BagWriter(tmp_path / 'images') as writer:
+        writer.add_topic('/camera/image_raw', 'sensor_msgs/msg/Image')
+        writer.add_topic('/camera/image_raw/compressed', 'sensor_msgs/msg/CompressedImage')
+        for i, frame in enumerate(frames):
+            stamp = 1_000_000_000 + i * 100_000_000
+            writer.write('/camera/image_raw', stamp, image_message(frame, stamp))
+            writer.write('/camera/image_raw/compressed', stamp,
+                         compressed_image_message(frame, stamp, fmt='png'))
+    probe = ros.node('probe')
+    raw = Collector(probe, Image, '/camera/image_raw', KEEP_ALL)
+    compressed = Collector(probe, CompressedImage, '/camera/image_raw/compressed', KEEP_ALL)
+    state = states(ros)
+    start_replay(ros, bag=str(tmp_path / 'images'), rate=10.0, qos_depth=0,
+                 wait_for_subscribers=2)
+    assert wait_state(state, 'finished')['published'] == 8
+    assert raw.wait(4, DEADLINE_S) and compressed.wait(4, DEADLINE_S)
+    for frame, image, packed in zip(frames, raw.messages, compressed.messages):
+        np.testing.assert_array_equal(image_to_gray(image), frame)
+        np.testing.assert_array_equal(image_to_gray(packed), frame)
+
+
 def test_replays_amcl_pose_of_the_nav2_bag_completely(ros: RosTestContext,
                                                       shared_data: Path) -> None:
     bag = shared_data / 'bags' / 'nav2_turtlebot'
@@ -170,7 +200,6 @@ def test_many_types_bag_with_broken_images_plays_what_is_installed(
         playable = {n: i.count for n, i in reader.topics.items() if message_class(i.type)}
         recorded = [m.data for m in reader.messages(['/test/sensor_msgs/image'])]
     probe = ros.node('probe')
-    from sensor_msgs.msg import Image
     images = Collector(probe, Image, '/test/sensor_msgs/image', KEEP_ALL, raw=True)
     state = states(ros)
     start_replay(ros, bag=str(bag), rate=100.0, qos_depth=0, wait_for_subscribers=1)

@@ -26,7 +26,7 @@ class World:
             descriptors = rng.integers(0, 256, (POOL, 32), dtype=np.uint8)
             distances = hamming_distances(descriptors, descriptors)
             np.fill_diagonal(distances, 256)
-            if distances.min() > 3 * MAX_HAMMING:  # noise can never turn one into another
+            if distances.min() > 2 * MAX_HAMMING:  # noise can never turn one into another
                 break
         bearings = rng.standard_normal((POOL, 3))
         if dimension == 2:
@@ -208,9 +208,10 @@ def test_teaching_with_a_budget_after_every_insert(scenario, budget):
         tree.fit_budget(budget)
         stats = tree.stats()
         assert stats.entries <= budget or stats.depth == 1
-        assert tree.leaves()[-1].stamp == float(k)
+        # Pruned leaves take the stamp of their first former leaf: stamps stay in teach order.
         stamps = [leaf.stamp for leaf in tree.leaves()]
-        assert stamps == sorted(stamps)
+        assert stamps == sorted(set(stamps)) and stamps[-1] <= float(k)
+        assert set(stamps) <= {float(i) for i in range(k + 1)}
     assert_stats_recount(tree)
 
 

@@ -57,11 +57,20 @@ class NavigatorConfig:
         drops below this; > 0.
     :param goal_threshold: the goal counts as reached when the similarity drops below this;
         in (0, arrival_threshold].
-    :param goal_patience: final-approach stall rule: once the similarity to the goal is below
-        ``arrival_threshold``, the robot has arrived after this many consecutive frames without
-        a new best similarity (improved by more than ``goal_min_improvement``); >= 1.
-    :param goal_min_improvement: relative improvement of the best goal similarity that counts
-        as progress in the stall rule, in [0, 1).
+    :param advance_patience: an intermediate target also counts as reached after this many
+        consecutive frames without a new best similarity to it: the robot has converged on the
+        place the stored (partly shared, partly older) bearings point to, which may stay above
+        ``arrival_threshold``; >= 1.
+    :param goal_patience: final-approach stall rule: the robot has arrived after this many
+        consecutive frames without a new best similarity to the goal, counted only while it is
+        near the goal (similarity below ``arrival_threshold``, or the last ``goal_patience``
+        homing directions disagree so much that their mean unit vector is shorter than
+        ``circling_resultant``: the robot circles the place it homes on); >= 1.
+    :param min_improvement: relative drop of the best similarity to a target that counts as
+        progress in the stall rules, in [0, 1).
+    :param circling_resultant: mean-resultant length of recent unit homing directions below
+        which the robot counts as circling (see ``goal_patience``), in [0, 1]; 0 switches the
+        circling test off.
     :param min_matches: a frame with fewer matches to every candidate viewframe is "weak"
         (no homing from it); >= 1.
     :param max_weak_frames: this many consecutive weak frames -> ``lost``; >= 1.
@@ -69,6 +78,10 @@ class NavigatorConfig:
         each frame; >= 0.
     :param skip_margin: skip to a viewframe further along when its similarity is below
         ``skip_margin`` times the target's, in (0, 1].
+    :param goal_own_entries: in the final approach, home on the goal viewframe's own entries
+        (those measured at the goal itself, i.e. stored in nodes whose first viewframe is the
+        goal) when at least ``min_matches`` of them match, instead of on its whole path, whose
+        shared upper entries were measured earlier along the route and pull the robot short.
     :param localise_max_angle: angular gate for matches during localisation [rad], in (0, pi]:
         a landmark counts for a node only when it is seen within this angle of the stored
         bearing.
@@ -82,8 +95,11 @@ class NavigatorConfig:
     huber_b: float = 0.05
     arrival_threshold: float = 0.01
     goal_threshold: float = 0.002
+    advance_patience: int = 3
     goal_patience: int = 5
-    goal_min_improvement: float = 0.02
+    min_improvement: float = 0.02
+    circling_resultant: float = 0.5
+    goal_own_entries: bool = True
     min_matches: int = 8
     max_weak_frames: int = 10
     lookahead: int = 3
@@ -107,10 +123,15 @@ class NavigatorConfig:
                  0.0 < self.goal_threshold <= self.arrival_threshold,
                  f'goal_threshold must be in (0, arrival_threshold={self.arrival_threshold}], '
                  f'got {self.goal_threshold}')
+        _require(_is_int(self.advance_patience) and self.advance_patience >= 1,
+                 f'advance_patience must be an integer >= 1 [frames], '
+                 f'got {self.advance_patience}')
         _require(_is_int(self.goal_patience) and self.goal_patience >= 1,
                  f'goal_patience must be an integer >= 1 [frames], got {self.goal_patience}')
-        _require(_is_real(self.goal_min_improvement) and 0.0 <= self.goal_min_improvement < 1.0,
-                 f'goal_min_improvement must be in [0, 1), got {self.goal_min_improvement}')
+        _require(_is_real(self.min_improvement) and 0.0 <= self.min_improvement < 1.0,
+                 f'min_improvement must be in [0, 1), got {self.min_improvement}')
+        _require(_is_real(self.circling_resultant) and 0.0 <= self.circling_resultant <= 1.0,
+                 f'circling_resultant must be in [0, 1], got {self.circling_resultant}')
         _require(_is_int(self.min_matches) and self.min_matches >= 1,
                  f'min_matches must be an integer >= 1, got {self.min_matches}')
         _require(_is_int(self.max_weak_frames) and self.max_weak_frames >= 1,
@@ -119,6 +140,8 @@ class NavigatorConfig:
                  f'lookahead must be an integer >= 0 [viewframes], got {self.lookahead}')
         _require(_is_real(self.skip_margin) and 0.0 < self.skip_margin <= 1.0,
                  f'skip_margin must be in (0, 1], got {self.skip_margin}')
+        _require(isinstance(self.goal_own_entries, bool),
+                 f'goal_own_entries must be True or False, got {self.goal_own_entries!r}')
         _require(_is_real(self.localise_max_angle) and
                  0.0 < self.localise_max_angle <= math.pi,
                  f'localise_max_angle must be in (0, pi] rad, got {self.localise_max_angle}')
@@ -237,8 +260,10 @@ class Navigator:
         self._state = IDLE
         self._target = -1 if self._start is None else self._start
         self._weak_frames = 0
-        self._best_goal_similarity = math.inf
+        self._best_similarity = math.inf
         self._stall_frames = 0
+        self._directions: list[np.ndarray] = []
+        self._goal_own: Viewframe | bool | None = None
         self._last_similarity = math.inf
         self._leaf_of = {id(leaf): i for i, leaf in enumerate(tree.leaves())}
 
@@ -454,33 +479,94 @@ class Navigator:
             if target.matches < config.min_matches or \
                     best.similarity < config.skip_margin * target.similarity:
                 target = best
-        # Advance past targets already reached.
+        # Advance past targets already reached by threshold.
         while target.index != self._goal and target.similarity < config.arrival_threshold:
             target = evaluate(target.index + self._direction)
-        if target.index != self._target:
-            self._target = target.index
-            self._best_goal_similarity = math.inf
-            self._stall_frames = 0
+        self._set_target(target.index)
+        if self._target != self._goal:
+            self._track(target)
+            if self._stall_frames < config.advance_patience:
+                return self._result(FOLLOWING, target)
+            # Converged on this target without reaching the threshold: move on.
+            target = evaluate(self._target + self._direction)
+            self._set_target(target.index)
+            if self._target != self._goal:
+                self._track(target)
+                return self._result(FOLLOWING, target)
+        approach = self._approach(current, target)
+        self._track(approach)
+        return self._final_approach(approach)
 
-        if self._target == self._goal:
-            return self._final_approach(target)
-        return self._result(FOLLOWING, target)
+    def _goal_reference(self) -> Viewframe | None:
+        """Return the goal's own entries (measured at the goal itself), or None if too few.
 
-    def _final_approach(self, evaluation: _Evaluation) -> NavigationStep:
-        config = self._config
-        value = evaluation.similarity
-        if evaluation.matches < config.min_matches:
-            return self._result(FOLLOWING, evaluation)
-        if value < config.goal_threshold:
-            return self._result(ARRIVED, evaluation)
-        if value >= config.arrival_threshold:
+        Entries of the upper nodes on the goal's path were measured at the first viewframe of
+        their node's subtree, up to the tree's gate before the goal; homing on them alone
+        converges short of the goal (towards the older viewframes). The entries of the nodes
+        whose first viewframe is the goal were measured there.
+        """
+        if self._goal_own is None:
+            path = self._tree.path(self._goal)
+            own = np.repeat([self._tree.leaf_range(node)[0] == self._goal for node in path],
+                            [len(node) for node in path])
+            reference = self._tree.viewframe(self._goal)
+            self._goal_own = (reference.subset(np.flatnonzero(own))
+                              if np.count_nonzero(own) >= self._config.min_matches else False)
+        return self._goal_own or None
+
+    def _approach(self, current: Viewframe, evaluation: _Evaluation) -> _Evaluation:
+        """Return the evaluation the final approach homes on (the goal's own entries if any)."""
+        if not self._config.goal_own_entries:
+            return evaluation
+        reference = self._goal_reference()
+        if reference is None:
+            return evaluation
+        matches = match_viewframes(current, reference, self._config.max_hamming,
+                                   self._config.homing_max_angle)
+        if len(matches) < self._config.min_matches:
+            return evaluation
+        stored = reference.bearings[matches.reference]
+        seen = current.bearings[matches.query]
+        return _Evaluation(evaluation.index, len(matches),
+                           similarity(stored, seen, self._config.huber_b),
+                           secant_homing(stored, seen))
+
+    def _set_target(self, index: int) -> None:
+        """Make ``index`` the target, resetting the per-target progress bookkeeping."""
+        if index != self._target:
+            self._target = index
+            self._best_similarity = math.inf
             self._stall_frames = 0
-            return self._result(FOLLOWING, evaluation)
-        if value < self._best_goal_similarity * (1.0 - config.goal_min_improvement):
-            self._best_goal_similarity = value
+            self._directions = []
+
+    def _track(self, evaluation: _Evaluation) -> None:
+        """Update the best similarity, the stall count and the recent homing directions."""
+        if evaluation.similarity < self._best_similarity * (1.0 - self._config.min_improvement):
+            self._best_similarity = evaluation.similarity
             self._stall_frames = 0
         else:
             self._stall_frames += 1
-            if self._stall_frames >= config.goal_patience:
-                return self._result(ARRIVED, evaluation)
+        norm = float(np.linalg.norm(evaluation.homing))
+        if norm > 0.0:
+            self._directions.append(evaluation.homing / norm)
+            del self._directions[:-self._config.goal_patience]
+
+    def _circling(self) -> bool:
+        """Return whether the recent homing directions disagree (the robot circles)."""
+        config = self._config
+        if len(self._directions) < config.goal_patience:
+            return False
+        resultant = float(np.linalg.norm(np.mean(self._directions, axis=0)))
+        return resultant < config.circling_resultant
+
+    def _final_approach(self, evaluation: _Evaluation) -> NavigationStep:
+        """Decide between 'following' and 'arrived' while the target is the goal."""
+        config = self._config
+        if evaluation.matches < config.min_matches:
+            return self._result(FOLLOWING, evaluation)
+        if evaluation.similarity < config.goal_threshold:
+            return self._result(ARRIVED, evaluation)
+        near = evaluation.similarity < config.arrival_threshold or self._circling()
+        if near and self._stall_frames >= config.goal_patience:
+            return self._result(ARRIVED, evaluation)
         return self._result(FOLLOWING, evaluation)

@@ -525,7 +525,9 @@ class ReplayNode(Node):
                 with self._lock:
                     due_ns = self._playback.wall_time(msg.log_time_ns)
                     if self._clock_pub is not None and now >= next_clock_ns:
-                        self._clock_pub.publish(Clock(clock=time_msg(self._playback.bag_time(now))))
+                        # never ahead of a message not yet published
+                        bag_now = min(self._playback.bag_time(now), msg.log_time_ns)
+                        self._clock_pub.publish(Clock(clock=time_msg(bag_now)))
                         next_clock_ns = now + clock_period_ns
                 if now >= due_ns:
                     break

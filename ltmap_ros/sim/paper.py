@@ -339,12 +339,16 @@ class LearningConfig:
         cost, 0 for identical views) to the last acquired one exceeds this (> 0).
     :param huber_b: Pseudo-Huber width b of the similarity (> 0), on the secant length.
     :param max_hamming: descriptor distance limit for matching the two views [bits].
+    :param max_angle: angular gate of those matches [rad] in (0, pi], or ``None``: pairs whose
+        bearings differ by more are left out of the similarity (they are outliers or
+        mismatches; without the gate the outliers set a noise floor that hides displacement).
     """
 
     step: float = 1.0
-    acquisition_threshold: float = 0.01
+    acquisition_threshold: float = 0.004
     huber_b: float = 0.05
     max_hamming: int = 40
+    max_angle: float | None = math.radians(30.0)
 
     def __post_init__(self) -> None:
         _check(math.isfinite(self.step) and self.step > 0.0, f'step must be > 0, got {self.step}')
@@ -354,15 +358,18 @@ class LearningConfig:
                f'huber_b must be > 0, got {self.huber_b}')
         _check(0 <= self.max_hamming <= 8 * DESCRIPTOR_BYTES,
                f'max_hamming must be in [0, {8 * DESCRIPTOR_BYTES}], got {self.max_hamming}')
+        _check(self.max_angle is None or 0.0 < self.max_angle <= math.pi,
+               f'max_angle must be None or in (0, pi] rad, got {self.max_angle}')
 
 
 def view_similarity(reference: Viewframe, current: Viewframe, max_hamming: int,
-                    huber_b: float) -> float:
+                    huber_b: float, max_angle: float | None = None) -> float:
     """Return the Pseudo-Huber similarity (a cost) of two views matched by descriptor.
 
+    :param max_angle: optional angular gate of the matches [rad].
     :returns: >= 0; ``inf`` when nothing matches.
     """
-    matches = match_viewframes(current, reference, max_hamming)
+    matches = match_viewframes(current, reference, max_hamming, max_angle)
     if len(matches) == 0:
         return math.inf
     return float(similarity(reference.bearings[matches.reference],
@@ -414,7 +421,8 @@ def learning_walk(world: World, sensor: BearingSensor, tree_config: TreeConfig,
         view = sensor.observe(position, rng, stamp=float(index))
         last = index == route.shape[0] - 1
         if acquired and not last:
-            cost = view_similarity(acquired[-1], view, learning.max_hamming, learning.huber_b)
+            cost = view_similarity(acquired[-1], view, learning.max_hamming, learning.huber_b,
+                                   learning.max_angle)
             if cost <= learning.acquisition_threshold:
                 continue
         if len(view) == 0:
@@ -425,6 +433,31 @@ def learning_walk(world: World, sensor: BearingSensor, tree_config: TreeConfig,
         raise ViewframeError('the learning walk saw no landmark anywhere on the route')
     positions = np.array([vf.position for vf in acquired])
     return Teaching(tree, acquired, positions, route)
+
+
+def flat_map(viewframes: list[Viewframe], config: TreeConfig) -> LandmarkTree:
+    """Return the flat snapshot-list baseline: every viewframe stored whole, nothing shared.
+
+    It is the degenerate tree whose root has one leaf per viewframe, so the same
+    :class:`Navigator` follows it (localisation then scans every viewframe, as a snapshot list
+    must).
+
+    :param viewframes: the acquired viewframes, in route order (none empty).
+    :param config: stored with the map (its gates are not used: nothing is inserted).
+    """
+    if not viewframes or any(len(vf) == 0 for vf in viewframes):
+        raise ViewframeError('the flat baseline needs at least one viewframe, none empty')
+    count = len(viewframes)
+    stamps = np.array([np.nan if vf.stamp is None else vf.stamp for vf in viewframes])
+    positions = np.array([np.full(3, np.nan) if vf.position is None else vf.position
+                          for vf in viewframes])
+    return LandmarkTree.from_arrays(
+        config,
+        node_parent=np.array([-1] + [0] * count, dtype=np.int32),
+        node_count=np.array([0] + [len(vf) for vf in viewframes], dtype=np.int32),
+        bearings=np.concatenate([vf.bearings for vf in viewframes]).astype(np.float32),
+        descriptors=np.concatenate([vf.descriptors for vf in viewframes]),
+        leaf_stamp=stamps, leaf_position=positions)
 
 
 # --------------------------------------------------------------------------------------------

@@ -297,7 +297,7 @@ class UnifiedCamera:
         self._mask: np.ndarray | None = None
         self._bearing_map: np.ndarray | None = None
 
-    # -- the model -----------------------------------------------------------------------------
+    # -- the model --------------------------------------------------------------------------------
 
     @property
     def has_distortion(self) -> bool:
@@ -460,7 +460,7 @@ class UnifiedCamera:
             self._compute_maps()
         return self._bearing_map
 
-    # -- helpers -------------------------------------------------------------------------------
+    # -- helpers ----------------------------------------------------------------------------------
 
     def elevation_range(self) -> tuple[float, float]:
         """Return the (min, max) base-frame elevation [rad] seen by the valid pixels."""
@@ -626,7 +626,7 @@ class EquirectangularCamera:
                 f'{math.degrees(self.max_elevation):g} deg)')
 
 
-# -- YAML ----------------------------------------------------------------------------------------
+# -- YAML -----------------------------------------------------------------------------------------
 
 def _mount_to_dict(matrix: np.ndarray) -> dict[str, Any]:
     for preset, value in MOUNT_PRESETS.items():
@@ -699,7 +699,8 @@ def camera_from_dict(d: Mapping[str, Any], source: str = '') -> CameraModel:
     """
     where = f'{source}: ' if source else ''
     if not isinstance(d, Mapping):
-        raise CameraModelError(f'{where}a camera must be a mapping of keys, got {type(d).__name__}')
+        raise CameraModelError(
+            f'{where}a camera must be a mapping of keys, got {type(d).__name__}')
     model = d.get('model')
     width, height = d.get('width'), d.get('height')
     for key, value in (('width', width), ('height', height)):

@@ -45,6 +45,15 @@ class OrbConfig:
         corners.
     :param score_harris: rank keypoints by the Harris score (OpenCV's default) instead of the
         FAST score.
+    :param azimuth_sectors: spread the landmarks around the robot: with S > 1 sectors of
+        base-frame azimuth, ORB proposes ``candidate_factor * n_features`` keypoints and each
+        sector keeps its best ``n_features / S`` (by response; unused quota goes to the best
+        of the rest), so one strongly textured object cannot take every landmark; in
+        [1, 360], 1 = OpenCV's global ranking.
+    :param candidate_factor: how many more candidates than ``n_features`` ORB proposes when
+        ``azimuth_sectors > 1``, in [1, 20]. The candidates are still ORB's global best, so a
+        faintly textured sector only gets landmarks if the factor is large enough (about 10
+        where one side of the view is much richer than the rest).
     """
 
     n_features: int = 500
@@ -55,6 +64,8 @@ class OrbConfig:
     patch_size: int = 31
     border_margin: int = 4
     score_harris: bool = True
+    azimuth_sectors: int = 1
+    candidate_factor: int = 4
 
     def __post_init__(self) -> None:
         _check_int('n_features', self.n_features, 1, 100000)
@@ -63,6 +74,8 @@ class OrbConfig:
         _check_int('edge_threshold', self.edge_threshold, 0, 256)
         _check_int('patch_size', self.patch_size, 2, 256)
         _check_int('border_margin', self.border_margin, 0, 64)
+        _check_int('azimuth_sectors', self.azimuth_sectors, 1, 360)
+        _check_int('candidate_factor', self.candidate_factor, 1, 20)
         if isinstance(self.scale_factor, bool) or not isinstance(
                 self.scale_factor, (int, float)) or not (
                 math.isfinite(self.scale_factor) and 1.0 < self.scale_factor <= 4.0):
@@ -138,8 +151,9 @@ class OrbLandmarkExtractor:
         self.camera = camera
         self.config = OrbConfig() if config is None else config
         c = self.config
+        candidates = c.n_features * (c.candidate_factor if c.azimuth_sectors > 1 else 1)
         self._orb = cv2.ORB_create(
-            nfeatures=c.n_features, scaleFactor=float(c.scale_factor), nlevels=c.n_levels,
+            nfeatures=candidates, scaleFactor=float(c.scale_factor), nlevels=c.n_levels,
             edgeThreshold=c.edge_threshold, firstLevel=0, WTA_K=2,
             scoreType=cv2.ORB_HARRIS_SCORE if c.score_harris else cv2.ORB_FAST_SCORE,
             patchSize=c.patch_size, fastThreshold=c.fast_threshold)
@@ -192,17 +206,50 @@ class OrbLandmarkExtractor:
         keep = np.isfinite(bearings).all(axis=1) & self._in_mask(uv)
         if not np.any(keep):
             return self._empty(stamp, position)
-        bearings = bearings[keep]
-        base = normalize_bearings(bearings @ np.asarray(self.camera.base_from_camera).T)
-        viewframe = Viewframe(base, np.ascontiguousarray(descriptors[keep], dtype=np.uint8),
+        response = np.array([k.response for k in found], dtype=np.float64)
+        base = np.full_like(bearings, np.nan)
+        base[keep] = normalize_bearings(bearings[keep]
+                                        @ np.asarray(self.camera.base_from_camera).T)
+        if self.config.azimuth_sectors > 1:
+            keep = self._spread(base, response, keep)
+        elif np.count_nonzero(keep) > self.config.n_features:
+            # OpenCV's per-level quotas can add up to a few more than asked for
+            candidates = np.flatnonzero(keep)
+            best = candidates[np.argsort(-response[candidates], kind='stable')]
+            keep = np.zeros_like(keep)
+            keep[best[:self.config.n_features]] = True
+        viewframe = Viewframe(base[keep],
+                              np.ascontiguousarray(descriptors[keep], dtype=np.uint8),
                               stamp, position)
         keypoints = Keypoints(
             uv=uv[keep], octave=octave[keep],
             size=np.array([k.size for k in found], dtype=np.float64)[keep],
             angle=np.radians(np.array([k.angle for k in found], dtype=np.float64))[keep],
-            response=np.array([k.response for k in found], dtype=np.float64)[keep],
-            bearings_camera=bearings)
+            response=response[keep], bearings_camera=bearings[keep])
         return viewframe, keypoints
+
+    def _spread(self, base: np.ndarray, response: np.ndarray, keep: np.ndarray) -> np.ndarray:
+        """Return the selection of at most n_features candidates spread over azimuth."""
+        c = self.config
+        candidates = np.flatnonzero(keep)
+        azimuth = np.arctan2(base[candidates, 1], base[candidates, 0])
+        sector = np.minimum(((azimuth + math.pi) / (2.0 * math.pi) * c.azimuth_sectors)
+                            .astype(np.intp), c.azimuth_sectors - 1)
+        order = np.lexsort((-response[candidates], sector))  # by sector, best first
+        rank = np.empty(len(order), dtype=np.intp)
+        sorted_sector = sector[order]
+        starts = np.searchsorted(sorted_sector, sorted_sector, side='left')
+        rank[order] = np.arange(len(order)) - starts
+        quota = c.n_features // c.azimuth_sectors
+        chosen = rank < quota
+        spare = c.n_features - int(chosen.sum())
+        if spare > 0:
+            rest = np.flatnonzero(~chosen)
+            rest = rest[np.argsort(-response[candidates[rest]], kind='stable')[:spare]]
+            chosen[rest] = True
+        selection = np.zeros_like(keep)
+        selection[candidates[chosen]] = True
+        return selection
 
     def _full_resolution(self, pt: np.ndarray, octave: np.ndarray, width: int,
                          height: int) -> np.ndarray:

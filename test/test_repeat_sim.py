@@ -1,0 +1,134 @@
+"""Closed-loop repeat in the rendered synthetic world, and the ``ltmap repeat-sim`` command.
+
+Small on purpose: an 8 m straight route, a 320 x 320 camera, a few hundred frames in all.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from ltmap_ros.cli import main
+from ltmap_ros.core.errors import ConfigError
+from ltmap_ros.core.tree import LandmarkTree
+from ltmap_ros.repeat import controller_from_parameters, RepeatParameters
+from ltmap_ros.sim.repeat_sim import (plot_run, RepeatSimConfig, RepeatSimulation,
+                                      start_pose)
+from ltmap_ros.sim.repeat_sim_cli import parse_seeds
+from ltmap_ros.teach import TeachParameters, TeachSession
+
+REPO = Path(__file__).resolve().parents[1]
+SEED = 4
+LENGTH = 8.0
+SMALL = {'orb_n_features': 300, 'orb_edge_threshold': 15, 'orb_patch_size': 15}
+
+
+@pytest.fixture(scope='module')
+def small_world(tmp_path_factory):
+    """A straight 8 m route, a half-size copy of the default camera, and a taught map."""
+    from ltmap_ros.sim.render import Renderer, RenderOptions
+    from ltmap_ros.sim.route import RouteConfig
+    from ltmap_ros.sim.world import World
+    from ltmap_ros.vision.camera import load_camera
+
+    folder = tmp_path_factory.mktemp('repeat_sim')
+    camera = load_camera(REPO / 'config' / 'camera_catadioptric.yaml').scaled(0.5)
+    camera_yaml = folder / 'camera.yaml'
+    camera_yaml.write_text(yaml.safe_dump(camera.to_dict()))
+    world = World.from_seed(SEED, route_config=RouteConfig(kind='straight', length_m=LENGTH))
+    renderer = Renderer(world, camera, RenderOptions())
+    teach = TeachParameters(camera_yaml=str(camera_yaml), **SMALL)
+    session = TeachSession.from_parameters(teach)
+    for pose in world.route.poses_along(0.2):
+        session.add_image(renderer.render(pose).image, 0.0, pose.yaw, pose.position)
+    session.finish()
+    session.save(folder / 'route.ltmap')
+    return {'folder': folder, 'world': world, 'renderer': renderer,
+            'camera_yaml': camera_yaml, 'map': folder / 'route.ltmap',
+            'extractor': session.extractor}
+
+
+def run_once(small_world, reverse: bool, **overrides):
+    from ltmap_ros.sim.kinematics import DifferentialDrive, DriveLimits
+
+    params = RepeatParameters(camera_yaml=str(small_world['camera_yaml']), nav_lookahead=0,
+                              direction='reverse' if reverse else 'forward', **SMALL,
+                              **overrides)
+    tree = params.load_map(str(small_world['map']))
+    controller = controller_from_parameters(params, tree, small_world['extractor'])
+    route = small_world['world'].route
+    config = RepeatSimConfig(rate=5.0, start_offset=0.3)
+    robot = DifferentialDrive(start_pose(route, reverse, config),
+                              DriveLimits(params.max_linear_speed, params.max_angular_speed))
+    goal = route.xy_at(0.0 if reverse else route.length)
+    simulation = RepeatSimulation(lambda pose: small_world['renderer'].render(pose).image,
+                                  controller, robot, route, goal, config)
+    return simulation.run(), tree
+
+
+@pytest.mark.parametrize('reverse', [False, True])
+def test_closed_loop_reaches_the_taught_goal(small_world, reverse):
+    result, tree = run_once(small_world, reverse)
+    assert result.state == 'arrived', result.summary()
+    assert result.arrived and result.goal_error_m <= 0.5, result.summary()
+    assert result.mean_path_deviation_m < 0.6
+    assert result.path.shape == (result.frames, 3) or result.path.shape[0] <= result.frames + 1
+    start = result.path[0, :2]
+    expected_start = small_world['world'].route.xy_at(LENGTH if reverse else 0.0)
+    assert np.linalg.norm(start - expected_start) == pytest.approx(0.3, abs=1e-9)
+    assert np.all(np.isfinite(result.path))
+
+
+def test_summary_png_and_frame_limit(small_world, tmp_path):
+    result, tree = run_once(small_world, False)
+    summary = result.summary()
+    for key, kind in (('arrived', bool), ('goal_error_m', float),
+                      ('mean_path_deviation_m', float), ('frames', int),
+                      ('lost_frames', int)):
+        assert isinstance(summary[key], kind)
+    json.dumps(summary, allow_nan=False)
+    png = tmp_path / 'run.png'
+    plot_run(small_world['world'].route, result, png, 'test',
+             np.array([leaf.position[:2] for leaf in tree.leaves()]))
+    assert png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    with pytest.raises(ConfigError):
+        RepeatSimConfig(rate=0.0)
+
+
+def test_repeat_sim_command_writes_json_and_png(small_world, tmp_path):
+    out_json, out_png = tmp_path / 'r.json', tmp_path / 'r.png'
+    code = main(['repeat-sim', '--map', str(small_world['map']), '--seed', str(SEED),
+                 '--route', 'straight', '--length-m', str(LENGTH), '--json', str(out_json),
+                 '--out', str(out_png), '--quiet', '-p', 'nav_lookahead:=0',
+                 *[f'-p{name}:={value}' for name, value in SMALL.items()]])
+    summary = json.loads(out_json.read_text())
+    assert code == (0 if summary['arrived'] else 3)
+    assert summary['arrived'] and summary['goal_error_m'] <= 0.5
+    assert set(summary) >= {'arrived', 'goal_error_m', 'mean_path_deviation_m', 'frames',
+                            'lost_frames'}
+    assert out_png.stat().st_size > 10000
+
+
+def test_pruned_run_reports_the_map_fraction(small_world, tmp_path):
+    out_json = tmp_path / 'p.json'
+    main(['repeat-sim', '--map', str(small_world['map']), '--seed', str(SEED),
+          '--route', 'straight', '--length-m', str(LENGTH), '--json', str(out_json),
+          '--entries-fraction', '0.35', '--quiet', '-p', 'nav_lookahead:=0',
+          '--time-factor', '1.0', *[f'-p{name}:={value}' for name, value in SMALL.items()]])
+    summary = json.loads(out_json.read_text())
+    full = LandmarkTree.load(small_world['map']).stats().entries
+    assert summary['entries'] <= 0.35 * full
+    assert summary['entries_fraction'] == pytest.approx(summary['entries'] / full)
+
+
+def test_seed_lists():
+    assert parse_seeds('0-3') == [0, 1, 2, 3]
+    assert parse_seeds('1,5,7-9') == [1, 5, 7, 8, 9]
+    with pytest.raises(ConfigError):
+        parse_seeds('a-b')
+    assert main(['repeat-sim']) == 1   # neither --map nor --seeds: an error, not a crash
