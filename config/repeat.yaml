@@ -85,7 +85,7 @@ repeat:
     heading_gain: 1.5
     # Differential drive: with a larger heading error the robot only turns [deg]. (float, [1.0,
     # 180.0])
-    turn_in_place_angle_deg: 90.0
+    turn_in_place_angle_deg: 45.0
     # Differential drive: drive backwards to a target behind the robot instead of turning round.
     # (bool)
     allow_backwards: false
@@ -121,7 +121,7 @@ repeat:
     nav_goal_threshold: 0.0005
     # Navigator: an intermediate target also counts as reached after this many frames without a new
     # best similarity to it [frames]. (int, [1, 100000])
-    nav_advance_patience: 3
+    nav_advance_patience: 20
     # Navigator: near the goal, arrive after this many frames without a new best similarity
     # [frames]. (int, [1, 100000])
     nav_goal_patience: 5
@@ -141,7 +141,7 @@ repeat:
     nav_max_weak_frames: 20
     # Navigator: viewframes beyond the target tested each frame for skipping ahead. (int, [0,
     # 1000])
-    nav_lookahead: 3
+    nav_lookahead: 0
     # Navigator: skip to a viewframe further along when its similarity is below this times the
     # target's. (float, [0.01, 1.0])
     nav_skip_margin: 1.0

@@ -39,8 +39,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register the options of ``ltmap info``."""
     parser.add_argument('map', type=Path, metavar='MAP', help='an .ltmap file')
     parser.add_argument('--json', nargs='?', const='-', default=None, metavar='FILE',
-                        help='write the figures as JSON to FILE (to stdout without FILE) '
-                             'instead of the table')
+                        help='also write the figures as JSON to FILE; without FILE, write '
+                             'the JSON to stdout instead of the table')
     parser.add_argument('--plot', type=Path, default=None, metavar='PNG',
                         help="draw the tree as in the paper's Fig. 6 into PNG")
     parser.add_argument('--levels', default='5,3', metavar='K,K',
@@ -114,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         if args.json is not None:
             write_json(report, args.json)
-        else:
+        if args.json != '-':
             print(format_report(report))
         if args.plot is not None:
             from ltmap_ros.viz.tree_plot import save_tree_plot

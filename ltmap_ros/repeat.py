@@ -101,7 +101,7 @@ class RepeatConfig:
     max_linear_speed: float = 0.5
     max_angular_speed: float = 1.0
     heading_gain: float = 1.5
-    turn_in_place_angle: float = math.radians(90.0)
+    turn_in_place_angle: float = math.radians(45.0)
     allow_backwards: bool = False
     approach_speed_fraction: float = 0.5
     homing_smoothing: float = 0.0
@@ -410,7 +410,7 @@ class RepeatParameters(CameraInputParameters):
         1.5, 'Differential drive: turn rate per radian of heading error.', unit='1/s',
         low=0.001, high=100.0)
     turn_in_place_angle_deg: float = parameter(
-        90.0, 'Differential drive: with a larger heading error the robot only turns.',
+        45.0, 'Differential drive: with a larger heading error the robot only turns.',
         unit='deg', low=1.0, high=180.0)
     allow_backwards: bool = parameter(
         False, 'Differential drive: drive backwards to a target behind the robot instead of '
@@ -451,7 +451,7 @@ class RepeatParameters(CameraInputParameters):
         0.0005, 'Navigator: the goal counts as reached below this similarity '
         '(<= nav_arrival_threshold).', low=1e-9, high=100.0)
     nav_advance_patience: int = parameter(
-        3, 'Navigator: an intermediate target also counts as reached after this many frames '
+        20, 'Navigator: an intermediate target also counts as reached after this many frames '
         'without a new best similarity to it.', unit='frames', low=1, high=100000)
     nav_goal_patience: int = parameter(
         5, 'Navigator: near the goal, arrive after this many frames without a new best '
@@ -472,7 +472,7 @@ class RepeatParameters(CameraInputParameters):
         20, 'Navigator: this many consecutive weak frames -> lost (the robot stops).',
         unit='frames', low=1, high=100000)
     nav_lookahead: int = parameter(
-        3, 'Navigator: viewframes beyond the target tested each frame for skipping ahead.',
+        0, 'Navigator: viewframes beyond the target tested each frame for skipping ahead.',
         low=0, high=1000)
     nav_skip_margin: float = parameter(
         1.0, 'Navigator: skip to a viewframe further along when its similarity is below '

@@ -70,9 +70,12 @@ def craft(path: Path, tree: LandmarkTree | None = None, arrays: dict | None = No
     """Write a sealed map file whose arrays or header were changed (checksums made to match)."""
     tree = tree or small_tree()
     members = tree.to_arrays()
-    members.update(arrays or {})
-    header = mapfile.build_header(tree, {name: np.asarray(array) for name, array in
-                                         members.items() if np.asarray(array).dtype != object})
+    header = mapfile.build_header(tree, members)
+    for name, array in (arrays or {}).items():
+        members[name] = array
+        if array.dtype != object:
+            header['arrays'][name] = {'dtype': array.dtype.str, 'shape': list(array.shape),
+                                      'sha256': mapfile.array_sha256(array)}
     header.update(header_changes or {})
     all_members = {'header': mapfile.encode_header(header), **members, **(extra or {})}
     path.write_bytes(mapfile.pack_archive(all_members, allow_pickle=allow_pickle))
@@ -184,11 +187,14 @@ def test_truncation_at_every_byte_is_refused(tmp_path):
     source = tmp_path / 'map.ltmap'
     small_tree().save(source)
     data = source.read_bytes()
+    assert len(mapfile.decode_tree(data).to_arrays()['bearings']) == 13
+    for size in range(len(data)):  # in memory: the same code load_tree runs after reading
+        with pytest.raises(MapFormatError, match='<cut>'):
+            mapfile.decode_tree(data[:size], '<cut>')
     path = tmp_path / 'cut.ltmap'
-    for size in range(len(data)):
+    for size in np.random.default_rng(0).choice(len(data), 20, replace=False):
         path.write_bytes(data[:size])
-        with pytest.raises(MapFormatError):
-            LandmarkTree.load(path)
+        refused(path, 'ltmap')
 
 
 @pytest.mark.parametrize('mask', [0x01, 0x80, 0xFF])
@@ -196,13 +202,17 @@ def test_a_flipped_byte_anywhere_is_refused(tmp_path, mask):
     source = tmp_path / 'map.ltmap'
     small_tree().save(source)
     data = bytearray(source.read_bytes())
-    path = tmp_path / 'flipped.ltmap'
     for offset in range(len(data)):
+        data[offset] ^= mask
+        with pytest.raises(MapFormatError):
+            mapfile.decode_tree(bytes(data))
+        data[offset] ^= mask
+    path = tmp_path / 'flipped.ltmap'
+    for offset in np.random.default_rng(mask).choice(len(data), 20, replace=False):
         data[offset] ^= mask
         path.write_bytes(bytes(data))
         data[offset] ^= mask
-        with pytest.raises(MapFormatError):
-            LandmarkTree.load(path)
+        refused(path, 'corrupted|seal|not a zip')
 
 
 def test_appended_bytes_are_refused(tmp_path):

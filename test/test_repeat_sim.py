@@ -56,7 +56,8 @@ def small_world(tmp_path_factory):
 def run_once(small_world, reverse: bool, **overrides):
     from ltmap_ros.sim.kinematics import DifferentialDrive, DriveLimits
 
-    params = RepeatParameters(camera_yaml=str(small_world['camera_yaml']), nav_lookahead=0,
+    overrides.setdefault('nav_lookahead', 0)
+    params = RepeatParameters(camera_yaml=str(small_world['camera_yaml']),
                               direction='reverse' if reverse else 'forward', **SMALL,
                               **overrides)
     tree = params.load_map(str(small_world['map']))

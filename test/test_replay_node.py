@@ -126,9 +126,8 @@ def test_replays_recorded_bytes_unchanged_with_renames(ros: RosTestContext,
     assert [m.data for m in renamed.messages] == [f'b {i}' for i in range(20)]
 
 
-def test_replays_full_size_images_and_compressed_images_intact(ros: RosTestContext,
-                                                                tmp_path: Path,
-                                                                rng: np.random.Generator) -> None:
+def test_replays_full_size_images_and_compressed_images_intact(
+        ros: RosTestContext, tmp_path: Path, rng: np.random.Generator) -> None:
     from ltmap_ros.bag.messages import compressed_image_message, image_message
     from ltmap_ros.bag.writer import BagWriter
 

@@ -392,7 +392,8 @@ def test_level_stats_match_pruned_trees():
 def test_empty_tree():
     tree = LandmarkTree()
     stats = tree.stats()
-    assert (len(tree), stats.viewframes, stats.entries, stats.edges, stats.depth) == (0, 0, 0, 0, 0)
+    assert len(tree) == 0
+    assert (stats.viewframes, stats.entries, stats.edges, stats.depth) == (0, 0, 0, 0)
     assert tree.viewframes() == [] and tree.leaves() == []
     assert tree.fit_budget(0) is None
     assert tree.pruned(1).stats() == stats
@@ -422,3 +423,14 @@ def test_config_round_trip_and_defaults():
         TreeConfig.from_dict({'max_hamming': 3, 'gate': 1})
     with pytest.raises(ConfigError):
         LandmarkTree({'max_hamming': 3})
+
+
+def test_bearings_at_the_edge_of_the_unit_tolerance_stay_valid():
+    rng = np.random.default_rng(1)
+    bearings = rng.standard_normal((50, 3))
+    bearings /= np.linalg.norm(bearings, axis=1, keepdims=True)
+    bearings *= 1.0 + 0.99e-6  # accepted by Viewframe, but float32 rounding could push it out
+    tree = LandmarkTree(CONFIG)
+    tree.insert(Viewframe(bearings, rng.integers(0, 256, (50, 32), dtype=np.uint8)))
+    stored = tree.viewframe(0).bearings
+    assert np.max(np.abs(np.linalg.norm(stored, axis=1) - 1.0)) < 2e-7

@@ -2,12 +2,19 @@
 
 from ltmap_ros.core.errors import (BagError, CameraModelError, ConfigError, LtmapError,
                                    MapFormatError, NavigationError, ViewframeError)
-from ltmap_ros.core.matching import Matches, match_landmarks, match_viewframes
+from ltmap_ros.core.homing import (estimate_rotation, RotationConfig, RotationEstimate,
+                                   secant_homing, similarity)
+from ltmap_ros.core.matching import match_landmarks, match_viewframes, Matches
+from ltmap_ros.core.navigator import NavigationStep, Navigator, NavigatorConfig
 from ltmap_ros.core.tree import LandmarkTree, TreeConfig, TreeNode, TreeStats
 from ltmap_ros.core.viewframe import normalize_bearings, Viewframe
 
 __all__ = [
     'BagError', 'CameraModelError', 'ConfigError', 'LtmapError', 'MapFormatError',
-    'NavigationError', 'ViewframeError', 'Matches', 'match_landmarks', 'match_viewframes',
-    'LandmarkTree', 'TreeConfig', 'TreeNode', 'TreeStats', 'normalize_bearings', 'Viewframe',
+    'NavigationError', 'ViewframeError',
+    'estimate_rotation', 'RotationConfig', 'RotationEstimate', 'secant_homing', 'similarity',
+    'match_landmarks', 'match_viewframes', 'Matches',
+    'NavigationStep', 'Navigator', 'NavigatorConfig',
+    'LandmarkTree', 'TreeConfig', 'TreeNode', 'TreeStats',
+    'normalize_bearings', 'Viewframe',
 ]

@@ -69,7 +69,7 @@ def _npy_bytes(array: np.ndarray, allow_pickle: bool = False) -> bytes:
 
 
 def seal(archive: bytes) -> bytes:
-    """Return a zip archive with the ltmap seal (SHA-256 of all bytes before it) as its comment.
+    """Return a zip archive sealed: its comment becomes the SHA-256 of all bytes before it.
 
     :param archive: a complete zip archive without a comment.
     :raises ValueError: if ``archive`` does not end with a comment-less end-of-central-directory.
@@ -204,7 +204,7 @@ def check_seal(data: bytes, source: str = '<bytes>') -> None:
     if not data.startswith(b'PK\x03\x04'):
         if not data:
             raise _fail(source, 'empty file, not an ltmap map')
-        raise _fail(source, 'not an ltmap map (not a zip/npz archive)')
+        raise _fail(source, 'not an ltmap map (not a zip/npz archive of arrays)')
     seal_at = len(data) - SEAL_LENGTH
     eocd_at = seal_at - 22
     if (eocd_at < 0 or data[eocd_at:eocd_at + 4] != _EOCD
@@ -257,7 +257,7 @@ def unpack_archive(data: bytes, source: str = '<bytes>') -> dict[str, np.ndarray
 
 def _decode_header(arrays: Mapping[str, np.ndarray], source: str) -> dict[str, Any]:
     if 'header' not in arrays:
-        raise _fail(source, 'missing array \'header\'')
+        raise _fail(source, "missing array 'header'")
     raw = arrays['header']
     if raw.dtype != np.uint8 or raw.ndim != 1:
         raise _fail(source, f'header must be a 1-D uint8 array, got {raw.dtype} {raw.shape}')
@@ -266,7 +266,7 @@ def _decode_header(arrays: Mapping[str, np.ndarray], source: str) -> dict[str, A
     except (UnicodeDecodeError, ValueError) as error:
         raise _fail(source, f'header is not UTF-8 JSON: {error}') from error
     if not isinstance(header, dict) or header.get('format') != FORMAT_NAME:
-        raise _fail(source, 'not an ltmap map (header format is not \'ltmap\')')
+        raise _fail(source, "not an ltmap map (header format is not 'ltmap')")
     version = header.get('version')
     if not isinstance(version, int) or isinstance(version, bool) or version < 1:
         raise _fail(source, f'invalid format version {version!r}')
@@ -388,6 +388,16 @@ def load_tree(path: str | Path) -> LandmarkTree:
             data = stream.read()
     except OSError as error:
         raise _fail(source, f'cannot read: {error.strerror or error}') from error
+    return decode_tree(data, source)
+
+
+def decode_tree(data: bytes, source: str = '<bytes>') -> LandmarkTree:
+    """Return the tree held by the bytes of a map file (see :func:`load_tree`).
+
+    :param data: the whole file.
+    :param source: the name to put in error messages.
+    :raises MapFormatError: as :func:`load_tree`.
+    """
     arrays = unpack_archive(data, source)
     header = _decode_header(arrays, source)
     _check_arrays(arrays, header, source)

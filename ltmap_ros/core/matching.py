@@ -43,14 +43,21 @@ def hamming_distances(query: np.ndarray, reference: np.ndarray) -> np.ndarray:
     reference = np.asarray(reference, dtype=np.uint8)
     if query.shape[0] == 0 or reference.shape[0] == 0:
         return np.zeros((query.shape[0], reference.shape[0]), dtype=np.int32)
-    # Compare as 64-bit words: a quarter of the work of byte-wise counting.
-    if query.shape[1] % 8 == 0:
-        q = np.ascontiguousarray(query).view(np.uint64)
-        r = np.ascontiguousarray(reference).view(np.uint64)
-    else:
-        q, r = query, reference
-    xor = np.bitwise_xor(q[:, None, :], r[None, :, :])
-    return np.bitwise_count(xor).sum(axis=2, dtype=np.int32)
+    if query.shape[0] * reference.shape[0] < 4096:
+        # Small sets: XOR + popcount over 64-bit words (a quarter of byte-wise counting).
+        if query.shape[1] % 8 == 0:
+            q = np.ascontiguousarray(query).view(np.uint64)
+            r = np.ascontiguousarray(reference).view(np.uint64)
+        else:
+            q, r = query, reference
+        xor = np.bitwise_xor(q[:, None, :], r[None, :, :])
+        return np.bitwise_count(xor).sum(axis=2, dtype=np.int32)
+    # Views of hundreds of landmarks: a matrix product of the bits in +-1 form,
+    # d = (bits - a . b) / 2, exact in float32 (integers of magnitude <= 8 * B < 2**24) and
+    # several times faster than popcounting an (N, M, B / 8) temporary.
+    a = np.unpackbits(query, axis=1).astype(np.float32) * 2.0 - 1.0
+    b = np.unpackbits(reference, axis=1).astype(np.float32) * 2.0 - 1.0
+    return ((a.shape[1] - a @ b.T) * 0.5).astype(np.int32)
 
 
 def mutual_nearest(distances: np.ndarray, max_distance: int) -> Matches:

@@ -332,7 +332,7 @@ class LandmarkTree:
 
     @property
     def root(self) -> TreeNode:
-        """Return the root (the empty node; depth 0)."""
+        """Return the root node: always empty, depth 0."""
         return self._root
 
     @property
@@ -522,7 +522,10 @@ class LandmarkTree:
         if len(viewframe) == 0:
             raise ViewframeError('cannot insert an empty viewframe (no landmarks)')
         config = self._config
-        bearings, descriptors = viewframe.bearings, viewframe.descriptors
+        # Exactly unit length before the float32 rounding, so stored bearings stay within the
+        # unit tolerance of Viewframe (the input may already be off by up to that tolerance).
+        bearings = viewframe.bearings / np.linalg.norm(viewframe.bearings, axis=1, keepdims=True)
+        descriptors = viewframe.descriptors
         current = self._root
         while True:
             latest = current.latest_child
@@ -638,7 +641,7 @@ class LandmarkTree:
         return tree
 
     def copy(self) -> LandmarkTree:
-        """Return an independent copy (node arrays are read-only and shared)."""
+        """Return an independent duplicate; node arrays are read-only and shared."""
         return self._copy()
 
     def pruned(self, level: int) -> LandmarkTree:

@@ -313,6 +313,10 @@ class PlaybackClock:
 class ReplayNode(Node):
     """Plays a bag; see the module docstring. Parameters: config/replay.yaml.
 
+    ``~/state`` moves from ``waiting`` (for ``wait_for_subscribers``) or ``paused``
+    (``start_paused``, ``~/pause``) to ``playing`` and ends ``finished``; ``stopped`` if the
+    bag cannot be read to its end (e.g. a truncated file).
+
     :param node_name: node name.
     :param kwargs: passed to :class:`rclpy.node.Node` (``context``,
         ``parameter_overrides``, ...).
@@ -336,12 +340,8 @@ class ReplayNode(Node):
                                       self._on_parameters)
         config = self._params.config
         path = Path(config.bag).expanduser()
-        self._reader = BagReader(path)
-        try:
-            self._plan = plan_topics(self._reader.topics, config)
-        except ConfigError:
-            self._reader.close()
-            raise
+        self._reader = BagReader(path)  # closed by __init__ if anything below fails
+        self._plan = plan_topics(self._reader.topics, config)
         for name, reason in self._plan.skipped.items():
             self.get_logger().warning(f'not playing {name}: {reason}')
         if not self._plan.topics:
@@ -361,7 +361,7 @@ class ReplayNode(Node):
                            if config.publish_clock else None)
         self._state_pub = self.create_publisher(String, '~/state', latched_qos())
         self.create_service(Trigger, '~/pause', self._on_pause)
-        self._resume_srv = self.create_service(Trigger, '~/resume', self._on_resume)
+        self.create_service(Trigger, '~/resume', self._on_resume)
         self._errors = ErrorCounter(self.get_logger(), 'publishing')
         self._lock = threading.Condition()
         self._playback = PlaybackClock(config.rate)

@@ -487,15 +487,15 @@ class Renderer:
         wanted = np.zeros((len(candidates), self._outline.shape[1]), dtype=bool)
         wanted[np.arange(len(candidates))[:, None], samples] = True
         points = (self._outline[candidates][wanted] - camera_position) @ camera_from_world.T
-        projected, _ = self.camera.bearing_to_pixel(
-            points / np.linalg.norm(points, axis=1, keepdims=True))
+        projected = self._project(points / np.linalg.norm(points, axis=1, keepdims=True))
         uv = np.full((len(candidates), self._outline.shape[1], 2), np.nan)
         uv[wanted] = projected
         uv = np.take_along_axis(uv, samples[..., None], axis=1)
         ring = uv[:, :-1]  # the outline, without the centre sample
         finite = np.isfinite(ring).all(axis=(1, 2))
+        corners = ring[:, ::_OUTLINE_SAMPLES]  # a panorama seam shows as a jump between them
         with np.errstate(invalid='ignore'):
-            jump = np.linalg.norm(ring - np.roll(ring, 1, axis=1), axis=2).max(axis=1)
+            jump = np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2).max(axis=1)
         simple = finite & (jump < max(width, height) / 3) & (angular_radius < _MAX_BOARD_RADIUS)
         fixed = np.zeros(ring.shape, dtype=np.int32)
         fixed[simple] = np.rint(ring[simple] * 256.0).astype(np.int32)  # 8 fractional bits
@@ -567,6 +567,14 @@ class Renderer:
             map_y[bad] = (entry[owner[bad], 1] + entry[owner[bad], 3] / 2).astype(np.float32)
         image.reshape(-1)[pixel] = self._remap_flat(self._atlas, map_x, map_y)
         return pixel
+
+    def _project(self, bearings_camera: np.ndarray) -> np.ndarray:
+        """(N, 2) pixels of camera-frame directions, without the mask test when the camera
+        offers that (``project``), else through ``bearing_to_pixel``."""
+        project = getattr(self.camera, 'project', None)
+        if project is not None:
+            return project(bearings_camera)[0]
+        return self.camera.bearing_to_pixel(bearings_camera)[0]
 
     def _ray_test(self, index: int, rotation: np.ndarray,
                   camera_position: np.ndarray) -> np.ndarray:

@@ -63,6 +63,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='lateral offset of the start from the route [m], left positive')
     parser.add_argument('--start-yaw-deg', type=float, default=0.0,
                         help='heading offset of the start from the route direction [deg]')
+    parser.add_argument('--localise', action='store_true',
+                        help='let the robot localise itself in the map (default: it is told '
+                             'it starts at the first viewframe, or the last with --reverse)')
     parser.add_argument('--time-factor', type=float, default=3.0,
                         help='give up after this times the route time at full speed')
     parser.add_argument('--quiet', action='store_true', help='no progress on stderr')
@@ -107,13 +110,20 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
              entries_fraction: float | None = None, camera: str | None = None,
              length_m: float = 100.0, route_kind: str = 'random', rate: float = 5.0,
              start_offset: float = 0.0, start_yaw: float = 0.0, time_factor: float = 3.0,
-             out_png: Path | None = None, progress: bool = False) -> dict[str, Any]:
+             out_png: Path | None = None, progress: bool = False,
+             localise: bool = False) -> dict[str, Any]:
     """Run one closed-loop repeat of a map in the world of ``seed``; return the JSON summary.
 
     The summary holds ``arrived``, ``goal_error_m``, ``mean_path_deviation_m``, ``frames``,
     ``lost_frames`` (see :class:`~ltmap_ros.sim.repeat_sim.RepeatSimResult`) and the map's
     size (``viewframes``, ``entries``, ``entries_fraction`` of the loaded map).
+
+    :param localise: let the navigator localise the robot; otherwise (and unless the
+        parameters name a ``start``) it is told it starts at the route's first viewframe (the
+        last with ``reverse``), where the simulation puts it.
     """
+    import dataclasses
+
     import numpy as np
 
     from ltmap_ros.core.tree import LandmarkTree
@@ -143,8 +153,12 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
         if not 0.0 < entries_fraction <= 1.0:
             raise ConfigError(f'--entries-fraction is {entries_fraction}; allowed (0, 1]')
         tree.fit_budget(int(math.floor(entries_fraction * full_entries)))
+    if not localise and params.start < 0:
+        params = dataclasses.replace(params, start=len(tree) - 1 if reverse else 0)
     world = World.from_seed(seed, route_config=RouteConfig(kind=route_kind, length_m=length_m))
-    camera_model = load_camera(params.resolve_camera_yaml(map_path.parent))
+    params = dataclasses.replace(params,
+                                 camera_yaml=str(params.resolve_camera_yaml(map_path.parent)))
+    camera_model = load_camera(params.camera_yaml)
     renderer = Renderer(world, camera_model, RenderOptions())
     controller = controller_from_parameters(params, tree)
     sim_config = RepeatSimConfig(rate=rate, time_factor=time_factor, start_offset=start_offset,
@@ -199,7 +213,7 @@ def run(args: argparse.Namespace) -> int:
                        parse_overrides(args.overrides), args.prune_level, args.entries_fraction,
                        args.camera, args.length_m, args.route, args.rate, args.start_offset,
                        math.radians(args.start_yaw_deg), args.time_factor, args.out,
-                       progress=not args.quiet)
+                       progress=not args.quiet, localise=args.localise)
     print(f'repeat-sim: {"arrived" if summary["arrived"] else "NOT arrived"} '
           f'({summary["state"]}), goal error {summary["goal_error_m"]:.2f} m, mean deviation '
           f'{summary["mean_path_deviation_m"]:.2f} m, {summary["frames"]} frames, '

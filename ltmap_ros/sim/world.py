@@ -86,12 +86,17 @@ class WorldConfig:
     :param route_clearance_m: no board comes closer to the route than this [m]
     :param texel_m: finest texture resolution [m]; big boards get coarser texels
     :param max_texels: largest texture side [texels]
-    :param patches: (min, max) texture patches (rectangles) per board side
-    :param patch_fraction: (min, max) patch side as a fraction of the board side [-]
+    :param blobs: (min, max) texture blobs (discs and small squares) per board side
+    :param blob_radius: (min, max) blob radius as a fraction of the board's shorter side [-]
+    :param square_fraction: fraction of the blobs drawn as squares instead of discs [-]
+        (a square wider than a few pixels gives corner keypoints, not one at its centre)
+    :param board_gray: (min, max) background gray of a board side [-]
     :param building_width: (min, max) skyline building width [rad]
     :param building_height: (min, max) skyline building height above the horizon [rad]
     :param building_gap: (min, max) azimuth gap between buildings [rad]
-    :param window_size: (min, max) side of a skyline window [rad]
+    :param window_size: (min, max) diameter of a (round) skyline window [rad]
+    :param building_gray: (min, max) gray of a skyline building [-] (close to the sky's, so
+        that the round windows, not the roof corners, make the strongest keypoints)
     :param sky_gray: (horizon, zenith) gray of the sky [-]
     :param ground_gray: mean gray of the ground [-]
     :param ground_contrast: standard deviation of the ground's smooth texture [gray levels]
@@ -106,12 +111,15 @@ class WorldConfig:
     route_clearance_m: float = 1.5
     texel_m: float = 0.01
     max_texels: int = 512
-    patches: tuple[int, int] = (6, 14)
-    patch_fraction: tuple[float, float] = (0.12, 0.32)
+    blobs: tuple[int, int] = (20, 45)
+    blob_radius: tuple[float, float] = (0.02, 0.06)
+    square_fraction: float = 0.0
+    board_gray: tuple[float, float] = (150.0, 200.0)
     building_width: tuple[float, float] = (math.radians(4.0), math.radians(16.0))
     building_height: tuple[float, float] = (math.radians(3.0), math.radians(14.0))
     building_gap: tuple[float, float] = (math.radians(2.0), math.radians(8.0))
-    window_size: tuple[float, float] = (math.radians(1.8), math.radians(3.2))
+    window_size: tuple[float, float] = (math.radians(1.2), math.radians(2.2))
+    building_gray: tuple[float, float] = (150.0, 190.0)
     sky_gray: tuple[float, float] = (215.0, 185.0)
     ground_gray: float = 105.0
     ground_contrast: float = 10.0
@@ -127,12 +135,15 @@ class WorldConfig:
         check_range('route_clearance_m', self.route_clearance_m, 0.0, 100.0)
         check_range('texel_m', self.texel_m, 0.001, 1.0)
         check_range('max_texels', self.max_texels, 16, 4096)
-        _check_pair('patches', self.patches, 0, 100)
-        _check_pair('patch_fraction', self.patch_fraction, 0.02, 0.45)
+        _check_pair('blobs', self.blobs, 0, 200)
+        _check_pair('blob_radius', self.blob_radius, 0.005, 0.3)
+        check_range('square_fraction', self.square_fraction, 0.0, 1.0)
+        _check_pair('board_gray', self.board_gray, 0.0, 255.0)
         _check_pair('building_width', self.building_width, 1e-3, math.pi / 4)
         _check_pair('building_height', self.building_height, 1e-3, math.radians(60.0))
         _check_pair('building_gap', self.building_gap, 1e-3, math.pi / 4)
         _check_pair('window_size', self.window_size, 1e-3, math.radians(10.0))
+        _check_pair('building_gray', self.building_gray, 0.0, 255.0)
         if not (isinstance(self.sky_gray, tuple) and len(self.sky_gray) == 2):
             raise ConfigError(f'sky_gray must be a (horizon, zenith) pair, got {self.sky_gray!r}')
         check_range('sky_gray[0]', self.sky_gray[0], 0.0, 255.0)
@@ -160,7 +171,7 @@ class Board:
     :param height: [m]
     :param kind: ``'board'``, ``'post'`` or ``'facade'``
     :param textures: (front, back): each a tuple of mip levels, uint8, level 0 the finest
-    :param features: (front, back): (k, 2) ``(s, v)`` [m] of the patch corners on that side,
+    :param features: (front, back): (k, 2) ``(s, v)`` [m] of the blob centres on that side,
         in the front side's board coordinates
     """
 
@@ -203,7 +214,8 @@ class Skyline:
         counter-clockwise from +x), row ``r`` is elevation ``top - r * resolution``
     :param resolution: angular size of one panorama pixel [rad]
     :param top: elevation of row 0 [rad]
-    :param features: (k, 2) ``(azimuth, elevation)`` [rad] of building and window corners
+    :param features: (k, 2) ``(azimuth, elevation)`` [rad] of the buildings' corners and the
+        windows' centres
     :param sky_column: (rows,) uint8 gray of the open sky in each row (no building)
     :param max_elevation: elevation above which the panorama is open sky only [rad]
     """
@@ -248,49 +260,73 @@ def _mip_levels(texture: np.ndarray) -> tuple[np.ndarray, ...]:
     return tuple(levels)
 
 
+def _blob_texture(rng: np.random.Generator, nx: int, ny: int, config: WorldConfig,
+                  kind: str) -> tuple[np.ndarray, np.ndarray]:
+    """Return a texture (ny, nx) of blobs (discs and small squares, anti-aliased) and their
+    centres (k, 2) as continuous texel coordinates ``(column, row)`` from the top-left corner.
+
+    Blobs are symmetric, so a corner detector such as FAST fires at their centres (at the
+    pyramid level where they are a few pixels wide): the centres are the ground truth.
+    """
+    import cv2
+    background = rng.uniform(*config.board_gray)
+    texture = np.full((ny, nx), background, dtype=np.float32)
+    shift = 4  # sub-texel drawing precision: 1/16 texel
+    unit = 1 << shift
+    side = min(nx, ny)
+    if kind == 'post':  # a column of discs down the middle
+        radius = 0.32 * nx
+        count = max(1, int((ny - 2 * radius) // (3.0 * radius)))
+        spacing = (ny - 2 * radius) / max(count, 1)
+        centres = np.column_stack([np.full(count, nx / 2.0),
+                                   radius + spacing * (np.arange(count) + 0.5)])
+        radii = np.full(count, radius) * rng.uniform(0.8, 1.0, count)
+        squares = np.zeros(count, dtype=bool)
+    else:
+        target = int(rng.integers(config.blobs[0], config.blobs[1] + 1))
+        tries = 40 * max(target, 1)  # candidates drawn at once, accepted greedily
+        low, high = config.blob_radius
+        radii_try = rng.uniform(low, high, tries) * side
+        margin = radii_try + 0.05 * side
+        cx = margin + rng.random(tries) * np.maximum(nx - 2 * margin, 0)
+        cy = margin + rng.random(tries) * np.maximum(ny - 2 * margin, 0)
+        square_try = rng.random(tries) < config.square_fraction
+        fits = (nx - 2 * margin > 0) & (ny - 2 * margin > 0)
+        accepted: list[int] = []
+        for k in np.flatnonzero(fits):
+            if len(accepted) >= target:
+                break
+            # a gap of one radius between blobs (squares count by their half diagonal)
+            reach = radii_try[k] * (1.42 if square_try[k] else 1.0)
+            if all(math.hypot(cx[k] - cx[j], cy[k] - cy[j]) >=
+                   2.0 * (reach + radii_try[j] * (1.42 if square_try[j] else 1.0))
+                   for j in accepted):
+                accepted.append(int(k))
+        index = np.array(accepted, dtype=np.intp)
+        centres = np.column_stack([cx[index], cy[index]]).reshape(-1, 2)
+        radii = radii_try[index]
+        squares = square_try[index]
+    for (x, y), radius, square in zip(centres, radii, squares):
+        gray = _contrasting_gray(rng, background)
+        # cv2 draws with pixel centres at integers: texel column j spans [j, j + 1)
+        px, py = (x - 0.5) * unit, (y - 0.5) * unit
+        if square:
+            half = radius * unit
+            corners = np.array([[px - half, py - half], [px + half, py - half],
+                                [px + half, py + half], [px - half, py + half]])
+            cv2.fillPoly(texture, [np.rint(corners).astype(np.int32)], gray, cv2.LINE_AA, shift)
+        else:
+            cv2.circle(texture, (int(round(px)), int(round(py))), int(round(radius * unit)),
+                       gray, -1, cv2.LINE_AA, shift)
+    return np.clip(np.rint(texture), 0, 255).astype(np.uint8), centres
+
+
 def _contrasting_gray(rng: np.random.Generator, background: float) -> float:
-    """A patch gray at least 60 levels from the background: dark or bright."""
+    """A blob gray at least 60 levels from the background: dark or bright."""
     dark = rng.uniform(15.0, 70.0)
     bright = rng.uniform(185.0, 245.0)
     choices = [g for g in (dark, bright) if abs(g - background) >= 60.0]
     return float(choices[int(rng.integers(len(choices)))]) if choices else dark
-
-
-def _patch_texture(rng: np.random.Generator, nx: int, ny: int, config: WorldConfig,
-                   kind: str) -> tuple[np.ndarray, list[tuple[int, int, int, int]]]:
-    """Return a texture (ny, nx) and its patches as texel rectangles (i0, j0, i1, j1)."""
-    background = rng.uniform(95.0, 165.0)
-    texture = np.full((ny, nx), background, dtype=np.float32)
-    rects: list[tuple[int, int, int, int]] = []
-    if kind == 'post':  # horizontal bands across the post, inset from its sides
-        band_count = int(rng.integers(4, 8))
-        edges = np.sort(rng.choice(np.arange(2, ny - 2), size=2 * band_count, replace=False))
-        inset = max(1, nx // 8)
-        for i0, i1 in edges.reshape(-1, 2):
-            if i1 - i0 >= 3:
-                rects.append((int(i0), inset, int(i1), nx - inset))
-    else:
-        target = int(rng.integers(config.patches[0], config.patches[1] + 1))
-        gap = max(2, int(0.04 * min(nx, ny)))
-        margin = max(2, int(0.05 * min(nx, ny)))
-        low, high = config.patch_fraction
-        tries = 40 * max(target, 1)  # candidates drawn at once, accepted greedily
-        widths = np.maximum(3, (rng.uniform(low, high, tries) * nx).astype(int))
-        heights = np.maximum(3, (rng.uniform(low, high, tries) * ny).astype(int))
-        j0s = margin + (rng.random(tries) * np.maximum(nx - 2 * margin - widths, 0)).astype(int)
-        i0s = margin + (rng.random(tries) * np.maximum(ny - 2 * margin - heights, 0)).astype(int)
-        fits = (nx - 2 * margin - widths > 0) & (ny - 2 * margin - heights > 0)
-        for k in np.flatnonzero(fits):
-            if len(rects) >= target:
-                break
-            candidate = (int(i0s[k]), int(j0s[k]), int(i0s[k] + heights[k]),
-                         int(j0s[k] + widths[k]))
-            if all(candidate[2] + gap <= r[0] or r[2] + gap <= candidate[0]
-                   or candidate[3] + gap <= r[1] or r[3] + gap <= candidate[1] for r in rects):
-                rects.append(candidate)
-    for i0, j0, i1, j1 in rects:
-        texture[i0:i1, j0:j1] = _contrasting_gray(rng, background)
-    return np.clip(np.rint(texture), 0, 255).astype(np.uint8), rects
 
 
 def _periodic_smooth_noise(rng: np.random.Generator, n: int, sigmas: tuple[float, ...]
@@ -395,21 +431,16 @@ class World:
         texel = max(config.texel_m, max(width, height) / config.max_texels)
         nx = max(8, int(round(width / texel)))
         ny = max(8, int(round(height / texel)))
-        width, height = nx * texel, ny * texel  # patch edges fall on texel boundaries
+        width, height = nx * texel, ny * texel  # whole texels
         textures = []
         features = []
-        outline = np.array([[-width / 2, -height / 2], [width / 2, -height / 2],
-                            [width / 2, height / 2], [-width / 2, height / 2]])
         for side in (1.0, -1.0):
-            texture, rects = _patch_texture(rng, nx, ny, config, kind)
+            texture, centres = _blob_texture(rng, nx, ny, config, kind)
             textures.append(_mip_levels(texture))
-            corners = []
-            for i0, j0, i1, j1 in rects:
-                for i, j in ((i0, j0), (i0, j1), (i1, j1), (i1, j0)):
-                    # texel column j counts from the viewer's left, row i from the top; the
-                    # front viewer's left is +axis_u, the back viewer's left is -axis_u
-                    corners.append((side * (width / 2 - j * texel), height / 2 - i * texel))
-            features.append(np.array(corners, dtype=float).reshape(-1, 2))
+            # texel columns count from the viewer's left, rows from the top; the front
+            # viewer's left is +axis_u, the back viewer's left is -axis_u
+            features.append(np.column_stack([side * (width / 2 - centres[:, 0] * texel),
+                                             height / 2 - centres[:, 1] * texel]))
         return Board(id=index, center=center, axis_u=axis_u, width=width, height=height,
                      kind=kind, textures=(textures[0], textures[1]),
                      features=(features[0], features[1]))
@@ -441,12 +472,14 @@ class World:
             c0 = int(round(azimuth / resolution))
             c1 = int(round((azimuth + width) / resolution))
             r0 = horizon_row - int(round(height / resolution))
-            gray = rng.uniform(45.0, 125.0)
+            gray = rng.uniform(*config.building_gray)
             block = np.arange(c0, c1) % cols
             image[r0:, block] = gray
             highest_row = min(highest_row, r0)
-            a0, a1 = c0 * resolution, c1 * resolution
-            e_top = (horizon_row - r0) * resolution
+            # pixel (r, c) of the panorama is centred on azimuth c * resolution and elevation
+            # top - r * resolution: a block of pixels reaches half a pixel beyond its centres
+            a0, a1 = (c0 - 0.5) * resolution, (c1 - 0.5) * resolution
+            e_top = (horizon_row - r0 + 0.5) * resolution
             features += [(a0, e_top), (a1, e_top), (a0, 0.0), (a1, 0.0)]
             # windows on a grid, each present with probability 0.6
             size = rng.uniform(*config.window_size)
@@ -454,7 +487,7 @@ class World:
             size_px = int(round(size / resolution))
             n_cols = max(0, (c1 - c0 - size_px // 2) // pitch_px)
             n_rows = max(0, (horizon_row - r0 - size_px // 2) // pitch_px)
-            window_gray = gray + (70.0 if gray < 90.0 else -40.0) + rng.uniform(0.0, 40.0)
+            window_gray = _contrasting_gray(rng, gray)
             for wr in range(n_rows):
                 for wc in range(n_cols):
                     if rng.random() >= 0.6:
@@ -463,10 +496,18 @@ class World:
                         + (pitch_px - size_px) // 2
                     wr0 = r0 + (horizon_row - r0 - n_rows * pitch_px) // 2 + wr * pitch_px \
                         + (pitch_px - size_px) // 2
-                    image[wr0:wr0 + size_px, np.arange(wc0, wc0 + size_px) % cols] = window_gray
-                    for rr, cc in ((wr0, wc0), (wr0, wc0 + size_px),
-                                   (wr0 + size_px, wc0 + size_px), (wr0 + size_px, wc0)):
-                        features.append((cc * resolution, (horizon_row - rr) * resolution))
+                    centre_c = wc0 + (size_px - 1) / 2.0
+                    centre_r = wr0 + (size_px - 1) / 2.0
+                    columns = np.arange(wc0 - 1, wc0 + size_px + 1)
+                    rows_w = np.arange(wr0 - 1, wr0 + size_px + 1)
+                    # an anti-aliased disc (coverage of each pixel by the window's circle)
+                    distance = np.hypot(columns[None, :] - centre_c, rows_w[:, None] - centre_r)
+                    cover = np.clip(size_px / 2.0 + 0.5 - distance, 0.0, 1.0)
+                    patch = image[rows_w[:, None], columns[None, :] % cols]
+                    image[rows_w[:, None], columns[None, :] % cols] = \
+                        patch + cover * (window_gray - patch)
+                    # a round window is a blob: its centre is the feature
+                    features.append((centre_c * resolution, (horizon_row - centre_r) * resolution))
             azimuth += width + rng.uniform(*config.building_gap)
         # a slight blur: the panorama is sampled below its resolution near the horizon
         image = cv2.GaussianBlur(np.concatenate([image[:, -8:], image, image[:, :8]], axis=1),

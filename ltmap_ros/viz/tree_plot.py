@@ -121,10 +121,12 @@ def draw_tree(ax: Any, tree: LandmarkTree, prune_levels: Sequence[int] = (),
 
 
 def save_tree_plot(tree: LandmarkTree, path: str | Path, prune_levels: Sequence[int] = (),
-                   title: str | None = None, dpi: int = 150) -> Path:
+                   title: str | None = None, dpi: int = 150,
+                   max_labelled_leaves: int = 120) -> Path:
     """Draw ``tree`` (see :func:`draw_tree`) into a PNG file and return its path.
 
-    The figure widens with the number of leaves and deepens with the depth of the tree.
+    The figure widens with the number of leaves (up to 40 in) and deepens with the depth of
+    the tree (up to 14 in).
     """
     from matplotlib.figure import Figure
 
@@ -132,7 +134,7 @@ def save_tree_plot(tree: LandmarkTree, path: str | Path, prune_levels: Sequence[
     width = float(np.clip(0.28 * stats.viewframes + 3.5, 7.0, 40.0))
     height = float(np.clip(0.65 * stats.depth + 1.8, 3.0, 14.0))
     figure = Figure(figsize=(width, height), dpi=dpi, layout='constrained')
-    draw_tree(figure.add_subplot(), tree, prune_levels, title)
+    draw_tree(figure.add_subplot(), tree, prune_levels, title, max_labelled_leaves)
     path = Path(path)
     figure.savefig(path)
     return path

@@ -1,0 +1,355 @@
+"""``repeat``: follows a taught route over ROS, forwards or back home.
+
+A thin shell over :class:`ltmap_ros.repeat.RepeatController`, the class ``ltmap repeat-sim``
+runs: loads ``map_path`` (pruned by ``prune_level`` / ``max_entries``), turns every camera image
+(and the compass: ``/odom`` or ``/imu`` yaw) into a velocity command. A timer at
+``control_rate`` publishes ``/cmd_vel`` (TwistStamped or Twist): the latest command while
+following, zero on arrival, when lost, after ``~/stop``, and once the last image is older than
+``image_timeout``. Also ``~/homing`` (geometry_msgs/Vector3Stamped, base frame), ``~/state``
+(std_msgs/String JSON, transient-local) and ``/diagnostics``. Services ``~/start``, ``~/stop``
+(std_srvs/Trigger). Parameters: :class:`ltmap_ros.repeat.RepeatParameters`
+(``config/repeat.yaml``).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Twist, TwistStamped, Vector3Stamped
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from sensor_msgs.msg import CompressedImage, Image, Imu
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from ltmap_ros.params import from_mapping, parameter_specs
+from ltmap_ros.repeat import (REPEAT_NODE_NAME, RepeatConfig, RepeatController,
+                              RepeatParameters, VelocityCommand, controller_from_parameters)
+from ltmap_ros.ros.common import (ErrorCounter, NodeParameters, ParamSpec, command_qos,
+                                  image_to_gray, imu_yaw, json_message, latched_qos,
+                                  make_twist, odometry_yaw, run_node, sensor_qos)
+
+# Parameters a running controller takes over without starting the route again.
+_DRIVING = frozenset({'max_linear_speed', 'max_angular_speed', 'heading_gain',
+                      'turn_in_place_angle_deg', 'allow_backwards', 'approach_speed_fraction',
+                      'homing_smoothing', 'image_timeout'})
+# Parameters that only matter when the node starts.
+_STARTUP_ONLY = frozenset({'autostart'})
+_ORB = frozenset({'orb_n_features', 'orb_fast_threshold', 'orb_scale_factor', 'orb_n_levels',
+                  'orb_edge_threshold', 'orb_patch_size', 'orb_border_margin',
+                  'orb_score_harris'})
+
+
+def repeat_node_parameters() -> list[ParamSpec]:
+    """Return the repeat node's declared parameters: the rows of ``RepeatParameters``.
+
+    :returns: one :class:`ParamSpec` per row of the table, in its order.
+    """
+    return [ParamSpec(**spec.ros_kwargs()) for spec in parameter_specs(RepeatParameters)]
+
+
+def repeat_parameters_from(values: Mapping[str, Any]) -> RepeatParameters:
+    """Build the :class:`RepeatParameters` of the node's declared parameter values.
+
+    :param values: ``{parameter name: value}``.
+    :returns: the parameters.
+    :raises ConfigError: for a value outside its range, or values that do not fit together.
+    """
+    return from_mapping(RepeatParameters, values)
+
+
+def limited_command(command: VelocityCommand, config: RepeatConfig) -> VelocityCommand:
+    """Return ``command`` guaranteed finite and within the speed and turn limits.
+
+    The controller already respects them; this is the last guard before the robot: a
+    non-finite command becomes zero, a linear velocity longer than ``max_linear_speed`` is
+    scaled down to it, an angular one longer than ``max_angular_speed`` likewise.
+
+    :param command: the controller's command ((3,) linear [m/s], (3,) angular [rad/s]).
+    :param config: the limits.
+    :returns: the command to publish.
+    """
+    linear = np.asarray(command.linear, dtype=np.float64)
+    angular = np.asarray(command.angular, dtype=np.float64)
+    if not (np.all(np.isfinite(linear)) and np.all(np.isfinite(angular))):
+        return VelocityCommand.zero()
+    for vector, limit in ((linear, config.max_linear_speed),
+                          (angular, config.max_angular_speed)):
+        norm = float(np.linalg.norm(vector))
+        if norm > limit:
+            vector *= limit / norm
+    return VelocityCommand(linear=linear, angular=angular)
+
+
+class RepeatNode(Node):
+    """The repeat controller as a node; see the module docstring.
+
+    :param node_name: node name (``repeat``: the section of ``config/repeat.yaml``).
+    :param kwargs: passed to :class:`rclpy.node.Node` (``context``, ``parameter_overrides``).
+    :raises ConfigError: for invalid parameters.
+    :raises MapFormatError: if ``map_path`` is not a readable map.
+    :raises NavigationError: if the map is empty or start/goal lie outside it.
+    :raises CameraModelError: if the camera YAML cannot be loaded.
+    """
+
+    def __init__(self, node_name: str = REPEAT_NODE_NAME, **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        try:
+            self._setup()
+        except BaseException:
+            Node.destroy_node(self)
+            raise
+
+    def _setup(self) -> None:
+        self._lock = threading.RLock()
+        self._params = NodeParameters(self, repeat_node_parameters(), repeat_parameters_from,
+                                      self._on_parameters)
+        params = self._params.config
+        self._tree = params.load_map()
+        self._stats = self._tree.stats()
+        self._extractor = params.make_extractor()
+        self._controller = self._make_controller(params)
+        self._bad_images = ErrorCounter(self.get_logger(), 'reading an image')
+        self._bad_compass = ErrorCounter(self.get_logger(), 'reading a compass message')
+        self._errors = ErrorCounter(self.get_logger(), 'following the route')
+        self._images = 0
+        self._commands = 0
+        self._yaw: float | None = None
+        self._stale = True
+        self._was_running = False
+        self._quiet_after: float | None = None   # publish zeros until this time [s]
+        self._last_step: Any = None
+        stamped = params.stamped_cmd_vel
+        self._cmd_pub = self.create_publisher(TwistStamped if stamped else Twist,
+                                              params.cmd_vel_topic, command_qos())
+        self._homing_pub = self.create_publisher(Vector3Stamped, '~/homing', 10)
+        self._state_pub = self.create_publisher(String, '~/state', latched_qos())
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        # the freshest image only: an old frame is worth nothing to a controller
+        image_qos = sensor_qos(params.image_reliability, depth=1)
+        image_type = CompressedImage if params.compressed else Image
+        self.create_subscription(image_type, params.image_topic, self._on_image, image_qos)
+        if params.compass == 'odometry':
+            self.create_subscription(Odometry, params.odom_topic, self._on_odometry,
+                                     sensor_qos('best_effort', depth=10))
+        elif params.compass == 'imu':
+            self.create_subscription(Imu, params.imu_topic, self._on_imu,
+                                     sensor_qos('best_effort', depth=10))
+        self.create_service(Trigger, '~/start', self._on_start)
+        self.create_service(Trigger, '~/stop', self._on_stop)
+        self.create_timer(1.0 / params.control_rate, self._on_timer)
+        if params.autostart:
+            self._controller.start()
+        self._publish_state()
+        self.get_logger().info(
+            f'repeating {params.map_path}: {self._stats.viewframes} viewframes, '
+            f'{self._stats.entries} entries, depth {self._stats.depth} (prune_level '
+            f'{params.prune_level}, max_entries {params.max_entries}); direction '
+            f'{params.direction}, goal {self._controller.state["goal"]}, '
+            f'{"started" if params.autostart else "waiting for ~/start"}')
+
+    def _make_controller(self, params: RepeatParameters) -> RepeatController:
+        return controller_from_parameters(params, self._tree, self._extractor)
+
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    # ------------------------------------------------------------------------- inputs
+
+    def _on_odometry(self, msg: Odometry) -> None:
+        try:
+            self._yaw = odometry_yaw(msg)
+        except Exception as error:  # noqa: BLE001 - a bad message must not kill the node
+            self._bad_compass.record(error)
+
+    def _on_imu(self, msg: Imu) -> None:
+        try:
+            self._yaw = imu_yaw(msg)
+        except Exception as error:  # noqa: BLE001
+            self._bad_compass.record(error)
+
+    def _on_image(self, msg: Image | CompressedImage) -> None:
+        try:
+            gray = image_to_gray(msg)
+        except Exception as error:  # noqa: BLE001
+            self._bad_images.record(error)
+            return
+        with self._lock:
+            self._images += 1
+            if self._controller.compass.needs_yaw() and self._yaw is None:
+                self._bad_compass.record(RuntimeError(
+                    f'no {self._params.config.compass} yaw received yet: image ignored'))
+                return
+            try:
+                step = self._controller.add_image(gray, self._now(), self._yaw)
+            except Exception as error:  # noqa: BLE001 - count it, keep going
+                self._errors.record(error)
+                return
+            self._last_step = step
+            self._stale = False
+            if step.state == 'following':
+                self._publish_homing(step.homing_base)
+            if step.state in ('arrived', 'lost'):
+                self._publish_command(VelocityCommand.zero())
+                self.get_logger().info(f'{step.state} (target {step.target}, goal {step.goal},'
+                                       f' similarity {step.similarity:.3g})')
+            self._publish_state()
+
+    # ------------------------------------------------------------------- commands
+
+    def _on_timer(self) -> None:
+        """Publish the command: while running the controller's (zero when the images are
+        stale or it is still localising); after it stops (arrived, lost, ~/stop), zeros for
+        ``image_timeout`` more, then nothing, so another source (teleop) can take over."""
+        with self._lock:
+            now = self._now()
+            running = self._controller.running
+            if running:
+                self._publish_command(limited_command(self._controller.command_at(now),
+                                                      self._controller.config))
+            else:
+                if self._was_running:
+                    self._quiet_after = now + self._controller.config.image_timeout
+                if self._quiet_after is not None and now <= self._quiet_after:
+                    self._publish_command(VelocityCommand.zero())
+            self._was_running = running
+            stale = self._controller.stale(now)
+            if stale != self._stale:
+                self._stale = stale
+                if stale and running:
+                    self.get_logger().warning(
+                        f'no image for {self._controller.config.image_timeout} s: stopping')
+                self._publish_state()
+
+    def _publish_command(self, command: VelocityCommand) -> None:
+        if not self.context.ok():
+            return
+        params = self._params.config
+        msg = make_twist(command.linear, command.angular, stamped=params.stamped_cmd_vel,
+                         stamp=self.get_clock().now().to_msg(), frame_id=params.base_frame)
+        self._cmd_pub.publish(msg)
+        self._commands += 1
+
+    def _publish_homing(self, homing_base: np.ndarray) -> None:
+        msg = Vector3Stamped()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.frame_id = self._params.config.base_frame
+        msg.vector.x, msg.vector.y, msg.vector.z = (float(v) for v in homing_base)
+        self._homing_pub.publish(msg)
+
+    # ------------------------------------------------------------------- services
+
+    def _on_start(self, request: Trigger.Request,
+                  response: Trigger.Response) -> Trigger.Response:
+        with self._lock:
+            was = self._controller.state['state']
+            try:
+                self._controller.start()
+            except Exception as error:  # noqa: BLE001 - the caller gets the reason
+                response.success, response.message = False, f'cannot start: {error}'
+                return response
+            self._publish_state()
+            response.success = True
+            response.message = (f'started ({self._params.config.direction}, goal '
+                                f'{self._controller.state["goal"]}; was {was})')
+            return response
+
+    def _on_stop(self, request: Trigger.Request,
+                 response: Trigger.Response) -> Trigger.Response:
+        with self._lock:
+            self._controller.stop()
+            self._publish_command(VelocityCommand.zero())
+            self._quiet_after = self._now() + self._controller.config.image_timeout
+            self._publish_state()
+            response.success, response.message = True, 'stopped'
+            return response
+
+    # ----------------------------------------------------------------- parameters
+
+    def _on_parameters(self, old: RepeatParameters, new: RepeatParameters,
+                       changed: frozenset[str]) -> None:
+        with self._lock:
+            if changed <= _DRIVING | _STARTUP_ONLY:
+                self._controller.config = new.repeat_config()
+                return
+            if changed & _ORB:
+                self._extractor = new.make_extractor()
+            running = self._controller.running
+            self._controller = self._make_controller(new)
+            if running:
+                self._controller.start()
+            self.get_logger().info(f'parameters {sorted(changed)} changed: route following '
+                                   f'{"restarted" if running else "reset"}')
+            self._publish_state()
+
+    # --------------------------------------------------------------------- output
+
+    def summary(self) -> dict[str, Any]:
+        """Return the ``~/state`` content: the controller's state, the map's size, counters."""
+        with self._lock:
+            params = self._params.config
+            state = dict(self._controller.state)
+            state.update({
+                'direction': params.direction, 'running': self._controller.running,
+                'stale': self._stale, 'images': self._images, 'commands': self._commands,
+                'bad_images': self._bad_images.count, 'bad_compass': self._bad_compass.count,
+                'errors': self._errors.count, 'viewframes': int(self._stats.viewframes),
+                'entries': int(self._stats.entries), 'depth': int(self._stats.depth),
+                'bytes': int(self._stats.nbytes), 'prune_level': params.prune_level,
+                'max_entries': params.max_entries, 'map_path': params.map_path})
+            return state
+
+    def _publish_state(self) -> None:
+        if not self.context.ok():
+            return
+        state = self.summary()
+        self._state_pub.publish(json_message(state))
+        self._diagnostics_pub.publish(self._diagnostics(state))
+
+    def _diagnostics(self, state: Mapping[str, Any]) -> DiagnosticArray:
+        status = DiagnosticStatus()
+        status.name = f'{self.get_name()}: route following'
+        status.hardware_id = str(state['map_path'])
+        if state['state'] == 'lost':
+            status.level = DiagnosticStatus.ERROR
+        elif state['running'] and state['stale']:
+            status.level = DiagnosticStatus.WARN
+        else:
+            status.level = DiagnosticStatus.OK
+        status.message = state['state'] + (' (no images)' if state['running'] and
+                                           state['stale'] else '')
+        status.values = [KeyValue(key=key, value=_text(value))
+                         for key, value in sorted(state.items())]
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        return msg
+
+    @property
+    def controller(self) -> RepeatController:
+        """The plain controller this node wraps (for tests in the same process)."""
+        return self._controller
+
+
+def _text(value: Any) -> str:
+    if isinstance(value, float):
+        return f'{value:.6g}' if math.isfinite(value) else str(value)
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    return str(value)
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Console script ``repeat``: ``ros2 run ltmap_ros repeat --ros-args --params-file ...``.
+
+    :param args: command line (default ``sys.argv``).
+    :returns: the exit code.
+    """
+    return run_node(RepeatNode, args)
+
+
+__all__ = ['RepeatNode', 'limited_command', 'main', 'repeat_node_parameters',
+           'repeat_parameters_from']

@@ -1,0 +1,417 @@
+"""``teach``: builds the LT-Map of a route from the camera images (and a compass) over ROS.
+
+A thin shell over :class:`ltmap_ros.teach.TeachSession`, the class ``ltmap teach BAG`` runs:
+subscribes the images (``sensor_msgs/Image``, or ``CompressedImage`` with ``compressed``) and
+``/odom`` or ``/imu`` as compass, pairs every image with the compass message of its stamp, and
+feeds the session. Service ``~/save_map`` (std_srvs/Trigger); the map is also saved atomically
+on shutdown (SIGINT, SIGTERM). Publishes ``~/state`` (std_msgs/String JSON, transient-local)
+and, where positions are known (odometry), ``~/viewframes`` (visualization_msgs/MarkerArray).
+Parameters: the table :class:`ltmap_ros.teach.TeachParameters` (``config/teach.yaml``).
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+import threading
+from collections import deque
+from dataclasses import dataclass
+from typing import Any, Callable, Generic, Mapping, Sequence, TypeVar
+
+import numpy as np
+from geometry_msgs.msg import Point
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import CompressedImage, Image, Imu
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+from visualization_msgs.msg import Marker, MarkerArray
+
+from ltmap_ros.core.errors import ConfigError, LtmapError
+from ltmap_ros.params import from_mapping
+from ltmap_ros.ros.common import (ErrorCounter, NodeParameters, ParamSpec, image_to_gray,
+                                  imu_yaw, json_message, latched_qos, odometry_yaw, run_node,
+                                  sensor_qos, time_ns)
+from ltmap_ros.teach import TEACH_NODE_NAME, TeachParameters, TeachSession, teach_parameter_specs
+
+T = TypeVar('T')
+
+# Parameters whose change the running node cannot apply: the tree's "same element" gates
+# define the map already built, and the compass keeps state (its yaw) built with its settings.
+FIXED_WHILE_RUNNING = frozenset({'tree_max_hamming', 'tree_max_angle_deg',
+                                 'compass_max_hamming', 'compass_min_matches',
+                                 'compass_inlier_angle_deg', 'compass_iterations',
+                                 'compass_seed'})
+_ORB_PARAMETERS = frozenset({'orb_n_features', 'orb_fast_threshold', 'orb_scale_factor',
+                             'orb_n_levels', 'orb_edge_threshold', 'orb_patch_size',
+                             'orb_border_margin', 'orb_score_harris'})
+
+
+def teach_node_parameters() -> list[ParamSpec]:
+    """Return the teach node's declared parameters: the rows of ``TeachParameters``.
+
+    Parameters in :data:`FIXED_WHILE_RUNNING` are declared read-only (see there).
+
+    :returns: one :class:`ParamSpec` per row of the table, in its order.
+    """
+    specs = []
+    for spec in teach_parameter_specs():
+        kwargs = spec.ros_kwargs()
+        if spec.name in FIXED_WHILE_RUNNING:
+            kwargs['read_only'] = True
+        specs.append(ParamSpec(**kwargs))
+    return specs
+
+
+def teach_parameters_from(values: Mapping[str, Any]) -> TeachParameters:
+    """Build the :class:`TeachParameters` of the node's declared parameter values.
+
+    :param values: ``{parameter name: value}``.
+    :returns: the parameters.
+    :raises ConfigError: for a value outside its range, naming it.
+    """
+    return from_mapping(TeachParameters, values)
+
+
+def image_qos(reliability: str) -> QoSProfile:
+    """Return the QoS of the image and compass subscriptions.
+
+    ``best_effort``: the sensor profile (keep last 5; a live camera drops rather than queues).
+    ``reliable``: keep all, reliable, so no frame of a replayed bag is lost however slowly the
+    landmarks are extracted (the publisher must be reliable too).
+
+    :param reliability: ``'best_effort'`` or ``'reliable'``.
+    :returns: the profile.
+    :raises ConfigError: for another name.
+    """
+    if reliability == 'reliable':
+        return QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
+    return sensor_qos(reliability)
+
+
+# ------------------------------------------------------------------------ compass pairing
+
+@dataclass(frozen=True)
+class CompassSample:
+    """One compass reading.
+
+    :param stamp_ns: its time [ns].
+    :param yaw: yaw [rad] (None for a message that carries only a position).
+    :param position: (3,) position [m], or None.
+    """
+
+    stamp_ns: int
+    yaw: float | None
+    position: np.ndarray | None
+
+
+class StampPairing(Generic[T]):
+    """Pairs images with the compass reading of their time, whatever order they arrive in.
+
+    Image and compass messages come on different topics, so the node may receive an image
+    before the odometry message of the same instant. An image is released once a compass
+    reading at or after its stamp has arrived (or a later image ``max_wait`` [s] newer, or on
+    :meth:`flush`), paired with the latest reading at or before its stamp: the reading
+    ``ltmap teach`` pairs it with when it reads the same messages from a bag in log-time order.
+
+    :param max_wait: how long (in image time) an image waits for its compass reading [s].
+    :param history: compass readings kept [count], >= 1.
+    :raises ConfigError: for a negative wait or an empty history.
+    """
+
+    def __init__(self, max_wait: float = 0.5, history: int = 1000) -> None:
+        if not (math.isfinite(max_wait) and max_wait >= 0.0):
+            raise ConfigError(f'pairing max_wait is {max_wait} s; allowed: >= 0')
+        if history < 1:
+            raise ConfigError(f'pairing history is {history}; allowed: >= 1')
+        self._max_wait_ns = int(round(max_wait * 1e9))
+        self._stamps: deque[int] = deque(maxlen=history)
+        self._samples: deque[CompassSample] = deque(maxlen=history)
+        self._pending: deque[tuple[int, T]] = deque()
+
+    def add_compass(self, sample: CompassSample) -> list[tuple[T, CompassSample | None]]:
+        """Add a compass reading; return the images it releases, oldest first.
+
+        A reading older than the newest one kept is dropped (out of order).
+
+        :param sample: the reading.
+        :returns: ``[(image, paired reading or None)]``.
+        """
+        if self._stamps and sample.stamp_ns < self._stamps[-1]:
+            return []
+        self._stamps.append(sample.stamp_ns)
+        self._samples.append(sample)
+        return self._release(lambda stamp: stamp <= sample.stamp_ns)
+
+    def add_image(self, stamp_ns: int, item: T) -> list[tuple[T, CompassSample | None]]:
+        """Add an image taken at ``stamp_ns``; return the images ready now, oldest first.
+
+        :param stamp_ns: the image time [ns].
+        :param item: what to hand back with its reading (the image, its stamp...).
+        :returns: ``[(image, paired reading or None)]``.
+        """
+        self._pending.append((int(stamp_ns), item))
+        newest = self._stamps[-1] if self._stamps else None
+        return self._release(lambda stamp: (newest is not None and stamp <= newest)
+                             or stamp_ns - stamp > self._max_wait_ns)
+
+    def flush(self) -> list[tuple[T, CompassSample | None]]:
+        """Release every waiting image with the best reading there is (shutdown, save)."""
+        return self._release(lambda stamp: True)
+
+    def latest(self, stamp_ns: int) -> CompassSample | None:
+        """Return the latest reading at or before ``stamp_ns`` [ns], or None."""
+        index = bisect.bisect_right(self._stamps, stamp_ns)
+        return self._samples[index - 1] if index else None
+
+    @property
+    def waiting(self) -> int:
+        """Return how many images wait for their compass reading."""
+        return len(self._pending)
+
+    def _release(self, ready: Callable[[int], bool]) -> list[tuple[T, CompassSample | None]]:
+        out = []
+        while self._pending and ready(self._pending[0][0]):
+            stamp, item = self._pending.popleft()
+            out.append((item, self.latest(stamp)))
+        return out
+
+
+# ------------------------------------------------------------------------------- the node
+
+class TeachNode(Node):
+    """The teach session as a node; see the module docstring.
+
+    :param node_name: node name (``teach``: the section of ``config/teach.yaml``).
+    :param kwargs: passed to :class:`rclpy.node.Node` (``context``, ``parameter_overrides``).
+    :raises ConfigError: for invalid parameters.
+    :raises CameraModelError: if the camera YAML cannot be loaded.
+    """
+
+    def __init__(self, node_name: str = TEACH_NODE_NAME, **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        try:
+            self._setup()
+        except BaseException:
+            Node.destroy_node(self)
+            raise
+
+    def _setup(self) -> None:
+        self._lock = threading.RLock()
+        self._params = NodeParameters(self, teach_node_parameters(), teach_parameters_from,
+                                      self._on_parameters)
+        params = self._params.config
+        self._session = TeachSession.from_parameters(params)
+        self._pairing: StampPairing[tuple[Any, float]] = StampPairing()
+        self._odometry: StampPairing[None] = StampPairing()   # positions only (other compasses)
+        self._bad_images = ErrorCounter(self.get_logger(), 'reading an image')
+        self._bad_compass = ErrorCounter(self.get_logger(), 'reading a compass message')
+        self._errors = ErrorCounter(self.get_logger(), 'teaching a frame')
+        self._images = 0
+        self._no_compass = 0
+        self._saved: str | None = None
+        self._destroyed = False
+        self._state_pub = self.create_publisher(String, '~/state', latched_qos())
+        self._marker_pub = self.create_publisher(MarkerArray, '~/viewframes', latched_qos())
+        qos = image_qos(params.image_reliability)
+        # odometry: the compass (compass odometry) and the viewframe positions (any compass)
+        self.create_subscription(Odometry, params.odom_topic, self._on_odometry, qos)
+        if params.compass == 'imu':
+            self.create_subscription(Imu, params.imu_topic, self._on_imu, qos)
+        image_type = CompressedImage if params.compressed else Image
+        self.create_subscription(image_type, params.image_topic, self._on_image, qos)
+        self.create_service(Trigger, '~/save_map', self._on_save_map)
+        self._publish_state()
+        self.get_logger().info(
+            f'teaching from {params.image_topic} ({image_type.__name__}, '
+            f'{params.image_reliability}), compass {params.compass}; map -> {params.map_path}')
+
+    # ------------------------------------------------------------------------- inputs
+
+    def _on_image(self, msg: Image | CompressedImage) -> None:
+        try:
+            gray = image_to_gray(msg)
+        except Exception as error:  # noqa: BLE001 - a bad message must not kill the node
+            self._bad_images.record(error)
+            return
+        stamp = time_ns(msg.header.stamp) or self.get_clock().now().nanoseconds
+        with self._lock:
+            self._images += 1
+            if self._session.compass.needs_yaw():
+                self._teach(self._pairing.add_image(stamp, (gray, stamp)))
+            else:
+                self._teach([((gray, stamp), None)])
+
+    def _on_odometry(self, msg: Odometry) -> None:
+        try:
+            p = msg.pose.pose.position
+            position = np.array([p.x, p.y, p.z], dtype=np.float64)
+            if not np.all(np.isfinite(position)):
+                raise LtmapError(f'non-finite odometry position {position}')
+            sample = CompassSample(time_ns(msg.header.stamp), odometry_yaw(msg), position)
+        except Exception as error:  # noqa: BLE001
+            self._bad_compass.record(error)
+            return
+        with self._lock:
+            self._odometry.add_compass(sample)
+            if self._params.config.compass == 'odometry':
+                self._teach(self._pairing.add_compass(sample))
+
+    def _on_imu(self, msg: Imu) -> None:
+        try:
+            sample = CompassSample(time_ns(msg.header.stamp), imu_yaw(msg), None)
+        except Exception as error:  # noqa: BLE001
+            self._bad_compass.record(error)
+            return
+        with self._lock:
+            self._teach(self._pairing.add_compass(sample))
+
+    def _teach(self, ready: list[tuple[tuple[Any, int], CompassSample | None]]) -> None:
+        """Hand the released images to the session (the one line of work per image)."""
+        for (gray, stamp), sample in ready:
+            yaw = None if sample is None else sample.yaw
+            if self._session.compass.needs_yaw() and yaw is None:
+                self._no_compass += 1    # as ltmap teach: no compass yet, cannot be aligned
+                continue
+            odom = sample if self._params.config.compass == 'odometry' else \
+                self._odometry.latest(stamp)
+            position = None if odom is None else odom.position
+            try:
+                result = self._session.add_image(gray, stamp * 1e-9, yaw, position)
+            except Exception as error:  # noqa: BLE001 - count it, keep teaching
+                self._errors.record(error)
+                continue
+            if result.acquired:
+                self._publish_markers()
+            self._publish_state()
+
+    # ------------------------------------------------------------------- parameters
+
+    def _on_parameters(self, old: TeachParameters, new: TeachParameters,
+                       changed: frozenset[str]) -> None:
+        with self._lock:
+            if changed & _ORB_PARAMETERS:
+                self._session.extractor = new.make_extractor()
+            self._session.config = new.teach_config()
+            if 'max_entries' in changed and new.max_entries:
+                self._session.tree.fit_budget(new.max_entries)
+            if 'prune_level' in changed and new.prune_level:
+                self._session.prune(new.prune_level)
+                self.get_logger().info(f'pruned the map to level {new.prune_level}')
+            self._publish_markers()
+            self._publish_state()
+
+    # ------------------------------------------------------------------------ saving
+
+    def _on_save_map(self, request: Trigger.Request,
+                     response: Trigger.Response) -> Trigger.Response:
+        try:
+            path = self.save_map()
+        except Exception as error:  # noqa: BLE001 - the caller gets the reason
+            response.success = False
+            response.message = f'saving the map failed: {error}'
+            return response
+        response.success = path is not None
+        response.message = f'saved {self._summary_text()} to {path}' if path else \
+            'nothing to save: no viewframe taught yet'
+        return response
+
+    def save_map(self) -> str | None:
+        """Finish the route (acquire the last frame), prune, and save the map atomically.
+
+        Images still waiting for their compass reading are taught first; ``prune_level`` is
+        applied as ``ltmap teach`` applies it. Teaching can go on afterwards.
+
+        :returns: the path written, or None when the map holds no viewframe.
+        :raises MapFormatError: if the file cannot be written.
+        """
+        with self._lock:
+            params = self._params.config
+            self._teach(self._pairing.flush())
+            self._session.finish()
+            if self._session.tree.stats().viewframes == 0:
+                return None
+            if params.prune_level:
+                self._session.prune(params.prune_level)
+            self._session.save(params.map_path)
+            self._saved = params.map_path
+            self.get_logger().info(f'saved {self._summary_text()} to {params.map_path}')
+            self._publish_markers()
+            self._publish_state()
+            return params.map_path
+
+    def destroy_node(self) -> None:
+        """Save the map (shutdown by SIGINT/SIGTERM ends here) and destroy the node."""
+        if not self._destroyed and hasattr(self, '_session'):
+            self._destroyed = True
+            try:
+                if self.save_map() is None:
+                    self.get_logger().warning('shutting down with an empty map: nothing saved')
+            except Exception as error:  # noqa: BLE001 - still destroy the node
+                self.get_logger().error(f'saving the map on shutdown failed: {error}')
+        super().destroy_node()
+
+    # ----------------------------------------------------------------------- output
+
+    def summary(self) -> dict[str, Any]:
+        """Return the ``~/state`` content: the map's size and the input counters."""
+        with self._lock:
+            state = self._session.summary()
+            state.update({'images': self._images, 'no_compass': self._no_compass,
+                          'waiting': self._pairing.waiting,
+                          'bad_images': self._bad_images.count,
+                          'bad_compass': self._bad_compass.count,
+                          'errors': self._errors.count, 'map_path': self._params.config.map_path,
+                          'saved': self._saved,
+                          'prune_level': self._params.config.prune_level,
+                          'max_entries': self._params.config.max_entries})
+            return state
+
+    def _summary_text(self) -> str:
+        s = self._session.summary()
+        return (f'{s["viewframes"]} viewframes, {s["entries"]} entries, depth {s["depth"]}, '
+                f'{s["bytes"]} bytes')
+
+    def _publish_state(self) -> None:
+        if self.context.ok():
+            self._state_pub.publish(json_message(self.summary()))
+
+    def _publish_markers(self) -> None:
+        """Publish the viewframe positions (where odometry gave them) as markers."""
+        leaves = self._session.tree.leaves()
+        points = [leaf.position for leaf in leaves if leaf.position is not None]
+        if not points or not self.context.ok():
+            return
+        frame = self._params.config.map_frame
+        stamp = self.get_clock().now().to_msg()
+        dots = Marker(type=Marker.SPHERE_LIST, action=Marker.ADD, ns='viewframes', id=0)
+        line = Marker(type=Marker.LINE_STRIP, action=Marker.ADD, ns='route', id=1)
+        for marker, size, rgb in ((dots, 0.15, (0.1, 0.4, 0.9)), (line, 0.03, (0.5, 0.5, 0.5))):
+            marker.header.frame_id = frame
+            marker.header.stamp = stamp
+            marker.pose.orientation.w = 1.0
+            marker.scale.x = marker.scale.y = marker.scale.z = size
+            marker.color.r, marker.color.g, marker.color.b = rgb
+            marker.color.a = 1.0
+            marker.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in points]
+        self._marker_pub.publish(MarkerArray(markers=[dots, line]))
+
+    @property
+    def session(self) -> TeachSession:
+        """The plain teach session this node wraps (for tests in the same process)."""
+        return self._session
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Console script ``teach``: ``ros2 run ltmap_ros teach --ros-args --params-file ...``.
+
+    :param args: command line (default ``sys.argv``).
+    :returns: the exit code.
+    """
+    return run_node(TeachNode, args)
+
+
+__all__ = ['CompassSample', 'StampPairing', 'TeachNode', 'image_qos', 'main',
+           'teach_node_parameters', 'teach_parameters_from']

@@ -1,0 +1,158 @@
+"""``ltmap info`` and ``ltmap prune`` on a small map, through ``ltmap_ros.cli.main``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ltmap_ros.cli import main
+from ltmap_ros.core import LandmarkTree, TreeConfig, Viewframe
+
+
+def example_tree() -> LandmarkTree:
+    """Return root -> A(10) -> [e(0), B(2) -> [e(0), C(2)]], root -> D(5): 19 entries."""
+    rng = np.random.default_rng(11)
+    descriptors = rng.integers(0, 256, (25, 32), dtype=np.uint8)
+    angles = np.arange(25) * 0.2
+    bearings = np.stack([np.cos(angles), np.sin(angles), np.zeros(25)], axis=1)
+    tree = LandmarkTree(TreeConfig(max_hamming=40, max_angle=0.05, dimension=2))
+    for k, ids in enumerate([range(10), range(12), range(14), range(20, 25)]):
+        ids = list(ids)
+        tree.insert(Viewframe(bearings[ids], descriptors[ids], stamp=float(k),
+                              position=[float(k), 0.0, 0.0]))
+    return tree
+
+
+@pytest.fixture
+def map_path(tmp_path: Path) -> Path:
+    path = tmp_path / 'route.ltmap'
+    example_tree().save(path)
+    return path
+
+
+def test_info_json(map_path, capsys):
+    assert main(['info', str(map_path), '--json']) == 0
+    report = json.loads(capsys.readouterr().out)
+    tree = example_tree()
+    stats = tree.stats()
+    assert {key: report[key] for key in stats.to_dict()} == stats.to_dict()
+    assert report['viewframes'] == 4 and report['entries'] == 19 and report['edges'] == 6
+    assert report['depth'] == 3 and report['entries_by_level'] == [0, 15, 2, 2]
+    assert report['file_bytes'] == map_path.stat().st_size
+    assert report['format_version'] == 1 and report['dimension'] == 2
+    assert report['config'] == tree.config.to_dict()
+    levels = [(row['level'], row['viewframes'], row['entries'], row['edges'])
+              for row in report['levels']]
+    assert levels == [(1, 2, 15, 2), (2, 3, 17, 4), (3, 4, 19, 6)]
+    assert [row['entries_fraction'] for row in report['levels']] == pytest.approx(
+        [15 / 19, 17 / 19, 1.0])
+    assert [row['nbytes'] for row in report['levels']] == [
+        s.nbytes for s in tree.level_stats()]
+
+
+def test_info_table_json_file_and_plot(map_path, tmp_path, capsys):
+    plot = tmp_path / 'tree.png'
+    out = tmp_path / 'info.json'
+    assert main(['info', str(map_path), '--json', str(out), '--plot', str(plot),
+                 '--levels', '2,1']) == 0
+    assert json.loads(out.read_text())['entries'] == 19
+    assert plot.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' and plot.stat().st_size > 5000
+    assert f'tree drawn into {plot}' in capsys.readouterr().out
+    assert main(['info', str(map_path)]) == 0
+    text = capsys.readouterr().out
+    assert 'viewframes 4, entries 19, edges 6, depth 3' in text
+    assert 'entries by level: 0:0 1:15 2:2 3:2' in text
+    rows = [line.split() for line in text.splitlines() if line.strip()[:1].isdigit()]
+    assert [row[:4] for row in rows] == [['1', '2', '15', '2'], ['2', '3', '17', '4'],
+                                         ['3', '(full)', '4', '19']]
+
+
+def test_info_on_a_broken_map_fails_clearly(tmp_path, capsys):
+    path = tmp_path / 'broken.ltmap'
+    path.write_bytes(b'not a map')
+    assert main(['info', str(path)]) == 1
+    error = capsys.readouterr().err
+    assert 'ltmap info: error' in error and str(path) in error
+    assert main(['info', str(path), '--levels', '0']) == 1
+
+
+def test_prune_to_a_level(map_path, tmp_path, capsys):
+    out = tmp_path / 'pruned.ltmap'
+    assert main(['prune', str(map_path), '--level', '2', '--out', str(out)]) == 0
+    text = capsys.readouterr().out
+    assert 'before: 4 viewframes, 19 entries, 6 edges, depth 3' in text
+    assert 'after:  3 viewframes, 17 entries, 4 edges, depth 2' in text
+    pruned = LandmarkTree.load(out)
+    assert pruned.stats() == example_tree().pruned(2).stats()
+    assert [leaf.stamp for leaf in pruned.leaves()] == [0.0, 1.0, 3.0]
+    assert LandmarkTree.load(map_path).stats().entries == 19  # the input is untouched
+
+
+@pytest.mark.parametrize('budget, level, entries', [(16, 1, 15), (17, 2, 17), (50, None, 19)])
+def test_prune_to_a_budget(map_path, tmp_path, capsys, budget, level, entries):
+    out = tmp_path / 'budget.ltmap'
+    assert main(['prune', str(map_path), '--max-entries', str(budget), '--out', str(out)]) == 0
+    assert LandmarkTree.load(out).stats().entries == entries
+    text = capsys.readouterr().out
+    assert (f'pruned at level {level}' if level else 'unpruned') in text
+
+
+def test_prune_refuses_an_impossible_budget(map_path, tmp_path, capsys):
+    out = tmp_path / 'small.ltmap'
+    assert main(['prune', str(map_path), '--max-entries', '10', '--out', str(out)]) == 1
+    assert 'level 1' in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_prune_never_overwrites_the_input(map_path, capsys):
+    before = map_path.read_bytes()
+    other_spelling = map_path.parent / '.' / map_path.name
+    for target in (map_path, other_spelling):
+        for extra in ([], ['--force']):
+            assert main(['prune', str(map_path), '--level', '1', '--out', str(target),
+                         *extra]) == 1
+            assert 'input map' in capsys.readouterr().err
+    assert map_path.read_bytes() == before
+
+
+def test_prune_replaces_an_existing_output_only_with_force(map_path, tmp_path, capsys):
+    out = tmp_path / 'out.ltmap'
+    out.write_bytes(b'keep me')
+    assert main(['prune', str(map_path), '--level', '1', '--out', str(out)]) == 1
+    assert '--force' in capsys.readouterr().err
+    assert out.read_bytes() == b'keep me'
+    assert main(['prune', str(map_path), '--level', '1', '--out', str(out), '--force']) == 0
+    assert LandmarkTree.load(out).stats().entries == 15
+
+
+def test_prune_argument_errors(map_path, tmp_path, capsys):
+    out = tmp_path / 'out.ltmap'
+    assert main(['prune', str(map_path), '--level', '0', '--out', str(out)]) == 1
+    assert 'level' in capsys.readouterr().err and not out.exists()
+    with pytest.raises(SystemExit) as exit_info:
+        main(['prune', str(map_path), '--level', '1', '--max-entries', '5', '--out', str(out)])
+    assert exit_info.value.code == 2
+    with pytest.raises(SystemExit):
+        main(['prune', str(map_path), '--out', str(out)])
+    assert main(['prune', str(tmp_path / 'missing.ltmap'), '--level', '1',
+                 '--out', str(out)]) == 1
+    assert 'cannot read' in capsys.readouterr().err
+
+
+def test_tree_layout_and_drawing(tmp_path):
+    from ltmap_ros.viz.tree_plot import save_tree_plot, tree_layout
+    tree = example_tree()
+    layout = tree_layout(tree)
+    # pre-order: root, A, e, B, e, C, D; leaves at 0..3, parents centred over their children.
+    assert layout.depth.tolist() == [0, 1, 2, 2, 3, 3, 1]
+    assert layout.entries.tolist() == [0, 10, 0, 2, 0, 2, 5]
+    assert layout.x.tolist() == [1.875, 0.75, 0.0, 1.5, 1.0, 2.0, 3.0]
+    for labelled in (120, 1):  # boxes with counts, or dots coloured by count
+        path = save_tree_plot(tree, tmp_path / f'{labelled}.png', prune_levels=(1, 2, 7),
+                              max_labelled_leaves=labelled)
+        assert path.read_bytes()[:4] == b'\x89PNG'
+    empty = save_tree_plot(LandmarkTree(), tmp_path / 'empty.png')
+    assert empty.stat().st_size > 0
