@@ -87,8 +87,10 @@ def bag_frames(bag: Any, image_topic: str, compass: str, odom_topic: str,
     """Yield ``(gray image, stamp [s], compass yaw [rad] or None, position (3,) or None)``.
 
     Messages are read in log-time order; each image is paired with the latest odometry and IMU
-    message logged before it. The stamp is the image's log time (the teach node uses its
-    receive time the same way). Images that do not decode raise :class:`BagError`.
+    message logged at or before its log time (messages logged at the same time count as
+    before it, whatever their order in the file). Images before the first compass message are
+    skipped. The stamp is the image's log time (the teach node uses its receive time the same
+    way). Images that do not decode raise :class:`BagError`.
 
     :param bag: an open :class:`ltmap_ros.bag.reader.BagReader`.
     """
@@ -112,19 +114,30 @@ def bag_frames(bag: Any, image_topic: str, compass: str, odom_topic: str,
     odom_yaw: float | None = None
     imu_yaw: float | None = None
     position: np.ndarray | None = None
+    pending: Any = None   # the last image, emitted once every message of its log time is in
+
+    def emit(msg: Any) -> Iterator[tuple[np.ndarray, float, float | None, np.ndarray | None]]:
+        yaw = {'odometry': odom_yaw, 'imu': imu_yaw}.get(compass)
+        if compass in ('odometry', 'imu') and yaw is None:
+            return   # no compass yet: the frame cannot be aligned
+        yield image_from_message(msg), msg.log_time_ns * 1e-9, yaw, \
+            None if position is None else position.copy()
+
     for msg in bag.messages(topics=wanted):
-        if msg.topic == odom_topic:
+        if pending is not None and msg.log_time_ns > pending.log_time_ns:
+            yield from emit(pending)
+            pending = None
+        if msg.topic == image_topic:
+            if pending is not None:
+                yield from emit(pending)
+            pending = msg
+        elif msg.topic == odom_topic:
             position, orientation = pose_from_odometry(msg)
             odom_yaw = yaw_from_quaternion(orientation)
         elif msg.topic == imu_topic and compass == 'imu':
             imu_yaw = yaw_from_quaternion(orientation_from_imu(msg))
-        elif msg.topic == image_topic:
-            yaw = {'odometry': odom_yaw, 'imu': imu_yaw}.get(compass)
-            if compass in ('odometry', 'imu') and yaw is None:
-                continue   # no compass yet: the frame cannot be aligned
-            image = image_from_message(msg)
-            yield image, msg.log_time_ns * 1e-9, yaw, \
-                None if position is None else position.copy()
+    if pending is not None:
+        yield from emit(pending)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -148,12 +161,13 @@ def run(args: argparse.Namespace) -> int:
     if out.exists() and not args.force:
         raise ConfigError(f'{out} exists; pass --force to overwrite it')
     session = TeachSession.from_parameters(params, beside=args.bag)
+    progress = not args.quiet and sys.stderr.isatty()
     with BagReader(args.bag) as bag:
         total = bag.topics[params.image_topic].count if params.image_topic in bag.topics else 0
         for image, stamp, yaw, position in bag_frames(bag, params.image_topic, params.compass,
                                                       params.odom_topic, params.imu_topic):
             result = session.add_image(image, stamp, yaw, position)
-            if not args.quiet and (result.frame % 20 == 0 or result.acquired):
+            if progress and (result.frame % 20 == 0 or result.acquired):
                 print(f'\rteach: frame {result.frame + 1}/{total}  viewframes '
                       f'{session.tree.stats().viewframes}', end='', file=sys.stderr)
     if session.frames == 0:
@@ -165,7 +179,7 @@ def run(args: argparse.Namespace) -> int:
     session.save(out)
     summary = session.summary()
     summary['map'] = str(out)
-    if not args.quiet:
+    if progress:
         print('', file=sys.stderr)
     print(f'teach: {summary["frames"]} frames -> {summary["viewframes"]} viewframes, '
           f'{summary["entries"]} entries, depth {summary["depth"]}, {summary["bytes"]} bytes '

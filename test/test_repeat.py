@@ -175,8 +175,10 @@ def test_forward_and_reverse_reach_their_goals(world, route):
 
 
 def test_pruned_map_and_visual_compass_still_arrive(world, route):
-    pruned = prepare_map(route.copy(), max_entries=route.stats().entries // 3)
-    assert pruned.stats().entries <= route.stats().entries // 3
+    pruned = prepare_map(route.copy(), prune_level=3)
+    assert pruned.stats().depth == 3 and pruned.stats().entries < 0.5 * route.stats().entries
+    budget = prepare_map(route.copy(), max_entries=route.stats().entries // 3)
+    assert budget.stats().entries <= route.stats().entries // 3
     controller = RepeatController(pruned, NAV, RepeatConfig(),
                                   compass=CompassConfig(mode='visual'))
     controller.start()

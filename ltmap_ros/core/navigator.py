@@ -11,7 +11,8 @@ import numpy as np
 
 from ltmap_ros.core.errors import ConfigError, NavigationError
 from ltmap_ros.core.homing import pseudo_huber, secant_homing, similarity
-from ltmap_ros.core.matching import match_landmarks, match_viewframes, Matches
+from ltmap_ros.core.matching import (hamming_distances, match_landmarks, match_viewframes,
+                                     mutual_nearest)
 from ltmap_ros.core.tree import LandmarkTree, TreeNode
 from ltmap_ros.core.viewframe import DESCRIPTOR_BYTES, Viewframe
 
@@ -186,6 +187,22 @@ class _Evaluation:
     homing: np.ndarray
 
 
+@dataclass(frozen=True, eq=False)
+class _Window:
+    """The landmarks of the distinct nodes on the paths of a few consecutive viewframes.
+
+    :param key: the viewframe indices, in order.
+    :param bearings: (U, 3) bearings of all the distinct nodes' entries.
+    :param descriptors: (U, 32) their descriptors.
+    :param columns: for each index, the (N_i,) rows of its rebuilt viewframe, in order.
+    """
+
+    key: tuple[int, ...]
+    bearings: np.ndarray
+    descriptors: np.ndarray
+    columns: dict[int, np.ndarray]
+
+
 @dataclass(eq=False)
 class _Partial:
     """A partial root-to-node path of the localisation beam."""
@@ -264,6 +281,7 @@ class Navigator:
         self._stall_frames = 0
         self._directions: list[np.ndarray] = []
         self._goal_own: Viewframe | bool | None = None
+        self._windows: dict[tuple[int, ...], _Window] = {}
         self._last_similarity = math.inf
         self._leaf_of = {id(leaf): i for i, leaf in enumerate(tree.leaves())}
 
@@ -395,13 +413,62 @@ class Navigator:
     # ----------------------------------------------------------------- following
 
     def _evaluate(self, current: Viewframe, index: int) -> _Evaluation:
-        reference = self._tree.viewframe(index)
-        matches: Matches = match_viewframes(current, reference, self._config.max_hamming,
-                                            self._config.homing_max_angle)
-        stored = reference.bearings[matches.reference]
-        seen = current.bearings[matches.query]
-        return _Evaluation(index, len(matches), similarity(stored, seen, self._config.huber_b),
-                           secant_homing(stored, seen))
+        """Return the current view against viewframe ``index`` (see :meth:`_evaluate_many`)."""
+        return self._evaluate_many(current, [index])[0]
+
+    def _window_columns(self, indices: list[int]) -> _Window:
+        """Return the distinct nodes on the paths of ``indices``, as one landmark table."""
+        key = tuple(indices)
+        cached = self._windows.get(key)
+        if cached is not None:
+            return cached
+        offsets: dict[int, int] = {}
+        nodes: list[TreeNode] = []
+        columns: dict[int, np.ndarray] = {}
+        total = 0
+        for index in indices:
+            parts = []
+            for node in self._tree.path(index):
+                start = offsets.get(id(node))
+                if start is None:
+                    start = offsets[id(node)] = total
+                    nodes.append(node)
+                    total += len(node)
+                parts.append(np.arange(start, start + len(node), dtype=np.intp))
+            columns[index] = np.concatenate(parts)
+        window = _Window(key, np.concatenate([node.bearings for node in nodes]),
+                         np.concatenate([node.descriptors for node in nodes]), columns)
+        if len(self._windows) >= 4:      # the window moves slowly: keep a few
+            self._windows.pop(next(iter(self._windows)))
+        self._windows[key] = window
+        return window
+
+    def _evaluate_many(self, current: Viewframe, indices: list[int]) -> list[_Evaluation]:
+        """Return the current view against each viewframe in ``indices``.
+
+        Neighbouring viewframes share most of their path, so the descriptor distances are
+        computed once over the distinct nodes of all the paths, then each viewframe is matched
+        (mutual nearest within ``max_hamming``, gated by ``homing_max_angle``, exactly as
+        :func:`~ltmap_ros.core.matching.match_viewframes` on the rebuilt viewframe would) on
+        its own columns.
+        """
+        config = self._config
+        window = self._window_columns(indices)
+        distances = hamming_distances(current.descriptors, window.descriptors)
+        if config.homing_max_angle is not None and distances.size:
+            cosines = current.bearings @ window.bearings.T
+            distances = np.where(cosines < math.cos(config.homing_max_angle),
+                                 np.iinfo(np.int32).max, distances)
+        results = []
+        for index in indices:
+            columns = window.columns[index]
+            matches = mutual_nearest(distances[:, columns], config.max_hamming)
+            stored = window.bearings[columns[matches.reference]]
+            seen = current.bearings[matches.query]
+            results.append(_Evaluation(index, len(matches),
+                                       similarity(stored, seen, config.huber_b),
+                                       secant_homing(stored, seen)))
+        return results
 
     def _result(self, state: str, evaluation: _Evaluation | None = None) -> NavigationStep:
         self._state = state
@@ -455,17 +522,17 @@ class Navigator:
             self._state = FOLLOWING
         self._state = FOLLOWING
 
-        cache: dict[int, _Evaluation] = {}
+        window = [self._target]
+        while len(window) <= config.lookahead and window[-1] != self._goal:
+            window.append(window[-1] + self._direction)
+        evaluations = self._evaluate_many(current, window)
+        cache = {evaluation.index: evaluation for evaluation in evaluations}
 
         def evaluate(index: int) -> _Evaluation:
             if index not in cache:
                 cache[index] = self._evaluate(current, index)
             return cache[index]
 
-        window = [self._target]
-        while len(window) <= config.lookahead and window[-1] != self._goal:
-            window.append(window[-1] + self._direction)
-        evaluations = [evaluate(index) for index in window]
         good = [e for e in evaluations if e.matches >= config.min_matches]
         if not good:
             return self._weak(evaluations[0])

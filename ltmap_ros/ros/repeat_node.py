@@ -31,7 +31,8 @@ from ltmap_ros.repeat import (REPEAT_NODE_NAME, RepeatConfig, RepeatController,
                               RepeatParameters, VelocityCommand, controller_from_parameters)
 from ltmap_ros.ros.common import (ErrorCounter, NodeParameters, ParamSpec, command_qos,
                                   image_to_gray, imu_yaw, json_message, latched_qos,
-                                  make_twist, odometry_yaw, run_node, sensor_qos)
+                                  make_twist, odometry_yaw, run_node, sensor_qos, time_ns)
+from ltmap_ros.ros.teach_node import CompassSample, StampPairing
 
 # Parameters a running controller takes over without starting the route again.
 _DRIVING = frozenset({'max_linear_speed', 'max_angular_speed', 'heading_gain',
@@ -118,7 +119,9 @@ class RepeatNode(Node):
         self._errors = ErrorCounter(self.get_logger(), 'following the route')
         self._images = 0
         self._commands = 0
-        self._yaw: float | None = None
+        # an image waits for the compass reading of its own stamp, at most until the next
+        # image (a yaw from another instant, while turning, is a heading error)
+        self._pairing: StampPairing[tuple[Any, float]] = StampPairing(max_wait=0.0)
         self._stale = True
         self._was_running = False
         self._quiet_after: float | None = None   # publish zeros until this time [s]
@@ -162,15 +165,21 @@ class RepeatNode(Node):
 
     def _on_odometry(self, msg: Odometry) -> None:
         try:
-            self._yaw = odometry_yaw(msg)
+            sample = CompassSample(time_ns(msg.header.stamp), odometry_yaw(msg), None)
         except Exception as error:  # noqa: BLE001 - a bad message must not kill the node
             self._bad_compass.record(error)
+            return
+        with self._lock:
+            self._follow(self._pairing.add_compass(sample))
 
     def _on_imu(self, msg: Imu) -> None:
         try:
-            self._yaw = imu_yaw(msg)
+            sample = CompassSample(time_ns(msg.header.stamp), imu_yaw(msg), None)
         except Exception as error:  # noqa: BLE001
             self._bad_compass.record(error)
+            return
+        with self._lock:
+            self._follow(self._pairing.add_compass(sample))
 
     def _on_image(self, msg: Image | CompressedImage) -> None:
         try:
@@ -180,24 +189,39 @@ class RepeatNode(Node):
             return
         with self._lock:
             self._images += 1
-            if self._controller.compass.needs_yaw() and self._yaw is None:
-                self._bad_compass.record(RuntimeError(
-                    f'no {self._params.config.compass} yaw received yet: image ignored'))
+            received = self._now()
+            if not self._controller.compass.needs_yaw():
+                self._follow([((gray, received), None)])
                 return
-            try:
-                step = self._controller.add_image(gray, self._now(), self._yaw)
-            except Exception as error:  # noqa: BLE001 - count it, keep going
-                self._errors.record(error)
-                return
-            self._last_step = step
-            self._stale = False
-            if step.state == 'following':
-                self._publish_homing(step.homing_base)
-            if step.state in ('arrived', 'lost'):
-                self._publish_command(VelocityCommand.zero())
-                self.get_logger().info(f'{step.state} (target {step.target}, goal {step.goal},'
-                                       f' similarity {step.similarity:.3g})')
-            self._publish_state()
+            stamp = time_ns(msg.header.stamp) or self.get_clock().now().nanoseconds
+            self._follow(self._pairing.add_image(stamp, (gray, received)))
+
+    def _follow(self, ready: list[tuple[tuple[Any, float], CompassSample | None]]) -> None:
+        """Hand the freshest released image to the controller (older ones are dropped)."""
+        if not ready:
+            return
+        (gray, received), sample = ready[-1]
+        yaw = None if sample is None else sample.yaw
+        if self._controller.compass.needs_yaw() and yaw is None:
+            self._bad_compass.record(RuntimeError(
+                f'no {self._params.config.compass} reading at or before the image stamp: '
+                'image ignored'))
+            return
+        was = self._controller.state['state']
+        try:
+            step = self._controller.add_image(gray, received, yaw)
+        except Exception as error:  # noqa: BLE001 - count it, keep going
+            self._errors.record(error)
+            return
+        self._last_step = step
+        self._stale = False
+        if step.state == 'following':
+            self._publish_homing(step.homing_base)
+        if step.state in ('arrived', 'lost') and was != step.state:
+            self._publish_command(VelocityCommand.zero())
+            self.get_logger().info(f'{step.state} (target {step.target}, goal {step.goal}, '
+                                   f'similarity {step.similarity:.3g})')
+        self._publish_state()
 
     # ------------------------------------------------------------------- commands
 

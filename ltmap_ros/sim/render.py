@@ -406,7 +406,7 @@ class Renderer:
             band = elevation <= sky.max_elevation
             band_index = valid[is_sky][band]
             azimuth = np.arctan2(directions[is_sky, 1], directions[is_sky, 0])[band]
-            map_x = ((azimuth + math.pi) / sky.resolution).astype(np.float32)
+            map_x = (np.mod(azimuth, 2 * math.pi) / sky.resolution).astype(np.float32)
             map_y = row[band].astype(np.float32)
             down = ~is_sky & (dz < -1e-4)
             ground_index = valid[down]
@@ -659,7 +659,10 @@ class Renderer:
         cols = np.clip(np.rint(uv[:, 0]).astype(np.intp)[:, None, None] + offsets[None, None, :],
                        0, self.width - 1)
         label = labels[rows, cols].reshape(len(ids), 9)
-        seen = (label == owners[:, None]).any(axis=1)
+        # a blob centre must show its own board on its own pixel; a board or roof corner lies
+        # on the outline, so one of its 3 x 3 neighbours showing the board suffices
+        corner = world.feature_side[ids] == 0
+        seen = (label[:, 4] == owners) | (corner & (label == owners[:, None]).any(axis=1))
         return ids[seen], uv[seen], base[seen]
 
 

@@ -159,7 +159,7 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
     params = dataclasses.replace(params,
                                  camera_yaml=str(params.resolve_camera_yaml(map_path.parent)))
     camera_model = load_camera(params.camera_yaml)
-    renderer = Renderer(world, camera_model, RenderOptions())
+    renderer = Renderer(world, camera_model, RenderOptions(seed=seed))
     controller = controller_from_parameters(params, tree)
     sim_config = RepeatSimConfig(rate=rate, time_factor=time_factor, start_offset=start_offset,
                                  start_yaw_offset=start_yaw)

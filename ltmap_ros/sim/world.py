@@ -431,7 +431,9 @@ class World:
         texel = max(config.texel_m, max(width, height) / config.max_texels)
         nx = max(8, int(round(width / texel)))
         ny = max(8, int(round(height / texel)))
-        width, height = nx * texel, ny * texel  # whole texels
+        bottom = center[2] - height / 2
+        width, height = nx * texel, ny * texel  # whole texels; the lower edge stays put
+        center = np.array([center[0], center[1], bottom + height / 2])
         textures = []
         features = []
         for side in (1.0, -1.0):

@@ -1,0 +1,179 @@
+"""``ltmap bench``: what each stage of teach and repeat costs, against bare ORB extraction.
+
+Every figure is measured in the same run on the same frames, and printed as a ratio against
+the baseline (OpenCV's ``ORB.detectAndCompute`` on the camera image inside the mirror mask, with
+the same ORB settings), so the numbers mean the same on a fast and a slow machine::
+
+    ltmap bench [--seed S] [--frames N] [--repeats R] [--json FILE]
+
+Stages: rendering the synthetic world (the simulator must be cheaper than what it feeds), ORB
+landmark extraction with bearings, one teach step (match against the last viewframe, acquire,
+insert), one repeat step (navigator + command), localisation top-down in the tree against a
+linear scan over every viewframe, and saving / loading the map.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Register the options of ``ltmap bench``."""
+    parser.add_argument('--seed', type=int, default=1, help='world and route seed (default 1)')
+    parser.add_argument('--length-m', type=float, default=40.0,
+                        help='route length [m] (default 40)')
+    parser.add_argument('--frames', type=int, default=60,
+                        help='frames along the route (default 60)')
+    parser.add_argument('--repeats', type=int, default=3,
+                        help='times each stage runs over all frames; the median is kept')
+    parser.add_argument('--camera', type=Path, default=None,
+                        help="camera YAML (default: the package's catadioptric camera)")
+    parser.add_argument('--json', type=Path, default=None, help='write the figures as JSON')
+
+
+def _median_per_call(function: Callable[[Any], Any], inputs: list[Any], repeats: int) -> float:
+    """Return the median over ``repeats`` passes of the mean time of one call [s]."""
+    passes = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for item in inputs:
+            function(item)
+        passes.append((time.perf_counter() - start) / max(len(inputs), 1))
+    return statistics.median(passes)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Measure every stage and print the table; return 0."""
+    import tempfile
+
+    import cv2
+    import numpy as np
+
+    from ltmap_ros.core.errors import ConfigError
+    from ltmap_ros.core.homing import similarity
+    from ltmap_ros.core.matching import match_viewframes
+    from ltmap_ros.core.navigator import Navigator
+    from ltmap_ros.core.tree import LandmarkTree
+    from ltmap_ros.params import load_parameters
+    from ltmap_ros.repeat import REPEAT_NODE_NAME, RepeatController, RepeatParameters
+    from ltmap_ros.sim.render import Renderer
+    from ltmap_ros.sim.route import RouteConfig
+    from ltmap_ros.sim.world import World
+    from ltmap_ros.teach import TEACH_NODE_NAME, TeachParameters, TeachSession
+    from ltmap_ros.teach_cli import default_params_file
+    from ltmap_ros.vision.camera import load_camera
+
+    if args.frames < 2 or args.repeats < 1:
+        raise ConfigError('--frames must be >= 2 and --repeats >= 1')
+    teach_params = load_parameters(TeachParameters, default_params_file('teach.yaml'),
+                                   TEACH_NODE_NAME, {'compass': 'odometry'})
+    repeat_params = load_parameters(RepeatParameters, default_params_file('repeat.yaml'),
+                                    REPEAT_NODE_NAME, {'compass': 'odometry'})
+    camera = load_camera(args.camera or teach_params.resolve_camera_yaml())
+    world = World.from_seed(args.seed, route_config=RouteConfig(length_m=args.length_m))
+    renderer = Renderer(world, camera)
+    route = world.route
+    poses = [route.pose_at(s) for s in np.linspace(0.0, route.length, args.frames)]
+    print(f'ltmap bench: {args.frames} frames along a {route.length:.0f} m route, camera '
+          f'{camera.width}x{camera.height}, {args.repeats} passes per stage', file=sys.stderr)
+
+    images = [renderer.render(pose).image for pose in poses]
+    orb_config = teach_params.orb_config()
+    orb = cv2.ORB_create(nfeatures=orb_config.n_features, scaleFactor=orb_config.scale_factor,
+                         nlevels=orb_config.n_levels, edgeThreshold=orb_config.edge_threshold,
+                         fastThreshold=orb_config.fast_threshold,
+                         patchSize=orb_config.patch_size)
+    mask = camera.valid_mask()
+    extractor = teach_params.make_extractor()
+    views = [extractor.extract(image, stamp=float(i)) for i, image in enumerate(images)]
+    yaws = [pose.yaw for pose in poses]
+
+    figures: dict[str, float] = {}
+    figures['bare_orb'] = _median_per_call(lambda image: orb.detectAndCompute(image, mask),
+                                           images, args.repeats)
+    figures['render'] = _median_per_call(renderer.render, poses, args.repeats)
+    figures['extract'] = _median_per_call(extractor.extract, images, args.repeats)
+
+    def teach_pass(_: Any) -> TeachSession:
+        session = TeachSession(None, teach_params.tree_config(), teach_params.teach_config(),
+                               teach_params.compass_config())
+        for i, (view, yaw) in enumerate(zip(views, yaws)):
+            session.add_viewframe(view, float(i), yaw)
+        session.finish()
+        return session
+
+    figures['teach_step'] = _median_per_call(teach_pass, [None], args.repeats) / len(views)
+    tree = teach_pass(None).tree
+
+    def repeat_pass(_: Any) -> None:
+        controller = RepeatController(tree, repeat_params.navigator_config(),
+                                      repeat_params.repeat_config(), None,
+                                      repeat_params.compass_config(), start=0)
+        controller.start()
+        for i, (view, yaw) in enumerate(zip(views, yaws)):
+            controller.add_viewframe(view, float(i), yaw)
+
+    figures['repeat_step'] = _median_per_call(repeat_pass, [None], args.repeats) / len(views)
+
+    navigator = Navigator(tree, repeat_params.navigator_config())
+    aligned = [view.rotated(np.array([[np.cos(y), -np.sin(y), 0.0], [np.sin(y), np.cos(y), 0.0],
+                                      [0.0, 0.0, 1.0]])) for view, y in zip(views, yaws)]
+    navigator_config = repeat_params.navigator_config()
+    stored = tree.viewframes()
+
+    def linear_scan(view: Any) -> int:
+        scores = []
+        for reference in stored:
+            matches = match_viewframes(view, reference, navigator_config.max_hamming,
+                                       navigator_config.localise_max_angle)
+            scores.append(similarity(reference.bearings[matches.reference],
+                                     view.bearings[matches.query], navigator_config.huber_b)
+                          if len(matches) >= navigator_config.min_matches else np.inf)
+        return int(np.argmin(scores))
+
+    figures['localise_top_down'] = _median_per_call(navigator.localise, aligned, args.repeats)
+    figures['localise_linear_scan'] = _median_per_call(linear_scan, aligned, args.repeats)
+
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / 'bench.ltmap'
+        figures['map_save'] = _median_per_call(lambda _: tree.save(path), [None], args.repeats)
+        figures['map_load'] = _median_per_call(lambda _: LandmarkTree.load(path), [None],
+                                               args.repeats)
+    stats = tree.stats()
+    baseline = figures['bare_orb']
+    rows = [
+        ('bare_orb', 'bare ORB detectAndCompute (baseline)'),
+        ('render', 'render one synthetic frame'),
+        ('extract', 'ORB landmarks with bearings (extractor)'),
+        ('teach_step', 'teach step on landmarks (match, acquire, insert)'),
+        ('repeat_step', 'repeat step on landmarks (navigator, command)'),
+        ('localise_top_down', 'localise: top-down in the tree'),
+        ('localise_linear_scan', 'localise: linear scan over every viewframe'),
+        ('map_save', 'save the map (atomic)'),
+        ('map_load', 'load and validate the map'),
+    ]
+    print(f'map: {stats.viewframes} viewframes, {stats.entries} entries, depth {stats.depth}, '
+          f'{stats.nbytes} bytes')
+    print(f'{"stage":52s} {"x bare ORB":>10s}')
+    for key, label in rows:
+        print(f'{label:52s} {figures[key] / baseline:10.3f}')
+    print(f'(baseline measured here: {baseline * 1e3:.1f} ms per frame; ratios are the figures)')
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        report = {
+            'baseline': 'bare_orb',
+            'frames': args.frames,
+            'camera': {'width': camera.width, 'height': camera.height},
+            'map': {'viewframes': stats.viewframes, 'entries': stats.entries,
+                    'depth': stats.depth, 'nbytes': stats.nbytes},
+            'ratios': {key: figures[key] / baseline for key, _ in rows},
+            'seconds': figures,
+        }
+        args.json.write_text(json.dumps(report, indent=2) + '\n')
+    return 0
