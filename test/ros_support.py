@@ -4,13 +4,9 @@ waits, and a runner for the installed node executables (what ``ros2 run`` starts
 
 from __future__ import annotations
 
-import os
-import signal
-import subprocess
 import threading
-import time
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable
 
 import rclpy
 from rclpy.context import Context
@@ -18,25 +14,9 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.task import Future
 
-PACKAGE = 'ltmap_ros'
-POLL_S = 0.02
-
-
-def wait_for(predicate: Callable[[], Any], timeout_s: float, poll_s: float = POLL_S) -> bool:
-    """Poll ``predicate`` until it returns true or ``timeout_s`` [s] have passed.
-
-    :param predicate: condition to wait for (called in the test thread).
-    :param timeout_s: deadline [s].
-    :param poll_s: time between polls [s].
-    :returns: True if the condition held before the deadline.
-    """
-    deadline = time.monotonic() + timeout_s
-    while True:
-        if predicate():
-            return True
-        if time.monotonic() >= deadline:
-            return False
-        time.sleep(poll_s)
+# The process runner lives in the package (``ltmap demo`` uses it too); re-exported here.
+from ltmap_ros.ros.processes import (PACKAGE, POLL_S, NodeProcess, config_file,  # noqa: F401
+                                     executable, package_prefix, ros_args, wait_for)
 
 
 class RosTestContext:
@@ -116,119 +96,6 @@ class RosTestContext:
         self.close()
         if exc_type is None and self.spin_errors:
             raise AssertionError(f'a callback raised while spinning: {self.spin_errors[0]!r}')
-
-
-def package_prefix() -> Path:
-    """Return the install prefix of ltmap_ros from the ament index (``install/ltmap_ros``).
-
-    :returns: the prefix.
-    :raises ament_index_python.packages.PackageNotFoundError: if the package is not installed
-        or ``install/setup.bash`` was not sourced.
-    """
-    from ament_index_python.packages import get_package_prefix
-    return Path(get_package_prefix(PACKAGE))
-
-
-def executable(name: str) -> Path:
-    """Return the installed console script ``lib/ltmap_ros/<name>``.
-
-    :param name: teach, repeat, simulate or replay.
-    :returns: its path (as ``ros2 run ltmap_ros <name>`` would find it).
-    """
-    return package_prefix() / 'lib' / PACKAGE / name
-
-
-def config_file(name: str) -> Path:
-    """Return the installed parameter file ``share/ltmap_ros/config/<name>``.
-
-    :param name: file name, e.g. ``replay.yaml``.
-    :returns: its path.
-    """
-    from ament_index_python.packages import get_package_share_directory
-    return Path(get_package_share_directory(PACKAGE)) / 'config' / name
-
-
-def ros_args(params_file: Path | None = None, parameters: dict[str, str] | None = None,
-             remaps: dict[str, str] | None = None) -> list[str]:
-    """Return a ``--ros-args`` command-line tail.
-
-    :param params_file: a ``--params-file`` to load.
-    :param parameters: ``-p name:=value`` overrides (values in YAML syntax).
-    :param remaps: ``-r from:=to`` remappings.
-    :returns: the argument list (empty if nothing is given).
-    """
-    args: list[str] = []
-    if params_file is not None:
-        args += ['--params-file', str(params_file)]
-    for name, value in (parameters or {}).items():
-        args += ['-p', f'{name}:={value}']
-    for source, target in (remaps or {}).items():
-        args += ['-r', f'{source}:={target}']
-    return ['--ros-args', *args] if args else []
-
-
-class NodeProcess:
-    """An installed node executable run as a child process, as ``ros2 run`` would.
-
-    The child inherits the environment (ROS_DOMAIN_ID, RMW, discovery range); its output goes
-    to ``<log_dir>/<name>.log`` (a file, so a chatty child never blocks on a full pipe).
-    :meth:`stop` sends SIGINT, then SIGTERM, then SIGKILL at its deadlines.
-
-    :param name: the executable (teach, repeat, simulate, replay).
-    :param args: arguments after the executable, e.g. from :func:`ros_args`.
-    :param log_dir: folder for the log file.
-    :param env: extra environment variables.
-    """
-
-    def __init__(self, name: str, args: Sequence[str], log_dir: Path,
-                 env: dict[str, str] | None = None) -> None:
-        self.name = name
-        self.command = [str(executable(name)), *args]
-        self.log_path = Path(log_dir) / f'{name}.log'
-        child_env = dict(os.environ)
-        child_env.setdefault('PYTHONUNBUFFERED', '1')
-        child_env.update(env or {})
-        self._log = open(self.log_path, 'wb')
-        self.process = subprocess.Popen(self.command, stdout=self._log,
-                                        stderr=subprocess.STDOUT, env=child_env)
-
-    def running(self) -> bool:
-        """Return True while the child has not exited."""
-        return self.process.poll() is None
-
-    def output(self) -> str:
-        """Return what the child has written to stdout and stderr so far."""
-        if not self._log.closed:
-            self._log.flush()
-        return self.log_path.read_text(errors='replace')
-
-    def stop(self, timeout_s: float = 20.0) -> int:
-        """Stop the child: SIGINT, then SIGTERM and SIGKILL if it overruns ``timeout_s``.
-
-        :param timeout_s: time allowed after SIGINT (and again after SIGTERM) [s].
-        :returns: the exit code (negative: killed by that signal).
-        """
-        for sig, wait_s in ((signal.SIGINT, timeout_s), (signal.SIGTERM, 5.0),
-                            (signal.SIGKILL, 5.0)):
-            if self.process.poll() is not None:
-                break
-            self.process.send_signal(sig)
-            try:
-                self.process.wait(timeout=wait_s)
-            except subprocess.TimeoutExpired:
-                continue
-        code = self.process.wait()
-        self._log.close()
-        return code
-
-    def __enter__(self) -> NodeProcess:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        if self.process.poll() is None:
-            self.stop()
-        elif not self._log.closed:
-            self._log.close()
 
 
 def write_string_bag(path: Path, topics: dict[str, int], period_ns: int = 10_000_000,

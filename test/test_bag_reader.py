@@ -269,3 +269,14 @@ def test_metadata_listing_a_missing_file(tmp_path: Path) -> None:
     next(bag.glob('*.mcap')).unlink()
     with pytest.raises(BagError, match='which is not in'):
         BagReader(bag)
+
+
+def test_zstd_file_compressed_mcap(shared_data: Path, tmp_path: Path) -> None:
+    # rosbag2's file compression mode stores <name>.mcap.zstd
+    zstandard = pytest.importorskip('zstandard')
+    source = shared_data / 'bags' / 'cdr_test' / 'cdr_test_0.mcap'
+    packed = tmp_path / 'cdr_test_0.mcap.zstd'
+    packed.write_bytes(zstandard.ZstdCompressor().compress(source.read_bytes()))
+    with BagReader(packed) as reader, BagReader(source) as plain:
+        assert [m.data for m in reader.messages()] == [m.data for m in plain.messages()]
+        assert iterated_counts(reader) == Counter({'/array_topic': 4, '/test_topic': 3})

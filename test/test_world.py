@@ -85,14 +85,16 @@ def test_route_config_validation(kwargs: dict, match: str) -> None:
 
 # ---------------------------------------------------------------------------- world
 
-def test_world_is_deterministic_per_seed(world: World) -> None:
-    again = World.from_seed(5)
+def test_world_is_deterministic_per_seed() -> None:
+    short = RouteConfig(length_m=20.0)
+    world, again = World.from_seed(5, route_config=short), World.from_seed(5, route_config=short)
     assert again.feature_points.tobytes() == world.feature_points.tobytes()
     assert again.skyline.image.tobytes() == world.skyline.image.tobytes()
     assert again.boards[3].textures[0][0].tobytes() == world.boards[3].textures[0][0].tobytes()
-    other = World.from_seed(6)
+    other = World.from_seed(6, route_config=short)
     assert other.feature_points.shape != world.feature_points.shape or \
         not np.array_equal(other.feature_points, world.feature_points)
+    assert not np.array_equal(other.route.points, world.route.points)
 
 
 def test_boards_near_and_far_and_off_the_route(world: World) -> None:

@@ -110,7 +110,8 @@ def _open_maybe_compressed(path: Path) -> BinaryIO:
         try:
             import zstandard
         except ImportError as error:
-            raise BagError(f'{path}: zstd-compressed bag file, but zstandard is missing') from error
+            raise BagError(f'{path}: zstd-compressed bag file, but zstandard is missing') \
+                from error
         with path.open('rb') as handle:
             try:
                 data = zstandard.ZstdDecompressor().stream_reader(handle).read()

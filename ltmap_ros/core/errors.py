@@ -37,3 +37,7 @@ class MessageError(LtmapError, ValueError):
 
 class ImageError(LtmapError, ValueError):
     """An image has the wrong size, type or channel count for the camera that should see it."""
+
+
+class DemoError(LtmapError):
+    """The end-to-end demo cannot go on: a node died, or a stage missed its deadline."""

@@ -11,8 +11,7 @@ import numpy as np
 
 from ltmap_ros.core.errors import ConfigError, NavigationError
 from ltmap_ros.core.homing import pseudo_huber, secant_homing, similarity
-from ltmap_ros.core.matching import (hamming_distances, match_landmarks, match_viewframes,
-                                     mutual_nearest)
+from ltmap_ros.core.matching import hamming_distances, match_viewframes, mutual_nearest
 from ltmap_ros.core.tree import LandmarkTree, TreeNode
 from ltmap_ros.core.viewframe import DESCRIPTOR_BYTES, Viewframe
 
@@ -86,8 +85,10 @@ class NavigatorConfig:
     :param localise_max_angle: angular gate for matches during localisation [rad], in (0, pi]:
         a landmark counts for a node only when it is seen within this angle of the stored
         bearing.
-    :param localise_min_fraction: descend into a node when at least this fraction of its
-        landmarks match, in [0, 1].
+    :param localise_min_fraction: descend into a node when at least this fraction of the
+        landmarks on the path down to it (the node's included) match, in [0, 1]. Counting the
+        whole path, not the node alone, keeps a small node (a single landmark, one outlier)
+        from cutting off the right branch.
     :param localise_beam_width: most partial root-to-node paths kept per tree level; >= 1.
     """
 
@@ -179,12 +180,20 @@ class NavigationStep:
 
 @dataclass(frozen=True, eq=False)
 class _Evaluation:
-    """The current view against one viewframe of the route."""
+    """The current view against one viewframe of the route.
+
+    ``coverage`` is the truncated similarity over all the viewframe's entries: the mean of the
+    matched pairs' costs and, for every entry left unmatched (outside the gate, or unseen), the
+    cost of a secant at the gate. Unlike the similarity over matched pairs alone, it keeps
+    falling as the robot approaches from far away, where the gate lets only a few landmarks
+    through and their mean cost says little.
+    """
 
     index: int
     matches: int
     similarity: float
     homing: np.ndarray
+    coverage: float
 
 
 @dataclass(frozen=True, eq=False)
@@ -282,6 +291,7 @@ class Navigator:
         self._directions: list[np.ndarray] = []
         self._goal_own: Viewframe | bool | None = None
         self._windows: dict[tuple[int, ...], _Window] = {}
+        self._localised_nodes = 0
         self._last_similarity = math.inf
         self._leaf_of = {id(leaf): i for i, leaf in enumerate(tree.leaves())}
 
@@ -319,17 +329,32 @@ class Navigator:
         """Return whether the route is followed backwards (towards viewframe 0)."""
         return self._direction < 0
 
+    @property
+    def localised_nodes(self) -> int:
+        """Return how many tree nodes the last :meth:`localise` compared the view with."""
+        return self._localised_nodes
+
     # ----------------------------------------------------------------- localisation
 
-    def _node_matches(self, current: Viewframe, node: TreeNode) -> int:
-        if len(node) == 0 or len(current) == 0:
-            return 0
-        matches = match_landmarks(current.bearings, current.descriptors, node.bearings,
-                                  node.descriptors, self._config.max_hamming,
-                                  self._config.localise_max_angle)
-        return len(matches)
+    def _node_distances(self, current: Viewframe, node: TreeNode,
+                        memo: dict[int, np.ndarray]) -> np.ndarray:
+        """Return the (N, k) Hamming distances of the view to a node's entries, gated.
 
-    def _candidate_leaves(self, current: Viewframe) -> list[int]:
+        Pairs farther apart than ``localise_max_angle`` get the largest int32 (never match).
+        Memoised per localisation in ``memo``, so complete paths reuse their nodes' matrices.
+        """
+        distances = memo.get(id(node))
+        if distances is None:
+            distances = hamming_distances(current.descriptors, node.descriptors)
+            if distances.size:        # a fresh array: gate it in place
+                cosines = current.bearings @ node.bearings.T
+                distances[cosines < math.cos(self._config.localise_max_angle)] = \
+                    np.iinfo(np.int32).max
+            memo[id(node)] = distances
+        return distances
+
+    def _candidate_leaves(self, current: Viewframe,
+                          memo: dict[int, np.ndarray]) -> list[int]:
         """Return the leaf indices reached by the beam search from the root (top-down)."""
         config = self._config
         frontier = [_Partial(self._tree.root, 0, 0)]
@@ -339,26 +364,27 @@ class Navigator:
             for partial in frontier:
                 for child in partial.node.children:
                     size = len(child)
-                    matched = self._node_matches(current, child)
-                    if size and matched < config.localise_min_fraction * size:
+                    matched = 0
+                    if size:
+                        matched = len(mutual_nearest(self._node_distances(current, child, memo),
+                                                     config.max_hamming))
+                    extended = _Partial(child, partial.matched + matched, partial.entries + size)
+                    if extended.entries and extended.score < config.localise_min_fraction:
                         continue
-                    if size and matched == 0:
-                        continue
-                    expanded.append(_Partial(child, partial.matched + matched,
-                                             partial.entries + size))
+                    expanded.append(extended)
             if not expanded:
                 break
             expanded.sort(key=lambda p: p.score, reverse=True)
-            expanded = expanded[:config.localise_beam_width]
             frontier = []
-            for partial in expanded:
+            for partial in expanded[:config.localise_beam_width]:
                 if partial.node.is_leaf:
                     leaves.append(self._leaf_of[id(partial.node)])
                 else:
                     frontier.append(partial)
         return leaves
 
-    def _path_score(self, current: Viewframe, index: int) -> tuple[float, float, int]:
+    def _path_score(self, current: Viewframe, index: int,
+                    memo: dict[int, np.ndarray]) -> tuple[float, float, int]:
         """Return (truncated score, similarity, matches) of the current view on a full path.
 
         The score is the mean over *all* the path's landmarks of the Pseudo-Huber cost of the
@@ -369,9 +395,11 @@ class Navigator:
         reference = self._tree.viewframe(index)
         if len(reference) == 0:
             return math.inf, math.inf, 0
-        matches = match_viewframes(current, reference, self._config.max_hamming,
-                                   self._config.localise_max_angle)
-        gate_chord = 2.0 * math.sin(min(self._config.localise_max_angle, math.pi) / 2.0)
+        path = self._tree.path(index)[1:]          # the root holds nothing
+        distances = np.concatenate([self._node_distances(current, node, memo)
+                                    for node in path], axis=1)
+        matches = mutual_nearest(distances, self._config.max_hamming)
+        gate_chord = 2.0 * math.sin(self._config.localise_max_angle / 2.0)
         ceiling = float(pseudo_huber(np.array(gate_chord), self._config.huber_b))
         if len(matches) == 0:
             return ceiling, math.inf, 0
@@ -386,10 +414,10 @@ class Navigator:
         """Return the viewframe the current view was most likely taken at, searched top-down.
 
         The view is matched against the root's children (the upper nodes, far landmarks shared
-        by long stretches of the route); the search descends into every child of which at
-        least ``localise_min_fraction`` of the landmarks match within ``localise_max_angle``
-        (empty nodes pass through), keeping the ``localise_beam_width`` best partial paths per
-        level (ranked by the fraction of their landmarks matched). Every leaf reached is then
+        by long stretches of the route); the search descends into the children while at least
+        ``localise_min_fraction`` of the landmarks on the path so far match within
+        ``localise_max_angle`` (empty nodes pass through), keeping the ``localise_beam_width``
+        best partial paths per level (ranked by that fraction). Every leaf reached is then
         scored on its complete root-to-leaf path by the truncated similarity of
         :meth:`_path_score`; the best one wins. Cost: a few nodes per level instead of every
         viewframe.
@@ -398,14 +426,19 @@ class Navigator:
         :returns: ``(index, similarity)`` of the best viewframe (similarity over its matched
             landmarks, within the localisation gate), or ``(None, inf)`` when no leaf is
             reached with at least ``min_matches`` matches.
+        :raises NavigationError: if the tree changed since the navigator was made.
         """
+        if self._tree.revision != self._revision:
+            raise NavigationError('the map changed while navigating: make a new Navigator')
         best: tuple[float, int, float] | None = None
-        for index in self._candidate_leaves(current):
-            score, value, matched = self._path_score(current, index)
+        memo: dict[int, np.ndarray] = {}
+        for index in self._candidate_leaves(current, memo):
+            score, value, matched = self._path_score(current, index, memo)
             if matched < self._config.min_matches:
                 continue
             if best is None or score < best[0]:
                 best = (score, index, value)
+        self._localised_nodes = len(memo)
         if best is None:
             return None, math.inf
         return best[1], best[2]
@@ -455,20 +488,28 @@ class Navigator:
         config = self._config
         window = self._window_columns(indices)
         distances = hamming_distances(current.descriptors, window.descriptors)
-        if config.homing_max_angle is not None and distances.size:
+        if config.homing_max_angle is not None and distances.size:   # fresh: gate in place
             cosines = current.bearings @ window.bearings.T
-            distances = np.where(cosines < math.cos(config.homing_max_angle),
-                                 np.iinfo(np.int32).max, distances)
+            distances[cosines < math.cos(config.homing_max_angle)] = np.iinfo(np.int32).max
         results = []
         for index in indices:
             columns = window.columns[index]
             matches = mutual_nearest(distances[:, columns], config.max_hamming)
-            stored = window.bearings[columns[matches.reference]]
-            seen = current.bearings[matches.query]
-            results.append(_Evaluation(index, len(matches),
-                                       similarity(stored, seen, config.huber_b),
-                                       secant_homing(stored, seen)))
+            results.append(self._assess(index, window.bearings[columns[matches.reference]],
+                                        current.bearings[matches.query], columns.size))
         return results
+
+    def _assess(self, index: int, stored: np.ndarray, seen: np.ndarray,
+                entries: int) -> _Evaluation:
+        """Return the evaluation of matched pairs (stored, seen) of a viewframe of ``entries``."""
+        config = self._config
+        costs = pseudo_huber(np.linalg.norm(seen - stored, axis=1), config.huber_b)
+        gate = math.pi if config.homing_max_angle is None else config.homing_max_angle
+        ceiling = float(pseudo_huber(np.array(2.0 * math.sin(gate / 2.0)), config.huber_b))
+        coverage = ((float(np.sum(costs)) + ceiling * (entries - costs.size)) / entries
+                    if entries else math.inf)
+        return _Evaluation(index, costs.size, float(np.mean(costs)) if costs.size else math.inf,
+                           secant_homing(stored, seen), coverage)
 
     def _result(self, state: str, evaluation: _Evaluation | None = None) -> NavigationStep:
         self._state = state
@@ -542,9 +583,9 @@ class Navigator:
         target = evaluations[0]
         ahead = [e for e in good if self._beyond(e.index, target.index)]
         if ahead:
-            best = min(ahead, key=lambda e: e.similarity)
+            best = min(ahead, key=lambda e: e.coverage)
             if target.matches < config.min_matches or \
-                    best.similarity < config.skip_margin * target.similarity:
+                    best.coverage < config.skip_margin * target.coverage:
                 target = best
         # Advance past targets already reached by threshold.
         while target.index != self._goal and target.similarity < config.arrival_threshold:
@@ -592,11 +633,8 @@ class Navigator:
                                    self._config.homing_max_angle)
         if len(matches) < self._config.min_matches:
             return evaluation
-        stored = reference.bearings[matches.reference]
-        seen = current.bearings[matches.query]
-        return _Evaluation(evaluation.index, len(matches),
-                           similarity(stored, seen, self._config.huber_b),
-                           secant_homing(stored, seen))
+        return self._assess(evaluation.index, reference.bearings[matches.reference],
+                            current.bearings[matches.query], len(reference))
 
     def _set_target(self, index: int) -> None:
         """Make ``index`` the target, resetting the per-target progress bookkeeping."""

@@ -155,7 +155,7 @@ def _run(config: EvaluationConfig, seed: int, code: int, level: int | None, tree
     stats = tree.stats()
     start = time.perf_counter()
     run = navigate(tree, config.navigator, sensor, config.run, rng, world.start, teaching.goal,
-                   teaching.route, None if config.localise else 0)
+                   teaching.path, None if config.localise else 0)
     return LevelResult(level, stats.viewframes, stats.entries, stats.edges, run.success,
                        run.goal_error, run.mean_path_deviation, run.steps, run.final_state,
                        time.perf_counter() - start, run.trajectory if keep else None)
@@ -337,3 +337,295 @@ def parameters(config: EvaluationConfig) -> dict:
         'navigator': navigator,
         'run': asdict(config.run),
     }
+
+
+# --------------------------------------------------------------------------------------------
+# The tuned parameter set (the defaults of ``ltmap evaluate``)
+# --------------------------------------------------------------------------------------------
+
+def _p(default: object, help_text: str) -> object:
+    return field(default=default, metadata={'help': help_text})
+
+
+@dataclass(frozen=True)
+class PaperParameters:
+    """The one parameter set used for every seed and level, tuned on seeds below 9000.
+
+    Angles are in degrees here (it is the command line's face); :meth:`configs` turns them into
+    the radians of the core's configurations.
+    """
+
+    max_hamming: int = _p(40, 'descriptor match limit [bits] (tree, learning, navigator)')
+    tree_max_angle_deg: float = _p(5.0, "tree's same-element bearing gate [deg]")
+    acquisition_threshold: float = _p(
+        0.004, 'learning walk: acquire a viewframe when the similarity to the last one '
+        'exceeds this')
+    huber_b: float = _p(0.05, 'Pseudo-Huber b of the similarity [chord]')
+    homing_max_angle_deg: float = _p(
+        30.0, 'angular gate of the matches used for similarity and homing [deg]')
+    arrival_threshold: float = _p(0.01, 'navigator: a target counts as reached below this')
+    goal_threshold: float = _p(0.002, 'navigator: the goal counts as reached below this')
+    advance_patience: int = _p(3, 'navigator: frames without progress before moving on')
+    goal_patience: int = _p(5, 'navigator: final-approach stall frames before arriving')
+    min_improvement: float = _p(0.02, 'navigator: relative drop that counts as progress')
+    circling_resultant: float = _p(0.5, 'navigator: mean resultant below which it circles')
+    min_matches: int = _p(8, 'navigator: fewer matches make a weak frame')
+    max_weak_frames: int = _p(10, 'navigator: consecutive weak frames before lost')
+    lookahead: int = _p(3, 'navigator: viewframes beyond the target tested for skipping')
+    skip_margin: float = _p(1.0, 'navigator: skip when similarity < margin * target')
+    localise_max_angle_deg: float = _p(20.0, 'navigator: localisation gate [deg]')
+    prune_levels: tuple[int | None, ...] = (None, 5, 3)
+
+    def describe(self) -> dict[str, dict]:
+        """Return ``name -> {type, default, help}`` of the command-line parameters."""
+        from dataclasses import fields
+        out = {}
+        for item in fields(self):
+            if item.name == 'prune_levels':
+                continue
+            value = getattr(self, item.name)
+            out[item.name] = {'type': type(value), 'default': value,
+                              'help': item.metadata.get('help', '')}
+        return out
+
+    def configs(self, dim: int, step: float = 1.0
+                ) -> tuple[TreeConfig, LearningConfig, NavigatorConfig]:
+        """Return the tree, learning-walk and navigator configurations for ``dim``.
+
+        :param dim: 2 or 3.
+        :param step: the learning walk's step length.
+        :raises ConfigError: if a value is out of its range.
+        """
+        gate = math.radians(self.homing_max_angle_deg)
+        tree = TreeConfig(max_hamming=self.max_hamming,
+                          max_angle=math.radians(self.tree_max_angle_deg), dimension=dim)
+        learning = LearningConfig(step=step, acquisition_threshold=self.acquisition_threshold,
+                                  huber_b=self.huber_b, max_hamming=self.max_hamming,
+                                  max_angle=gate)
+        navigator = NavigatorConfig(
+            max_hamming=self.max_hamming, homing_max_angle=gate, huber_b=self.huber_b,
+            arrival_threshold=self.arrival_threshold, goal_threshold=self.goal_threshold,
+            advance_patience=self.advance_patience, goal_patience=self.goal_patience,
+            min_improvement=self.min_improvement, circling_resultant=self.circling_resultant,
+            min_matches=self.min_matches, max_weak_frames=self.max_weak_frames,
+            lookahead=self.lookahead, skip_margin=self.skip_margin,
+            localise_max_angle=math.radians(self.localise_max_angle_deg))
+        return tree, learning, navigator
+
+
+# --------------------------------------------------------------------------------------------
+# Table and report
+# --------------------------------------------------------------------------------------------
+
+def _level_name(level: int | None) -> str:
+    return 'full' if level is None else str(level)
+
+
+def format_table(summary: dict) -> str:
+    """Return the summary's levels and flat baseline as a Markdown table."""
+    lines = ['| map | runs | success | median goal error | p95 goal error | mean path '
+             'deviation | viewframes | entries | edges | entries fraction |',
+             '|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|']
+    for level in summary['levels']:
+        lines.append(
+            f"| {'full tree' if level['prune_level'] is None else 'level ' + str(level['prune_level'])}"
+            f" | {level['runs']} | {100.0 * level['success_rate']:.1f} %"
+            f" | {level['median_goal_error']:.2f} | {level['p95_goal_error']:.2f}"
+            f" | {level['mean_path_deviation']:.2f} | {level['viewframes']:.1f}"
+            f" | {level['entries']:.0f} | {level['edges']:.1f}"
+            f" | {100.0 * level['entries_fraction']:.1f} % |")
+    flat = summary['flat_baseline']
+    if not math.isnan(flat['entries']):
+        full = next((lv for lv in summary['levels'] if lv['prune_level'] is None), None)
+        ratio = (f" | {100.0 * flat['entries'] / full['entries']:.1f} % of full"
+                 if full else ' | ')
+        lines.append(f"| flat snapshot list | | {100.0 * flat['success_rate']:.1f} % | | | | "
+                     f"| {flat['entries']:.0f} | {ratio.strip(' |')} | |")
+    return '\n'.join(lines)
+
+
+def _targets(config: EvaluationConfig, summary: dict) -> list[str]:
+    """Return the issue's targets for this scenario, each marked met or NOT met."""
+    levels = summary['levels']
+    full = next((lv for lv in levels if lv['prune_level'] is None), None)
+    out = []
+
+    def mark(ok: bool) -> str:
+        return 'met' if ok else 'NOT met'
+    if config.scenario.dim == 2:
+        if full is not None:
+            out.append(f"- full map success >= 98 %: {100 * full['success_rate']:.1f} % "
+                       f"({mark(full['success_rate'] >= 0.98)})")
+            out.append(f"- full map median goal error <= 2: {full['median_goal_error']:.2f} "
+                       f"({mark(full['median_goal_error'] <= 2.0)})")
+        small = [lv for lv in levels if lv['prune_level'] is not None
+                 and lv['entries_fraction'] <= 0.15]
+        good = [lv for lv in small if lv['success_rate'] >= 0.95]
+        if good:
+            best = min(good, key=lambda lv: lv['entries_fraction'])
+            out.append(f"- a level keeping <= 15 % of the entries succeeds >= 95 %: level "
+                       f"{best['prune_level']} keeps {100 * best['entries_fraction']:.1f} % and "
+                       f"succeeds {100 * best['success_rate']:.1f} % (met)")
+        elif small:
+            best = max(small, key=lambda lv: lv['success_rate'])
+            out.append(f"- a level keeping <= 15 % of the entries succeeds >= 95 %: best is "
+                       f"level {best['prune_level']} ({100 * best['entries_fraction']:.1f} %, "
+                       f"{100 * best['success_rate']:.1f} %) (NOT met)")
+        else:
+            out.append('- a level keeping <= 15 % of the entries succeeds >= 95 %: no evaluated '
+                       'level keeps <= 15 % (NOT met)')
+    elif full is not None:
+        out.append(f"- 3D full map success >= 95 %: {100 * full['success_rate']:.1f} % "
+                   f"({mark(full['success_rate'] >= 0.95)})")
+    return out
+
+
+def _plot_order(config: EvaluationConfig) -> list[int]:
+    """Return the positions of the evaluated levels ordered coarse (level 1) to full."""
+    order = sorted(range(len(config.prune_levels)),
+                   key=lambda i: math.inf if config.prune_levels[i] is None
+                   else config.prune_levels[i])
+    return order
+
+
+def write_plots(config: EvaluationConfig, results: Sequence[SeedResult], out_dir,
+                summary: dict) -> list[str]:
+    """Write the PNGs of the paper's figures into ``out_dir``; return their file names.
+
+    The runs drawn are those of the first seed (its trajectories are kept by the workers);
+    its world and tree are rebuilt here, deterministically, from the seed.
+    """
+    from pathlib import Path
+
+    from ltmap_ros.sim.paper import homing_field
+    from ltmap_ros.viz.paper_plots import (RunPanel, plot_accuracy_memory, plot_homing_fields,
+                                           plot_runs_2d, plot_runs_3d)
+    from ltmap_ros.viz.tree_plot import save_tree_plot
+    out_dir = Path(out_dir)
+    names = []
+    seed = config.seed_base
+    field_rng = np.random.default_rng([seed, 7])
+    fields = [('(a) error-free: variance 0, no outliers',
+               homing_field(config.scenario, np.random.default_rng([seed, 7]), True)),
+              (f'(b) realistic: variance {config.scenario.noise_var_deg2:g} deg^2, '
+               f'{100 * config.scenario.outliers:g} % outliers',
+               homing_field(config.scenario, field_rng, False))]
+    plot_homing_fields(fields, out_dir / 'fig5_vector_fields.png')
+    names.append('fig5_vector_fields.png')
+
+    first = next((r for r in results if r.seed == seed), None)
+    if first is not None and any(level.trajectory is not None for level in first.levels):
+        world, _, teaching = seed_world(config, seed)
+        tree = teaching.tree
+        numeric = [lv for lv in config.prune_levels if lv is not None]
+        save_tree_plot(tree, out_dir / 'fig6_tree.png', prune_levels=numeric,
+                       title=f'Fig. 6: landmark tree of seed {seed} (entries per node) and '
+                       f'the pruning levels')
+        names.append('fig6_tree.png')
+        panels = []
+        for level in first.levels:
+            if level.trajectory is None:
+                continue
+            pruned = tree if level.prune_level is None else tree.pruned(level.prune_level)
+            positions = np.array([vf.position for vf in pruned.viewframes()
+                                  if vf.position is not None])
+            fraction = level.entries / first.full_entries
+            name = 'full LT-Map' if level.prune_level is None else \
+                f'pruned at level {level.prune_level}'
+            panels.append(RunPanel(
+                f'{name}: {level.viewframes} viewframes, {level.entries} entries '
+                f'({100 * fraction:.1f} %), {level.edges} edges\n'
+                f'goal error {level.goal_error:.2f}, mean deviation '
+                f'{level.mean_path_deviation:.2f}', level.trajectory, positions, level.success))
+        if config.scenario.dim == 2:
+            plot_runs_2d(world.landmarks, world.waypoints, teaching.path, panels,
+                         out_dir / 'fig7_runs_2d.png',
+                         f'Fig. 7: 2D navigation, seed {seed}, noise variance '
+                         f'{config.scenario.noise_var_deg2:g} deg^2, '
+                         f'{100 * config.scenario.outliers:g} % outliers')
+            names.append('fig7_runs_2d.png')
+        else:
+            plot_runs_3d(world.waypoints, teaching.path, panels, out_dir / 'fig9_runs_3d.png',
+                         f'Fig. 9: 3D navigation, seed {seed}, noise variance '
+                         f'{config.scenario.noise_var_deg2:g} deg^2, '
+                         f'{100 * config.scenario.outliers:g} % outliers')
+            names.append('fig9_runs_3d.png')
+
+    order = _plot_order(config)
+    labels = [_level_name(config.prune_levels[i]) for i in order]
+    deviation = [[r.levels[i].mean_path_deviation for r in results] for i in order]
+    depth = max(r.depth for r in results)
+    curve = np.array([[r.level_entries[k] if k < len(r.level_entries) else r.full_entries
+                       for k in range(depth)] for r in results], dtype=np.float64)
+    plot_accuracy_memory(
+        labels, [float(np.mean(d)) for d in deviation], [float(np.std(d)) for d in deviation],
+        [summary['levels'][i]['success_rate'] for i in order],
+        [summary['levels'][i]['entries'] for i in order], list(range(1, depth + 1)),
+        list(curve.mean(axis=0)), out_dir / 'fig8_accuracy_memory.png',
+        f'Fig. 8: accuracy and memory against the pruning level ({len(results)} seeds)')
+    names.append('fig8_accuracy_memory.png')
+    return names
+
+
+def write_report(config: EvaluationConfig, results: Sequence[SeedResult], summary: dict,
+                 out_dir, command: str, seconds: float, jobs: int, plots: bool = True):
+    """Write ``out_dir/report.md`` (and the PNGs unless ``plots`` is False); return its path."""
+    import json
+    from pathlib import Path
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    names = write_plots(config, results, out_dir, summary) if plots else []
+    scenario = config.scenario
+    teach = float(np.mean([r.teach_seconds for r in results]))
+    navigation = float(np.mean([sum(lv.seconds for lv in r.levels) +
+                                (r.flat.seconds if r.flat else 0.0) for r in results]))
+    states = {}
+    for position, level in enumerate(config.prune_levels):
+        counts: dict[str, int] = {}
+        for r in results:
+            counts[r.levels[position].final_state] = \
+                counts.get(r.levels[position].final_state, 0) + 1
+        states[_level_name(level)] = counts
+    failed = {_level_name(level): [r.seed for r in results if not r.levels[i].success]
+              for i, level in enumerate(config.prune_levels)}
+    lines = [
+        f"# LT-Map evaluation: the paper's Section III, {scenario.dim}D",
+        '',
+        f'Command: `{command}`',
+        '',
+        f'{config.seeds} seeds ({config.seed_base} .. {config.seed_base + config.seeds - 1}); '
+        f'{scenario.landmarks} landmarks in [-{scenario.box:g}, {scenario.box:g}]^{scenario.dim}, '
+        f'{scenario.waypoints} waypoints, bearing noise variance {scenario.noise_var_deg2:g} '
+        f'deg^2, {100 * scenario.outliers:g} % outliers, step {config.run.step:g}. A run '
+        f'succeeds when it ends within {config.run.success_radius:g} of the taught goal within '
+        f'{config.run.step_budget_factor:g} x (taught length / step) steps. Mean taught path '
+        f'length {np.mean([r.route_length for r in results]):.0f}.',
+        '',
+        format_table(summary),
+        '',
+        'Means over seeds; entries fraction relative to the same seed\'s full tree.',
+        '',
+        '## Targets',
+        '',
+        *_targets(config, summary),
+        '',
+        '## Final navigator states',
+        '',
+        *[f'- {name}: {counts}; failed seeds: {failed[name] or "none"}'
+          for name, counts in states.items()],
+        '',
+        '## Parameters (one set for every seed and level)',
+        '',
+        '```json',
+        json.dumps(parameters(config), indent=2),
+        '```',
+        '',
+        f'Wall time {seconds:.0f} s with {jobs} job(s): per seed {teach:.1f} s teaching and '
+        f'{navigation:.1f} s navigating (all maps), in one worker.',
+        '',
+    ]
+    if names:
+        lines += ['## Figures', ''] + [f'![{name}]({name})' for name in names] + ['']
+    path = out_dir / 'report.md'
+    path.write_text('\n'.join(lines))
+    return path

@@ -383,13 +383,16 @@ class Teaching:
     :param tree: the LT-Map built from the acquired viewframes.
     :param viewframes: the acquired viewframes as measured (the flat baseline's list).
     :param positions: (V, 3) where each viewframe was acquired.
-    :param route: (M, 3) every position the walk visited (the taught path).
+    :param route: (M, 3) every position the walk visited (every ``step`` along the path).
+    :param path: (W, 3) the taught path's vertices (the waypoints): the polyline a repeated
+        run is compared with.
     """
 
     tree: LandmarkTree
     viewframes: list[Viewframe]
     positions: np.ndarray
     route: np.ndarray
+    path: np.ndarray
 
     @property
     def goal(self) -> np.ndarray:
@@ -398,7 +401,7 @@ class Teaching:
 
     def path_length(self) -> float:
         """Return the length of the taught path."""
-        return polyline_length(self.route)
+        return polyline_length(self.path)
 
 
 def learning_walk(world: World, sensor: BearingSensor, tree_config: TreeConfig,
@@ -432,7 +435,7 @@ def learning_walk(world: World, sensor: BearingSensor, tree_config: TreeConfig,
     if not acquired:
         raise ViewframeError('the learning walk saw no landmark anywhere on the route')
     positions = np.array([vf.position for vf in acquired])
-    return Teaching(tree, acquired, positions, route)
+    return Teaching(tree, acquired, positions, route, world.waypoints.copy())
 
 
 def flat_map(viewframes: list[Viewframe], config: TreeConfig) -> LandmarkTree:

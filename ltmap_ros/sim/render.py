@@ -493,9 +493,10 @@ class Renderer:
         uv = np.take_along_axis(uv, samples[..., None], axis=1)
         ring = uv[:, :-1]  # the outline, without the centre sample
         finite = np.isfinite(ring).all(axis=(1, 2))
-        corners = ring[:, ::_OUTLINE_SAMPLES]  # a panorama seam shows as a jump between them
+        # a panorama seam shows as a jump between neighbouring outline samples (small boards
+        # repeat their corners, so theirs are corner-to-corner, and they are small)
         with np.errstate(invalid='ignore'):
-            jump = np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2).max(axis=1)
+            jump = np.linalg.norm(ring - np.roll(ring, 1, axis=1), axis=2).max(axis=1)
         simple = finite & (jump < max(width, height) / 3) & (angular_radius < _MAX_BOARD_RADIUS)
         fixed = np.zeros(ring.shape, dtype=np.int32)
         fixed[simple] = np.rint(ring[simple] * 256.0).astype(np.int32)  # 8 fractional bits
@@ -506,7 +507,8 @@ class Renderer:
                 cv2.fillPoly(labels, [fixed[k]], int(candidates[k]), lineType=cv2.LINE_8,
                              shift=8)
             else:
-                labels[self._ray_test(candidates[k], rotation, camera_position)] = candidates[k]
+                labels.reshape(-1)[self._ray_test(candidates[k], rotation,
+                                                  camera_position)] = candidates[k]
         flat_labels = labels.reshape(-1)
         pixel = np.flatnonzero(flat_labels >= 0)
         outside = ~self._valid_flat[pixel]
@@ -578,17 +580,18 @@ class Renderer:
 
     def _ray_test(self, index: int, rotation: np.ndarray,
                   camera_position: np.ndarray) -> np.ndarray:
-        """(H, W) bool: the valid pixels whose ray hits board ``index`` (any distance)."""
+        """Flat indices of the valid pixels whose ray hits board ``index`` (any distance)."""
         board = self.world.boards[index]
         frame = self._frames[index]
-        origin = frame @ (camera_position - board.center)
-        directions = self._base.reshape(-1, 3) @ (frame @ rotation).T.astype(np.float32)
-        with np.errstate(divide='ignore', invalid='ignore'):
-            t = np.float32(-origin[2]) / directions[:, 2]
+        origin = (frame @ (camera_position - board.center)).astype(np.float32)
+        valid = self._valid_index
+        directions = self._base_flat[valid] @ (frame @ rotation).T.astype(np.float32)
+        with np.errstate(divide='ignore', invalid='ignore', over='ignore'):
+            t = -origin[2] / directions[:, 2]
             s = origin[0] + t * directions[:, 0]
             v = origin[1] + t * directions[:, 1]
             hit = (t > 0) & (np.abs(s) <= board.width / 2) & (np.abs(v) <= board.height / 2)
-        return hit.reshape(self.height, self.width) & self._valid
+        return valid[hit]
 
     def _draw_occluders(self, image: np.ndarray, labels: np.ndarray) -> None:
         """Occluding sectors at random base-frame azimuths (0.5 m from the camera)."""
@@ -719,3 +722,83 @@ def feature_accuracy(result: RenderResult, keypoint_pixels: np.ndarray,
         return FeatureAccuracy(len(pixels), 0, math.nan, math.nan, errors)
     return FeatureAccuracy(len(pixels), int(matched.sum()), float(np.median(errors)),
                            float(np.percentile(errors, 90)), errors)
+
+
+# ---------------------------------------------------------------------------- benchmark
+
+def measure(seed: int = 3, camera_yaml: str | None = None, step_m: float = 2.0,
+            gate_px: float = 3.0, threads: int | None = 1) -> dict[str, Any]:
+    """Time rendering against the ORB extraction it feeds, and check ORB's bearings.
+
+    Frames every ``step_m`` along the seed's route are rendered (default options) and handed
+    to the default :class:`~ltmap_ros.vision.orb.OrbLandmarkExtractor`; both are timed in CPU
+    time of this process, interleaved, so machine load hits both alike.
+
+    :param seed: world seed
+    :param camera_yaml: camera file (default: the package's catadioptric camera)
+    :param step_m: spacing of the frames along the route [m]
+    :param gate_px: keypoint-to-corner gate of the accuracy check [px]
+    :param threads: OpenCV threads (``None``: leave OpenCV's setting)
+    :returns: frames, median (and mean, max) render and extraction CPU times [ms], the ratio
+        of the medians, keypoints, matched fraction, median and 90th percentile angular error
+        [deg]
+    """
+    import time
+
+    import cv2
+
+    from ltmap_ros.vision.camera import load_camera
+    from ltmap_ros.vision.orb import OrbLandmarkExtractor
+
+    if threads is not None:
+        cv2.setNumThreads(threads)
+    if camera_yaml is None:
+        from ltmap_ros.bag.make_bag_cli import default_camera_yaml
+        camera_yaml = str(default_camera_yaml())
+    camera = load_camera(camera_yaml)
+    world = World.from_seed(seed)
+    renderer = Renderer(world, camera)
+    extractor = OrbLandmarkExtractor(camera)
+    render_s, extract_s, errors = [], [], []
+    keypoints = matched = 0
+    for pose in world.route.poses_along(step_m):
+        start = time.process_time()
+        result = renderer.render(pose)
+        render_s.append(time.process_time() - start)
+        start = time.process_time()
+        viewframe, points = extractor.extract_with_keypoints(result.image)
+        extract_s.append(time.process_time() - start)
+        accuracy = feature_accuracy(result, points.uv, viewframe.bearings, gate_px)
+        errors.append(accuracy.errors)
+        keypoints += accuracy.keypoints
+        matched += accuracy.matched
+    error = np.degrees(np.concatenate(errors)) if errors else np.zeros(0)
+    render_ms = float(np.median(render_s) * 1e3)
+    extract_ms = float(np.median(extract_s) * 1e3)
+    return {
+        'seed': seed, 'camera': str(camera_yaml), 'frames': len(render_s),
+        'opencv_threads': cv2.getNumThreads(), 'render_ms': round(render_ms, 3),
+        'extract_ms': round(extract_ms, 3),
+        'render_over_extract': round(render_ms / extract_ms, 3) if extract_ms else None,
+        'render_mean_ms': round(float(np.mean(render_s) * 1e3), 3),
+        'extract_mean_ms': round(float(np.mean(extract_s) * 1e3), 3),
+        'render_max_ms': round(float(np.max(render_s) * 1e3), 3),
+        'keypoints': keypoints, 'matched_fraction': round(matched / max(keypoints, 1), 4),
+        'median_error_deg': round(float(np.median(error)), 4) if len(error) else None,
+        'p90_error_deg': round(float(np.percentile(error, 90)), 4) if len(error) else None,
+        'gate_px': gate_px,
+    }
+
+
+if __name__ == '__main__':  # python -m ltmap_ros.sim.render [--seed S] [--step M] [--json]
+    import argparse
+    import json
+
+    parser = argparse.ArgumentParser(description=measure.__doc__.split('\n')[0])
+    parser.add_argument('--seed', type=int, default=3)
+    parser.add_argument('--camera', default=None)
+    parser.add_argument('--step', type=float, default=2.0, help='frame spacing [m]')
+    parser.add_argument('--threads', type=int, default=1, help='OpenCV threads (0: default)')
+    arguments = parser.parse_args()
+    print(json.dumps(measure(arguments.seed, arguments.camera, arguments.step,
+                             threads=arguments.threads or None), indent=2))

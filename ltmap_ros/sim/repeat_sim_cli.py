@@ -213,7 +213,7 @@ def run(args: argparse.Namespace) -> int:
                        parse_overrides(args.overrides), args.prune_level, args.entries_fraction,
                        args.camera, args.length_m, args.route, args.rate, args.start_offset,
                        math.radians(args.start_yaw_deg), args.time_factor, args.out,
-                       progress=not args.quiet, localise=args.localise)
+                       progress=not args.quiet and sys.stderr.isatty(), localise=args.localise)
     print(f'repeat-sim: {"arrived" if summary["arrived"] else "NOT arrived"} '
           f'({summary["state"]}), goal error {summary["goal_error_m"]:.2f} m, mean deviation '
           f'{summary["mean_path_deviation_m"]:.2f} m, {summary["frames"]} frames, '

@@ -283,29 +283,30 @@ def _blob_texture(rng: np.random.Generator, nx: int, ny: int, config: WorldConfi
         radii = np.full(count, radius) * rng.uniform(0.8, 1.0, count)
         squares = np.zeros(count, dtype=bool)
     else:
+        # a jittered grid: one cell per blob, kept with some probability, each blob inside its
+        # own cell with a margin, so blobs never touch and no rejection loop is needed
         target = int(rng.integers(config.blobs[0], config.blobs[1] + 1))
-        tries = 40 * max(target, 1)  # candidates drawn at once, accepted greedily
+        keep = 0.7
+        cells = max(1.0, target / keep)
+        columns = max(1, int(round(math.sqrt(cells * nx / ny))))
+        rows = max(1, int(round(cells / columns)))
+        cell_w, cell_h = nx / columns, ny / rows
+        col, row = np.meshgrid(np.arange(columns), np.arange(rows))
+        col, row = col.ravel(), row.ravel()
+        present = rng.random(len(col)) < keep
         low, high = config.blob_radius
-        radii_try = rng.uniform(low, high, tries) * side
-        margin = radii_try + 0.05 * side
-        cx = margin + rng.random(tries) * np.maximum(nx - 2 * margin, 0)
-        cy = margin + rng.random(tries) * np.maximum(ny - 2 * margin, 0)
-        square_try = rng.random(tries) < config.square_fraction
-        fits = (nx - 2 * margin > 0) & (ny - 2 * margin > 0)
-        accepted: list[int] = []
-        for k in np.flatnonzero(fits):
-            if len(accepted) >= target:
-                break
-            # a gap of one radius between blobs (squares count by their half diagonal)
-            reach = radii_try[k] * (1.42 if square_try[k] else 1.0)
-            if all(math.hypot(cx[k] - cx[j], cy[k] - cy[j]) >=
-                   2.0 * (reach + radii_try[j] * (1.42 if square_try[j] else 1.0))
-                   for j in accepted):
-                accepted.append(int(k))
-        index = np.array(accepted, dtype=np.intp)
-        centres = np.column_stack([cx[index], cy[index]]).reshape(-1, 2)
-        radii = radii_try[index]
-        squares = square_try[index]
+        radii = np.minimum(rng.uniform(low, high, len(col)) * side,
+                           0.3 * min(cell_w, cell_h))
+        square = rng.random(len(col)) < config.square_fraction
+        reach = radii * np.where(square, math.sqrt(2.0), 1.0)
+        room_x = np.maximum(cell_w - 2 * (reach + 0.1 * cell_w), 0.0)
+        room_y = np.maximum(cell_h - 2 * (reach + 0.1 * cell_h), 0.0)
+        cx = (col + 0.5) * cell_w + (rng.random(len(col)) - 0.5) * room_x
+        cy = (row + 0.5) * cell_h + (rng.random(len(col)) - 0.5) * room_y
+        fits = present & (radii >= 1.0)  # at least a texel
+        centres = np.column_stack([cx[fits], cy[fits]]).reshape(-1, 2)
+        radii = radii[fits]
+        squares = square[fits]
     for (x, y), radius, square in zip(centres, radii, squares):
         gray = _contrasting_gray(rng, background)
         # cv2 draws with pixel centres at integers: texel column j spans [j, j + 1)

@@ -1,0 +1,188 @@
+"""``ltmap demo``: its plain pieces, the process manager's stop escalation, and one short smoke
+run of the whole story through the installed nodes (a 4 m route, 160x160 images).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ltmap_ros.core.errors import ConfigError
+from ltmap_ros.demo import (DemoConfig, choose_prune_level, format_report, format_summary,
+                            path_deviation)
+from ltmap_ros.ros.processes import NodeProcess, ProcessGroup, ros_args, yaml_value
+
+
+def _table(fractions: list[float]) -> list[dict]:
+    return [{'level': k + 1, 'viewframes': k + 1, 'entries': int(1000 * f),
+             'bytes': int(44000 * f), 'entries_fraction': f, 'entries_at_level': 0}
+            for k, f in enumerate(fractions)]
+
+
+# ------------------------------------------------------------------------- plain pieces
+
+@pytest.mark.parametrize('requested, keep, expected', [
+    (0, 0.8, 0),     # no pruning asked
+    (2, 0.8, 2),     # a level inside the tree
+    (4, 0.8, 0),     # the depth itself keeps everything: no pruning
+    (9, 0.8, 0),     # deeper than the tree
+    (-1, 0.5, 2),    # shallowest level keeping >= 50 %
+    (-1, 0.3, 1),
+    (-1, 0.95, 0),   # only the whole map keeps 95 %
+])
+def test_choose_prune_level(requested: int, keep: float, expected: int) -> None:
+    table = _table([0.3, 0.6, 0.9, 1.0])
+    assert choose_prune_level(table, requested, keep) == expected
+
+
+def test_path_deviation_is_the_mean_distance_to_the_reference() -> None:
+    reference = np.stack([np.linspace(0.0, 10.0, 1001), np.zeros(1001)], axis=1)
+    path = np.array([[1.0, 0.5], [5.0, -1.5], [9.0, 0.0]])
+    assert path_deviation(path, reference) == pytest.approx((0.5 + 1.5 + 0.0) / 3, abs=1e-9)
+    assert math.isnan(path_deviation(np.zeros((0, 2)), reference))
+
+
+@pytest.mark.parametrize('field, value', [
+    ('length_m', 1.0), ('camera_scale', 0.0), ('camera_scale', 1.5), ('rate_hz', 0.5),
+    ('prune_level', -2), ('keep_fraction', 0.0), ('goal_tolerance_m', -1.0),
+    ('domain_id', 233), ('time_factor', math.nan), ('seed', -1),
+])
+def test_config_refuses_values_out_of_range(field: str, value: object) -> None:
+    with pytest.raises(ConfigError, match=field):
+        DemoConfig(**{field: value})
+
+
+def test_quick_config_is_smaller_and_overridable() -> None:
+    quick = DemoConfig.quick(seed=4)
+    full = DemoConfig()
+    assert quick.length_m < full.length_m and quick.leg_timeout_s() < full.leg_timeout_s()
+    assert quick.seed == 4
+    assert quick.leg_timeout_s() == pytest.approx(
+        quick.time_factor * quick.length_m / quick.repeat_speed_m_s + quick.turn_allowance_s)
+
+
+def test_ros_args_keep_parameter_types() -> None:
+    assert yaml_value(2.0) == '2.0' and yaml_value(3) == '3' and yaml_value(True) == 'true'
+    assert yaml_value(1e-9) == '1e-09'
+    assert yaml_value(['/a', '/b']) == "['/a', '/b']"
+    assert ros_args(None, {'rate': 5.0, 'bag': '/x y'}) == [
+        '--ros-args', '-p', 'rate:=5.0', '-p', 'bag:=/x y']
+    assert ros_args() == []
+
+
+def test_summary_and_report_text() -> None:
+    leg = {'name': 'forward', 'direction': 'forward', 'start': 0, 'goal': 3,
+           'state': 'arrived', 'goal_error_m': 0.21, 'arrived': True, 'images': 40,
+           'odom_messages': 40, 'wall_s': 8.0, 'mean_path_deviation_m': 0.1,
+           'final_target': 3, 'timed_out': False, 'final_xy': [1.0, 2.0]}
+    home = dict(leg, name='home', direction='reverse', start=3, goal=0, state='lost',
+                goal_error_m=None, arrived=False, timed_out=True)
+    table = _table([0.3, 1.0])
+    summary = {
+        'config': DemoConfig().__dict__, 'success': False, 'wall_s': 100.0,
+        'phases_s': {'teach': 20.0},
+        'bag': {'frames': 50, 'route_length_m': 15.0, 'duration_s': 30.0},
+        'teach': {'images_received': 50, 'images_sent': 50},
+        'prune': {'level': 1, 'viewframes': 1, 'entries': 300, 'bytes': 13200,
+                  'entries_fraction': 0.3, 'levels': table,
+                  'full': {'viewframes': 2, 'entries': 1000, 'depth': 2, 'nbytes': 44000}},
+        'forward': leg, 'home': home}
+    text = format_summary(summary)
+    assert 'forward:  arrived, goal error 0.21 m' in text and '-> OK' in text
+    assert 'home:     lost (deadline), goal error n/a' in text and '-> FAILED' in text
+    assert 'result:   FAILURE' in text and 'repeated: level 1' in text
+    report = format_report(summary)
+    assert '| 1 **(repeated)** | 1 | 300 | 13200 | 30.0 % |' in report
+    assert '![the tree](tree.png)' in report
+
+
+# ---------------------------------------------------------------- the process manager
+
+_STUBBORN = ('import signal, sys, time\n'
+             "signal.signal(signal.SIGINT, lambda *a: print('ignoring SIGINT', flush=True))\n"
+             "print('ready', flush=True)\n"
+             'time.sleep(60)\n')
+
+
+def test_stop_escalates_from_sigint_to_sigterm(tmp_path: Path) -> None:
+    process = NodeProcess('stubborn', [], tmp_path,
+                          program=[sys.executable, '-c', _STUBBORN])
+    assert _wait_output(process, 'ready')
+    code = process.stop(timeout_s=0.5, kill_timeout_s=5.0)
+    assert code == -15                      # SIGINT ignored, SIGTERM ended it
+    assert 'ignoring SIGINT' in process.log_path.read_text().splitlines()
+
+
+def test_group_stops_every_child_once(tmp_path: Path) -> None:
+    polite = ("import time\nprint('ready', flush=True)\ntry:\n    time.sleep(60)\n"
+              'except KeyboardInterrupt:\n    pass\n')
+    with ProcessGroup(tmp_path) as group:
+        a = group.start('polite', [], program=[sys.executable, '-c', polite])
+        b = group.start('stubborn', [], program=[sys.executable, '-c', _STUBBORN])
+        assert _wait_output(a, 'ready') and _wait_output(b, 'ready')
+        codes = group.stop_all(timeout_s=1.0)
+    assert codes == {'stubborn': -15, 'polite': 0}
+    assert group.exit_codes == codes
+    commands = (tmp_path / 'commands.txt').read_text().splitlines()
+    assert [line.split(' ')[0] for line in commands] == ['polite', 'stubborn']
+    assert not a.running() and not b.running()
+    assert b.log_path.read_text().splitlines().count('ignoring SIGINT') == 1
+
+
+def _wait_output(process: NodeProcess, text: str, timeout_s: float = 20.0) -> bool:
+    from ltmap_ros.ros.processes import wait_for
+    return wait_for(lambda: text in process.output().splitlines(), timeout_s)
+
+
+# ------------------------------------------------------------------ the whole story, short
+
+@pytest.mark.timeout(400)
+def test_demo_smoke_run(tmp_path: Path) -> None:
+    pytest.importorskip('rclpy')
+    from ament_index_python.packages import PackageNotFoundError
+
+    from ltmap_ros.demo import run_demo
+    try:
+        from ltmap_ros.ros.processes import package_prefix
+        package_prefix()
+    except PackageNotFoundError:
+        pytest.skip('ltmap_ros is not installed (source install/setup.bash)')
+    config = DemoConfig(seed=3, length_m=4.0, camera_scale=0.25, rate_hz=5.0,
+                        replay_rate=2.0, prune_level=-1, keep_fraction=0.8, time_factor=1.0,
+                        turn_allowance_s=8.0, domain_id=int(os.environ['ROS_DOMAIN_ID']))
+    lines: list[str] = []
+    summary = run_demo(config, tmp_path / 'demo', lines.append)
+    on_disk = json.loads((tmp_path / 'demo' / 'summary.json').read_text())
+    assert on_disk['teach'] == summary['teach']
+    teach = summary['teach']
+    # replay -> teach over DDS with reliable QoS: every image arrived and was taught
+    assert teach['images_sent'] == summary['bag']['frames'] > 10
+    assert teach['images_received'] == teach['images_sent']
+    assert teach['frames'] >= teach['images_sent'] - 1      # the first may lack a compass yet
+    prune = summary['prune']
+    full = prune['full']
+    assert full['viewframes'] >= 2 and teach['viewframes'] == full['viewframes']
+    assert [row['level'] for row in prune['levels']] == list(range(1, full['depth'] + 1))
+    assert prune['levels'][-1]['entries'] == full['entries']
+    assert prune['entries_fraction'] >= 0.8 or prune['level'] == 0
+    for name in ('forward', 'home'):
+        leg = on_disk[name]
+        assert leg['state'] in ('following', 'localising', 'arrived', 'lost'), leg
+        assert leg['images'] > 0 and leg['odom_messages'] > 0, leg   # the loop was closed
+        assert leg['goal_error_m'] is not None
+    assert on_disk['home']['direction'] == 'reverse'
+    # every node was stopped cleanly by SIGINT
+    assert on_disk['exit_codes'] == {name: 0 for name in (
+        'replay', 'teach', 'repeat_forward', 'repeat_home', 'simulate')}
+    for log in ('teach', 'replay', 'simulate', 'repeat_forward', 'repeat_home'):
+        assert (tmp_path / 'demo' / 'logs' / f'{log}.log').stat().st_size > 0
+    for png in summary['plots']:
+        assert Path(png).stat().st_size > 10_000
+    assert 'map by level' in '\n'.join(lines)
+    assert (tmp_path / 'demo' / 'report.md').read_text().startswith('# ltmap demo report')

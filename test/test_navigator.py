@@ -1,0 +1,420 @@
+"""Tests of the route-following navigator on small bearing-only worlds built here."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+import math
+
+import numpy as np
+import pytest
+
+from ltmap_ros.core.errors import ConfigError, NavigationError
+from ltmap_ros.core.homing import similarity
+from ltmap_ros.core.matching import match_viewframes
+from ltmap_ros.core.navigator import NavigationStep, Navigator, NavigatorConfig
+from ltmap_ros.core.tree import LandmarkTree, TreeConfig
+from ltmap_ros.core.viewframe import Viewframe
+
+TREE = TreeConfig(max_hamming=40, max_angle=math.radians(8.0), dimension=2)
+# Thresholds for these worlds (bearing noise 1 deg, 2 % outliers, viewframes 3 units apart).
+NAV = NavigatorConfig(max_hamming=40, arrival_threshold=0.0012, goal_threshold=0.0001,
+                      min_matches=8, max_weak_frames=4, lookahead=3)
+STEP = 0.5          # robot step length [world units]
+GOAL_RADIUS = 1.5   # "reached" for these tests [world units]
+
+
+class BearingWorld:
+    """Landmark points with distinct random descriptors and a noisy omnidirectional sensor."""
+
+    def __init__(self, seed: int, count: int = 250, half_width: float = 130.0, dim: int = 2,
+                 sigma_deg: float = 1.0, outliers: float = 0.02) -> None:
+        self.rng = np.random.default_rng(seed)
+        self.dim = dim
+        self.points = self.rng.uniform(-half_width, half_width, size=(count, 3))
+        if dim == 2:
+            self.points[:, 2] = 0.0
+        # Distinct descriptors: random bytes, then a unique id in the first two bytes.
+        self.descriptors = self.rng.integers(0, 256, size=(count, 32), dtype=np.uint8)
+        self.descriptors[:, 0] = np.arange(count) % 256
+        self.descriptors[:, 1] = np.arange(count) // 256
+        self.sigma = math.radians(sigma_deg)
+        self.outliers = outliers
+        self.visible = np.ones(count, dtype=bool)
+
+    def view(self, position: np.ndarray, visible: np.ndarray | None = None) -> Viewframe:
+        """Return the noisy view from ``position`` (3,), optionally of a subset of landmarks."""
+        chosen = self.visible if visible is None else visible
+        offsets = self.points[chosen] - position
+        bearings = offsets / np.linalg.norm(offsets, axis=1, keepdims=True)
+        count = bearings.shape[0]
+        outlier = self.rng.random(count) < self.outliers
+        if self.dim == 2:
+            azimuth = np.arctan2(bearings[:, 1], bearings[:, 0])
+            azimuth += self.rng.normal(0.0, self.sigma, count)
+            azimuth[outlier] = self.rng.uniform(-math.pi, math.pi, int(outlier.sum()))
+            bearings = np.column_stack([np.cos(azimuth), np.sin(azimuth), np.zeros(count)])
+        else:
+            bearings = bearings + self.rng.normal(0.0, self.sigma, (count, 3))
+            bearings[outlier] = self.rng.normal(size=(int(outlier.sum()), 3))
+            bearings /= np.linalg.norm(bearings, axis=1, keepdims=True)
+        return Viewframe(bearings, self.descriptors[chosen], position=position)
+
+
+def polyline(waypoints: np.ndarray, spacing: float) -> np.ndarray:
+    """Return points every ``spacing`` along the polyline through ``waypoints`` (M, 3)."""
+    points = [waypoints[0]]
+    for a, b in zip(waypoints[:-1], waypoints[1:]):
+        pieces = int(math.ceil(np.linalg.norm(b - a) / spacing))
+        points.extend(a + (b - a) * i / pieces for i in range(1, pieces + 1))
+    return np.array(points)
+
+
+def distance_to_polyline(position: np.ndarray, points: np.ndarray) -> float:
+    """Return the distance from ``position`` to the polyline through ``points``."""
+    best = math.inf
+    for a, b in zip(points[:-1], points[1:]):
+        t = np.clip(np.dot(position - a, b - a) / np.dot(b - a, b - a), 0.0, 1.0)
+        best = min(best, float(np.linalg.norm(position - (a + t * (b - a)))))
+    return best
+
+
+@dataclass
+class Taught:
+    world: BearingWorld
+    tree: LandmarkTree
+    places: np.ndarray          # (V, 3) where each viewframe was taken
+
+    @property
+    def home(self) -> np.ndarray:
+        return self.places[0]
+
+    @property
+    def goal(self) -> np.ndarray:
+        return self.places[-1]
+
+
+def teach(world: BearingWorld, waypoints: np.ndarray, spacing: float = 3.0,
+          config: TreeConfig = TREE) -> Taught:
+    """Insert a view every ``spacing`` units along the route into a new tree."""
+    places = polyline(waypoints, spacing)
+    tree = LandmarkTree(config)
+    for place in places:
+        tree.insert(world.view(place))
+    return Taught(world, tree, places)
+
+
+@dataclass
+class Drive:
+    trajectory: np.ndarray
+    steps: list[NavigationStep]
+
+    @property
+    def final(self) -> NavigationStep:
+        return self.steps[-1]
+
+    @property
+    def end(self) -> np.ndarray:
+        return self.trajectory[-1]
+
+
+def drive(world: BearingWorld, navigator: Navigator, start: np.ndarray,
+          budget: int = 600) -> Drive:
+    """Step a point robot ``STEP`` along the normalised homing vector until it stops."""
+    position = np.array(start, dtype=np.float64)
+    trajectory, steps = [position.copy()], []
+    for _ in range(budget):
+        result = navigator.step(world.view(position))
+        steps.append(result)
+        if result.state in ('arrived', 'lost'):
+            break
+        homing = result.homing.copy()
+        if world.dim == 2:
+            homing[2] = 0.0
+        norm = np.linalg.norm(homing)
+        if norm > 0.0:
+            position = position + STEP * homing / norm
+        trajectory.append(position.copy())
+    return Drive(np.array(trajectory), steps)
+
+
+L_ROUTE = np.array([[-30.0, -30.0, 0.0], [30.0, -30.0, 0.0], [30.0, 30.0, 0.0]])
+
+
+@pytest.fixture(scope='module')
+def taught() -> Taught:
+    return teach(BearingWorld(seed=1), L_ROUTE)
+
+
+# ---------------------------------------------------------------- following --------------
+
+def test_forward_reaches_the_goal(taught: Taught) -> None:
+    navigator = Navigator(taught.tree, NAV, start=0)
+    assert navigator.state == 'idle' and navigator.goal == len(taught.tree) - 1
+    run = drive(taught.world, navigator, taught.home)
+    assert run.final.state == 'arrived'
+    assert run.final.target == run.final.goal == len(taught.tree) - 1
+    assert np.linalg.norm(run.end - taught.goal) < GOAL_RADIUS
+    deviations = [distance_to_polyline(p, taught.places) for p in run.trajectory]
+    assert np.mean(deviations) < 1.5 and max(deviations) < 5.0
+    targets = [s.target for s in run.steps]
+    assert targets == sorted(targets), 'forward targets only move forwards'
+    # Every viewframe but the ones skipped was a target in turn; skips are short.
+    assert np.max(np.diff(np.unique(targets))) <= NAV.lookahead
+    assert all(s.state == 'following' for s in run.steps[:-1])
+
+
+def test_reverse_retraces_home(taught: Taught) -> None:
+    last = len(taught.tree) - 1
+    navigator = Navigator(taught.tree, NAV, start=last, reverse=True)
+    assert navigator.goal == 0 and navigator.reverse
+    run = drive(taught.world, navigator, taught.goal)
+    assert run.final.state == 'arrived' and run.final.target == 0
+    assert np.linalg.norm(run.end - taught.home) < GOAL_RADIUS
+    targets = [s.target for s in run.steps]
+    assert targets == sorted(targets, reverse=True)
+    deviations = [distance_to_polyline(p, taught.places) for p in run.trajectory]
+    assert np.mean(deviations) < 1.5
+
+
+def test_arrived_and_lost_are_final(taught: Taught) -> None:
+    navigator = Navigator(taught.tree, NAV, start=0)
+    run = drive(taught.world, navigator, taught.home)
+    assert run.final.state == 'arrived'
+    for _ in range(3):
+        again = navigator.step(taught.world.view(taught.home))   # far from the goal now
+        assert again.state == 'arrived' and not np.any(again.homing)
+        assert again.similarity == run.final.similarity and again.matches == 0
+
+
+def test_pruned_tree_still_gets_there(taught: Taught) -> None:
+    full = taught.tree.stats()
+    level = 6
+    pruned = taught.tree.pruned(level)
+    stats = pruned.stats()
+    assert stats.viewframes < full.viewframes and stats.entries < 0.5 * full.entries
+    run = drive(taught.world, Navigator(pruned, NAV, start=0), taught.home)
+    assert run.final.state == 'arrived'
+    assert np.linalg.norm(run.end - taught.goal) < GOAL_RADIUS
+    deviations = [distance_to_polyline(p, taught.places) for p in run.trajectory]
+    assert np.mean(deviations) < 3.0
+
+
+def test_skip_ahead_when_a_later_viewframe_matches_better(taught: Taught) -> None:
+    # The robot stands at viewframe 3 but is told it starts at 0.
+    place = taught.places[3]
+    view = taught.world.view(place)
+    skipping = Navigator(taught.tree, NAV, start=0).step(view)
+    assert skipping.state == 'following' and skipping.target >= 2
+    config = replace(NAV, lookahead=0, arrival_threshold=1e-6, goal_threshold=1e-6)
+    assert Navigator(taught.tree, config, start=0).step(view).target == 0
+
+
+def test_step_reports_the_target_match(taught: Taught) -> None:
+    # The joint window matching gives exactly what matching the rebuilt viewframe gives.
+    config = replace(NAV, arrival_threshold=1e-6, goal_threshold=1e-6, skip_margin=1e-6)
+    for index in (0, 5, 12, len(taught.tree) - 1):
+        view = taught.world.view(taught.places[index] + np.array([0.7, -0.4, 0.0]))
+        result = Navigator(taught.tree, config, start=index).step(view)
+        reference = taught.tree.viewframe(index)
+        matches = match_viewframes(view, reference, config.max_hamming,
+                                   config.homing_max_angle)
+        expected = similarity(reference.bearings[matches.reference],
+                              view.bearings[matches.query], config.huber_b)
+        assert result.target == index
+        if index != len(taught.tree) - 1:        # the goal homes on its own entries
+            assert result.matches == len(matches)
+            assert result.similarity == pytest.approx(expected, rel=1e-12)
+            direction = (reference.bearings[matches.reference] -
+                         view.bearings[matches.query]).mean(axis=0)
+            assert np.dot(result.homing, -direction) > 0.0
+        assert result.matches >= config.min_matches
+
+
+# ---------------------------------------------------------------- final approach ---------
+
+def test_final_approach_never_arrives_far_from_the_goal(taught: Taught) -> None:
+    goal = len(taught.tree) - 1
+    # A robot that does not move, 12 units short of the goal: no improvement, but not near.
+    navigator = Navigator(taught.tree, NAV, start=goal)
+    far = taught.goal - np.array([0.0, 12.0, 0.0])
+    states = {navigator.step(taught.world.view(far)).state for _ in range(40)}
+    assert states == {'following'}
+    # The same robot standing at the goal arrives once it stops improving.
+    navigator = Navigator(taught.tree, NAV, start=goal)
+    states = [navigator.step(taught.world.view(taught.goal)).state for _ in range(40)]
+    assert 'arrived' in states
+    assert states.index('arrived') >= NAV.goal_patience
+    # Homing from far away: arrival is only ever declared close to the goal.
+    for offset in ([0.0, -12.0, 0.0], [8.0, 6.0, 0.0], [-9.0, 0.0, 0.0]):
+        navigator = Navigator(taught.tree, NAV, start=goal)
+        run = drive(taught.world, navigator, taught.goal + np.array(offset))
+        assert run.final.state == 'arrived'
+        assert np.linalg.norm(run.end - taught.goal) < GOAL_RADIUS
+
+
+# ---------------------------------------------------------------- localisation -----------
+
+def test_localise_picks_the_right_leaf_mid_route(taught: Taught) -> None:
+    navigator = Navigator(taught.tree, NAV)
+    count = len(taught.tree)
+    errors = []
+    for index in range(3, count - 3, 3):
+        found, value = navigator.localise(taught.world.view(taught.places[index]))
+        assert found is not None and math.isfinite(value) and value >= 0.0
+        errors.append(found - index)
+    # Shared upper entries were measured a little earlier along the route, which can make the
+    # next viewframe score as well as the right one: off by at most one, mostly exact.
+    assert max(abs(e) for e in errors) <= 1
+    assert errors.count(0) >= len(errors) // 2
+
+
+def test_localise_is_top_down_not_a_scan() -> None:
+    # Two rooms with disjoint landmarks: the first half of the route sees only room A, the
+    # second only room B. The root then has a child per room, and localising in room A never
+    # descends into room B's subtree.
+    world = BearingWorld(seed=5, count=300)
+    room_a = np.zeros(300, dtype=bool)
+    room_a[:150] = True
+    places = polyline(np.array([[-40.0, 0.0, 0.0], [40.0, 0.0, 0.0]]), 4.0)
+    tree = LandmarkTree(TREE)
+    for place in places:
+        tree.insert(world.view(place, room_a if place[0] < 0.0 else ~room_a))
+    assert len(tree.root.children) >= 2
+    navigator = Navigator(tree, NAV)
+    index = 4
+    found, _ = navigator.localise(world.view(places[index], room_a))
+    assert found is not None and abs(found - index) <= 1
+    first_b = int(np.sum(places[:, 0] < 0.0))
+    room_b_nodes = [node for node in tree.nodes()[1:] if tree.leaf_range(node)[0] >= first_b]
+    assert len(room_b_nodes) > 5
+    # Compared: room A's nodes and at most the top node of room B, far fewer than all nodes.
+    assert navigator.localised_nodes <= len(tree.nodes()) - len(room_b_nodes)
+    assert navigator.localised_nodes < 0.7 * (len(tree.nodes()) - 1)
+
+
+def test_localise_then_follow_forward_and_reverse(taught: Taught) -> None:
+    count = len(taught.tree)
+    middle = count // 2
+    start = taught.places[middle] + np.array([1.0, 0.5, 0.0])
+    navigator = Navigator(taught.tree, NAV)
+    run = drive(taught.world, navigator, start)
+    assert run.steps[0].state == 'following' and abs(run.steps[0].target - middle) <= 2
+    assert run.final.state == 'arrived'
+    assert np.linalg.norm(run.end - taught.goal) < GOAL_RADIUS
+    navigator = Navigator(taught.tree, NAV, reverse=True)
+    run = drive(taught.world, navigator, start)
+    assert abs(run.steps[0].target - middle) <= 2
+    assert run.final.state == 'arrived' and run.final.target == 0
+    assert np.linalg.norm(run.end - taught.home) < GOAL_RADIUS
+
+
+# ---------------------------------------------------------------- weak frames, lost ------
+
+def unrelated_view(seed: int, count: int = 100) -> Viewframe:
+    rng = np.random.default_rng(seed)
+    bearings = rng.normal(size=(count, 3))
+    bearings[:, 2] = 0.0
+    bearings /= np.linalg.norm(bearings, axis=1, keepdims=True)
+    descriptors = rng.integers(0, 256, size=(count, 32), dtype=np.uint8)
+    descriptors[:, :2] = 255          # never equal to the world's (ids in the first bytes)
+    return Viewframe(bearings, descriptors)
+
+
+def test_lost_after_max_weak_frames_while_following(taught: Taught) -> None:
+    navigator = Navigator(taught.tree, NAV, start=0)
+    assert navigator.step(taught.world.view(taught.home)).state == 'following'
+    # Weak frames short of the limit, then a good frame: the count starts again.
+    for view in [Viewframe.empty()] * (NAV.max_weak_frames - 1):
+        result = navigator.step(view)
+        assert result.state == 'following' and not np.any(result.homing)
+        assert result.matches == 0
+    assert navigator.step(taught.world.view(taught.home)).state == 'following'
+    for k in range(NAV.max_weak_frames):
+        result = navigator.step(unrelated_view(k))
+        expected = 'lost' if k == NAV.max_weak_frames - 1 else 'following'
+        assert result.state == expected
+        assert not np.any(result.homing)
+    # Lost is final, even when the view is good again.
+    result = navigator.step(taught.world.view(taught.home))
+    assert result.state == 'lost' and not np.any(result.homing)
+
+
+def test_localising_until_lost_on_an_unrelated_view(taught: Taught) -> None:
+    navigator = Navigator(taught.tree, NAV)
+    for k in range(NAV.max_weak_frames - 1):
+        result = navigator.step(unrelated_view(10 + k))
+        assert result.state == 'localising' and result.target == -1
+        assert not np.any(result.homing) and result.similarity == math.inf
+    assert navigator.step(Viewframe.empty()).state == 'lost'
+    assert navigator.localise(Viewframe.empty()) == (None, math.inf)
+
+
+def test_a_few_landmarks_are_weak(taught: Taught) -> None:
+    view = taught.world.view(taught.home)
+    few = view.subset(np.arange(NAV.min_matches - 1))
+    navigator = Navigator(taught.tree, NAV, start=0)
+    result = navigator.step(few)
+    assert result.state == 'following' and not np.any(result.homing)
+    assert result.matches < NAV.min_matches
+
+
+# ---------------------------------------------------------------- 3D ---------------------
+
+def test_three_dimensional_route_forward_and_home() -> None:
+    world = BearingWorld(seed=3, count=150, half_width=100.0, dim=3)
+    route = np.array([[-25.0, -20.0, -10.0], [25.0, 0.0, 10.0], [25.0, 25.0, 20.0]])
+    taught = teach(world, route, 3.0, TreeConfig(max_hamming=40, max_angle=math.radians(8.0),
+                                                 dimension=3))
+    run = drive(world, Navigator(taught.tree, NAV, start=0), taught.home)
+    assert run.final.state == 'arrived'
+    assert np.linalg.norm(run.end - taught.goal) < GOAL_RADIUS
+    run = drive(world, Navigator(taught.tree, NAV, reverse=True), taught.goal)
+    assert run.final.state == 'arrived'
+    assert np.linalg.norm(run.end - taught.home) < GOAL_RADIUS
+
+
+# ---------------------------------------------------------------- API errors -------------
+
+def test_constructor_errors(taught: Taught) -> None:
+    with pytest.raises(NavigationError, match='no viewframe'):
+        Navigator(LandmarkTree(TREE), NAV)
+    count = len(taught.tree)
+    for kwargs, word in [({'start': count}, 'start'), ({'start': -1}, 'start'),
+                         ({'goal': count}, 'goal'), ({'goal': 1.5}, 'goal'),
+                         ({'start': 5, 'goal': 2}, 'behind'),
+                         ({'start': 2, 'goal': 5, 'reverse': True}, 'behind')]:
+        with pytest.raises(NavigationError, match=word):
+            Navigator(taught.tree, NAV, **kwargs)
+    with pytest.raises(ConfigError, match='NavigatorConfig'):
+        Navigator(taught.tree, {'max_hamming': 40})   # type: ignore[arg-type]
+    navigator = Navigator(taught.tree, NAV, start=3, goal=7)
+    assert navigator.goal == 7 and navigator.target == 3
+
+
+def test_a_changed_map_is_refused() -> None:
+    world = BearingWorld(seed=9, count=80)
+    taught = teach(world, np.array([[0.0, 0.0, 0.0], [9.0, 0.0, 0.0]]))
+    navigator = Navigator(taught.tree, NAV, start=0)
+    taught.tree.insert(world.view(np.array([12.0, 0.0, 0.0])))
+    with pytest.raises(NavigationError, match='changed'):
+        navigator.step(world.view(taught.home))
+
+
+@pytest.mark.parametrize('field, value', [
+    ('max_hamming', -1), ('max_hamming', 257), ('max_hamming', 2.0),
+    ('homing_max_angle', 0.0), ('homing_max_angle', 4.0), ('huber_b', 0.0),
+    ('huber_b', math.inf), ('arrival_threshold', 0.0), ('goal_threshold', 0.0),
+    ('goal_threshold', 1.0), ('advance_patience', 0), ('goal_patience', 0),
+    ('min_improvement', 1.0), ('circling_resultant', 1.5), ('goal_own_entries', 1),
+    ('min_matches', 0), ('max_weak_frames', 0), ('lookahead', -1), ('skip_margin', 0.0),
+    ('skip_margin', 1.5), ('localise_max_angle', 0.0), ('localise_min_fraction', 1.5),
+    ('localise_beam_width', 0)])
+def test_config_validation(field: str, value: object) -> None:
+    with pytest.raises(ConfigError, match=field):
+        NavigatorConfig(**{field: value})
+
+
+def test_config_defaults_are_valid() -> None:
+    config = NavigatorConfig()
+    assert config.goal_threshold <= config.arrival_threshold
+    assert NavigatorConfig(homing_max_angle=None).homing_max_angle is None

@@ -1,0 +1,282 @@
+"""The teach node: a generated bag replayed into it (installed executables, reliable image QoS)
+gives the same map as ``ltmap teach`` on that bag; run-time pruning and budgets, parameter
+checks over a real client, bad messages, and the image/compass pairing it relies on.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+import pytest
+from nav_msgs.msg import Odometry
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.serialization import deserialize_message
+from sensor_msgs.msg import Image
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from ltmap_ros.bag.reader import BagReader
+from ltmap_ros.cli import main as ltmap
+from ltmap_ros.core.errors import ConfigError
+from ltmap_ros.core.tree import LandmarkTree
+from ltmap_ros.ros.common import latched_qos, parse_json_message
+from ltmap_ros.ros.teach_node import (CompassSample, StampPairing, TeachNode, image_qos,
+                                      teach_node_parameters)
+from ltmap_ros.teach import teach_parameter_specs
+from ros_support import (Collector, NodeProcess, RosTestContext, config_file, ros_args,
+                         wait_for)
+
+DEADLINE_S = 60.0
+SEED = 4
+# small images and ORB patches to match them, as test_repeat_sim uses
+SMALL = {'orb_n_features': 300, 'orb_edge_threshold': 15, 'orb_patch_size': 15}
+
+
+@pytest.fixture(scope='module')
+def taught(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """A short generated bag (8 m straight, half-size camera, 2.5 Hz) and its offline map."""
+    folder = tmp_path_factory.mktemp('teach_node')
+    bag = folder / 'bag'
+    assert ltmap(['make-bag', '--out', str(bag), '--seed', str(SEED), '--route', 'straight',
+                  '--length-m', '8', '--rate', '2.5', '--scale', '0.5', '--quiet']) == 0
+    cli_map = folder / 'cli.ltmap'
+    summary = folder / 'cli.json'
+    assert ltmap(['teach', str(bag), '--out', str(cli_map), '--json', str(summary), '--quiet',
+                  *[f'-p{name}:={value}' for name, value in SMALL.items()]]) == 0
+    with BagReader(bag) as reader:
+        images = reader.topics['/camera/image_raw'].count
+    return {'folder': folder, 'bag': bag, 'camera': bag / 'camera.yaml', 'map': cli_map,
+            'summary': json.loads(summary.read_text()), 'images': images}
+
+
+@pytest.fixture
+def ros() -> Iterator[RosTestContext]:
+    with RosTestContext() as context:
+        yield context
+
+
+def leaf_arrays(tree: LandmarkTree) -> list[tuple[np.ndarray, np.ndarray]]:
+    return [(vf.descriptors, vf.bearings) for vf in tree.viewframes()]
+
+
+# ------------------------------------------------------------- the proof of issue 4
+
+def test_replaying_a_bag_into_the_teach_node_gives_the_map_of_ltmap_teach(
+        taught: dict[str, Any], ros: RosTestContext, tmp_path: Path) -> None:
+    node_map = tmp_path / 'node.ltmap'
+    teach_args = ros_args(config_file('teach.yaml'), {
+        'map_path': str(node_map), 'camera_yaml': str(taught['camera']),
+        'image_reliability': 'reliable', **{k: str(v) for k, v in SMALL.items()}})
+    replay_args = ros_args(config_file('replay.yaml'), {
+        'bag': str(taught['bag']), 'rate': '4.0', 'qos_depth': '0',
+        "topics": "['/camera/image_raw', '/odom']", 'wait_for_subscribers': '2'})
+    helper = ros.node('teach_test_client')
+    states = Collector(helper, String, '/teach/state', latched_qos())
+    with NodeProcess('teach', teach_args, tmp_path) as teach, \
+            NodeProcess('replay', replay_args, tmp_path) as replay:
+        def received_all(msg: String) -> bool:
+            state = parse_json_message(msg)
+            return state['images'] == taught['images'] and state['waiting'] <= 1
+        last = states.wait_until(received_all, DEADLINE_S)
+        assert last is not None, (states.last(), teach.output(), replay.output())
+        save = helper.create_client(Trigger, '/teach/save_map')
+        assert save.wait_for_service(timeout_sec=DEADLINE_S)
+        future = save.call_async(Trigger.Request())
+        assert ros.wait_for_future(future, DEADLINE_S), teach.output()
+        response = future.result()
+        assert response.success, response.message
+        assert str(node_map) in response.message
+        replay.stop()
+        assert teach.stop() == 0, teach.output()     # SIGINT: saved again, clean exit
+    state = parse_json_message(states.last())
+    assert state['bad_images'] == 0 and state['errors'] == 0 and state['no_compass'] == 0
+    offline = LandmarkTree.load(taught['map'])
+    online = LandmarkTree.load(node_map)
+    assert online.stats().viewframes == offline.stats().viewframes == \
+        taught['summary']['viewframes']
+    assert online.stats().entries == offline.stats().entries == taught['summary']['entries']
+    assert online.stats().entries_by_level == offline.stats().entries_by_level
+    for (d_on, b_on), (d_off, b_off) in zip(leaf_arrays(online), leaf_arrays(offline)):
+        np.testing.assert_array_equal(d_on, d_off)
+        np.testing.assert_allclose(b_on, b_off, atol=1e-6)
+    positions_on = np.array([leaf.position for leaf in online.leaves()])
+    positions_off = np.array([leaf.position for leaf in offline.leaves()])
+    np.testing.assert_allclose(positions_on, positions_off, atol=1e-6)
+    assert state['viewframes'] == offline.stats().viewframes
+
+
+def test_sigterm_saves_the_map_atomically(taught: dict[str, Any], ros: RosTestContext,
+                                          tmp_path: Path) -> None:
+    node_map = tmp_path / 'sigterm.ltmap'
+    teach_args = ros_args(config_file('teach.yaml'), {
+        'map_path': str(node_map), 'camera_yaml': str(taught['camera']),
+        'image_reliability': 'reliable', **{k: str(v) for k, v in SMALL.items()}})
+    replay_args = ros_args(config_file('replay.yaml'), {
+        'bag': str(taught['bag']), 'rate': '8.0', 'qos_depth': '0', 'topics':
+        "['/camera/image_raw', '/odom']", 'wait_for_subscribers': '2'})
+    helper = ros.node('teach_sigterm_client')
+    states = Collector(helper, String, '/teach/state', latched_qos())
+    with NodeProcess('teach', teach_args, tmp_path) as teach, \
+            NodeProcess('replay', replay_args, tmp_path):
+        assert states.wait_until(lambda m: parse_json_message(m)['viewframes'] >= 3,
+                                 DEADLINE_S) is not None, teach.output()
+        assert not node_map.exists()
+        teach.process.terminate()
+        assert teach.process.wait(timeout=DEADLINE_S) == 0, teach.output()
+    tree = LandmarkTree.load(node_map)
+    assert tree.stats().viewframes >= 3
+    assert not list(tmp_path.glob('*.tmp*')), 'a temporary file was left behind'
+
+
+# ------------------------------------------------------------------ in one process
+
+def _bag_messages(bag: Path) -> list[tuple[str, Any]]:
+    with BagReader(bag) as reader:
+        out = []
+        for raw in reader.messages(topics=['/camera/image_raw', '/odom']):
+            kind = Image if raw.topic == '/camera/image_raw' else Odometry
+            out.append((raw.topic, deserialize_message(raw.data, kind)))
+    return out
+
+
+def _teach_in_process(ros: RosTestContext, taught: dict[str, Any], tmp_path: Path,
+                      **values: Any) -> tuple[TeachNode, Collector]:
+    overrides = {'map_path': str(tmp_path / 'inproc.ltmap'), 'camera_yaml':
+                 str(taught['camera']), 'image_reliability': 'reliable', **SMALL, **values}
+    node = ros.add(TeachNode(context=ros.context, parameter_overrides=[
+        Parameter(name, value=value) for name, value in overrides.items()]))
+    helper = ros.node('teach_feeder')
+    states = Collector(helper, String, '/teach/state', latched_qos())
+    publishers = {'/camera/image_raw': helper.create_publisher(Image, '/camera/image_raw',
+                                                               image_qos('reliable')),
+                  '/odom': helper.create_publisher(Odometry, '/odom', image_qos('reliable'))}
+    assert wait_for(lambda: all(p.get_subscription_count() for p in publishers.values()),
+                    DEADLINE_S)
+    for topic, msg in _bag_messages(taught['bag']):
+        publishers[topic].publish(msg)
+    assert states.wait_until(lambda m: parse_json_message(m)['frames'] == taught['images'],
+                             DEADLINE_S) is not None, states.last()
+    return node, states
+
+
+def test_prune_level_and_budget_set_at_run_time_apply_at_once(
+        taught: dict[str, Any], ros: RosTestContext, tmp_path: Path) -> None:
+    node, states = _teach_in_process(ros, taught, tmp_path)
+    before = parse_json_message(states.last())
+    assert before['depth'] > 4, before
+    client = AsyncParameterClient(ros.node('teach_param_client'), 'teach')
+    assert client.wait_for_services(timeout_sec=DEADLINE_S)
+
+    def set_remote(name: str, value: Any) -> Any:
+        future = client.set_parameters([Parameter(name, value=value)])
+        assert ros.wait_for_future(future, DEADLINE_S)
+        return future.result().results[0]
+
+    expected = node.session.tree.pruned(4).stats()     # the map is idle: all frames taught
+    assert set_remote('prune_level', 4).successful
+    pruned = states.wait_until(lambda m: parse_json_message(m)['prune_level'] == 4, DEADLINE_S)
+    assert pruned is not None, states.last()
+    pruned_state = parse_json_message(pruned)
+    assert pruned_state['depth'] == 4 < before['depth']
+    assert pruned_state['entries'] == expected.entries < before['entries']
+    assert pruned_state['viewframes'] == expected.viewframes
+    budget = pruned_state['entries'] // 2
+    assert set_remote('max_entries', budget).successful
+    fitted = states.wait_until(lambda m: parse_json_message(m)['max_entries'] == budget,
+                               DEADLINE_S)
+    assert fitted is not None, states.last()
+    assert 0 < parse_json_message(fitted)['entries'] <= budget
+    assert node.session.config.max_entries == budget
+
+    # refused with a reason, the old value kept
+    for name, value, words in (('prune_level', -1, 'out of range'),
+                               ('acquire_threshold', 0.0, 'out of range'),
+                               ('tree_max_angle_deg', 3.0, 'read-only'),
+                               ('compass', 'imu', 'read-only')):
+        result = set_remote(name, value)
+        assert not result.successful, name
+        assert words in result.reason and name in result.reason, (name, result.reason)
+    future = client.get_parameters(['prune_level', 'acquire_threshold', 'tree_max_angle_deg'])
+    assert ros.wait_for_future(future, DEADLINE_S)
+    values = [v for v in future.result().values]
+    assert values[0].integer_value == 4
+    assert values[1].double_value == pytest.approx(0.004)
+    assert values[2].double_value == pytest.approx(2.0)
+
+
+def test_bad_images_are_counted_and_teaching_goes_on(taught: dict[str, Any],
+                                                     ros: RosTestContext,
+                                                     tmp_path: Path) -> None:
+    node = ros.add(TeachNode(context=ros.context, parameter_overrides=[
+        Parameter('map_path', value=str(tmp_path / 'bad.ltmap')),
+        Parameter('camera_yaml', value=str(taught['camera'])),
+        Parameter('image_reliability', value='reliable'), Parameter('compass', value='none')]))
+    helper = ros.node('teach_bad_feeder')
+    states = Collector(helper, String, '/teach/state', latched_qos())
+    publisher = helper.create_publisher(Image, '/camera/image_raw', image_qos('reliable'))
+    assert wait_for(lambda: publisher.get_subscription_count() > 0, DEADLINE_S)
+    broken = Image(height=10, width=10, encoding='mono8', step=10)
+    broken.data = bytes(50)                           # half the pixels are missing
+    publisher.publish(broken)
+    good = next(msg for topic, msg in _bag_messages(taught['bag'])
+                if topic == '/camera/image_raw')
+    publisher.publish(good)
+    done = states.wait_until(lambda m: parse_json_message(m)['frames'] == 1, DEADLINE_S)
+    assert done is not None, states.last()
+    state = parse_json_message(done)
+    assert state['bad_images'] == 1 and state['viewframes'] == 1
+    assert node.save_map() == str(tmp_path / 'bad.ltmap')
+
+
+# ------------------------------------------------------------------ plain pieces
+
+def test_node_parameters_are_the_teach_table() -> None:
+    table = {spec.name: spec for spec in teach_parameter_specs()}
+    declared = {spec.name: spec for spec in teach_node_parameters()}
+    assert list(declared) == list(table)
+    for name, spec in declared.items():
+        assert spec.default == table[name].default
+        descriptor = spec.descriptor()
+        assert descriptor.description
+        if table[name].minimum is not None and isinstance(spec.default, int) and \
+                not isinstance(spec.default, bool):
+            assert descriptor.integer_range[0].from_value == table[name].minimum
+    assert declared['tree_max_angle_deg'].read_only and not table['tree_max_angle_deg'].read_only
+    assert not declared['prune_level'].read_only and not declared['max_entries'].read_only
+
+
+def test_pairing_gives_every_image_the_reading_of_its_stamp_whatever_the_order() -> None:
+    def sample(t: int) -> CompassSample:
+        return CompassSample(t, yaw=t / 100.0, position=np.array([t, 0.0, 0.0]))
+
+    # the image at 10 arrives before the odometry at 10: it waits for it
+    pairing: StampPairing[str] = StampPairing(max_wait=0.5)
+    assert pairing.add_compass(sample(0)) == []
+    assert pairing.add_image(10, 'a') == []
+    assert pairing.waiting == 1
+    released = pairing.add_compass(sample(10))
+    assert [(item, s.stamp_ns) for item, s in released] == [('a', 10)]
+    # odometry at 20 and 30 before the image at 25: the image takes 20 at once
+    pairing.add_compass(sample(20))
+    pairing.add_compass(sample(30))
+    released = pairing.add_image(25, 'b')
+    assert [(item, s.stamp_ns) for item, s in released] == [('b', 20)]
+    # an out-of-order reading is dropped
+    assert pairing.add_compass(sample(5)) == [] and pairing.latest(29).stamp_ns == 20
+    # nothing newer comes: a later image beyond max_wait releases it; flush releases the rest
+    assert pairing.add_image(40, 'c') == []
+    released = pairing.add_image(40 + 600_000_000, 'd')
+    assert [(item, s.stamp_ns) for item, s in released] == [('c', 30)]
+    assert [(item, s.stamp_ns) for item, s in pairing.flush()] == [('d', 30)]
+    # before any reading: paired with None
+    early: StampPairing[str] = StampPairing(max_wait=0.0)
+    early.add_image(1, 'x')
+    assert early.add_image(2, 'y') == [('x', None)]
+    with pytest.raises(ConfigError):
+        StampPairing(max_wait=-1.0)
+    with pytest.raises(ConfigError):
+        StampPairing(history=0)
