@@ -141,10 +141,10 @@ repeat:
     nav_max_weak_frames: 20
     # Navigator: viewframes beyond the target tested each frame for skipping ahead. (int, [0,
     # 1000])
-    nav_lookahead: 0
+    nav_lookahead: 3
     # Navigator: skip to a viewframe further along when its similarity is below this times the
     # target's. (float, [0.01, 1.0])
-    nav_skip_margin: 1.0
+    nav_skip_margin: 0.5
     # Navigator: bearing gate of the matches during localisation [deg]. (float, [0.01, 180.0])
     nav_localise_max_angle_deg: 20.0
     # Navigator: localisation descends into a tree node when this fraction of its landmarks match.

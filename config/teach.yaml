@@ -1,8 +1,8 @@
-# Parameters of the teach node (ros2 run ltmap_ros teach --ros-args --params-file ...) and of
-# `ltmap teach BAG --params config/teach.yaml`: both read this file, so a bag taught offline and the
-# same bag replayed into the node give the same map. Every parameter, with what it does, its unit
-# and its allowed range; the table is ltmap_ros.teach.TeachParameters (the single source of truth).
-# Angles are in degrees here (*_deg) and radians inside the code.
+# Parameters of the teach node (ros2 run ltmap_ros teach --ros-args --params-file ...)
+# and of `ltmap teach BAG --params config/teach.yaml`: both read this file, so a bag taught
+# offline and the same bag replayed into the node give the same map. Every parameter, with what
+# it does, its unit and its allowed range; the table is ltmap_ros.teach.TeachParameters (the
+# single source of truth). Angles are in degrees here (*_deg) and radians inside the code.
 teach:
   ros__parameters:
     # Topic of the omnidirectional camera images (sensor_msgs/Image mono8/bgr8/rgb8, or

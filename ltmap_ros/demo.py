@@ -607,12 +607,10 @@ class Demo:
         if level:
             pruned.save(pruned_path)
         self._phase('prune', started)
-        self.say('map by level (pruned at level k keeps depth <= k):')
-        for row in table:
-            mark = '  <- repeated' if row['level'] == (level or full.depth) else ''
-            self.say(f'  level {row["level"]:3d}: {row["viewframes"]:4d} viewframes '
-                     f'{row["entries"]:7d} entries {row["bytes"]:9d} bytes '
-                     f'({100 * row["entries_fraction"]:5.1f} %){mark}')
+        what = f'pruned at level {level}' if level else 'the whole map (no pruning)'
+        self.say(f'prune: {full.viewframes} viewframes, {full.entries} entries, depth '
+                 f'{full.depth}; repeating {what}: {stats.viewframes} viewframes, '
+                 f'{stats.entries} entries, {stats.nbytes} bytes')
         result = {'level': level, 'path': str(pruned_path), 'viewframes': stats.viewframes,
                   'entries': stats.entries, 'depth': stats.depth, 'bytes': stats.nbytes,
                   'entries_fraction': stats.entries / full.entries if full.entries else 1.0,
@@ -705,6 +703,9 @@ class Demo:
             summary['bag'] = self.make_bag()
             observer = DemoObserver(c.domain_id)
             self._run_nodes(group, observer, summary)
+        except (KeyboardInterrupt, _Interrupted):
+            summary['error'] = 'interrupted (Ctrl-C or SIGTERM)'
+            raise
         except BaseException as error:
             summary['error'] = f'{type(error).__name__}: {error}'
             raise
@@ -794,12 +795,6 @@ class Demo:
             title=f'ltmap demo: seed {self.config.seed}, {self.config.length_m:g} m route')
         tree_png = save_demo_tree(full_tree, self.out / 'tree.png', int(prune['level']))
         return [str(overview), str(tree_png)]
-
-
-def config_file_path(name: str) -> Path:
-    """Return the installed parameter file ``share/ltmap_ros/config/<name>``."""
-    from ltmap_ros.ros.processes import config_file
-    return config_file(name)
 
 
 def leaf_positions(tree: Any) -> np.ndarray:

@@ -39,9 +39,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _clear_previous(out: Path) -> None:
-    """Remove the files a previous demo wrote into ``out`` (only those)."""
+    """Remove the files a previous demo wrote into ``out`` (only those, and only when its
+    ``summary.json`` or ``logs/commands.txt`` shows a demo wrote there; otherwise an existing
+    ``bag`` folder makes the demo stop with an error rather than delete it)."""
     import shutil
 
+    if not ((out / 'summary.json').is_file() or (out / 'logs' / 'commands.txt').is_file()):
+        return
     for name in ('bag', 'logs'):
         if (out / name).is_dir():
             shutil.rmtree(out / name)

@@ -472,10 +472,10 @@ class RepeatParameters(CameraInputParameters):
         20, 'Navigator: this many consecutive weak frames -> lost (the robot stops).',
         unit='frames', low=1, high=100000)
     nav_lookahead: int = parameter(
-        0, 'Navigator: viewframes beyond the target tested each frame for skipping ahead.',
+        3, 'Navigator: viewframes beyond the target tested each frame for skipping ahead.',
         low=0, high=1000)
     nav_skip_margin: float = parameter(
-        1.0, 'Navigator: skip to a viewframe further along when its similarity is below '
+        0.5, 'Navigator: skip to a viewframe further along when its similarity is below '
         'this times the target\'s.', low=0.01, high=1.0)
     nav_localise_max_angle_deg: float = parameter(
         20.0, 'Navigator: bearing gate of the matches during localisation.', unit='deg',

@@ -34,7 +34,7 @@ import numpy as np
 
 from ltmap_ros.core.errors import ConfigError, LtmapError
 from ltmap_ros.core.matching import match_viewframes
-from ltmap_ros.core.viewframe import normalize_bearings, Viewframe
+from ltmap_ros.core.viewframe import Viewframe
 from ltmap_ros.params import parameter, parameter_specs, validate_fields
 
 COMPASS_MODES = ('odometry', 'imu', 'visual', 'none')

@@ -16,6 +16,7 @@ os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 os.environ.setdefault('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4')
 os.environ['ROS_DOMAIN_ID'] = str(1 + os.getpid() % 200)
 os.environ.setdefault('MPLBACKEND', 'Agg')
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')  # BLAS threads on 2 busy cores: 50x slower
 
 
 @pytest.fixture(scope='session')

@@ -184,5 +184,6 @@ def test_demo_smoke_run(tmp_path: Path) -> None:
         assert (tmp_path / 'demo' / 'logs' / f'{log}.log').stat().st_size > 0
     for png in summary['plots']:
         assert Path(png).stat().st_size > 10_000
-    assert 'map by level' in '\n'.join(lines)
+    assert any('prune: ' in line for line in lines)
+    assert 'map by level' in format_summary(summary)
     assert (tmp_path / 'demo' / 'report.md').read_text().startswith('# ltmap demo report')

@@ -311,3 +311,17 @@ def test_error_free_homing_field_leads_every_streamline_home() -> None:
     towards = np.stack([field.goal[0] - gx, field.goal[1] - gy], axis=2)
     dots = np.sum(towards * field.vectors, axis=2)
     assert np.mean(dots > 0.0) > 0.95
+
+
+def test_identity_pairing_equals_descriptor_matching() -> None:
+    scenario = _small(2, landmarks=300, max_range=45.0)
+    world = paper.make_world(scenario, np.random.default_rng(19))
+    assert world.min_descriptor_distance() > 40
+    sensor = paper.BearingSensor.for_scenario(world, scenario)
+    rng = np.random.default_rng(20)
+    for shift in (0.0, 3.0, 12.0, 30.0):
+        a, ia = sensor.observe_indexed(np.zeros(3), rng)
+        b, ib = sensor.observe_indexed(np.array([shift, -shift / 2, 0.0]), rng)
+        for gate in (None, math.radians(30.0)):
+            assert paper.indexed_similarity(a, ia, b, ib, 0.05, gate) == pytest.approx(
+                paper.view_similarity(a, b, 40, 0.05, gate), rel=1e-12)

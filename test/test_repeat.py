@@ -179,7 +179,10 @@ def test_pruned_map_and_visual_compass_still_arrive(world, route):
     assert pruned.stats().depth == 3 and pruned.stats().entries < 0.5 * route.stats().entries
     budget = prepare_map(route.copy(), max_entries=route.stats().entries // 3)
     assert budget.stats().entries <= route.stats().entries // 3
-    controller = RepeatController(pruned, NAV, RepeatConfig(),
+    # Skip-ahead off: in this world 60 skyline landmarks 500 m away match from everywhere, and
+    # the navigator's skip-ahead (similarity over matched landmarks only) would jump to the goal.
+    no_skip = RepeatParameters(nav_lookahead=0).navigator_config()
+    controller = RepeatController(pruned, no_skip, RepeatConfig(),
                                   compass=CompassConfig(mode='visual'))
     controller.start()
     # visual: map frame = teach heading 0; the robot starts turned by 0.3 rad, no odometry

@@ -6,7 +6,6 @@ Small on purpose: an 8 m straight route, a 320 x 320 camera, a few hundred frame
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -56,7 +55,6 @@ def small_world(tmp_path_factory):
 def run_once(small_world, reverse: bool, **overrides):
     from ltmap_ros.sim.kinematics import DifferentialDrive, DriveLimits
 
-    overrides.setdefault('nav_lookahead', 0)
     params = RepeatParameters(camera_yaml=str(small_world['camera_yaml']),
                               direction='reverse' if reverse else 'forward', **SMALL,
                               **overrides)
@@ -105,7 +103,7 @@ def test_repeat_sim_command_writes_json_and_png(small_world, tmp_path):
     out_json, out_png = tmp_path / 'r.json', tmp_path / 'r.png'
     code = main(['repeat-sim', '--map', str(small_world['map']), '--seed', str(SEED),
                  '--route', 'straight', '--length-m', str(LENGTH), '--json', str(out_json),
-                 '--out', str(out_png), '--quiet', '-p', 'nav_lookahead:=0',
+                 '--out', str(out_png), '--quiet',
                  *[f'-p{name}:={value}' for name, value in SMALL.items()]])
     summary = json.loads(out_json.read_text())
     assert code == (0 if summary['arrived'] else 3)
@@ -119,7 +117,7 @@ def test_pruned_run_reports_the_map_fraction(small_world, tmp_path):
     out_json = tmp_path / 'p.json'
     main(['repeat-sim', '--map', str(small_world['map']), '--seed', str(SEED),
           '--route', 'straight', '--length-m', str(LENGTH), '--json', str(out_json),
-          '--entries-fraction', '0.35', '--quiet', '-p', 'nav_lookahead:=0',
+          '--entries-fraction', '0.35', '--quiet',
           '--time-factor', '1.0', *[f'-p{name}:={value}' for name, value in SMALL.items()]])
     summary = json.loads(out_json.read_text())
     full = LandmarkTree.load(small_world['map']).stats().entries

@@ -255,3 +255,11 @@ def test_same_input_gives_the_same_map(tmp_path):
     for va, vb in zip(a.viewframes(), b.viewframes()):
         np.testing.assert_array_equal(va.descriptors, vb.descriptors)
         np.testing.assert_array_equal(va.bearings, vb.bearings)
+
+
+def test_config_files_are_generated_from_the_tables(tmp_path):
+    from ltmap_ros.param_files import write_config_files
+
+    for path in write_config_files(tmp_path):
+        assert path.read_text() == (REPO / 'config' / path.name).read_text(), (
+            f'config/{path.name} is stale: run python -m ltmap_ros.param_files')

@@ -39,14 +39,15 @@ def _require(condition: bool, message: str) -> None:
 
 @dataclass(frozen=True)
 class NavigatorConfig:
-    """Parameters of :class:`Navigator`. Similarities are the Pseudo-Huber costs of
-    :func:`ltmap_ros.core.homing.similarity` (0 for identical views, growing with displacement).
+    """Parameters of :class:`Navigator`.
 
-    The thresholds must sit above the similarity's noise floor at the viewframe's own position
-    (set by the bearing noise and by outliers; the homing gate lowers it by dropping outliers),
-    or the target is never "reached" by threshold. Following still moves on by skip-ahead, and
-    the final approach still ends by the stall rule, once the similarity is below
-    ``arrival_threshold``.
+    Similarities are the Pseudo-Huber costs of :func:`ltmap_ros.core.homing.similarity` (0 for
+    identical views, growing with displacement). Their scale depends on the world (landmark
+    distances), the bearing noise and the outliers, so the two thresholds are tuned per setup;
+    the rules that do not depend on them (skip-ahead, advancing when the robot circles a
+    target, the final-approach stall rule) keep the robot moving and let it arrive when the
+    thresholds are too tight for the noise floor. The homing gate lowers that floor by
+    dropping outliers.
 
     :param max_hamming: largest Hamming distance of a descriptor match [bits], in [0, 256].
     :param homing_max_angle: angular gate for the matches used for homing and similarity [rad],
@@ -57,38 +58,47 @@ class NavigatorConfig:
         drops below this; > 0.
     :param goal_threshold: the goal counts as reached when the similarity drops below this;
         in (0, arrival_threshold].
-    :param advance_patience: an intermediate target also counts as reached after this many
-        consecutive frames without a new best similarity to it: the robot has converged on the
-        place the stored (partly shared, partly older) bearings point to, which may stay above
-        ``arrival_threshold``; >= 1.
+    :param advance_patience: an intermediate target also counts as reached when the robot
+        circles it: the last ``advance_patience`` homing directions to it disagree so much that
+        their mean unit vector is shorter than ``circling_resultant``. The robot has then
+        converged on the place the stored (partly shared, measured a little earlier along the
+        route) bearings point to, where the similarity may stay above ``arrival_threshold``;
+        >= 1 (1 switches the rule off: one direction never disagrees with itself).
     :param goal_patience: final-approach stall rule: the robot has arrived after this many
-        consecutive frames without a new best similarity to the goal, counted only while it is
-        near the goal (similarity below ``arrival_threshold``, or the last ``goal_patience``
-        homing directions disagree so much that their mean unit vector is shorter than
-        ``circling_resultant``: the robot circles the place it homes on); >= 1.
-    :param min_improvement: relative drop of the best similarity to a target that counts as
-        progress in the stall rules, in [0, 1).
-    :param circling_resultant: mean-resultant length of recent unit homing directions below
-        which the robot counts as circling (see ``goal_patience``), in [0, 1]; 0 switches the
-        circling test off.
+        consecutive frames without a new best similarity to the goal, provided it is near the
+        goal (similarity below ``arrival_threshold``, or the robot circles: the last
+        ``goal_patience`` homing directions disagree as above); >= 1.
+    :param min_improvement: relative drop of the best similarity to the goal that counts as
+        progress in the stall rule, in [0, 1).
+    :param circling_resultant: length of the mean of recent unit homing directions below
+        which the robot counts as circling, in [0, 1]; 0 switches the circling tests off.
+        Far from a target the directions agree (length near 1), however slowly the
+        similarity falls there.
     :param min_matches: a frame with fewer matches to every candidate viewframe is "weak"
         (no homing from it); >= 1.
     :param max_weak_frames: this many consecutive weak frames -> ``lost``; >= 1.
     :param lookahead: how many viewframes beyond the target are tested for skipping ahead
         each frame; >= 0.
-    :param skip_margin: skip to a viewframe further along when its similarity is below
-        ``skip_margin`` times the target's, in (0, 1].
-    :param goal_own_entries: in the final approach, home on the goal viewframe's own entries
-        (those measured at the goal itself, i.e. stored in nodes whose first viewframe is the
-        goal) when at least ``min_matches`` of them match, instead of on its whole path, whose
-        shared upper entries were measured earlier along the route and pull the robot short.
+    :param skip_margin: skip to a viewframe further along when its coverage (the mean
+        Pseudo-Huber cost over *all* its entries, an entry unmatched within the homing gate
+        costing as much as one at the gate) is below ``skip_margin`` times the target's, in
+        (0, 1]. Coverage rather than the similarity over the matched pairs alone, because far
+        from both, the gate lets through only a few landmarks whose mean cost says little.
+    :param goal_own_entries: in the final approach, home on the goal's own entries, those
+        measured at the goal itself (stored in nodes whose first viewframe is the goal), adding
+        the next most recently measured nodes of its path while fewer than ``min_matches``
+        entries are kept. Shared upper entries were measured earlier along the route (up to
+        the tree's gate before the goal), and homing on them converges short of the goal, by
+        up to a few viewframe spacings. When fewer than ``min_matches`` of the kept entries
+        match, that frame uses the whole path. False: always the whole path.
     :param localise_max_angle: angular gate for matches during localisation [rad], in (0, pi]:
         a landmark counts for a node only when it is seen within this angle of the stored
         bearing.
     :param localise_min_fraction: descend into a node when at least this fraction of the
-        landmarks on the path down to it (the node's included) match, in [0, 1]. Counting the
-        whole path, not the node alone, keeps a small node (a single landmark, one outlier)
-        from cutting off the right branch.
+        landmarks on the path down to it (the node's included) match, in [0, 1]; a path of
+        fewer than ``min_matches`` landmarks is always descended. Counting the whole path, not
+        the node alone, keeps a small node (a single landmark, one outlier) from cutting off
+        the right branch.
     :param localise_beam_width: most partial root-to-node paths kept per tree level; >= 1.
     """
 
@@ -212,17 +222,13 @@ class _Window:
     columns: dict[int, np.ndarray]
 
 
-@dataclass(eq=False)
+@dataclass(frozen=True, eq=False)
 class _Partial:
-    """A partial root-to-node path of the localisation beam."""
+    """A partial root-to-node path of the localisation beam: its entries, and how many match."""
 
     node: TreeNode
     matched: int
     entries: int
-
-    @property
-    def score(self) -> float:
-        return self.matched / self.entries if self.entries else 0.0
 
 
 class Navigator:
@@ -239,15 +245,21 @@ class Navigator:
 
     - weak frame: if no candidate has ``min_matches`` matches, the frame gives no homing;
       ``max_weak_frames`` consecutive weak frames -> ``lost`` (a good frame resets the count);
-    - skip ahead: if a candidate further along has a similarity below ``skip_margin`` times
-      the target's (or the target itself is weak), the best such candidate becomes the target;
+    - skip ahead: if a candidate further along matches better than the target (its coverage,
+      the truncated similarity over all its entries, below ``skip_margin`` times the
+      target's), or the target itself is weak, the best such candidate becomes the target;
     - advance: while the target is not the goal and its similarity is below
-      ``arrival_threshold``, the next viewframe becomes the target;
-    - final approach (target == goal): ``arrived`` when the similarity drops below
-      ``goal_threshold``, or, once it is below ``arrival_threshold``, when it has not reached a
-      new best (by ``goal_min_improvement``) for ``goal_patience`` consecutive frames, i.e. the
-      robot is as close as its noisy view allows and circles there. A frame at or above
-      ``arrival_threshold`` resets the stall count, so arrival is never declared far away.
+      ``arrival_threshold``, the next viewframe becomes the target; the next one also becomes
+      the target when the robot circles the current one (the last ``advance_patience`` homing
+      directions disagree: it has converged as far as the stored bearings allow);
+    - final approach (target == goal), homing on the goal's own, most recently measured
+      entries (``goal_own_entries``): ``arrived`` when the similarity drops below
+      ``goal_threshold``; or when the robot is near the goal (similarity below
+      ``arrival_threshold``, or circling it) *and* the similarity has not reached a new best
+      (by ``min_improvement``) for ``goal_patience`` frames: the robot is as close as its
+      noisy view allows. Far from the goal neither holds (a robot homing from afar keeps one
+      direction and keeps improving; a robot standing still far away is not near), so arrival
+      is not declared there.
 
     After ``arrived`` or ``lost`` every step returns that state with zero homing.
 
@@ -289,7 +301,7 @@ class Navigator:
         self._best_similarity = math.inf
         self._stall_frames = 0
         self._directions: list[np.ndarray] = []
-        self._goal_own: Viewframe | bool | None = None
+        self._goal_recent: Viewframe | bool | None = None
         self._windows: dict[tuple[int, ...], _Window] = {}
         self._localised_nodes = 0
         self._last_similarity = math.inf
@@ -369,12 +381,18 @@ class Navigator:
                         matched = len(mutual_nearest(self._node_distances(current, child, memo),
                                                      config.max_hamming))
                     extended = _Partial(child, partial.matched + matched, partial.entries + size)
-                    if extended.entries and extended.score < config.localise_min_fraction:
+                    # Too few entries to judge a fraction on (one landmark, one outlier): keep.
+                    if extended.entries >= config.min_matches and \
+                            extended.matched < config.localise_min_fraction * extended.entries:
                         continue
                     expanded.append(extended)
             if not expanded:
                 break
-            expanded.sort(key=lambda p: p.score, reverse=True)
+            # Rank by the fraction, shrunk towards the threshold by min_matches pseudo-entries
+            # so that a path of one or two entries does not outrank a well-matched long one.
+            prior = config.localise_min_fraction * config.min_matches
+            expanded.sort(key=lambda p: (p.matched + prior) / (p.entries + config.min_matches),
+                          reverse=True)
             frontier = []
             for partial in expanded[:config.localise_beam_width]:
                 if partial.node.is_leaf:
@@ -416,8 +434,9 @@ class Navigator:
         The view is matched against the root's children (the upper nodes, far landmarks shared
         by long stretches of the route); the search descends into the children while at least
         ``localise_min_fraction`` of the landmarks on the path so far match within
-        ``localise_max_angle`` (empty nodes pass through), keeping the ``localise_beam_width``
-        best partial paths per level (ranked by that fraction). Every leaf reached is then
+        ``localise_max_angle`` (empty nodes and paths of fewer than ``min_matches`` landmarks
+        pass), keeping the ``localise_beam_width`` best partial paths per level (ranked by
+        that fraction, shrunk towards the threshold for short paths). Every leaf reached is then
         scored on its complete root-to-leaf path by the truncated similarity of
         :meth:`_path_score`; the best one wins. Cost: a few nodes per level instead of every
         viewframe.
@@ -593,7 +612,7 @@ class Navigator:
         self._set_target(target.index)
         if self._target != self._goal:
             self._track(target)
-            if self._stall_frames < config.advance_patience:
+            if not self._circling(config.advance_patience):
                 return self._result(FOLLOWING, target)
             # Converged on this target without reaching the threshold: move on.
             target = evaluate(self._target + self._direction)
@@ -606,26 +625,26 @@ class Navigator:
         return self._final_approach(approach)
 
     def _goal_reference(self) -> Viewframe | None:
-        """Return the goal's own entries (measured at the goal itself), or None if too few.
+        """Return the goal path's most recently measured entries, or None for the whole path.
 
-        Entries of the upper nodes on the goal's path were measured at the first viewframe of
-        their node's subtree, up to the tree's gate before the goal; homing on them alone
-        converges short of the goal (towards the older viewframes). The entries of the nodes
-        whose first viewframe is the goal were measured there.
+        The entries of a node were measured at the first viewframe of its subtree (see
+        :class:`~ltmap_ros.core.tree.TreeNode`); the goal's own nodes were measured at the goal.
         """
-        if self._goal_own is None:
-            path = self._tree.path(self._goal)
-            own = np.repeat([self._tree.leaf_range(node)[0] == self._goal for node in path],
-                            [len(node) for node in path])
+        if self._goal_recent is None:
+            needed = self._config.min_matches
             reference = self._tree.viewframe(self._goal)
-            self._goal_own = (reference.subset(np.flatnonzero(own))
-                              if np.count_nonzero(own) >= self._config.min_matches else False)
-        return self._goal_own or None
+            self._goal_recent = False
+            if self._config.goal_own_entries and len(reference) > needed:
+                path = self._tree.path(self._goal)
+                age = np.repeat([abs(self._goal - self._tree.leaf_range(node)[0])
+                                 for node in path], [len(node) for node in path])
+                keep = age <= np.sort(age)[needed - 1]
+                if not np.all(keep):
+                    self._goal_recent = reference.subset(np.flatnonzero(keep))
+        return self._goal_recent or None
 
     def _approach(self, current: Viewframe, evaluation: _Evaluation) -> _Evaluation:
-        """Return the evaluation the final approach homes on (the goal's own entries if any)."""
-        if not self._config.goal_own_entries:
-            return evaluation
+        """Return the evaluation the final approach homes on (see ``goal_own_entries``)."""
         reference = self._goal_reference()
         if reference is None:
             return evaluation
@@ -654,15 +673,15 @@ class Navigator:
         norm = float(np.linalg.norm(evaluation.homing))
         if norm > 0.0:
             self._directions.append(evaluation.homing / norm)
-            del self._directions[:-self._config.goal_patience]
+            keep = max(self._config.advance_patience, self._config.goal_patience)
+            del self._directions[:-keep]
 
-    def _circling(self) -> bool:
-        """Return whether the recent homing directions disagree (the robot circles)."""
-        config = self._config
-        if len(self._directions) < config.goal_patience:
+    def _circling(self, frames: int) -> bool:
+        """Return whether the last ``frames`` homing directions disagree (the robot circles)."""
+        if len(self._directions) < frames:
             return False
-        resultant = float(np.linalg.norm(np.mean(self._directions, axis=0)))
-        return resultant < config.circling_resultant
+        resultant = float(np.linalg.norm(np.mean(self._directions[-frames:], axis=0)))
+        return resultant < self._config.circling_resultant
 
     def _final_approach(self, evaluation: _Evaluation) -> NavigationStep:
         """Decide between 'following' and 'arrived' while the target is the goal."""
@@ -671,7 +690,8 @@ class Navigator:
             return self._result(FOLLOWING, evaluation)
         if evaluation.similarity < config.goal_threshold:
             return self._result(ARRIVED, evaluation)
-        near = evaluation.similarity < config.arrival_threshold or self._circling()
+        near = (evaluation.similarity < config.arrival_threshold or
+                self._circling(config.goal_patience))
         if near and self._stall_frames >= config.goal_patience:
             return self._result(ARRIVED, evaluation)
         return self._result(FOLLOWING, evaluation)

@@ -74,8 +74,8 @@ def limited_command(command: VelocityCommand, config: RepeatConfig) -> VelocityC
     :param config: the limits.
     :returns: the command to publish.
     """
-    linear = np.asarray(command.linear, dtype=np.float64)
-    angular = np.asarray(command.angular, dtype=np.float64)
+    linear = np.array(command.linear, dtype=np.float64)     # copies: the command is frozen
+    angular = np.array(command.angular, dtype=np.float64)
     if not (np.all(np.isfinite(linear)) and np.all(np.isfinite(angular))):
         return VelocityCommand.zero()
     for vector, limit in ((linear, config.max_linear_speed),
@@ -89,6 +89,9 @@ def limited_command(command: VelocityCommand, config: RepeatConfig) -> VelocityC
 class RepeatNode(Node):
     """The repeat controller as a node; see the module docstring.
 
+    ``/diagnostics`` is published on every change of state and at least every
+    :attr:`DIAGNOSTICS_PERIOD_S` (the diagnostic_updater convention of 1 Hz).
+
     :param node_name: node name (``repeat``: the section of ``config/repeat.yaml``).
     :param kwargs: passed to :class:`rclpy.node.Node` (``context``, ``parameter_overrides``).
     :raises ConfigError: for invalid parameters.
@@ -96,6 +99,8 @@ class RepeatNode(Node):
     :raises NavigationError: if the map is empty or start/goal lie outside it.
     :raises CameraModelError: if the camera YAML cannot be loaded.
     """
+
+    DIAGNOSTICS_PERIOD_S = 1.0
 
     def __init__(self, node_name: str = REPEAT_NODE_NAME, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
@@ -124,6 +129,8 @@ class RepeatNode(Node):
         self._pairing: StampPairing[tuple[Any, float]] = StampPairing(max_wait=0.0)
         self._stale = True
         self._was_running = False
+        self._diagnosed = -math.inf
+        self._last_image_time: float | None = None   # node clock at the last image used [s]
         self._quiet_after: float | None = None   # publish zeros until this time [s]
         self._last_step: Any = None
         stamped = params.stamped_cmd_vel
@@ -214,6 +221,7 @@ class RepeatNode(Node):
             self._errors.record(error)
             return
         self._last_step = step
+        self._last_image_time = received
         self._stale = False
         if step.state == 'following':
             self._publish_homing(step.homing_base)
@@ -248,6 +256,8 @@ class RepeatNode(Node):
                     self.get_logger().warning(
                         f'no image for {self._controller.config.image_timeout} s: stopping')
                 self._publish_state()
+            elif now - self._diagnosed >= self.DIAGNOSTICS_PERIOD_S or now < self._diagnosed:
+                self._publish_diagnostics()
 
     def _publish_command(self, command: VelocityCommand) -> None:
         if not self.context.ok():
@@ -319,7 +329,8 @@ class RepeatNode(Node):
             state = dict(self._controller.state)
             state.update({
                 'direction': params.direction, 'running': self._controller.running,
-                'stale': self._stale, 'images': self._images, 'commands': self._commands,
+                'stale': self._stale, 'last_image_time': self._last_image_time,
+                'images': self._images, 'commands': self._commands,
                 'bad_images': self._bad_images.count, 'bad_compass': self._bad_compass.count,
                 'errors': self._errors.count, 'viewframes': int(self._stats.viewframes),
                 'entries': int(self._stats.entries), 'depth': int(self._stats.depth),
@@ -330,9 +341,14 @@ class RepeatNode(Node):
     def _publish_state(self) -> None:
         if not self.context.ok():
             return
-        state = self.summary()
-        self._state_pub.publish(json_message(state))
-        self._diagnostics_pub.publish(self._diagnostics(state))
+        self._state_pub.publish(json_message(self.summary()))
+        self._publish_diagnostics()
+
+    def _publish_diagnostics(self) -> None:
+        if not self.context.ok():
+            return
+        self._diagnosed = self._now()
+        self._diagnostics_pub.publish(self._diagnostics(self.summary()))
 
     def _diagnostics(self, state: Mapping[str, Any]) -> DiagnosticArray:
         status = DiagnosticStatus()

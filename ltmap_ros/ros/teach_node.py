@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from typing import Any, Callable, Generic, Mapping, Sequence, TypeVar
 
 import numpy as np
+import rclpy.logging
 from geometry_msgs.msg import Point
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
@@ -111,22 +112,25 @@ class StampPairing(Generic[T]):
     """Pairs images with the compass reading of their time, whatever order they arrive in.
 
     Image and compass messages come on different topics, so the node may receive an image
-    before the odometry message of the same instant. An image is released once a compass
-    reading at or after its stamp has arrived (or a later image ``max_wait`` [s] newer, or on
-    :meth:`flush`), paired with the latest reading at or before its stamp: the reading
-    ``ltmap teach`` pairs it with when it reads the same messages from a bag in log-time order.
+    before the odometry message of the same instant (and an executor that takes one message
+    per subscription at a time lets a 50 Hz odometry queue fall far behind a 10 Hz camera).
+    An image is released once a compass reading at or after its stamp has arrived (or, with a
+    ``max_wait``, once an image more than ``max_wait`` newer arrives; or on :meth:`flush`),
+    paired with the latest reading at or before its stamp: the reading ``ltmap teach`` pairs
+    it with when it reads the same messages from a bag in log-time order.
 
-    :param max_wait: how long (in image time) an image waits for its compass reading [s].
+    :param max_wait: how long (in image time) an image waits for its compass reading [s];
+        None: until the reading comes (nothing is dropped, as when a bag is replayed).
     :param history: compass readings kept [count], >= 1.
     :raises ConfigError: for a negative wait or an empty history.
     """
 
-    def __init__(self, max_wait: float = 0.5, history: int = 1000) -> None:
-        if not (math.isfinite(max_wait) and max_wait >= 0.0):
-            raise ConfigError(f'pairing max_wait is {max_wait} s; allowed: >= 0')
+    def __init__(self, max_wait: float | None = 0.5, history: int = 1000) -> None:
+        if max_wait is not None and not (math.isfinite(max_wait) and max_wait >= 0.0):
+            raise ConfigError(f'pairing max_wait is {max_wait} s; allowed: >= 0, or None')
         if history < 1:
             raise ConfigError(f'pairing history is {history}; allowed: >= 1')
-        self._max_wait_ns = int(round(max_wait * 1e9))
+        self._max_wait_ns = None if max_wait is None else int(round(max_wait * 1e9))
         self._stamps: deque[int] = deque(maxlen=history)
         self._samples: deque[CompassSample] = deque(maxlen=history)
         self._pending: deque[tuple[int, T]] = deque()
@@ -154,8 +158,9 @@ class StampPairing(Generic[T]):
         """
         self._pending.append((int(stamp_ns), item))
         newest = self._stamps[-1] if self._stamps else None
+        wait = self._max_wait_ns
         return self._release(lambda stamp: (newest is not None and stamp <= newest)
-                             or stamp_ns - stamp > self._max_wait_ns)
+                             or (wait is not None and stamp_ns - stamp > wait))
 
     def flush(self) -> list[tuple[T, CompassSample | None]]:
         """Release every waiting image with the best reading there is (shutdown, save)."""
@@ -204,7 +209,11 @@ class TeachNode(Node):
                                       self._on_parameters)
         params = self._params.config
         self._session = TeachSession.from_parameters(params)
-        self._pairing: StampPairing[tuple[Any, float]] = StampPairing()
+        # reliable input: every image waits for its own compass reading, however late it comes
+        # (nothing is dropped); a live camera (best effort) waits at most the default time
+        self._pairing: StampPairing[tuple[Any, float]] = (
+            StampPairing(max_wait=None) if params.image_reliability == 'reliable'
+            else StampPairing())
         self._odometry: StampPairing[None] = StampPairing()   # positions only (other compasses)
         self._bad_images = ErrorCounter(self.get_logger(), 'reading an image')
         self._bad_compass = ErrorCounter(self.get_logger(), 'reading a compass message')
@@ -337,7 +346,8 @@ class TeachNode(Node):
                 self._session.prune(params.prune_level)
             self._session.save(params.map_path)
             self._saved = params.map_path
-            self.get_logger().info(f'saved {self._summary_text()} to {params.map_path}')
+            self._shutdown_safe_logger().info(
+                f'saved {self._summary_text()} to {params.map_path}')
             self._publish_markers()
             self._publish_state()
             return params.map_path
@@ -348,10 +358,18 @@ class TeachNode(Node):
             self._destroyed = True
             try:
                 if self.save_map() is None:
-                    self.get_logger().warning('shutting down with an empty map: nothing saved')
+                    self._shutdown_safe_logger().warning(
+                        'shutting down with an empty map: nothing saved')
             except Exception as error:  # noqa: BLE001 - still destroy the node
-                self.get_logger().error(f'saving the map on shutdown failed: {error}')
+                self._shutdown_safe_logger().error(f'saving the map on shutdown failed: {error}')
         super().destroy_node()
+
+    def _shutdown_safe_logger(self) -> Any:
+        """The node's logger, or (once the context is shut down, as on SIGINT) a console-only
+        logger: the node's would try to publish on /rosout and fail."""
+        if self.context.ok():
+            return self.get_logger()
+        return rclpy.logging.get_logger(f'ltmap_ros.{self.get_name()}')
 
     # ----------------------------------------------------------------------- output
 

@@ -437,10 +437,10 @@ def format_table(summary: dict) -> str:
     flat = summary['flat_baseline']
     if not math.isnan(flat['entries']):
         full = next((lv for lv in summary['levels'] if lv['prune_level'] is None), None)
-        ratio = (f" | {100.0 * flat['entries'] / full['entries']:.1f} % of full"
-                 if full else ' | ')
-        lines.append(f"| flat snapshot list | | {100.0 * flat['success_rate']:.1f} % | | | | "
-                     f"| {flat['entries']:.0f} | {ratio.strip(' |')} | |")
+        runs = str(summary['levels'][0]['runs'])
+        fraction = f"{100.0 * flat['entries'] / full['entries']:.1f} %" if full else ''
+        lines.append(f"| flat snapshot list | {runs} | {100.0 * flat['success_rate']:.1f} % "
+                     f"| | | | | {flat['entries']:.0f} | | {fraction} |")
     return '\n'.join(lines)
 
 

@@ -14,7 +14,7 @@ import numpy as np
 
 from ltmap_ros.core.errors import ConfigError, ViewframeError
 from ltmap_ros.core.homing import secant_homing, similarity
-from ltmap_ros.core.matching import match_viewframes
+from ltmap_ros.core.matching import hamming_distances, match_viewframes
 from ltmap_ros.core.navigator import Navigator, NavigatorConfig
 from ltmap_ros.core.tree import LandmarkTree, TreeConfig
 from ltmap_ros.core.viewframe import DESCRIPTOR_BYTES, Viewframe
@@ -122,6 +122,14 @@ class World:
     def route_length(self) -> float:
         """Return the length of the waypoint polyline."""
         return polyline_length(self.waypoints)
+
+    def min_descriptor_distance(self) -> int:
+        """Return the smallest Hamming distance between two landmarks' descriptors [bits]."""
+        if self.descriptors.shape[0] < 2:
+            return 8 * DESCRIPTOR_BYTES
+        distances = hamming_distances(self.descriptors, self.descriptors)
+        np.fill_diagonal(distances, 8 * DESCRIPTOR_BYTES)
+        return int(distances.min())
 
 
 def random_descriptors(count: int, rng: np.random.Generator) -> np.ndarray:
@@ -259,6 +267,14 @@ class BearingSensor:
         :param rng: randomness of the noise and the outliers.
         :param stamp: optional stamp stored in the viewframe.
         """
+        return self.observe_indexed(position, rng, stamp)[0]
+
+    def observe_indexed(self, position: np.ndarray, rng: np.random.Generator,
+                        stamp: float | None = None) -> tuple[Viewframe, np.ndarray]:
+        """Return :meth:`observe`'s viewframe and the world index of each of its landmarks.
+
+        :returns: ``(viewframe, (M,) increasing landmark indices)``.
+        """
         position = np.asarray(position, dtype=np.float64).reshape(3)
         index, bearings = self.visible(position)
         bearings = perturb_bearings(bearings, self.sigma, self.world.dim, rng)
@@ -266,7 +282,7 @@ class BearingSensor:
             swap = rng.random(index.size) < self.outliers
             if np.any(swap):
                 bearings[swap] = random_directions(int(swap.sum()), self.world.dim, rng)
-        return Viewframe(bearings, self.world.descriptors[index], stamp, position)
+        return Viewframe(bearings, self.world.descriptors[index], stamp, position), index
 
 
 # --------------------------------------------------------------------------------------------
@@ -376,6 +392,31 @@ def view_similarity(reference: Viewframe, current: Viewframe, max_hamming: int,
                             current.bearings[matches.query], huber_b))
 
 
+def indexed_similarity(reference: Viewframe, reference_index: np.ndarray, current: Viewframe,
+                       current_index: np.ndarray, huber_b: float,
+                       max_angle: float | None = None) -> float:
+    """Return :func:`view_similarity` with landmarks paired by their world index.
+
+    The simulation's sensor knows which landmark each bearing belongs to; pairing by that
+    identity gives the same pairs as descriptor matching whenever the world's descriptors are
+    further apart than the matching limit (see :meth:`World.min_descriptor_distance`), at a
+    fraction of the cost.
+
+    :param reference_index: (N,) increasing world indices of ``reference``'s landmarks.
+    :param current_index: (M,) increasing world indices of ``current``'s landmarks.
+    :returns: >= 0; ``inf`` when nothing is paired.
+    """
+    _, ref, cur = np.intersect1d(reference_index, current_index, assume_unique=True,
+                                 return_indices=True)
+    stored, seen = reference.bearings[ref], current.bearings[cur]
+    if max_angle is not None:
+        keep = np.sum(stored * seen, axis=1) >= math.cos(max_angle)
+        stored, seen = stored[keep], seen[keep]
+    if stored.shape[0] == 0:
+        return math.inf
+    return float(similarity(stored, seen, huber_b))
+
+
 @dataclass(frozen=True, eq=False)
 class Teaching:
     """The result of a learning walk.
@@ -420,18 +461,26 @@ def learning_walk(world: World, sensor: BearingSensor, tree_config: TreeConfig,
     route = sample_polyline(world.waypoints, learning.step)
     tree = LandmarkTree(tree_config)
     acquired: list[Viewframe] = []
-    for index, position in enumerate(route):
-        view = sensor.observe(position, rng, stamp=float(index))
-        last = index == route.shape[0] - 1
+    # Pair landmarks by identity (cheap) when that is what descriptor matching would do.
+    by_identity = world.min_descriptor_distance() > learning.max_hamming
+    last_index = np.zeros(0, dtype=np.intp)
+    for step, position in enumerate(route):
+        view, index = sensor.observe_indexed(position, rng, stamp=float(step))
+        last = step == route.shape[0] - 1
         if acquired and not last:
-            cost = view_similarity(acquired[-1], view, learning.max_hamming, learning.huber_b,
-                                   learning.max_angle)
+            if by_identity:
+                cost = indexed_similarity(acquired[-1], last_index, view, index,
+                                          learning.huber_b, learning.max_angle)
+            else:
+                cost = view_similarity(acquired[-1], view, learning.max_hamming,
+                                       learning.huber_b, learning.max_angle)
             if cost <= learning.acquisition_threshold:
                 continue
         if len(view) == 0:
             continue  # nothing to remember here (only possible with a max range)
         tree.insert(view)
         acquired.append(view)
+        last_index = index
     if not acquired:
         raise ViewframeError('the learning walk saw no landmark anywhere on the route')
     positions = np.array([vf.position for vf in acquired])

@@ -189,6 +189,11 @@ def plot_run(route: Any, result: RepeatSimResult, path_png: Any, title: str = ''
     import matplotlib.pyplot as plt
 
     figure, axes = plt.subplots(figsize=(8, 8))
+    shown = np.vstack([route.points, result.path[:, :2]])
+    low, high = shown.min(axis=0) - 8.0, shown.max(axis=0) + 8.0
+    if board_xy is not None and len(board_xy):
+        inside = np.all((board_xy >= low) & (board_xy <= high), axis=1)
+        board_xy = board_xy[inside]
     if board_xy is not None and len(board_xy):
         axes.scatter(board_xy[:, 0], board_xy[:, 1], s=6, c='0.75', marker='s',
                      label='landmark boards')
@@ -207,7 +212,9 @@ def plot_run(route: Any, result: RepeatSimResult, path_png: Any, title: str = ''
                    fontsize=10)
     axes.set_xlabel('x [m]')
     axes.set_ylabel('y [m]')
-    axes.set_aspect('equal', adjustable='datalim')
+    axes.set_xlim(low[0], high[0])
+    axes.set_ylim(low[1], high[1])
+    axes.set_aspect('equal', adjustable='box')
     axes.grid(True, alpha=0.3)
     axes.legend(loc='best', fontsize=8)
     figure.tight_layout()

@@ -36,6 +36,10 @@ def _seed_job(job: dict[str, Any]) -> list[dict[str, Any]]:
                 '--length-m', str(job['length_m']), '--route', job['route']]
         if job['bag_rate'] is not None:
             argv += ['--rate', str(job['bag_rate'])]
+        if job['bag_speed'] is not None:
+            argv += ['--speed', str(job['bag_speed'])]
+        if job['quiet']:
+            argv += ['--quiet']
         if main(argv) != 0:
             return [{'seed': seed, 'error': 'make-bag failed'}]
     if not map_path.exists():
@@ -109,7 +113,8 @@ def run_batch(args: argparse.Namespace) -> int:
     workdir = Path(args.workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     jobs = [{'seed': seed, 'workdir': str(workdir), 'length_m': args.length_m,
-             'route': args.route, 'bag_rate': args.bag_rate, 'teach_params': args.teach_params,
+             'route': args.route, 'bag_rate': args.bag_rate, 'bag_speed': args.bag_speed,
+             'quiet': True, 'teach_params': args.teach_params,
              'teach_overrides': list(args.teach_overrides), 'params': args.params,
              'overrides': parse_overrides(args.overrides), 'prune_level': args.prune_level,
              'entries_fraction': args.entries_fraction or 0.35, 'camera': args.camera,
@@ -118,18 +123,25 @@ def run_batch(args: argparse.Namespace) -> int:
             for seed in seeds]
     started = time.perf_counter()
     results: list[dict[str, Any]] = []
+
+    def record(chunk: list[dict[str, Any]]) -> None:
+        # Written after every seed, so an interrupted batch keeps what it measured.
+        results.extend(chunk)
+        results.sort(key=lambda r: (r['seed'], r.get('variant', '')))
+        (workdir / 'results.json').write_text(json.dumps(results, indent=1) + '\n',
+                                              encoding='utf-8')
+        done = len({r['seed'] for r in results})
+        text = table(results, 0.5)
+        text += (f'\n{done} of {len(seeds)} seeds, {time.perf_counter() - started:.0f} s '
+                 'wall time.\n')
+        (workdir / 'table.md').write_text(text, encoding='utf-8')
+
     if args.jobs > 1:
         with multiprocessing.get_context('spawn').Pool(args.jobs) as pool:
             for chunk in pool.imap_unordered(_seed_job, jobs):
-                results.extend(chunk)
+                record(chunk)
     else:
         for job in jobs:
-            results.extend(_seed_job(job))
-    results.sort(key=lambda r: (r['seed'], r.get('variant', '')))
-    (workdir / 'results.json').write_text(json.dumps(results, indent=1) + '\n',
-                                          encoding='utf-8')
-    text = table(results, 0.5)
-    text += f'\n{len(seeds)} seeds in {time.perf_counter() - started:.0f} s wall time.\n'
-    (workdir / 'table.md').write_text(text, encoding='utf-8')
-    print(text)
+            record(_seed_job(job))
+    print((workdir / 'table.md').read_text(encoding='utf-8'))
     return 0

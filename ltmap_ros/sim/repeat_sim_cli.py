@@ -78,6 +78,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     batch.add_argument('--jobs', type=int, default=1, help='batch mode: parallel processes')
     batch.add_argument('--bag-rate', type=float, default=None,
                        help='batch mode: --rate given to make-bag [Hz]')
+    batch.add_argument('--bag-speed', type=float, default=None,
+                       help='batch mode: --speed given to make-bag [m/s]')
     batch.add_argument('--teach-params', type=Path, default=None,
                        help='batch mode: teach parameter file (default config/teach.yaml)')
     batch.add_argument('-t', '--teach-set', dest='teach_overrides', action='append',

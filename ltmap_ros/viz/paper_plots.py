@@ -65,7 +65,7 @@ def plot_homing_fields(fields: Sequence[tuple[str, object]], path: str | Path) -
         axis.set_aspect('equal')
         axis.legend(loc='upper right', fontsize=8)
     figure.suptitle('Fig. 5: 2D secant-method homing vector fields')
-    figure.tight_layout()
+    figure.tight_layout(rect=(0.0, 0.0, 1.0, 0.95))
     path = Path(path)
     figure.savefig(path, dpi=110)
     plt.close(figure)
@@ -107,7 +107,7 @@ def plot_runs_2d(landmarks: np.ndarray, waypoints: np.ndarray, taught: np.ndarra
         axis.legend(loc='lower left', fontsize=7)
     if suptitle:
         figure.suptitle(suptitle)
-    figure.tight_layout()
+    figure.tight_layout(rect=(0.0, 0.0, 1.0, 0.94 if suptitle else 1.0))
     path = Path(path)
     figure.savefig(path, dpi=110)
     plt.close(figure)
@@ -142,7 +142,7 @@ def plot_runs_3d(waypoints: np.ndarray, taught: np.ndarray, panels: Sequence[Run
         axis.legend(loc='upper left', fontsize=7)
     if suptitle:
         figure.suptitle(suptitle)
-    figure.tight_layout()
+    figure.tight_layout(rect=(0.0, 0.0, 1.0, 0.94 if suptitle else 1.0))
     path = Path(path)
     figure.savefig(path, dpi=110)
     plt.close(figure)
@@ -181,7 +181,7 @@ def plot_accuracy_memory(labels: Sequence[str], deviation_mean: Sequence[float],
     twin.set_ylim(0.0, 105.0)
     left.set_title('accuracy')
     handles = left.get_legend_handles_labels()[0] + twin.get_legend_handles_labels()[0]
-    left.legend(handles, [h.get_label() for h in handles], loc='upper right', fontsize=8)
+    left.legend(handles, [h.get_label() for h in handles], loc='lower left', fontsize=8)
     right.plot(list(curve_levels), list(curve_entries), '.-', color='tab:green',
                label='entries when pruned at level (mean)')
     numeric = [(i, e) for i, (lab, e) in enumerate(zip(labels, entries_mean)) if lab != 'full']
@@ -196,7 +196,7 @@ def plot_accuracy_memory(labels: Sequence[str], deviation_mean: Sequence[float],
     right.legend(loc='lower right', fontsize=8)
     if suptitle:
         figure.suptitle(suptitle)
-    figure.tight_layout()
+    figure.tight_layout(rect=(0.0, 0.0, 1.0, 0.94 if suptitle else 1.0))
     path = Path(path)
     figure.savefig(path, dpi=110)
     plt.close(figure)

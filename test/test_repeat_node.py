@@ -1,0 +1,268 @@
+"""The repeat node in one process, on a simulated clock (so no assertion depends on how loaded
+the machine is): commands drop to zero within ``image_timeout`` of the last image, ~/stop and
+~/start, parameters refused with a reason over a real client (old value kept), bad messages
+counted, and every command finite and within its limits.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Iterator
+
+import numpy as np
+import pytest
+from builtin_interfaces.msg import Time as TimeMsg
+from geometry_msgs.msg import TwistStamped
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from nav_msgs.msg import Odometry
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.serialization import deserialize_message
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Image
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from ltmap_ros.bag.reader import BagReader
+from ltmap_ros.cli import main as ltmap
+from ltmap_ros.params import parameter_specs
+from ltmap_ros.repeat import RepeatConfig, RepeatParameters, VelocityCommand
+from ltmap_ros.ros.common import command_qos, latched_qos, parse_json_message, time_msg
+from ltmap_ros.ros.repeat_node import RepeatNode, limited_command, repeat_node_parameters
+from ros_support import Collector, RosTestContext, wait_for
+
+DEADLINE_S = 30.0
+SEED = 4
+SMALL = {'orb_n_features': 300, 'orb_edge_threshold': 15, 'orb_patch_size': 15}
+IMAGE_TIMEOUT = 0.5
+CONTROL_RATE = 20.0
+
+
+@pytest.fixture(scope='module')
+def route(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """A taught 8 m route and the first frames of its bag (image + odometry of each stamp)."""
+    folder = tmp_path_factory.mktemp('repeat_node')
+    bag = folder / 'bag'
+    assert ltmap(['make-bag', '--out', str(bag), '--seed', str(SEED), '--route', 'straight',
+                  '--length-m', '8', '--rate', '2.5', '--scale', '0.5', '--frames', '12',
+                  '--quiet']) == 0
+    route_map = folder / 'route.ltmap'
+    assert ltmap(['teach', str(bag), '--out', str(route_map), '--quiet',
+                  *[f'-p{name}:={value}' for name, value in SMALL.items()]]) == 0
+    images: list[tuple[int, Image]] = []
+    odometry: dict[int, Odometry] = {}
+    with BagReader(bag) as reader:
+        for raw in reader.messages(topics=['/camera/image_raw', '/odom']):
+            if raw.topic == '/odom':
+                odometry[raw.log_time_ns] = deserialize_message(raw.data, Odometry)
+            else:
+                images.append((raw.log_time_ns, deserialize_message(raw.data, Image)))
+    frames = [(image, odometry[stamp]) for stamp, image in images]   # same-stamp pairs
+    return {'map': route_map, 'camera': bag / 'camera.yaml', 'frames': frames}
+
+
+@pytest.fixture
+def ros() -> Iterator[RosTestContext]:
+    with RosTestContext() as context:
+        yield context
+
+
+class Robot:
+    """The test's side: a simulated clock, the camera and odometry, and what comes back."""
+
+    def __init__(self, ros: RosTestContext, route: dict[str, Any], **values: Any) -> None:
+        overrides = {'use_sim_time': True, 'map_path': str(route['map']),
+                     'camera_yaml': str(route['camera']), 'image_reliability': 'reliable',
+                     'image_timeout': IMAGE_TIMEOUT, 'control_rate': CONTROL_RATE,
+                     'start': 0, 'nav_lookahead': 0, **SMALL, **values}
+        self.ros = ros
+        self.frames = route['frames']
+        helper = ros.node('repeat_test_robot')
+        self.clock_pub = helper.create_publisher(Clock, '/clock', 10)
+        self.node = ros.add(RepeatNode(context=ros.context, parameter_overrides=[
+            Parameter(name, value=value) for name, value in overrides.items()]))
+        self.image_pub = helper.create_publisher(Image, '/camera/image_raw', 10)
+        self.odom_pub = helper.create_publisher(Odometry, '/odom', 10)
+        self.commands = Collector(helper, TwistStamped, '/cmd_vel', command_qos(100))
+        self.states = Collector(helper, String, '/repeat/state', latched_qos())
+        self.helper = helper
+        assert wait_for(lambda: all(p.get_subscription_count() for p in (
+            self.clock_pub, self.image_pub, self.odom_pub)), DEADLINE_S)
+        self.sent = 0
+
+    def set_clock(self, seconds: float) -> None:
+        self.clock_pub.publish(Clock(clock=time_msg(int(round(seconds * 1e9)))))
+
+    def state(self) -> dict[str, Any]:
+        return parse_json_message(self.states.last())
+
+    def send_frame(self, index: int, clock_s: float) -> dict[str, Any]:
+        """Set the clock, publish frame ``index`` (odometry first) and wait until it is used."""
+        image, odom = self.frames[index]
+        self.set_clock(clock_s)
+        # the node must see the new time before the image arrives
+        assert wait_for(lambda: abs(self.node.get_clock().now().nanoseconds * 1e-9 - clock_s)
+                        < 1e-6, DEADLINE_S)
+        self.odom_pub.publish(odom)
+        self.image_pub.publish(image)
+        self.sent += 1
+        used = self.states.wait_until(
+            lambda m: parse_json_message(m)['images'] >= self.sent and
+            parse_json_message(m)['last_image_time'] == pytest.approx(clock_s), DEADLINE_S)
+        assert used is not None, self.states.last()
+        return parse_json_message(used)
+
+    def command_at(self, clock_s: float) -> TwistStamped:
+        """Advance the clock to ``clock_s`` and return the command the timer publishes then."""
+        self.set_clock(clock_s)
+        wanted = int(round(clock_s * 1e9))
+        command = self.commands.wait_until(
+            lambda c: c.header.stamp.sec * 10 ** 9 + c.header.stamp.nanosec >= wanted,
+            DEADLINE_S)
+        assert command is not None, (clock_s, self.state())
+        return command
+
+    def call(self, service: str) -> Trigger.Response:
+        client = self.helper.create_client(Trigger, f'/repeat/{service}')
+        assert client.wait_for_service(timeout_sec=DEADLINE_S)
+        future = client.call_async(Trigger.Request())
+        assert self.ros.wait_for_future(future, DEADLINE_S)
+        return future.result()
+
+
+def is_zero(command: TwistStamped) -> bool:
+    t = command.twist
+    return all(v == 0.0 for v in (t.linear.x, t.linear.y, t.linear.z, t.angular.x,
+                                  t.angular.y, t.angular.z))
+
+
+def test_stopping_the_images_gives_a_zero_command_within_image_timeout(
+        route: dict[str, Any], ros: RosTestContext) -> None:
+    robot = Robot(ros, route)
+    clock = 100.0
+    state = {}
+    for index in range(4):
+        state = robot.send_frame(index, clock)
+        clock += 0.4
+    assert state['state'] == 'following', state
+    last_image = state['last_image_time']
+    driving = robot.command_at(last_image + 0.6 * IMAGE_TIMEOUT)
+    assert not is_zero(driving), 'the robot should still be driven before the timeout'
+    assert driving.twist.linear.x > 0.0
+    stopped = robot.command_at(last_image + IMAGE_TIMEOUT + 0.5 / CONTROL_RATE)
+    assert is_zero(stopped)
+    assert robot.states.wait_until(lambda m: parse_json_message(m)['stale'], DEADLINE_S)
+    assert robot.state()['state'] == 'following'     # still on the route: only waiting
+    # images again: commands again
+    state = robot.send_frame(4, clock + 1.0)
+    assert not is_zero(robot.command_at(clock + 1.0 + 0.2 * IMAGE_TIMEOUT))
+
+    # ~/stop: zero at once and the state says so; ~/start: following the route again
+    response = robot.call('stop')
+    assert response.success
+    assert robot.states.wait_until(lambda m: parse_json_message(m)['state'] == 'stopped',
+                                   DEADLINE_S)
+    assert is_zero(robot.commands.last())
+    robot.send_frame(5, clock + 1.4)
+    assert is_zero(robot.command_at(clock + 1.45))
+    assert robot.state()['state'] == 'stopped'
+    response = robot.call('start')
+    assert response.success and 'started' in response.message
+    state = robot.send_frame(6, clock + 1.8)
+    assert state['state'] in ('localising', 'following') and state['running']
+    for command in robot.commands.messages:
+        assert math.hypot(command.twist.linear.x, command.twist.linear.y) <= 0.5 + 1e-9
+        assert abs(command.twist.angular.z) <= 1.0 + 1e-9
+
+
+def test_parameters_out_of_range_are_refused_with_a_reason_and_the_old_value_kept(
+        route: dict[str, Any], ros: RosTestContext) -> None:
+    robot = Robot(ros, route)
+    client = AsyncParameterClient(ros.node('repeat_param_client'), 'repeat')
+    assert client.wait_for_services(timeout_sec=DEADLINE_S)
+
+    def set_remote(name: str, value: Any) -> Any:
+        future = client.set_parameters([Parameter(name, value=value)])
+        assert ros.wait_for_future(future, DEADLINE_S)
+        return future.result().results[0]
+
+    def get_remote(name: str) -> Any:
+        future = client.get_parameters([name])
+        assert ros.wait_for_future(future, DEADLINE_S)
+        value = future.result().values[0]
+        return {1: value.bool_value, 2: value.integer_value, 3: value.double_value,
+                4: value.string_value}[value.type]
+
+    refusals = [('max_linear_speed', 50.0, 'out of range'),
+                ('image_timeout', 0.0, 'out of range'),
+                ('direction', 'sideways', 'forward|reverse'),
+                ('nav_goal_threshold', 0.01, 'arrival_threshold'),
+                ('drive', 'holonomic', 'read-only'),
+                ('map_path', '/elsewhere.ltmap', 'read-only')]
+    for name, value, words in refusals:
+        before = get_remote(name)
+        result = set_remote(name, value)
+        assert not result.successful, name
+        assert words in result.reason, (name, result.reason)
+        assert get_remote(name) == before, name
+    assert robot.node.controller.config.max_linear_speed == 0.5
+    # a good value is taken at once, without starting the route again
+    controller = robot.node.controller
+    assert set_remote('max_linear_speed', 0.3).successful
+    assert get_remote('max_linear_speed') == pytest.approx(0.3)
+    assert robot.node.controller is controller
+    assert controller.config.max_linear_speed == pytest.approx(0.3)
+    # direction needs a new route plan: reverse now heads for the first viewframe
+    assert set_remote('direction', 'reverse').successful
+    assert robot.node.controller.reverse and robot.node.controller.running
+    assert robot.call('start').success
+    assert robot.node.controller.state['goal'] == 0
+
+
+def test_bad_messages_are_counted_and_the_node_goes_on(route: dict[str, Any],
+                                                       ros: RosTestContext) -> None:
+    robot = Robot(ros, route)
+    broken = Image(height=8, width=8, encoding='mono8', step=8)
+    broken.data = bytes(10)
+    broken.header.stamp = TimeMsg(sec=5)
+    robot.image_pub.publish(broken)
+    bad_odom = Odometry()
+    bad_odom.header.stamp = TimeMsg(sec=6)
+    bad_odom.pose.pose.orientation.w = 0.0      # an all-zero quaternion: no yaw
+    robot.odom_pub.publish(bad_odom)
+    assert wait_for(lambda: robot.node.summary()['bad_images'] == 1 and
+                    robot.node.summary()['bad_compass'] == 1, DEADLINE_S), robot.node.summary()
+    state = robot.send_frame(0, 50.0)
+    assert state['images'] == 1 and state['errors'] == 0
+    assert state['state'] == 'following'
+
+
+def test_node_parameters_are_the_repeat_table() -> None:
+    table = [spec.name for spec in parameter_specs(RepeatParameters)]
+    declared = repeat_node_parameters()
+    assert [spec.name for spec in declared] == table
+    by_name = {spec.name: spec for spec in declared}
+    speed = by_name['max_linear_speed'].descriptor()
+    assert speed.floating_point_range[0].to_value == 10.0 and 'm/s' in speed.description
+    assert by_name['drive'].descriptor().read_only
+    assert 'forward' in by_name['direction'].descriptor().additional_constraints
+
+
+components = st.floats(-1e6, 1e6)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(components, min_size=6, max_size=6),
+       st.floats(0.001, 10.0), st.floats(0.001, 10.0))
+def test_a_published_command_is_never_nan_nor_over_its_limits(values: list[float],
+                                                               speed: float,
+                                                               turn: float) -> None:
+    config = RepeatConfig(max_linear_speed=speed, max_angular_speed=turn)
+    command = VelocityCommand(linear=np.array(values[:3]), angular=np.array(values[3:]))
+    limited = limited_command(command, config)
+    assert np.all(np.isfinite(limited.linear)) and np.all(np.isfinite(limited.angular))
+    assert np.linalg.norm(limited.linear) <= speed * (1 + 1e-9)
+    assert np.linalg.norm(limited.angular) <= turn * (1 + 1e-9)
+    if np.linalg.norm(command.linear) <= speed:
+        np.testing.assert_array_equal(limited.linear, command.linear)
