@@ -1,7 +1,7 @@
-# Parameters of the repeat node (ros2 run ltmap_ros repeat --ros-args --params-file ...) and of
-# `ltmap repeat-sim --params config/repeat.yaml`. Every parameter, with what it does, its unit and
-# its allowed range; the table is ltmap_ros.repeat.RepeatParameters (the single source of truth).
-# Angles are in degrees here (*_deg) and radians inside the code.
+# Parameters of the repeat node (ros2 run ltmap_ros repeat --ros-args --params-file ...)
+# and of `ltmap repeat-sim --params config/repeat.yaml`. Every parameter, with what it does, its
+# unit and its allowed range; the table is ltmap_ros.repeat.RepeatParameters (the single source
+# of truth). Angles are in degrees here (*_deg) and radians inside the code.
 repeat:
   ros__parameters:
     # Topic of the omnidirectional camera images (sensor_msgs/Image mono8/bgr8/rgb8, or

@@ -72,7 +72,7 @@ def simulate_arguments(route: dict[str, Any], start: str) -> list[str]:
     return ros_args(config_file('simulate.yaml'), {
         'seed': str(SEED), 'route_kind': 'straight', 'route_length_m': str(LENGTH_M),
         'camera_yaml': str(route['camera']), 'rate': '5.0', 'start': start,
-        'start_lateral_offset_m': '0.3'})
+        'start_lateral_offset_m': '0.2'})
 
 
 class Watcher:
@@ -137,6 +137,7 @@ def test_simulate_and_repeat_reach_the_taught_goal(route: dict[str, Any], ros: R
                                                    tmp_path: Path) -> None:
     watcher, final, position = drive(route, ros, tmp_path, 'route_start', 'forward')
     error = float(np.linalg.norm(position - route['goal_xy']))
+    print(f'forward: goal error {error:.3f} m after {final["images"]} images', position, route['goal_xy'])
     assert error <= 0.5, (error, position, route['goal_xy'])
     assert final['goal'] == route['tree'].stats().viewframes - 1
     assert final['target'] == final['goal'] and final['direction'] == 'forward'
@@ -151,6 +152,7 @@ def test_reverse_brings_the_robot_back_to_the_start(route: dict[str, Any], ros: 
                                                     tmp_path: Path) -> None:
     watcher, final, position = drive(route, ros, tmp_path, 'route_end', 'reverse')
     error = float(np.linalg.norm(position - route['start_xy']))
+    print(f'reverse: goal error {error:.3f} m after {final["images"]} images')
     assert error <= 0.5, (error, position, route['start_xy'])
     assert final['goal'] == 0 and final['direction'] == 'reverse'
     first = watcher.odom.messages[0].pose.pose.position

@@ -12,7 +12,7 @@ from typing import Any, Iterator
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Time as TimeMsg
-from geometry_msgs.msg import TwistStamped
+from geometry_msgs.msg import Twist, TwistStamped
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from nav_msgs.msg import Odometry
@@ -84,7 +84,9 @@ class Robot:
             Parameter(name, value=value) for name, value in overrides.items()]))
         self.image_pub = helper.create_publisher(Image, '/camera/image_raw', 10)
         self.odom_pub = helper.create_publisher(Odometry, '/odom', 10)
-        self.commands = Collector(helper, TwistStamped, '/cmd_vel', command_qos(100))
+        stamped = overrides.get('stamped_cmd_vel', True)
+        self.commands = Collector(helper, TwistStamped if stamped else Twist, '/cmd_vel',
+                                  command_qos(100))
         self.states = Collector(helper, String, '/repeat/state', latched_qos())
         self.helper = helper
         assert wait_for(lambda: all(p.get_subscription_count() for p in (
@@ -236,6 +238,24 @@ def test_bad_messages_are_counted_and_the_node_goes_on(route: dict[str, Any],
     state = robot.send_frame(0, 50.0)
     assert state['images'] == 1 and state['errors'] == 0
     assert state['state'] == 'following'
+
+
+def test_holonomic_drive_with_plain_twist_commands(route: dict[str, Any],
+                                                   ros: RosTestContext) -> None:
+    robot = Robot(ros, route, drive='holonomic', stamped_cmd_vel=False, max_linear_speed=0.4)
+    state = {}
+    for index in range(3):
+        state = robot.send_frame(index, 10.0 + 0.4 * index)
+    assert state['state'] == 'following', state
+    assert robot.commands.wait_until(lambda c: c.linear.x != 0.0 or c.linear.y != 0.0,
+                                     DEADLINE_S) is not None
+    commands = robot.commands.messages
+    assert all(isinstance(c, Twist) for c in commands)
+    moving = [c for c in commands if c.linear.x or c.linear.y]
+    assert all(c.angular.z == 0.0 and c.linear.z == 0.0 for c in commands)   # planar
+    # along the homing direction at the speed limit (half of it on the final approach)
+    speeds = {round(math.hypot(c.linear.x, c.linear.y), 9) for c in moving}
+    assert speeds <= {0.4, 0.2}, speeds
 
 
 def test_node_parameters_are_the_repeat_table() -> None:

@@ -263,3 +263,69 @@ def test_config_files_are_generated_from_the_tables(tmp_path):
     for path in write_config_files(tmp_path):
         assert path.read_text() == (REPO / 'config' / path.name).read_text(), (
             f'config/{path.name} is stale: run python -m ltmap_ros.param_files')
+
+
+# ------------------------------------------------------------------ ltmap teach on a bag
+
+@pytest.fixture(scope='module')
+def tiny_bag(tmp_path_factory):
+    """A 4 m straight route, 160 x 160 px camera, 2 Hz: a handful of frames."""
+    from ltmap_ros.cli import main
+
+    bag = tmp_path_factory.mktemp('teach_bag') / 'bag'
+    assert main(['make-bag', '--out', str(bag), '--seed', '3', '--route', 'straight',
+                 '--length-m', '4', '--rate', '2', '--speed', '0.5', '--scale', '0.25',
+                 '--quiet']) == 0
+    return bag
+
+
+SMALL_ORB = ['-p', 'orb_n_features:=200', '-p', 'orb_edge_threshold:=9',
+             '-p', 'orb_patch_size:=9']
+
+
+def test_teach_command_gives_the_same_map_as_the_session(tiny_bag, tmp_path):
+    import json
+
+    from ltmap_ros.bag.reader import BagReader
+    from ltmap_ros.cli import main
+    from ltmap_ros.core.tree import LandmarkTree
+    from ltmap_ros.teach_cli import bag_frames
+
+    out, summary = tmp_path / 'route.ltmap', tmp_path / 'route.json'
+    assert main(['teach', str(tiny_bag), '--out', str(out), '--json', str(summary),
+                 '--quiet', *SMALL_ORB]) == 0
+    taught = LandmarkTree.load(out)
+    report = json.loads(summary.read_text())
+    assert report['viewframes'] == taught.stats().viewframes >= 2
+    assert report['entries'] == taught.stats().entries
+    with BagReader(tiny_bag) as bag:
+        frames = list(bag_frames(bag, '/camera/image_raw', 'odometry', '/odom', '/imu'))
+        assert len(frames) == bag.topics['/camera/image_raw'].count == report['frames']
+    params = TeachParameters(camera_yaml=str(tiny_bag / 'camera.yaml'), orb_n_features=200,
+                             orb_edge_threshold=9, orb_patch_size=9)
+    session = TeachSession.from_parameters(params)
+    for image, stamp, yaw, position in frames:
+        assert yaw is not None and position is not None
+        session.add_image(image, stamp, yaw, position)
+    session.finish()
+    assert session.tree.stats() == taught.stats()
+    for a, b in zip(session.tree.viewframes(), taught.viewframes()):
+        np.testing.assert_array_equal(a.descriptors, b.descriptors)
+        np.testing.assert_allclose(a.bearings, b.bearings, atol=1e-6)   # float32 in the file
+    first = taught.leaves()[0].position
+    last = taught.leaves()[-1].position
+    assert np.linalg.norm(first[:2]) < 0.3 and np.linalg.norm(last[:2] - [4.0, 0.0]) < 0.3
+
+
+def test_teach_command_refuses_to_overwrite_and_bad_options(tiny_bag, tmp_path):
+    from ltmap_ros.cli import main
+
+    out = tmp_path / 'route.ltmap'
+    out.write_bytes(b'keep me')
+    assert main(['teach', str(tiny_bag), '--out', str(out), '--quiet', *SMALL_ORB]) == 1
+    assert out.read_bytes() == b'keep me'
+    assert main(['teach', str(tiny_bag), '--out', str(tmp_path / 'x.ltmap'), '--quiet',
+                 '-p', 'tree_max_angle_deg:=999.0']) == 1
+    assert main(['teach', str(tiny_bag), '--out', str(tmp_path / 'y.ltmap'), '--quiet',
+                 '-p', 'image_topic:=/nope']) == 1
+    assert not (tmp_path / 'x.ltmap').exists() and not (tmp_path / 'y.ltmap').exists()

@@ -15,15 +15,17 @@ from nav_msgs.msg import Odometry
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.serialization import deserialize_message
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import CompressedImage, Image, Imu
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
 
 from ltmap_ros.bag.reader import BagReader
 from ltmap_ros.cli import main as ltmap
 from ltmap_ros.core.errors import ConfigError
 from ltmap_ros.core.tree import LandmarkTree
-from ltmap_ros.ros.common import latched_qos, parse_json_message
+from ltmap_ros.ros.common import gray_to_compressed, image_to_gray, latched_qos, \
+    parse_json_message
 from ltmap_ros.ros.teach_node import (CompassSample, StampPairing, TeachNode, image_qos,
                                       teach_node_parameters)
 from ltmap_ros.teach import teach_parameter_specs
@@ -71,8 +73,9 @@ def test_replaying_a_bag_into_the_teach_node_gives_the_map_of_ltmap_teach(
     teach_args = ros_args(config_file('teach.yaml'), {
         'map_path': str(node_map), 'camera_yaml': str(taught['camera']),
         'image_reliability': 'reliable', **{k: str(v) for k, v in SMALL.items()}})
+    # fast (8x): the 50 Hz odometry queue falls behind the images, the pairing must cope
     replay_args = ros_args(config_file('replay.yaml'), {
-        'bag': str(taught['bag']), 'rate': '4.0', 'qos_depth': '0',
+        'bag': str(taught['bag']), 'rate': '8.0', 'qos_depth': '0',
         "topics": "['/camera/image_raw', '/odom']", 'wait_for_subscribers': '2'})
     helper = ros.node('teach_test_client')
     states = Collector(helper, String, '/teach/state', latched_qos())
@@ -134,13 +137,14 @@ def test_sigterm_saves_the_map_atomically(taught: dict[str, Any], ros: RosTestCo
 
 # ------------------------------------------------------------------ in one process
 
-def _bag_messages(bag: Path) -> list[tuple[str, Any]]:
+MESSAGE_TYPES = {'/camera/image_raw': Image, '/odom': Odometry, '/imu': Imu}
+
+
+def _bag_messages(bag: Path, topics: tuple[str, ...] = ('/camera/image_raw', '/odom')
+                  ) -> list[tuple[str, Any]]:
     with BagReader(bag) as reader:
-        out = []
-        for raw in reader.messages(topics=['/camera/image_raw', '/odom']):
-            kind = Image if raw.topic == '/camera/image_raw' else Odometry
-            out.append((raw.topic, deserialize_message(raw.data, kind)))
-    return out
+        return [(raw.topic, deserialize_message(raw.data, MESSAGE_TYPES[raw.topic]))
+                for raw in reader.messages(topics=list(topics))]
 
 
 def _teach_in_process(ros: RosTestContext, taught: dict[str, Any], tmp_path: Path,
@@ -151,6 +155,7 @@ def _teach_in_process(ros: RosTestContext, taught: dict[str, Any], tmp_path: Pat
         Parameter(name, value=value) for name, value in overrides.items()]))
     helper = ros.node('teach_feeder')
     states = Collector(helper, String, '/teach/state', latched_qos())
+    node.markers = Collector(helper, MarkerArray, '/teach/viewframes', latched_qos())
     publishers = {'/camera/image_raw': helper.create_publisher(Image, '/camera/image_raw',
                                                                image_qos('reliable')),
                   '/odom': helper.create_publisher(Odometry, '/odom', image_qos('reliable'))}
@@ -168,6 +173,14 @@ def test_prune_level_and_budget_set_at_run_time_apply_at_once(
     node, states = _teach_in_process(ros, taught, tmp_path)
     before = parse_json_message(states.last())
     assert before['depth'] > 4, before
+    # the viewframes where odometry placed them, one dot each, in the map frame
+    markers = node.markers.wait_until(
+        lambda m: len(m.markers[0].points) == before['viewframes'], DEADLINE_S)
+    assert markers is not None, node.markers.last()
+    dots = markers.markers[0]
+    assert dots.header.frame_id == 'odom' and dots.type == dots.SPHERE_LIST
+    xs = [point.x for point in dots.points]
+    assert xs == sorted(xs) and xs[0] == pytest.approx(0.0, abs=1e-6) and xs[-1] > 6.0
     client = AsyncParameterClient(ros.node('teach_param_client'), 'teach')
     assert client.wait_for_services(timeout_sec=DEADLINE_S)
 
@@ -232,6 +245,55 @@ def test_bad_images_are_counted_and_teaching_goes_on(taught: dict[str, Any],
     assert node.save_map() == str(tmp_path / 'bad.ltmap')
 
 
+def test_imu_compass_teaches_the_map_of_ltmap_teach_with_the_imu(
+        taught: dict[str, Any], ros: RosTestContext, tmp_path: Path) -> None:
+    offline = tmp_path / 'imu_cli.ltmap'
+    assert ltmap(['teach', str(taught['bag']), '--out', str(offline), '--compass', 'imu',
+                  '--quiet', *[f'-p{name}:={value}' for name, value in SMALL.items()]]) == 0
+    node = ros.add(TeachNode(context=ros.context, parameter_overrides=[
+        Parameter(name, value=value) for name, value in {
+            'map_path': str(tmp_path / 'imu_node.ltmap'), 'camera_yaml': str(taught['camera']),
+            'image_reliability': 'reliable', 'compass': 'imu', **SMALL}.items()]))
+    helper = ros.node('teach_imu_feeder')
+    states = Collector(helper, String, '/teach/state', latched_qos())
+    topics = ('/camera/image_raw', '/odom', '/imu')
+    publishers = {topic: helper.create_publisher(MESSAGE_TYPES[topic], topic,
+                                                 image_qos('reliable')) for topic in topics}
+    assert wait_for(lambda: all(p.get_subscription_count() for p in publishers.values()),
+                    DEADLINE_S)
+    for topic, msg in _bag_messages(taught['bag'], topics):
+        publishers[topic].publish(msg)
+    assert states.wait_until(lambda m: parse_json_message(m)['frames'] == taught['images'],
+                             DEADLINE_S) is not None, states.last()
+    assert node.save_map() == str(tmp_path / 'imu_node.ltmap')
+    online, reference = LandmarkTree.load(tmp_path / 'imu_node.ltmap'), LandmarkTree.load(offline)
+    assert online.stats().viewframes == reference.stats().viewframes
+    assert online.stats().entries == reference.stats().entries
+    for (d_on, b_on), (d_off, b_off) in zip(leaf_arrays(online), leaf_arrays(reference)):
+        np.testing.assert_array_equal(d_on, d_off)
+        np.testing.assert_allclose(b_on, b_off, atol=1e-6)
+
+
+def test_compressed_images_are_taught(taught: dict[str, Any], ros: RosTestContext,
+                                      tmp_path: Path) -> None:
+    node = ros.add(TeachNode(context=ros.context, parameter_overrides=[
+        Parameter('map_path', value=str(tmp_path / 'png.ltmap')),
+        Parameter('camera_yaml', value=str(taught['camera'])), Parameter('compressed', value=True),
+        Parameter('image_reliability', value='reliable'), Parameter('compass', value='none')]))
+    helper = ros.node('teach_png_feeder')
+    states = Collector(helper, String, '/teach/state', latched_qos())
+    publisher = helper.create_publisher(CompressedImage, '/camera/image_raw',
+                                        image_qos('reliable'))
+    assert wait_for(lambda: publisher.get_subscription_count() > 0, DEADLINE_S)
+    images = [msg for topic, msg in _bag_messages(taught['bag']) if topic == '/camera/image_raw']
+    for image in images[:3]:
+        publisher.publish(gray_to_compressed(image_to_gray(image), image.header.stamp))
+    done = states.wait_until(lambda m: parse_json_message(m)['frames'] == 3, DEADLINE_S)
+    assert done is not None, states.last()
+    assert parse_json_message(done)['bad_images'] == 0
+    assert node.session.tree.stats().entries > 100
+
+
 # ------------------------------------------------------------------ plain pieces
 
 def test_node_parameters_are_the_teach_table() -> None:
@@ -272,6 +334,12 @@ def test_pairing_gives_every_image_the_reading_of_its_stamp_whatever_the_order()
     released = pairing.add_image(40 + 600_000_000, 'd')
     assert [(item, s.stamp_ns) for item, s in released] == [('c', 30)]
     assert [(item, s.stamp_ns) for item, s in pairing.flush()] == [('d', 30)]
+    # max_wait None: an image waits however much newer the next images are
+    patient: StampPairing[str] = StampPairing(max_wait=None)
+    patient.add_compass(sample(0))
+    assert patient.add_image(10, 'p') == [] and patient.add_image(10 ** 12, 'q') == []
+    assert [(item, s.stamp_ns) for item, s in patient.add_compass(sample(10))] == [('p', 10)]
+    assert patient.waiting == 1
     # before any reading: paired with None
     early: StampPairing[str] = StampPairing(max_wait=0.0)
     early.add_image(1, 'x')

@@ -132,7 +132,6 @@ class RepeatNode(Node):
         self._diagnosed = -math.inf
         self._last_image_time: float | None = None   # node clock at the last image used [s]
         self._quiet_after: float | None = None   # publish zeros until this time [s]
-        self._last_step: Any = None
         stamped = params.stamped_cmd_vel
         self._cmd_pub = self.create_publisher(TwistStamped if stamped else Twist,
                                               params.cmd_vel_topic, command_qos())
@@ -220,7 +219,6 @@ class RepeatNode(Node):
         except Exception as error:  # noqa: BLE001 - count it, keep going
             self._errors.record(error)
             return
-        self._last_step = step
         self._last_image_time = received
         self._stale = False
         if step.state == 'following':

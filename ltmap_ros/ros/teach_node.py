@@ -176,6 +176,11 @@ class StampPairing(Generic[T]):
         """Return how many images wait for their compass reading."""
         return len(self._pending)
 
+    @property
+    def readings(self) -> int:
+        """Return how many compass readings are kept."""
+        return len(self._samples)
+
     def _release(self, ready: Callable[[int], bool]) -> list[tuple[T, CompassSample | None]]:
         out = []
         while self._pending and ready(self._pending[0][0]):
@@ -211,13 +216,14 @@ class TeachNode(Node):
         self._session = TeachSession.from_parameters(params)
         # reliable input: every image waits for its own compass reading, however late it comes
         # (nothing is dropped); a live camera (best effort) waits at most the default time
-        self._pairing: StampPairing[tuple[Any, float]] = (
+        self._pairing: StampPairing[tuple[Any, int]] = (
             StampPairing(max_wait=None) if params.image_reliability == 'reliable'
             else StampPairing())
         self._odometry: StampPairing[None] = StampPairing()   # positions only (other compasses)
         self._bad_images = ErrorCounter(self.get_logger(), 'reading an image')
         self._bad_compass = ErrorCounter(self.get_logger(), 'reading a compass message')
         self._errors = ErrorCounter(self.get_logger(), 'teaching a frame')
+        self._compass_missing = ErrorCounter(self.get_logger(), 'pairing an image')
         self._images = 0
         self._no_compass = 0
         self._saved: str | None = None
@@ -249,6 +255,10 @@ class TeachNode(Node):
         with self._lock:
             self._images += 1
             if self._session.compass.needs_yaw():
+                if not self._pairing.readings:
+                    self._compass_missing.record(LtmapError(
+                        f'image held: no {self._params.config.compass} message received yet '
+                        f'(is {self._compass_topic()} published?)'))
                 self._teach(self._pairing.add_image(stamp, (gray, stamp)))
             else:
                 self._teach([((gray, stamp), None)])
@@ -276,6 +286,10 @@ class TeachNode(Node):
             return
         with self._lock:
             self._teach(self._pairing.add_compass(sample))
+
+    def _compass_topic(self) -> str:
+        params = self._params.config
+        return params.imu_topic if params.compass == 'imu' else params.odom_topic
 
     def _teach(self, ready: list[tuple[tuple[Any, int], CompassSample | None]]) -> None:
         """Hand the released images to the session (the one line of work per image)."""

@@ -216,13 +216,22 @@ def iterate_seeds(config: EvaluationConfig, jobs: int) -> Iterator[SeedResult]:
             yield _run_seed_star(task)
         return
     import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
     saved = {name: os.environ.get(name) for name in
              ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS')}
     _single_threaded_blas()  # inherited by the spawned workers
     try:
-        context = multiprocessing.get_context('spawn')
-        with context.Pool(min(jobs, len(tasks))) as pool:
-            yield from pool.imap_unordered(_run_seed_star, tasks)
+        # An executor, not a Pool: a worker that dies raises BrokenProcessPool instead of
+        # leaving the caller waiting for ever.
+        with ProcessPoolExecutor(min(jobs, len(tasks)),
+                                 mp_context=multiprocessing.get_context('spawn')) as pool:
+            futures = [pool.submit(_run_seed_star, task) for task in tasks]
+            try:
+                for future in as_completed(futures):
+                    yield future.result()
+            finally:
+                for future in futures:
+                    future.cancel()
     finally:
         for name, value in saved.items():
             if value is None:
