@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import TwistStamped
+from geometry_msgs.msg import TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from std_msgs.msg import String
 
@@ -84,6 +84,7 @@ class Watcher:
         self.commands = Collector(node, TwistStamped, '/cmd_vel', command_qos())
         self.states = Collector(node, String, '/repeat/state', latched_qos())
         self.diagnostics = Collector(node, DiagnosticArray, '/diagnostics', 10)
+        self.homing = Collector(node, Vector3Stamped, '/repeat/homing', 10)
 
     def state(self) -> dict[str, Any]:
         last = self.states.last()
@@ -137,15 +138,19 @@ def test_simulate_and_repeat_reach_the_taught_goal(route: dict[str, Any], ros: R
                                                    tmp_path: Path) -> None:
     watcher, final, position = drive(route, ros, tmp_path, 'route_start', 'forward')
     error = float(np.linalg.norm(position - route['goal_xy']))
-    print(f'forward: goal error {error:.3f} m after {final["images"]} images', position, route['goal_xy'])
+    print(f'forward: goal error {error:.3f} m after {final["images"]} images')
     assert error <= 0.5, (error, position, route['goal_xy'])
     assert final['goal'] == route['tree'].stats().viewframes - 1
     assert final['target'] == final['goal'] and final['direction'] == 'forward'
     assert final['errors'] == 0 and final['bad_images'] == 0
     assert_commands_within_limits(watcher.commands.messages)
-    homings = [msg for msg in watcher.states.messages
-               if parse_json_message(msg)['state'] == 'following']
-    assert homings, 'the repeat node never reported following'
+    following = [msg for msg in watcher.states.messages
+                 if parse_json_message(msg)['state'] == 'following']
+    assert following, 'the repeat node never reported following'
+    homing = watcher.homing.messages
+    assert homing and all(msg.header.frame_id == 'base_link' for msg in homing)
+    vectors = np.array([[m.vector.x, m.vector.y, m.vector.z] for m in homing])
+    assert np.all(np.isfinite(vectors)) and np.median(vectors[:, 0]) > 0.0   # mostly ahead
 
 
 def test_reverse_brings_the_robot_back_to_the_start(route: dict[str, Any], ros: RosTestContext,

@@ -13,6 +13,7 @@ import signal
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import yaml
 from rcl_interfaces.srv import GetParameters, ListParameters
@@ -62,7 +63,22 @@ def overrides_for(exe: str, tmp_path: Path) -> dict[str, str]:
         return {'bag': str(bag), 'loop': 'true', 'rate': '5.0'}
     if exe == 'teach':
         return {'map_path': str(tmp_path / 'taught.ltmap')}
+    if exe == 'repeat':
+        return {'map_path': str(small_map(tmp_path / 'route.ltmap'))}
     return {}
+
+
+def small_map(path: Path) -> Path:
+    """Save a one-viewframe map at ``path`` (enough for the repeat node to start) and return it."""
+    from ltmap_ros.core.tree import LandmarkTree
+    from ltmap_ros.core.viewframe import normalize_bearings, Viewframe
+
+    rng = np.random.default_rng(0)
+    tree = LandmarkTree()
+    tree.insert(Viewframe(normalize_bearings(rng.normal(size=(50, 3))),
+                          rng.integers(0, 256, (50, 32), dtype=np.uint8)))
+    tree.save(path)
+    return path
 
 
 def test_package_prefix_comes_from_the_ament_index() -> None:

@@ -10,7 +10,7 @@ import math
 import numpy as np
 
 from ltmap_ros.core.errors import ConfigError, NavigationError
-from ltmap_ros.core.homing import pseudo_huber, secant_homing, similarity
+from ltmap_ros.core.homing import pseudo_huber, secant_homing
 from ltmap_ros.core.matching import hamming_distances, match_viewframes, mutual_nearest
 from ltmap_ros.core.tree import LandmarkTree, TreeNode
 from ltmap_ros.core.viewframe import DESCRIPTOR_BYTES, Viewframe
@@ -438,8 +438,9 @@ class Navigator:
         pass), keeping the ``localise_beam_width`` best partial paths per level (ranked by
         that fraction, shrunk towards the threshold for short paths). Every leaf reached is then
         scored on its complete root-to-leaf path by the truncated similarity of
-        :meth:`_path_score`; the best one wins. Cost: a few nodes per level instead of every
-        viewframe.
+        :meth:`_path_score`; the best one wins. Subtrees whose upper landmarks do not match
+        are never visited, and each node is compared once however many paths share it
+        (:attr:`localised_nodes` counts them).
 
         :param current: the view, rotated into the map frame.
         :returns: ``(index, similarity)`` of the best viewframe (similarity over its matched

@@ -153,13 +153,13 @@ class RepeatNode(Node):
         self.create_timer(1.0 / params.control_rate, self._on_timer)
         if params.autostart:
             self._controller.start()
-        self._publish_state()
         self.get_logger().info(
             f'repeating {params.map_path}: {self._stats.viewframes} viewframes, '
             f'{self._stats.entries} entries, depth {self._stats.depth} (prune_level '
             f'{params.prune_level}, max_entries {params.max_entries}); direction '
             f'{params.direction}, goal {self._controller.state["goal"]}, '
             f'{"started" if params.autostart else "waiting for ~/start"}')
+        self._publish_state()
 
     def _make_controller(self, params: RepeatParameters) -> RepeatController:
         return controller_from_parameters(params, self._tree, self._extractor)

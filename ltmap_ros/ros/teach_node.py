@@ -223,7 +223,7 @@ class TeachNode(Node):
         self._bad_images = ErrorCounter(self.get_logger(), 'reading an image')
         self._bad_compass = ErrorCounter(self.get_logger(), 'reading a compass message')
         self._errors = ErrorCounter(self.get_logger(), 'teaching a frame')
-        self._compass_missing = ErrorCounter(self.get_logger(), 'pairing an image')
+        self._compass_missing = ErrorCounter(self.get_logger(), 'waiting for the compass')
         self._images = 0
         self._no_compass = 0
         self._saved: str | None = None
@@ -238,10 +238,10 @@ class TeachNode(Node):
         image_type = CompressedImage if params.compressed else Image
         self.create_subscription(image_type, params.image_topic, self._on_image, qos)
         self.create_service(Trigger, '~/save_map', self._on_save_map)
-        self._publish_state()
         self.get_logger().info(
             f'teaching from {params.image_topic} ({image_type.__name__}, '
             f'{params.image_reliability}), compass {params.compass}; map -> {params.map_path}')
+        self._publish_state()
 
     # ------------------------------------------------------------------------- inputs
 
@@ -255,11 +255,11 @@ class TeachNode(Node):
         with self._lock:
             self._images += 1
             if self._session.compass.needs_yaw():
-                if not self._pairing.readings:
-                    self._compass_missing.record(LtmapError(
-                        f'image held: no {self._params.config.compass} message received yet '
-                        f'(is {self._compass_topic()} published?)'))
                 self._teach(self._pairing.add_image(stamp, (gray, stamp)))
+                if not self._pairing.readings and self._pairing.waiting > 1:
+                    self._compass_missing.record(LtmapError(
+                        f'{self._pairing.waiting} images held: no {self._params.config.compass}'
+                        f' message received yet (is {self._compass_topic()} published?)'))
             else:
                 self._teach([((gray, stamp), None)])
 

@@ -367,20 +367,22 @@ class PaperParameters:
     max_hamming: int = _p(40, 'descriptor match limit [bits] (tree, learning, navigator)')
     tree_max_angle_deg: float = _p(5.0, "tree's same-element bearing gate [deg]")
     acquisition_threshold: float = _p(
-        0.004, 'learning walk: acquire a viewframe when the similarity to the last one '
+        0.004, 'learning walk (2D): acquire a viewframe when the similarity to the last one '
         'exceeds this')
+    acquisition_threshold_3d: float = _p(
+        0.008, 'the same in 3D, where two noise axes double the similarity noise floor')
     huber_b: float = _p(0.05, 'Pseudo-Huber b of the similarity [chord]')
     homing_max_angle_deg: float = _p(
         30.0, 'angular gate of the matches used for similarity and homing [deg]')
     arrival_threshold: float = _p(0.01, 'navigator: a target counts as reached below this')
     goal_threshold: float = _p(0.002, 'navigator: the goal counts as reached below this')
     advance_patience: int = _p(3, 'navigator: frames without progress before moving on')
-    goal_patience: int = _p(5, 'navigator: final-approach stall frames before arriving')
+    goal_patience: int = _p(12, 'navigator: final-approach stall frames before arriving')
     min_improvement: float = _p(0.02, 'navigator: relative drop that counts as progress')
     circling_resultant: float = _p(0.5, 'navigator: mean resultant below which it circles')
     min_matches: int = _p(8, 'navigator: fewer matches make a weak frame')
     max_weak_frames: int = _p(10, 'navigator: consecutive weak frames before lost')
-    lookahead: int = _p(3, 'navigator: viewframes beyond the target tested for skipping')
+    lookahead: int = _p(1, 'navigator: viewframes beyond the target tested for skipping')
     skip_margin: float = _p(1.0, 'navigator: skip when similarity < margin * target')
     localise_max_angle_deg: float = _p(20.0, 'navigator: localisation gate [deg]')
     prune_levels: tuple[int | None, ...] = (None, 5, 3)
@@ -408,7 +410,8 @@ class PaperParameters:
         gate = math.radians(self.homing_max_angle_deg)
         tree = TreeConfig(max_hamming=self.max_hamming,
                           max_angle=math.radians(self.tree_max_angle_deg), dimension=dim)
-        learning = LearningConfig(step=step, acquisition_threshold=self.acquisition_threshold,
+        threshold = self.acquisition_threshold_3d if dim == 3 else self.acquisition_threshold
+        learning = LearningConfig(step=step, acquisition_threshold=threshold,
                                   huber_b=self.huber_b, max_hamming=self.max_hamming,
                                   max_angle=gate)
         navigator = NavigatorConfig(
