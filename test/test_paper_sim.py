@@ -11,6 +11,7 @@ from ltmap_ros.core.errors import ConfigError, ViewframeError
 from ltmap_ros.core.navigator import NavigatorConfig
 from ltmap_ros.core.tree import TreeConfig
 from ltmap_ros.sim import paper
+from ltmap_ros.sim.evaluate import PaperParameters
 
 
 def _angles_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -287,10 +288,17 @@ def test_a_run_that_never_arrives_stops_at_the_budget_and_fails() -> None:
 
 
 def test_navigation_on_the_flat_baseline_and_a_pruned_tree() -> None:
-    _, world, sensor, teaching = _teach(seed=16)
+    scenario = _small(2, landmarks=200, box=80.0)
+    rng = np.random.default_rng(16)
+    world = paper.make_world(scenario, rng)
+    sensor = paper.BearingSensor.for_scenario(world, scenario)
+    tree_config, learning, navigator = PaperParameters().configs(2)
+    teaching = paper.learning_walk(world, sensor, tree_config, learning, rng)
+    depth = teaching.tree.stats().depth
+    assert depth > 3
     for tree in (paper.flat_map(teaching.viewframes, teaching.tree.config),
-                 teaching.tree.pruned(2)):
-        result = paper.navigate(tree, NavigatorConfig(), sensor, paper.RunConfig(),
+                 teaching.tree.pruned(depth - 2)):
+        result = paper.navigate(tree, navigator, sensor, paper.RunConfig(),
                                 np.random.default_rng(17), world.start, teaching.goal,
                                 teaching.path)
         assert result.success, (tree.stats(), result.final_state, result.goal_error)
