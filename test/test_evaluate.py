@@ -34,7 +34,7 @@ def _config(**overrides) -> ev.EvaluationConfig:
 
 def test_summary_has_exactly_the_documented_layout() -> None:
     config = _config()
-    results = ev.evaluate(config, jobs=1)
+    results = ev.evaluate(config, jobs=1, in_process=True)
     assert [r.seed for r in results] == [3, 4]
     summary = ev.summarise(config, results)
     assert set(summary) == {'scenario', 'levels', 'flat_baseline'}
@@ -63,7 +63,7 @@ def test_summary_has_exactly_the_documented_layout() -> None:
 
 def test_parallel_workers_give_the_same_results_as_one_process() -> None:
     config = _config(prune_levels=(2,), flat_baseline=False)
-    serial = ev.evaluate(config, jobs=1)
+    serial = ev.evaluate(config, jobs=1, in_process=True)
     parallel = ev.evaluate(config, jobs=2)
     assert [r.seed for r in parallel] == [r.seed for r in serial]
     for a, b in zip(serial, parallel):

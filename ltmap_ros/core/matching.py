@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+import os
 
 import numpy as np
 
@@ -32,6 +33,12 @@ def _empty_matches() -> Matches:
     return Matches(empty, empty.copy(), np.zeros(0, dtype=np.int32))
 
 
+def _blas_single_threaded() -> bool:
+    """Return whether the process asked OpenBLAS for one thread (as evaluation workers do)."""
+    value = os.environ.get('OPENBLAS_NUM_THREADS') or os.environ.get('OMP_NUM_THREADS')
+    return value == '1'
+
+
 def hamming_distances(query: np.ndarray, reference: np.ndarray) -> np.ndarray:
     """Return all pairwise Hamming distances between two descriptor sets.
 
@@ -43,21 +50,23 @@ def hamming_distances(query: np.ndarray, reference: np.ndarray) -> np.ndarray:
     reference = np.asarray(reference, dtype=np.uint8)
     if query.shape[0] == 0 or reference.shape[0] == 0:
         return np.zeros((query.shape[0], reference.shape[0]), dtype=np.int32)
-    if query.shape[0] * reference.shape[0] < 4096:
-        # Small sets: XOR + popcount over 64-bit words (a quarter of byte-wise counting).
-        if query.shape[1] % 8 == 0:
-            q = np.ascontiguousarray(query).view(np.uint64)
-            r = np.ascontiguousarray(reference).view(np.uint64)
-        else:
-            q, r = query, reference
-        xor = np.bitwise_xor(q[:, None, :], r[None, :, :])
-        return np.bitwise_count(xor).sum(axis=2, dtype=np.int32)
-    # Views of hundreds of landmarks: a matrix product of the bits in +-1 form,
-    # d = (bits - a . b) / 2, exact in float32 (integers of magnitude <= 8 * B < 2**24) and
-    # several times faster than popcounting an (N, M, B / 8) temporary.
-    a = np.unpackbits(query, axis=1).astype(np.float32) * 2.0 - 1.0
-    b = np.unpackbits(reference, axis=1).astype(np.float32) * 2.0 - 1.0
-    return ((a.shape[1] - a @ b.T) * 0.5).astype(np.int32)
+    if query.shape[0] * reference.shape[0] >= 4096 and _blas_single_threaded():
+        # Views of hundreds of landmarks: a matrix product of the bits in +-1 form,
+        # d = (bits - a . b) / 2, exact in float32 (integers of magnitude <= 8 * B < 2**24),
+        # several times faster than popcounting an (N, M, B / 8) temporary -- but only with a
+        # single-threaded BLAS: on a busy machine a multi-threaded one makes these small
+        # products ten times slower than the popcount below.
+        a = np.unpackbits(query, axis=1).astype(np.float32) * 2.0 - 1.0
+        b = np.unpackbits(reference, axis=1).astype(np.float32) * 2.0 - 1.0
+        return ((a.shape[1] - a @ b.T) * 0.5).astype(np.int32)
+    # XOR + popcount over 64-bit words (a quarter of the work of byte-wise counting).
+    if query.shape[1] % 8 == 0:
+        q = np.ascontiguousarray(query).view(np.uint64)
+        r = np.ascontiguousarray(reference).view(np.uint64)
+    else:
+        q, r = query, reference
+    xor = np.bitwise_xor(q[:, None, :], r[None, :, :])
+    return np.bitwise_count(xor).sum(axis=2, dtype=np.int32)
 
 
 def mutual_nearest(distances: np.ndarray, max_distance: int) -> Matches:

@@ -201,17 +201,24 @@ def _single_threaded_blas() -> None:
         os.environ.setdefault(name, '1')
 
 
-def iterate_seeds(config: EvaluationConfig, jobs: int) -> Iterator[SeedResult]:
+def iterate_seeds(config: EvaluationConfig, jobs: int,
+                  in_process: bool = False) -> Iterator[SeedResult]:
     """Yield the seeds' results as they finish, computed by ``jobs`` spawned processes.
 
+    Worker processes are used even for one job: they start with a single-threaded BLAS
+    (the environment variable must be set before numpy loads), and on a busy machine a
+    multi-threaded BLAS makes the small matrix products of descriptor matching several
+    times slower.
+
     :param config: the evaluation.
-    :param jobs: worker processes (1: in this process).
+    :param jobs: worker processes.
+    :param in_process: compute in this process instead (debugging, quick tests).
     :raises ConfigError: if ``jobs < 1``.
     """
     if jobs < 1:
         raise ConfigError(f'jobs must be >= 1, got {jobs}')
     tasks = [(config, seed) for seed in config.seed_list()]
-    if jobs == 1 or len(tasks) == 1:
+    if in_process:
         for task in tasks:
             yield _run_seed_star(task)
         return
@@ -271,15 +278,17 @@ class Progress:
 
 
 def evaluate(config: EvaluationConfig, jobs: int = 2,
-             on_result: Callable[[SeedResult], None] | None = None) -> list[SeedResult]:
+             on_result: Callable[[SeedResult], None] | None = None,
+             in_process: bool = False) -> list[SeedResult]:
     """Run every seed and return the results sorted by seed.
 
     :param config: the evaluation.
     :param jobs: worker processes.
     :param on_result: called with each result as it arrives (e.g. :meth:`Progress.update`).
+    :param in_process: compute in this process (see :func:`iterate_seeds`).
     """
     results = []
-    for result in iterate_seeds(config, jobs):
+    for result in iterate_seeds(config, jobs, in_process):
         results.append(result)
         if on_result is not None:
             on_result(result)
@@ -335,13 +344,13 @@ def parameters(config: EvaluationConfig) -> dict:
     navigator = asdict(config.navigator)
     for name in ('homing_max_angle', 'localise_max_angle'):
         value = navigator.pop(name)
-        navigator[name + '_deg'] = None if value is None else math.degrees(value)
+        navigator[name + '_deg'] = None if value is None else round(math.degrees(value), 6)
     learning = asdict(config.learning)
     angle = learning.pop('max_angle')
-    learning['max_angle_deg'] = None if angle is None else math.degrees(angle)
+    learning['max_angle_deg'] = None if angle is None else round(math.degrees(angle), 6)
     return {
         'tree': {'max_hamming': config.tree.max_hamming,
-                 'max_angle_deg': math.degrees(config.tree.max_angle)},
+                 'max_angle_deg': round(math.degrees(config.tree.max_angle), 6)},
         'learning': learning,
         'navigator': navigator,
         'run': asdict(config.run),
@@ -439,9 +448,9 @@ def format_table(summary: dict) -> str:
              'deviation | viewframes | entries | edges | entries fraction |',
              '|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|']
     for level in summary['levels']:
+        name = 'full tree' if level['prune_level'] is None else f"level {level['prune_level']}"
         lines.append(
-            f"| {'full tree' if level['prune_level'] is None else 'level ' + str(level['prune_level'])}"
-            f" | {level['runs']} | {100.0 * level['success_rate']:.1f} %"
+            f"| {name} | {level['runs']} | {100.0 * level['success_rate']:.1f} %"
             f" | {level['median_goal_error']:.2f} | {level['p95_goal_error']:.2f}"
             f" | {level['mean_path_deviation']:.2f} | {level['viewframes']:.1f}"
             f" | {level['entries']:.0f} | {level['edges']:.1f}"

@@ -40,7 +40,8 @@ def _pyplot():
 def plot_homing_fields(fields: Sequence[tuple[str, object]], path: str | Path) -> Path:
     """Draw Fig. 5: unit homing vectors on a grid, streamlines from the border, landmarks, goal.
 
-    :param fields: ``(title, HomingField)`` per panel (see :func:`ltmap_ros.sim.paper.homing_field`).
+    :param fields: ``(title, HomingField)`` per panel (see
+        :func:`ltmap_ros.sim.paper.homing_field`).
     :param path: PNG to write.
     :returns: the PNG path.
     """
@@ -99,7 +100,10 @@ def plot_runs_2d(landmarks: np.ndarray, waypoints: np.ndarray, taught: np.ndarra
         if panel.viewframes is not None and len(panel.viewframes):
             axis.plot(panel.viewframes[:, 0], panel.viewframes[:, 1], 's', color='black',
                       markersize=3, label='viewframes')
-        axis.plot(waypoints[-1, 0], waypoints[-1, 1], 'o', color='red', markersize=6)
+        axis.plot(waypoints[-1, 0], waypoints[-1, 1], 'o', color='red', markersize=6,
+                  label='goal')
+        axis.plot(waypoints[0, 0], waypoints[0, 1], '^', color='black', markersize=8,
+                  label='start')
         status = '' if panel.success is None else (' (reached)' if panel.success
                                                    else ' (FAILED)')
         axis.set_title(panel.title + status, fontsize=10)
@@ -136,6 +140,10 @@ def plot_runs_3d(waypoints: np.ndarray, taught: np.ndarray, panels: Sequence[Run
         trajectory = panel.trajectory
         axis.scatter(trajectory[:, 0], trajectory[:, 1], trajectory[:, 2], marker='x', s=6,
                      color='magenta', alpha=0.7, label='repeated path')
+        axis.scatter([waypoints[-1, 0]], [waypoints[-1, 1]], [waypoints[-1, 2]], s=40,
+                     color='red', label='goal')
+        axis.scatter([waypoints[0, 0]], [waypoints[0, 1]], [waypoints[0, 2]], s=50,
+                     marker='^', color='black', label='start')
         status = '' if panel.success is None else (' (reached)' if panel.success
                                                    else ' (FAILED)')
         axis.set_title(panel.title + status, fontsize=10)
