@@ -160,17 +160,13 @@ def start_pose(route: Any, reverse: bool, config: RepeatSimConfig) -> Any:
     along the route as it was driven, shifted by the configured offsets.
 
     Reverse starts where the teach run ended, facing the way it drove: the robot has to turn
-    round to go home.
+    round to go home. The same rule as the ``simulate`` node's (:func:`closed_loop.start_pose`).
     """
-    from ltmap_ros.sim.kinematics import Pose
+    from ltmap_ros.sim.closed_loop import start_pose as closed_loop_start_pose
 
-    s = route.length if reverse else 0.0
-    base = route.pose_at(s)
-    heading = float(route.heading_at(s)) + config.start_yaw_offset
-    left = np.array([-math.sin(base.yaw), math.cos(base.yaw)])
-    xy = np.array([base.x, base.y]) + config.start_offset * left
-    return Pose.planar(float(xy[0]), float(xy[1]), math.atan2(math.sin(heading),
-                                                               math.cos(heading)))
+    return closed_loop_start_pose(route, 'route_end' if reverse else 'route_start',
+                                  lateral_offset_m=config.start_offset,
+                                  yaw_offset=config.start_yaw_offset)
 
 
 def plot_run(route: Any, result: RepeatSimResult, path_png: Any, title: str = '',

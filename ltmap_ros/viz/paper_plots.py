@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -109,13 +109,7 @@ def plot_runs_2d(landmarks: np.ndarray, waypoints: np.ndarray, taught: np.ndarra
         axis.set_title(panel.title + status, fontsize=10)
         axis.set_aspect('equal')
         axis.legend(loc='lower left', fontsize=7)
-    if suptitle:
-        figure.suptitle(suptitle)
-    figure.tight_layout(rect=(0.0, 0.0, 1.0, 0.94 if suptitle else 1.0))
-    path = Path(path)
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
-    return path
+    return _save(figure, path, suptitle)
 
 
 def plot_runs_3d(waypoints: np.ndarray, taught: np.ndarray, panels: Sequence[RunPanel],
@@ -148,13 +142,7 @@ def plot_runs_3d(waypoints: np.ndarray, taught: np.ndarray, panels: Sequence[Run
                                                    else ' (FAILED)')
         axis.set_title(panel.title + status, fontsize=10)
         axis.legend(loc='upper left', fontsize=7)
-    if suptitle:
-        figure.suptitle(suptitle)
-    figure.tight_layout(rect=(0.0, 0.0, 1.0, 0.94 if suptitle else 1.0))
-    path = Path(path)
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
-    return path
+    return _save(figure, path, suptitle)
 
 
 def plot_accuracy_memory(labels: Sequence[str], deviation_mean: Sequence[float],
@@ -202,6 +190,12 @@ def plot_accuracy_memory(labels: Sequence[str], deviation_mean: Sequence[float],
     right.set_ylabel('landmark angles stored in the LT-Map')
     right.set_title('memory')
     right.legend(loc='lower right', fontsize=8)
+    return _save(figure, path, suptitle)
+
+
+def _save(figure: Any, path: str | Path, suptitle: str) -> Path:
+    """Title, lay out, write ``figure`` as a PNG at ``path`` and close it; return the path."""
+    plt = _pyplot()
     if suptitle:
         figure.suptitle(suptitle)
     figure.tight_layout(rect=(0.0, 0.0, 1.0, 0.94 if suptitle else 1.0))
