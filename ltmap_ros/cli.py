@@ -27,7 +27,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     'evaluate': ('ltmap_ros.sim.evaluate_cli',
                  "the paper's Section III experiments, over many seeds, with a report"),
     'demo': ('ltmap_ros.demo_cli', 'the end-to-end demo on a synthetic world'),
-    'bench': ('ltmap_ros.bench_cli', 'per-stage cost, as ratios against a baseline in the same run'),
+    'bench': ('ltmap_ros.bench_cli',
+              'per-stage cost, as ratios against a baseline in the same run'),
 }
 
 
