@@ -211,39 +211,19 @@ class DemoObserver:
     """
 
     def __init__(self, domain_id: int, name: str = 'ltmap_demo_observer') -> None:
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
+        from ltmap_ros.ros.spinning import BackgroundSpinner
 
-        self._rclpy = rclpy
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
+        self._spinner = BackgroundSpinner(domain_id, thread_name='ltmap-demo-observer')
         try:
-            self.node = rclpy.create_node(name, context=self.context)
-            self.executor = SingleThreadedExecutor(context=self.context)
-            self.executor.add_node(self.node)
+            self.node = self._spinner.create_node(name)
         except BaseException:
-            self.context.try_shutdown()
+            self._spinner.close()
             raise
+        self.context = self._spinner.context
+        self.spin_errors = self._spinner.spin_errors
         self.watches: dict[str, StateWatch] = {}
         self.odom = OdomTrack()
         self._odom_subscription: Any = None
-        self.spin_errors: list[BaseException] = []
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spin, name='ltmap-demo-observer',
-                                        daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        from rclpy.executors import ExternalShutdownException
-
-        while not self._stop.is_set() and self.context.ok():
-            try:
-                self.executor.spin_once(timeout_sec=0.05)
-            except (ExternalShutdownException, KeyboardInterrupt):
-                return
-            except Exception as error:  # noqa: BLE001 - kept and reported by the demo
-                self.spin_errors.append(error)
 
     def watch(self, topic: str) -> StateWatch:
         """Subscribe to a latched JSON ``~/state`` topic (once) and return its watch.
@@ -315,15 +295,7 @@ class DemoObserver:
 
     def close(self) -> None:
         """Stop spinning, destroy the node, shut the context down."""
-        self._stop.set()
-        self._thread.join(timeout=10.0)
-        try:
-            self.executor.remove_node(self.node)
-        except Exception:  # noqa: BLE001 - best effort on teardown
-            pass
-        self.node.destroy_node()
-        self.executor.shutdown(timeout_sec=5.0)
-        self.context.try_shutdown()
+        self._spinner.close()
 
     def __enter__(self) -> DemoObserver:
         return self

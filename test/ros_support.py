@@ -8,15 +8,13 @@ import threading
 from pathlib import Path
 from typing import Any, Callable
 
-import rclpy
-from rclpy.context import Context
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.task import Future
 
 # The process runner lives in the package (``ltmap demo`` uses it too); re-exported here.
 from ltmap_ros.ros.processes import (PACKAGE, POLL_S, NodeProcess, config_file,  # noqa: F401
                                      executable, package_prefix, ros_args, wait_for)
+from ltmap_ros.ros.spinning import BackgroundSpinner
 
 
 class RosTestContext:
@@ -29,23 +27,10 @@ class RosTestContext:
     """
 
     def __init__(self) -> None:
-        self.context = Context()
-        rclpy.init(context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self._nodes: list[Node] = []
-        self._stop = threading.Event()
-        self.spin_errors: list[BaseException] = []
-        self._thread = threading.Thread(target=self._spin, name='ros-test-spin', daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        while not self._stop.is_set() and self.context.ok():
-            try:
-                self.executor.spin_once(timeout_sec=0.05)
-            except (ExternalShutdownException, KeyboardInterrupt):
-                return
-            except Exception as error:  # noqa: BLE001 - reported when the context closes
-                self.spin_errors.append(error)
+        self._spinner = BackgroundSpinner(thread_name='ros-test-spin')
+        self.context = self._spinner.context
+        self.executor = self._spinner.executor
+        self.spin_errors = self._spinner.spin_errors
 
     def add(self, node: Node) -> Node:
         """Spin ``node`` in this context's executor and destroy it at the end.
@@ -53,9 +38,7 @@ class RosTestContext:
         :param node: a node created with ``context=self.context``.
         :returns: the node.
         """
-        self._nodes.append(node)
-        self.executor.add_node(node)
-        return node
+        return self._spinner.add(node)
 
     def node(self, name: str, **kwargs: Any) -> Node:
         """Create, add and return a plain helper node in this context.
@@ -64,7 +47,7 @@ class RosTestContext:
         :param kwargs: passed to :class:`rclpy.node.Node`.
         :returns: the node.
         """
-        return self.add(Node(name, context=self.context, **kwargs))
+        return self._spinner.create_node(name, **kwargs)
 
     def wait_for_future(self, future: Future, timeout_s: float) -> bool:
         """Wait until ``future`` is done (the spin thread completes it) or the deadline.
@@ -77,17 +60,7 @@ class RosTestContext:
 
     def close(self) -> None:
         """Stop spinning, join the thread, destroy the nodes, shut everything down."""
-        self._stop.set()
-        self._thread.join(timeout=10.0)
-        for node in self._nodes:
-            try:
-                self.executor.remove_node(node)
-            except Exception:  # noqa: BLE001 - best effort on teardown
-                pass
-            node.destroy_node()
-        self._nodes.clear()
-        self.executor.shutdown(timeout_sec=5.0)
-        self.context.try_shutdown()
+        self._spinner.close()
 
     def __enter__(self) -> RosTestContext:
         return self
