@@ -60,9 +60,13 @@ repeat:
     # Prune the loaded map to tree levels <= this before following it (root is 0). 0: the whole
     # map. (int, [0, 1000], read-only)
     prune_level: 0
-    # Prune the loaded map until it holds at most this many landmark entries (after prune_level).
-    # 0: no budget [entries]. (int, [0, 2147483647], read-only)
+    # Cut the loaded map by budget_strategy until it holds at most this many landmark entries
+    # (after prune_level). 0: no budget [entries]. (int, [0, 2147483647], read-only)
     max_entries: 0
+    # How max_entries is met: viewframes (forget whole viewframes evenly along the route, keeping
+    # the first and last) or levels (cut the deepest tree levels, the paper). (string, one of
+    # levels|viewframes, read-only)
+    budget_strategy: viewframes
     # forward: from the start towards the end of the route; reverse: retrace it back home towards
     # its first viewframe. (string, one of forward|reverse)
     direction: forward

@@ -64,9 +64,14 @@ teach:
     # Keep only tree levels <= this (root is 0); set at run time it prunes at once. 0: no pruning.
     # (int, [0, 1000])
     prune_level: 0
-    # Landmark entry budget kept while teaching (the deepest levels are pruned after each insert
-    # until the map fits). 0: no budget [entries]. (int, [0, 2147483647])
+    # Landmark entry budget kept while teaching (after each insert the map is cut by
+    # budget_strategy until it fits). 0: no budget [entries]. (int, [0, 2147483647])
     max_entries: 0
+    # How max_entries is kept: viewframes (forget whole viewframes evenly along the route, keeping
+    # the first and last; kept ones stay intact) or levels (cut the deepest tree levels, the paper;
+    # loses whole stretches of a route whose tree is a deep chain). (string, one of
+    # levels|viewframes)
+    budget_strategy: viewframes
     # Tree: largest descriptor distance of the same landmark in two viewframes [bits]. (int, [0,
     # 256])
     tree_max_hamming: 50

@@ -20,7 +20,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     how.add_argument('--level', type=int, metavar='K',
                      help='keep the nodes of depth <= K (root depth 0; K >= 1)')
     how.add_argument('--max-entries', type=int, metavar='N',
-                     help='prune the deepest levels until at most N landmark entries remain')
+                     help='cut the map until at most N landmark entries remain (see --strategy)')
+    parser.add_argument('--strategy', choices=('viewframes', 'levels'), default='viewframes',
+                        help='how --max-entries is met: viewframes (default) forgets whole '
+                             'viewframes evenly along the route, keeping the first and last '
+                             'and the kept ones intact; levels cuts the deepest tree levels '
+                             '(the paper), which can merge whole stretches of a route')
     parser.add_argument('--out', type=Path, required=True, metavar='NEW',
                         help='where to write the pruned map (never the input file)')
     parser.add_argument('--force', action='store_true',
@@ -59,9 +64,14 @@ def run(args: argparse.Namespace) -> int:
         tree.prune(args.level)
         how = f'pruned at level {args.level}'
     else:
-        level = tree.fit_budget(args.max_entries, strict=True)
-        how = (f'fits {args.max_entries} entries unpruned' if level is None else
-               f'pruned at level {level} to fit {args.max_entries} entries')
+        cut = tree.fit_budget(args.max_entries, strict=True, strategy=args.strategy)
+        if cut is None:
+            how = f'fits {args.max_entries} entries unpruned'
+        elif args.strategy == 'levels':
+            how = f'pruned at level {cut} to fit {args.max_entries} entries'
+        else:
+            how = (f'forgot {cut} of {before.viewframes} viewframes evenly to fit '
+                   f'{args.max_entries} entries')
     after = tree.stats()
     try:
         tree.save(args.out)

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from ltmap_ros.core.errors import ConfigError, LtmapError, NavigationError
+from ltmap_ros.core.tree import BUDGET_STRATEGIES
 from ltmap_ros.core.viewframe import normalize_bearings, Viewframe
 from ltmap_ros.params import parameter, validate_fields
 from ltmap_ros.teach import CameraInputParameters, Compass, CompassConfig, yaw_rotation
@@ -384,9 +385,13 @@ class RepeatParameters(CameraInputParameters):
         0, 'Prune the loaded map to tree levels <= this before following it (root is 0). '
         '0: the whole map.', low=0, high=1000, read_only=True)
     max_entries: int = parameter(
-        0, 'Prune the loaded map until it holds at most this many landmark entries '
-        '(after prune_level). 0: no budget.', unit='entries', low=0, high=2 ** 31 - 1,
+        0, 'Cut the loaded map by budget_strategy until it holds at most this many landmark '
+        'entries (after prune_level). 0: no budget.', unit='entries', low=0, high=2 ** 31 - 1,
         read_only=True)
+    budget_strategy: str = parameter(
+        'viewframes', 'How max_entries is met: viewframes (forget whole viewframes evenly '
+        'along the route, keeping the first and last) or levels (cut the deepest tree levels, '
+        'the paper).', choices=BUDGET_STRATEGIES, read_only=True)
     direction: str = parameter(
         'forward', 'forward: from the start towards the end of the route; reverse: retrace '
         'it back home towards its first viewframe.', choices=DIRECTIONS)
@@ -536,18 +541,22 @@ class RepeatParameters(CameraInputParameters):
         from ltmap_ros.core.tree import LandmarkTree
 
         tree = LandmarkTree.load(path or self.map_path)
-        return prepare_map(tree, self.prune_level, self.max_entries)
+        return prepare_map(tree, self.prune_level, self.max_entries, self.budget_strategy)
 
 
-def prepare_map(tree: Any, prune_level: int = 0, max_entries: int = 0) -> Any:
+def prepare_map(tree: Any, prune_level: int = 0, max_entries: int = 0,
+                budget_strategy: str = 'viewframes') -> Any:
     """Return ``tree`` pruned to ``prune_level`` (0: not) and then to ``max_entries`` (0: not).
 
-    The tree is pruned in place and returned.
+    The tree is cut in place and returned.
+
+    :param budget_strategy: how ``max_entries`` is met (``LandmarkTree.fit_budget``'s
+        ``strategy``).
     """
     if prune_level:
         tree.prune(prune_level)
     if max_entries:
-        tree.fit_budget(max_entries)
+        tree.fit_budget(max_entries, strategy=budget_strategy)
     return tree
 
 

@@ -34,6 +34,7 @@ import numpy as np
 
 from ltmap_ros.core.errors import ConfigError, LtmapError
 from ltmap_ros.core.matching import match_viewframes
+from ltmap_ros.core.tree import BUDGET_STRATEGIES
 from ltmap_ros.core.viewframe import Viewframe
 from ltmap_ros.params import parameter, parameter_specs, validate_fields
 
@@ -312,6 +313,8 @@ class TeachConfig:
     :param min_match_fraction: fewer than this fraction of the last viewframe's landmarks
         matched -> acquire, in [0, 1].
     :param max_entries: entry budget kept after every insert with ``fit_budget`` (0: none).
+    :param budget_strategy: how the budget is kept: ``'viewframes'`` (forget whole viewframes
+        evenly along the route) or ``'levels'`` (cut the deepest tree levels, the paper).
     """
 
     acquire_threshold: float = 0.004
@@ -321,6 +324,7 @@ class TeachConfig:
     min_matches: int = 20
     min_match_fraction: float = 0.3
     max_entries: int = 0
+    budget_strategy: str = 'viewframes'
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.acquire_threshold) and self.acquire_threshold > 0.0):
@@ -337,6 +341,9 @@ class TeachConfig:
             raise ConfigError(f'min_match_fraction is {self.min_match_fraction}; allowed [0, 1]')
         if self.max_entries < 0:
             raise ConfigError(f'max_entries is {self.max_entries}; allowed >= 0 (0: no budget)')
+        if self.budget_strategy not in BUDGET_STRATEGIES:
+            raise ConfigError(f'budget_strategy is {self.budget_strategy!r}; allowed '
+                              f'{", ".join(BUDGET_STRATEGIES)}')
 
 
 @dataclass(frozen=True)
@@ -352,9 +359,14 @@ class TeachParameters(CameraInputParameters):
         0, 'Keep only tree levels <= this (root is 0); set at run time it prunes at once. '
         '0: no pruning.', low=0, high=1000)
     max_entries: int = parameter(
-        0, 'Landmark entry budget kept while teaching (the deepest levels are pruned after '
-        'each insert until the map fits). 0: no budget.', unit='entries', low=0,
+        0, 'Landmark entry budget kept while teaching (after each insert the map is cut by '
+        'budget_strategy until it fits). 0: no budget.', unit='entries', low=0,
         high=2 ** 31 - 1)
+    budget_strategy: str = parameter(
+        'viewframes', 'How max_entries is kept: viewframes (forget whole viewframes evenly '
+        'along the route, keeping the first and last; kept ones stay intact) or levels (cut '
+        'the deepest tree levels, the paper; loses whole stretches of a route whose tree is '
+        'a deep chain).', choices=BUDGET_STRATEGIES)
     tree_max_hamming: int = parameter(
         50, 'Tree: largest descriptor distance of the same landmark in two viewframes.',
         unit='bits', low=0, high=256)
@@ -388,7 +400,8 @@ class TeachParameters(CameraInputParameters):
                            max_angle=math.radians(self.acquire_max_angle_deg),
                            min_matches=self.acquire_min_matches,
                            min_match_fraction=self.acquire_min_match_fraction,
-                           max_entries=self.max_entries)
+                           max_entries=self.max_entries,
+                           budget_strategy=self.budget_strategy)
 
     def tree_config(self) -> Any:
         """Return the ``TreeConfig`` these parameters describe."""
@@ -526,7 +539,8 @@ class TeachSession:
                  matches: int, landmarks: int, reason: str) -> TeachFrame:
         leaf = self.tree.insert(aligned)
         if self.config.max_entries:
-            self.tree.fit_budget(self.config.max_entries)
+            self.tree.fit_budget(self.config.max_entries,
+                                 strategy=self.config.budget_strategy)
             leaf = self.tree.stats().viewframes - 1
         self._last_acquired = aligned
         self._pending = None

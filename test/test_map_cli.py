@@ -94,16 +94,36 @@ def test_prune_to_a_level(map_path, tmp_path, capsys):
 @pytest.mark.parametrize('budget, level, entries', [(16, 1, 15), (17, 2, 17), (50, None, 19)])
 def test_prune_to_a_budget(map_path, tmp_path, capsys, budget, level, entries):
     out = tmp_path / 'budget.ltmap'
-    assert main(['prune', str(map_path), '--max-entries', str(budget), '--out', str(out)]) == 0
+    assert main(['prune', str(map_path), '--max-entries', str(budget), '--strategy', 'levels',
+                 '--out', str(out)]) == 0
     assert LandmarkTree.load(out).stats().entries == entries
     text = capsys.readouterr().out
     assert (f'pruned at level {level}' if level else 'unpruned') in text
 
 
-def test_prune_refuses_an_impossible_budget(map_path, tmp_path, capsys):
+def test_prune_to_a_budget_forgets_whole_viewframes_by_default(map_path, tmp_path, capsys):
+    out = tmp_path / 'thin.ltmap'
+    full = LandmarkTree.load(map_path)
+    budget = full.stats().entries - 1
+    assert main(['prune', str(map_path), '--max-entries', str(budget), '--out', str(out)]) == 0
+    thinned = LandmarkTree.load(out)
+    assert thinned.stats().entries <= budget
+    assert 2 <= len(thinned) < len(full)
+    assert f'of {len(full)} viewframes evenly' in capsys.readouterr().out
+    kept = [int(leaf.stamp) for leaf in thinned.leaves()]
+    assert kept[0] == 0 and kept[-1] == len(full) - 1
+    for new, old in enumerate(kept):
+        np.testing.assert_array_equal(thinned.viewframe(new).descriptors,
+                                      full.viewframe(old).descriptors)
+
+
+@pytest.mark.parametrize('strategy, reason', [('levels', 'level 1'),
+                                              ('viewframes', 'first and last viewframe')])
+def test_prune_refuses_an_impossible_budget(map_path, tmp_path, capsys, strategy, reason):
     out = tmp_path / 'small.ltmap'
-    assert main(['prune', str(map_path), '--max-entries', '10', '--out', str(out)]) == 1
-    assert 'level 1' in capsys.readouterr().err
+    assert main(['prune', str(map_path), '--max-entries', '10', '--strategy', strategy,
+                 '--out', str(out)]) == 1
+    assert reason in capsys.readouterr().err
     assert not out.exists()
 
 

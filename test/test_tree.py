@@ -434,3 +434,60 @@ def test_bearings_at_the_edge_of_the_unit_tolerance_stay_valid():
     tree.insert(Viewframe(bearings, rng.integers(0, 256, (50, 32), dtype=np.uint8)))
     stored = tree.viewframe(0).bearings
     assert np.max(np.abs(np.linalg.norm(stored, axis=1) - 1.0)) < 2e-7
+
+
+def _chain_route(count: int = 24) -> LandmarkTree:
+    """A route whose views share a far landmark (a skyline) and others for 1 to 14 views.
+
+    Algorithm 1 nests such a route into a deep chain (the oldest viewframes deepest), the way
+    it does with ORB landmarks of a real route.
+    """
+    rng = np.random.default_rng(5)
+    tree = LandmarkTree(TreeConfig(max_hamming=10, max_angle=math.radians(2.0)))
+    skyline = (rng.integers(0, 256, 32, dtype=np.uint8), 0.0, count)
+    alive: list[tuple[np.ndarray, float, int]] = []  # descriptor, angle, last view seen
+    for k in range(count):
+        for lifetime in (1, 1, 1, 1, 1, 1, 2, 3, 4, 6, 9, 14):
+            alive.append((rng.integers(0, 256, 32, dtype=np.uint8), rng.uniform(0.2, 6.0),
+                          k + lifetime - 1))
+        alive = [item for item in alive if item[2] >= k]
+        items = [skyline] + alive
+        angles = np.array([item[1] for item in items])
+        bearings = np.stack([np.cos(angles), np.sin(angles), np.zeros_like(angles)], axis=1)
+        tree.insert(Viewframe(bearings, np.stack([item[0] for item in items]),
+                              stamp=float(k)))
+    return tree
+
+
+def test_thinning_keeps_the_start_goal_and_even_spacing_where_levels_lose_the_route():
+    tree = _chain_route()
+    stats = tree.stats()
+    assert stats.depth >= 10  # the chain the skyline makes
+    budget = int(0.5 * stats.entries)
+    by_levels = tree.copy()
+    by_levels.fit_budget(budget)
+    stamps = [leaf.stamp for leaf in by_levels.leaves()]
+    # Cutting levels merges whole stretches of the route into one viewframe.
+    assert max(np.diff(stamps)) >= 6
+    thinned, mapping = tree.thinned(budget)
+    kept = [leaf.stamp for leaf in thinned.leaves()]
+    assert thinned.stats().entries <= budget
+    assert kept[0] == 0.0 and kept[-1] == 23.0
+    assert max(np.diff(kept)) <= 3.0
+    assert mapping[0] == 0 and mapping[-1] == len(thinned) - 1
+    for new, stamp in enumerate(kept):  # kept viewframes are whole
+        np.testing.assert_array_equal(thinned.viewframe(new).descriptors,
+                                      tree.viewframe(int(stamp)).descriptors)
+
+
+def test_thinning_strict_refuses_a_budget_below_the_start_and_goal_and_changes_nothing():
+    tree = _chain_route()
+    before = tree.to_arrays()
+    with pytest.raises(ConfigError, match='first and last viewframe'):
+        tree.fit_budget(5, strict=True, strategy='viewframes')
+    for name, array in tree.to_arrays().items():
+        np.testing.assert_array_equal(array, before[name])
+    assert tree.fit_budget(5, strategy='viewframes') == len(before['leaf_stamp']) - 2
+    assert len(tree) == 2 and tree.stats().entries > 5
+    with pytest.raises(ConfigError, match='budget strategy'):
+        tree.fit_budget(5, strategy='widest')

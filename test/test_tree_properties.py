@@ -237,3 +237,66 @@ def test_save_load_round_trips_exactly(tmp_path, scenario):
     assert tree.insert(extra) == loaded.insert(extra)
     for name, array in tree.to_arrays().items():
         np.testing.assert_array_equal(loaded.to_arrays()[name], array)
+
+
+def assert_thinned(tree: LandmarkTree, thinned: LandmarkTree, mapping: list[int],
+                   budget: int) -> None:
+    """Kept viewframes are exactly the originals; first and last kept; the budget holds."""
+    stats = thinned.stats()
+    assert_stats_recount(thinned)
+    assert stats.entries <= budget or len(thinned) <= 2 or stats.entries == tree.stats().entries
+    assert mapping == sorted(mapping) and set(mapping) == set(range(len(thinned)))
+    assert mapping[0] == 0 and mapping[-1] == len(thinned) - 1
+    for new in range(len(thinned)):
+        original = max(i for i, j in enumerate(mapping) if j == new)
+        a, b = tree.viewframe(original), thinned.viewframe(new)
+        np.testing.assert_array_equal(a.bearings, b.bearings)
+        np.testing.assert_array_equal(a.descriptors, b.descriptors)
+        assert a.stamp == b.stamp
+    for node in thinned.nodes()[1:]:  # single children were merged into their parents
+        assert len(node.children) != 1
+
+
+@SETTINGS
+@given(scenarios(), st.integers(0, 200))
+def test_thinning_keeps_whole_viewframes_evenly_and_fits(scenario, budget):
+    _, tree, _ = teach(*scenario)
+    full = tree.stats()
+    thinned, mapping = tree.thinned(budget)
+    assert tree.stats() == full  # thinned() leaves the original alone
+    assert_thinned(tree, thinned, mapping, budget)
+    if full.entries <= budget:
+        assert thinned.stats() == full and mapping == list(range(len(tree)))
+    elif len(tree) > 2:
+        assert thinned.stats().entries <= budget or len(thinned) == 2
+        kept = [max(i for i, j in enumerate(mapping) if j == new) for new in range(len(thinned))]
+        gaps = np.diff(kept)
+        assert gaps.max() - gaps.min() <= max(1, gaps.min())  # evenly spread in teach order
+    copy = tree.copy()
+    assert copy.fit_budget(budget, strategy='viewframes') == (
+        None if full.entries <= budget else len(tree) - len(thinned))
+    assert copy.stats() == thinned.stats()
+
+
+@SETTINGS
+@given(scenarios(), st.integers(0, 40))
+def test_teaching_with_a_viewframe_budget_after_every_insert(scenario, budget):
+    seed, dimension, views = scenario
+    world = World(seed, dimension)
+    tree = LandmarkTree(TreeConfig(max_hamming=MAX_HAMMING, max_angle=GATE))
+    originals = []
+    for k, (ids, moves) in enumerate(views):
+        viewframe = world.view(ids, moves, stamp=float(k))
+        originals.append(viewframe)
+        assert tree.insert(viewframe) == len(tree) - 1
+        tree.fit_budget(budget, strategy='viewframes')
+        stats = tree.stats()
+        assert stats.entries <= budget or len(tree) <= 2
+        stamps = [leaf.stamp for leaf in tree.leaves()]
+        assert stamps == sorted(set(stamps)) and stamps[0] == 0.0 and stamps[-1] == float(k)
+    assert_stats_recount(tree)
+    # Every kept viewframe still holds exactly the landmarks it was taught with.
+    for new, leaf in enumerate(tree.leaves()):
+        got = tree.viewframe(new)
+        assert sorted(world.identify(got.descriptors).tolist()) == sorted(
+            world.identify(originals[int(leaf.stamp)].descriptors).tolist())

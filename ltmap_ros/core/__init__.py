@@ -6,10 +6,11 @@ from ltmap_ros.core.homing import (estimate_rotation, RotationConfig, RotationEs
                                    secant_homing, similarity)
 from ltmap_ros.core.matching import match_landmarks, match_viewframes, Matches
 from ltmap_ros.core.navigator import NavigationStep, Navigator, NavigatorConfig
-from ltmap_ros.core.tree import LandmarkTree, TreeConfig, TreeNode, TreeStats
+from ltmap_ros.core.tree import BUDGET_STRATEGIES, LandmarkTree, TreeConfig, TreeNode, TreeStats
 from ltmap_ros.core.viewframe import normalize_bearings, Viewframe
 
 __all__ = [
+    'BUDGET_STRATEGIES',
     'BagError', 'CameraModelError', 'ConfigError', 'LtmapError', 'MapFormatError',
     'NavigationError', 'ViewframeError',
     'estimate_rotation', 'RotationConfig', 'RotationEstimate', 'secant_homing', 'similarity',

@@ -158,6 +158,10 @@ def _stored_position(position: np.ndarray | None) -> np.ndarray | None:
     return stored
 
 
+#: How :meth:`LandmarkTree.fit_budget` makes a map fit: cut the deepest tree levels (the
+#: paper), or forget whole viewframes evenly along the route (:meth:`LandmarkTree.thin`).
+BUDGET_STRATEGIES = ('levels', 'viewframes')
+
 _EMPTY_BEARINGS = _stored_bearings(np.zeros((0, 3)))
 _EMPTY_DESCRIPTORS = _stored_descriptors(np.zeros((0, DESCRIPTOR_BYTES), dtype=np.uint8))
 
@@ -173,7 +177,8 @@ class TreeNode:
     :param parent: the parent node, ``None`` for the root.
     """
 
-    __slots__ = ('_bearings', '_descriptors', '_children', '_parent', '_stamp', '_position')
+    __slots__ = ('_bearings', '_descriptors', '_children', '_parent', '_stamp', '_position',
+                 '_sequence')
 
     def __init__(self, bearings: np.ndarray, descriptors: np.ndarray,
                  parent: TreeNode | None = None) -> None:
@@ -184,6 +189,9 @@ class TreeNode:
         self._parent = parent
         self._stamp: float | None = None
         self._position: np.ndarray | None = None
+        # Where a leaf's viewframe came in the route (insert order; leaf order after a load):
+        # thinning spaces the viewframes it keeps evenly by it. Not stored in map files.
+        self._sequence = 0
 
     @classmethod
     def _empty(cls, parent: TreeNode | None = None) -> TreeNode:
@@ -257,6 +265,7 @@ class TreeNode:
 
     def _take_pose_from(self, other: TreeNode) -> None:
         self._stamp, self._position = other._stamp, other._position
+        self._sequence = other._sequence
         other._stamp, other._position = None, None
 
     def _first_leaf(self) -> TreeNode:
@@ -321,6 +330,7 @@ class LandmarkTree:
         self._root = TreeNode._empty()
         self._revision = 0
         self._leaf_count = 0
+        self._next_sequence = 0
         self._index_cache: _Index | None = None
 
     # ----------------------------------------------------------------- reading
@@ -362,7 +372,10 @@ class LandmarkTree:
 
     def _recount(self) -> None:
         self._changed()
-        self._leaf_count = len(self._index.leaves)
+        leaves = self._index.leaves
+        self._leaf_count = len(leaves)
+        self._next_sequence = max(self._next_sequence,
+                                  max((leaf._sequence for leaf in leaves), default=-1) + 1)
 
     def _leaf_position(self, index: int) -> int:
         count = len(self._index.leaves)
@@ -570,6 +583,8 @@ class LandmarkTree:
             break
         leaf._stamp = viewframe.stamp
         leaf._position = _stored_position(viewframe.position)
+        leaf._sequence = self._next_sequence
+        self._next_sequence += 1
         self._leaf_count += 1
         self._changed()
         return self._leaf_count - 1
@@ -631,8 +646,10 @@ class LandmarkTree:
             if max_depth is not None and depth == max_depth and source._children:
                 pose = source._first_leaf()
                 target._stamp, target._position = pose._stamp, pose._position
+                target._sequence = pose._sequence
                 continue
             target._stamp, target._position = source._stamp, source._position
+            target._sequence = source._sequence
             for child in source._children:
                 copy = target._append(TreeNode(_EMPTY_BEARINGS, _EMPTY_DESCRIPTORS))
                 copy._bearings, copy._descriptors = child._bearings, child._descriptors
@@ -660,8 +677,7 @@ class LandmarkTree:
             holds more than ``max_entries``.
         :raises ConfigError: if ``max_entries`` is not an integer >= 0.
         """
-        if not _is_integer(max_entries) or max_entries < 0:
-            raise ConfigError(f'max_entries must be an integer >= 0, got {max_entries!r}')
+        max_entries = self._check_budget(max_entries)
         stats = self.stats()
         if stats.entries <= max_entries:
             return None
@@ -669,21 +685,38 @@ class LandmarkTree:
         fitting = np.nonzero(cumulative[1:] <= max_entries)[0]
         return int(fitting[-1]) + 1 if len(fitting) else 0
 
-    def fit_budget(self, max_entries: int, strict: bool = False) -> int | None:
-        """Prune the deepest levels until the tree holds at most ``max_entries`` entries.
+    def fit_budget(self, max_entries: int, strict: bool = False,
+                   strategy: str = 'levels') -> int | None:
+        """Cut the tree until it holds at most ``max_entries`` entries, in place.
 
-        Cost O(nodes), so a teach session may call it after every insert: the map then keeps
-        growing along the route under a fixed budget, losing local detail first. Level 1 (the
-        root's children) is never cut: if it alone exceeds the budget, the tree is pruned to
-        level 1 and stays over budget (``strict=False``; check :meth:`stats`), or nothing
-        changes and :class:`ConfigError` is raised (``strict=True``).
+        ``strategy='levels'`` (the paper's pruning) cuts the deepest levels: cost O(nodes), so
+        a teach session may call it after every insert; the map keeps growing along the route
+        under a fixed budget, losing local detail first. Level 1 (the root's children) is never
+        cut: if it alone exceeds the budget, the tree is pruned to level 1 and stays over
+        budget (``strict=False``; check :meth:`stats`), or nothing changes and
+        :class:`ConfigError` is raised (``strict=True``).
+
+        ``strategy='viewframes'`` forgets whole viewframes evenly along the route instead (see
+        :meth:`thin`); the first and the last viewframe are never forgotten, and ``strict`` is
+        about those two the same way.
 
         :param max_entries: budget of landmark entries, >= 0.
-        :param strict: raise instead of keeping level 1 over budget.
-        :returns: the level pruned at, or ``None`` if the tree fitted already.
-        :raises ConfigError: if ``max_entries`` is invalid, or ``strict`` and level 1 does not
-            fit.
+        :param strict: raise instead of staying over budget.
+        :param strategy: ``'levels'`` or ``'viewframes'`` (see :data:`BUDGET_STRATEGIES`).
+        :returns: ``None`` if the tree fitted already; else the level pruned at (``'levels'``)
+            or the number of viewframes forgotten (``'viewframes'``).
+        :raises ConfigError: if ``max_entries`` or ``strategy`` is invalid, or ``strict`` and
+            the smallest tree that can be kept does not fit.
         """
+        if strategy not in BUDGET_STRATEGIES:
+            raise ConfigError(f'budget strategy must be one of {", ".join(BUDGET_STRATEGIES)}, '
+                              f'got {strategy!r}')
+        if strategy == 'viewframes':
+            before = len(self)
+            if self.stats().entries <= self._check_budget(max_entries):
+                return None
+            self.thin(max_entries, strict)
+            return before - len(self)
         level = self.budget_level(max_entries)
         if level is None:
             return None
@@ -695,6 +728,125 @@ class LandmarkTree:
             level = 1
         self.prune(level)
         return level
+
+    @staticmethod
+    def _check_budget(max_entries: int) -> int:
+        if not _is_integer(max_entries) or max_entries < 0:
+            raise ConfigError(f'max_entries must be an integer >= 0, got {max_entries!r}')
+        return int(max_entries)
+
+    def _forget_leaf(self, leaf: TreeNode) -> int:
+        """Detach a leaf and every ancestor only it used; return the entries freed."""
+        freed = 0
+        node = leaf
+        while node._parent is not None and not node._children:
+            parent = node._parent
+            parent._children.remove(node)
+            node._parent = None
+            freed += len(node)
+            node = parent
+        return freed
+
+    def _merge_single_children(self) -> None:
+        """Merge every non-root node that has one child with that child (same paths)."""
+        stack = list(self._root._children)
+        while stack:
+            node = stack.pop()
+            while len(node._children) == 1:
+                child = node._children[0]
+                node._bearings = _stored_bearings(np.concatenate([node._bearings,
+                                                                  child._bearings]))
+                node._descriptors = _stored_descriptors(np.concatenate([node._descriptors,
+                                                                        child._descriptors]))
+                node._children = []
+                for grandchild in child._children:
+                    node._append(grandchild)
+                if not node._children:
+                    node._take_pose_from(child)
+                child._parent = None
+            stack.extend(node._children)
+
+    def thin(self, max_entries: int, strict: bool = False) -> list[int]:
+        """Forget whole viewframes, evenly along the route, until <= ``max_entries`` remain.
+
+        Depth pruning (:meth:`prune`) assumes the tree is wide; with real features that stay
+        shared over a whole route (a skyline) Algorithm 1 nests the route into a deep chain
+        whose oldest viewframes are deepest, and cutting levels then deletes whole stretches of
+        the early route. Thinning keeps the viewframes it keeps exactly as they were (every
+        landmark of their paths) and forgets the others: a forgotten viewframe's leaf and the
+        nodes no kept viewframe uses. It keeps as many viewframes as fit, spread evenly in
+        teach order (where viewframes were taught densely, e.g. in turns, they stay denser). The first and the last viewframe (the
+        route's start and goal) are always kept. Nodes left with one child are merged with
+        it. Cost O(nodes log V).
+
+        :param max_entries: budget of landmark entries, >= 0.
+        :param strict: raise (changing nothing) if even the first and last viewframe alone do
+            not fit, instead of keeping those two over budget.
+        :returns: for each former viewframe index, its index after thinning (a forgotten
+            viewframe maps to the next kept one, the way a route is followed).
+        :raises ConfigError: if ``max_entries`` is invalid, or ``strict`` and the first and
+            last viewframe do not fit.
+        """
+        max_entries = self._check_budget(max_entries)
+        leaves = list(self._index.leaves)
+        count = len(leaves)
+        entries = self.stats().entries
+        if entries <= max_entries or count <= 2:
+            if strict and entries > max_entries:
+                raise ConfigError(f'max_entries {max_entries} is below the {entries} entries '
+                                  f'of the first and last viewframe, the smallest map that '
+                                  f'can be kept')
+            return list(range(count))
+        index = self._index
+        sequence = np.array([leaf._sequence for leaf in leaves], dtype=np.float64)
+
+        def select(kept_count: int) -> np.ndarray:
+            targets = np.linspace(sequence[0], sequence[-1], kept_count)
+            right = np.clip(np.searchsorted(sequence, targets), 1, count - 1)
+            nearer_left = targets - sequence[right - 1] <= sequence[right] - targets
+            chosen = np.zeros(count, dtype=bool)
+            chosen[np.where(nearer_left, right - 1, right)] = True
+            chosen[[0, -1]] = True
+            return chosen
+
+        def kept_entries(chosen: np.ndarray) -> int:
+            before = np.concatenate([[0], np.cumsum(chosen)])
+            used = before[index.leaf_stop] > before[index.leaf_start]
+            used[0] = True
+            return int(index.counts[used].sum())
+
+        low, high = 2, count  # select(low) is the smallest map; select(high) does not fit
+        if strict and kept_entries(select(low)) > max_entries:
+            raise ConfigError(f'max_entries {max_entries} is below the '
+                              f'{kept_entries(select(low))} entries of the first and last '
+                              f'viewframe, the smallest map that can be kept')
+        while high - low > 1:
+            middle = (low + high) // 2
+            if kept_entries(select(middle)) <= max_entries:
+                low = middle
+            else:
+                high = middle
+        kept = select(low)
+        while low > 2 and kept_entries(kept) > max_entries:
+            low -= 1
+            kept = select(low)
+        for leaf, keep in zip(leaves, kept):
+            if not keep:
+                self._forget_leaf(leaf)
+        self._merge_single_children()
+        self._recount()
+        mapping = [0] * count
+        following = int(sum(kept))
+        for i in range(count - 1, -1, -1):
+            following -= int(kept[i])
+            mapping[i] = following
+        return mapping
+
+    def thinned(self, max_entries: int) -> tuple[LandmarkTree, list[int]]:
+        """Return a thinned copy (see :meth:`thin`) and the viewframe mapping; this tree stays."""
+        tree = self.copy()
+        mapping = tree.thin(max_entries)
+        return tree, mapping
 
     # ----------------------------------------------------------------- arrays and files
 
@@ -756,7 +908,9 @@ class LandmarkTree:
         if len(leaves) != len(leaf_stamp) or len(leaves) != len(leaf_position):
             raise ValueError(f'{len(leaves)} leaves but {len(leaf_stamp)} stamps and '
                              f'{len(leaf_position)} positions')
-        for leaf, stamp, position in zip(leaves, leaf_stamp, leaf_position):
+        for sequence, (leaf, stamp, position) in enumerate(zip(leaves, leaf_stamp,
+                                                                leaf_position)):
+            leaf._sequence = sequence
             leaf._stamp = None if math.isnan(stamp) else float(stamp)
             if np.all(np.isfinite(position)):
                 leaf._position = _stored_position(position)

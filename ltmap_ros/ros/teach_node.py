@@ -318,8 +318,8 @@ class TeachNode(Node):
             if changed & _ORB_PARAMETERS:
                 self._session.extractor = new.make_extractor()
             self._session.config = new.teach_config()
-            if 'max_entries' in changed and new.max_entries:
-                self._session.tree.fit_budget(new.max_entries)
+            if changed & {'max_entries', 'budget_strategy'} and new.max_entries:
+                self._session.tree.fit_budget(new.max_entries, strategy=new.budget_strategy)
             if 'prune_level' in changed and new.prune_level:
                 self._session.prune(new.prune_level)
                 self.get_logger().info(f'pruned the map to level {new.prune_level}')

@@ -44,8 +44,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--prune-level', type=int, default=None,
                         help='prune the map to this tree level first (overrides prune_level)')
     parser.add_argument('--entries-fraction', type=float, default=None,
-                        help='prune the map to at most this fraction of its entries '
-                             '(deepest levels first), in (0, 1]')
+                        help='cut the map to at most this fraction of its entries, in (0, 1], '
+                             'the way budget_strategy says (default: forget whole viewframes '
+                             'evenly; -p budget_strategy:=levels cuts the deepest levels)')
     parser.add_argument('--params', type=Path, default=None,
                         help="ROS parameter file with a repeat section (default: the package's "
                              'config/repeat.yaml)')
@@ -154,7 +155,8 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
     if entries_fraction is not None:
         if not 0.0 < entries_fraction <= 1.0:
             raise ConfigError(f'--entries-fraction is {entries_fraction}; allowed (0, 1]')
-        tree.fit_budget(int(math.floor(entries_fraction * full_entries)))
+        tree.fit_budget(int(math.floor(entries_fraction * full_entries)),
+                        strategy=params.budget_strategy)
     if not localise and params.start < 0:
         params = dataclasses.replace(params, start=len(tree) - 1 if reverse else 0)
     world = World.from_seed(seed, route_config=RouteConfig(kind=route_kind, length_m=length_m))
@@ -188,7 +190,8 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
     summary.update({'seed': seed, 'reverse': reverse, 'viewframes': int(stats.viewframes),
                     'entries': int(stats.entries),
                     'entries_fraction': float(stats.entries) / max(full_entries, 1),
-                    'depth': int(stats.depth), 'wall_time_s': time.perf_counter() - started})
+                    'depth': int(stats.depth), 'budget_strategy': params.budget_strategy,
+                    'wall_time_s': time.perf_counter() - started})
     if out_png is not None:
         Path(out_png).parent.mkdir(parents=True, exist_ok=True)
         leaves = np.array([leaf.position[:2] for leaf in tree.leaves()
