@@ -129,6 +129,10 @@ repeat:
     # Navigator: near the goal, arrive after this many frames without a new best similarity
     # [frames]. (int, [1, 100000])
     nav_goal_patience: 5
+    # Navigator: the stall rule arrives only once the robot circles the goal (its homing directions
+    # disagree), not already when the similarity is below nav_arrival_threshold (which can happen
+    # metres short of the goal). (bool)
+    nav_goal_stall_needs_circling: true
     # Navigator: relative drop of the best similarity to a target that counts as progress in the
     # patience rules. (float, [0.0, 0.99])
     nav_min_improvement: 0.02

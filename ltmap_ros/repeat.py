@@ -17,8 +17,8 @@ Parameters (single source of truth): :class:`RepeatParameters` is the parameter 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
+import math
 from typing import Any
 
 import numpy as np
@@ -461,6 +461,10 @@ class RepeatParameters(CameraInputParameters):
     nav_goal_patience: int = parameter(
         5, 'Navigator: near the goal, arrive after this many frames without a new best '
         'similarity.', unit='frames', low=1, high=100000)
+    nav_goal_stall_needs_circling: bool = parameter(
+        True, 'Navigator: the stall rule arrives only once the robot circles the goal (its '
+        'homing directions disagree), not already when the similarity is below '
+        'nav_arrival_threshold (which can happen metres short of the goal).')
     nav_min_improvement: float = parameter(
         0.02, 'Navigator: relative drop of the best similarity to a target that counts as '
         'progress in the patience rules.', low=0.0, high=0.99)

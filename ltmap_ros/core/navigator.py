@@ -68,6 +68,11 @@ class NavigatorConfig:
         consecutive frames without a new best similarity to the goal, provided it is near the
         goal (similarity below ``arrival_threshold``, or the robot circles: the last
         ``goal_patience`` homing directions disagree as above); >= 1.
+    :param goal_stall_needs_circling: the stall rule counts the robot as near the goal only
+        when it circles, not already when the similarity is below ``arrival_threshold``. With
+        real features the similarity to the goal's entries can sit below that threshold and
+        stop improving metres before the goal while the robot still drives straight at it
+        (its homing directions agree); circling is what says it has converged.
     :param min_improvement: relative drop of the best similarity to the goal that counts as
         progress in the stall rule, in [0, 1).
     :param circling_resultant: length of the mean of recent unit homing directions below
@@ -109,6 +114,7 @@ class NavigatorConfig:
     goal_threshold: float = 0.002
     advance_patience: int = 3
     goal_patience: int = 5
+    goal_stall_needs_circling: bool = False
     min_improvement: float = 0.02
     circling_resultant: float = 0.5
     goal_own_entries: bool = True
@@ -154,6 +160,9 @@ class NavigatorConfig:
                  f'skip_margin must be in (0, 1], got {self.skip_margin}')
         _require(isinstance(self.goal_own_entries, bool),
                  f'goal_own_entries must be True or False, got {self.goal_own_entries!r}')
+        _require(isinstance(self.goal_stall_needs_circling, bool),
+                 f'goal_stall_needs_circling must be True or False, got '
+                 f'{self.goal_stall_needs_circling!r}')
         _require(_is_real(self.localise_max_angle) and
                  0.0 < self.localise_max_angle <= math.pi,
                  f'localise_max_angle must be in (0, pi] rad, got {self.localise_max_angle}')
@@ -691,8 +700,9 @@ class Navigator:
             return self._result(FOLLOWING, evaluation)
         if evaluation.similarity < config.goal_threshold:
             return self._result(ARRIVED, evaluation)
-        near = (evaluation.similarity < config.arrival_threshold or
-                self._circling(config.goal_patience))
+        near = self._circling(config.goal_patience) or (
+            not config.goal_stall_needs_circling and
+            evaluation.similarity < config.arrival_threshold)
         if near and self._stall_frames >= config.goal_patience:
             return self._result(ARRIVED, evaluation)
         return self._result(FOLLOWING, evaluation)
