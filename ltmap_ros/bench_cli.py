@@ -16,10 +16,10 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 import statistics
 import sys
 import time
-from pathlib import Path
 from typing import Any, Callable
 
 

@@ -1,5 +1,7 @@
-"""The end-to-end demo through the ROS nodes: make a bag of a synthetic route, replay it into
-``teach``, prune the map, then ``simulate`` + ``repeat`` drive the route forwards and home again.
+"""The end-to-end demo through the ROS nodes.
+
+Make a bag of a synthetic route, replay it into ``teach``, prune the map and cut it to a budget,
+then ``simulate`` + ``repeat`` drive the route forwards and home again.
 
 The nodes run as the installed executables (what ``ros2 run ltmap_ros <exe>`` starts), each a
 child process with its log in ``<out>/logs``; an in-process observer node with its own rclpy
@@ -8,14 +10,14 @@ Context watches their ``~/state`` topics and ``/odom``. Used by ``ltmap demo``.
 
 from __future__ import annotations
 
+from dataclasses import asdict, dataclass, field
 import json
 import math
 import os
+from pathlib import Path
 import signal
 import threading
 import time
-from dataclasses import asdict, dataclass, field
-from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
@@ -45,6 +47,9 @@ class DemoConfig:
         map; -1 picks the shallowest level keeping at least ``keep_fraction`` of the entries.
     :param keep_fraction: with ``prune_level`` -1, the share of entries the pruned map keeps at
         least, in (0, 1].
+    :param budget_fraction: the repeated map is then cut to at most this share of the taught
+        map's entries by forgetting whole viewframes evenly along the route (the first and the
+        last are kept; ``LandmarkTree.thin``), in [0, 1]; 0 or 1: no budget.
     :param repeat_speed_m_s: speed limit of the repeat node [m/s], in (0, 2].
     :param goal_tolerance_m: a leg succeeds when ``repeat`` says arrived and ``/odom`` is within
         this distance of the goal viewframe's taught position [m], > 0.
@@ -65,6 +70,7 @@ class DemoConfig:
     replay_rate: float = 2.0
     prune_level: int = 0
     keep_fraction: float = 0.8
+    budget_fraction: float = 0.65
     repeat_speed_m_s: float = 0.5
     goal_tolerance_m: float = 0.5
     time_factor: float = 3.0
@@ -82,7 +88,8 @@ class DemoConfig:
         finite = {name: isinstance(getattr(self, name), (int, float))
                   and math.isfinite(getattr(self, name)) for name in (
                       'length_m', 'camera_scale', 'rate_hz', 'speed_m_s', 'replay_rate',
-                      'keep_fraction', 'repeat_speed_m_s', 'goal_tolerance_m', 'time_factor',
+                      'keep_fraction', 'budget_fraction', 'repeat_speed_m_s', 'goal_tolerance_m',
+                      'time_factor',
                       'turn_allowance_s', 'startup_timeout_s', 'stop_timeout_s',
                       'progress_period_s')}
         check('seed', isinstance(self.seed, int) and self.seed >= 0, 'an integer >= 0')
@@ -97,6 +104,8 @@ class DemoConfig:
               '-1 (automatic), 0 (no pruning) or a level >= 1')
         check('keep_fraction', finite['keep_fraction'] and 0.0 < self.keep_fraction <= 1.0,
               '(0, 1]')
+        check('budget_fraction', finite['budget_fraction'] and
+              0.0 <= self.budget_fraction <= 1.0, '[0, 1] (0: no budget)')
         check('repeat_speed_m_s', finite['repeat_speed_m_s']
               and 0.0 < self.repeat_speed_m_s <= 2.0, '(0, 2] m/s')
         check('goal_tolerance_m', finite['goal_tolerance_m'] and self.goal_tolerance_m > 0.0,
@@ -563,7 +572,7 @@ class Demo:
                 'save_map': message}
 
     def prune(self, map_path: Path) -> tuple[dict[str, Any], Any, Any]:
-        """Tabulate the map by level, choose the level and write the pruned map."""
+        """Tabulate the map by level, prune and cut it to the budget; write the repeated map."""
         from ltmap_ros.core.tree import LandmarkTree
 
         c = self.config
@@ -572,18 +581,32 @@ class Demo:
         table = level_table(tree)
         level = choose_prune_level(table, c.prune_level, c.keep_fraction)
         full = tree.stats()
-        pruned = tree.pruned(level) if level else tree
+        by_level = tree.pruned(level) if level else tree
+        pruned = by_level
+        budget = 0
+        if 0.0 < c.budget_fraction < 1.0:
+            budget = int(math.floor(c.budget_fraction * full.entries))
+            if by_level.stats().entries > budget:
+                pruned = by_level.copy()
+                pruned.fit_budget(budget, strategy='viewframes')
         stats = pruned.stats()
-        pruned_path = (self.out / (f'route_level{level}.ltmap' if level else
-                                   'route.ltmap')).resolve()
-        if level:
+        name = (f'route_level{level}' if level else 'route') + (
+            f'_budget{budget}' if pruned is not by_level else '')
+        pruned_path = (self.out / f'{name}.ltmap').resolve()
+        if pruned is not tree:
             pruned.save(pruned_path)
         self._phase('prune', started)
         what = f'pruned at level {level}' if level else 'the whole map (no pruning)'
+        if pruned is not by_level:
+            what += (f', cut to {100 * c.budget_fraction:.0f} % of the entries by forgetting '
+                     f'{by_level.stats().viewframes - stats.viewframes} whole viewframes '
+                     f'evenly')
         self.say(f'prune: {full.viewframes} viewframes, {full.entries} entries, depth '
                  f'{full.depth}; repeating {what}: {stats.viewframes} viewframes, '
                  f'{stats.entries} entries, {stats.nbytes} bytes')
-        result = {'level': level, 'path': str(pruned_path), 'viewframes': stats.viewframes,
+        result = {'level': level, 'budget': budget, 'budget_cut': pruned is not by_level,
+                  'what': what, 'path': str(pruned_path),
+                  'viewframes': stats.viewframes,
                   'entries': stats.entries, 'depth': stats.depth, 'bytes': stats.nbytes,
                   'entries_fraction': stats.entries / full.entries if full.entries else 1.0,
                   'full': full.to_dict(), 'levels': table}
@@ -654,8 +677,9 @@ class Demo:
     # ------------------------------------------------------------------------------ run
 
     def run(self) -> dict[str, Any]:
-        """Run every stage, write ``summary.json``, ``report.md`` and the PNGs; return the
-        summary. Every child process is stopped on the way out, whatever happens.
+        """Run every stage, write ``summary.json``, ``report.md`` and the PNGs.
+
+        Every child process is stopped on the way out, whatever happens.
 
         :returns: the summary (also in ``<out>/summary.json``).
         :raises DemoError: if a node dies or a stage misses its deadline.
@@ -764,7 +788,8 @@ class Demo:
             self.out / 'demo.png', taught=taught, repeated=paths,
             full_viewframes=leaf_positions(full_tree), viewframes=leaf_positions(tree),
             levels=prune['levels'], prune_level=int(prune['level']), boards=boards,
-            title=f'ltmap demo: seed {self.config.seed}, {self.config.length_m:g} m route')
+            title=f'ltmap demo: seed {self.config.seed}, {self.config.length_m:g} m route',
+            repeated_map=prune if prune.get('budget_cut') else None)
         tree_png = save_demo_tree(full_tree, self.out / 'tree.png', int(prune['level']))
         return [str(overview), str(tree_png)]
 
@@ -822,7 +847,8 @@ def format_summary(summary: Mapping[str, Any]) -> str:
     for row in prune['levels']:
         lines.append(f'  {row["level"]:3d}: {row["viewframes"]:4d} / {row["entries"]:7d} / '
                      f'{row["bytes"]:9d}  ({100 * row["entries_fraction"]:5.1f} % of entries)')
-    what = f'level {prune["level"]}' if prune['level'] else 'the whole map'
+    what = prune.get('what') or (f'level {prune["level"]}' if prune['level'] else
+                                 'the whole map')
     lines.append(f'repeated: {what}: {prune["viewframes"]} viewframes, {prune["entries"]} '
                  f'entries ({100 * prune["entries_fraction"]:.1f} %), {prune["bytes"]} bytes')
     for name in ('forward', 'home'):
@@ -863,9 +889,13 @@ def format_report(summary: Mapping[str, Any]) -> str:
     ]
     for row in prune['levels']:
         mark = ' **(repeated)**' if row['level'] == (prune['level'] or prune['full']['depth']) \
-            else ''
+            and not prune.get('budget_cut') else ''
         lines.append(f'| {row["level"]}{mark} | {row["viewframes"]} | {row["entries"]} | '
                      f'{row["bytes"]} | {100 * row["entries_fraction"]:.1f} % |')
+    lines += ['', f'Repeated: {prune.get("what") or "the whole map"}: {prune["viewframes"]} '
+              f'viewframes, {prune["entries"]} entries '
+              f'({100 * prune["entries_fraction"]:.1f} % of the taught map), '
+              f'{prune["bytes"]} bytes.']
     lines += ['', '## Repeat', '',
               '| leg | direction | viewframes | state | goal error [m] | mean deviation [m] | '
               'images | wall [s] |',

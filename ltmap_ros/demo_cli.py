@@ -1,13 +1,15 @@
-"""``ltmap demo``: the end-to-end demo through the installed ROS nodes (make a bag, replay it
-into teach, prune, then simulate + repeat forwards and home); prints a summary, writes a report.
+"""``ltmap demo``: the end-to-end demo through the installed ROS nodes.
+
+Make a bag, replay it into teach, prune and cut the map to a budget, then simulate + repeat
+forwards and home; print a summary, write a report.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import sys
 from pathlib import Path
+import sys
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -30,6 +32,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--keep-fraction', type=float, default=None,
                         help='with --prune-level -1: share of entries kept at least '
                              '(default 0.8)')
+    parser.add_argument('--budget-fraction', type=float, default=None,
+                        help='cut the repeated map to this share of the entries by forgetting '
+                             'whole viewframes evenly (default 0.65; 0: repeat it whole)')
     parser.add_argument('--domain-id', type=int, default=None,
                         help='ROS_DOMAIN_ID of the nodes (default: $ROS_DOMAIN_ID, else 0)')
     parser.add_argument('--quick', action='store_true',
@@ -39,9 +44,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _clear_previous(out: Path) -> None:
-    """Remove the files a previous demo wrote into ``out`` (only those, and only when its
-    ``summary.json`` or ``logs/commands.txt`` shows a demo wrote there; otherwise an existing
-    ``bag`` folder makes the demo stop with an error rather than delete it)."""
+    """Remove the files a previous demo wrote into ``out``.
+
+    Only those, and only when its ``summary.json`` or ``logs/commands.txt`` shows a demo wrote
+    there; otherwise an existing ``bag`` folder makes the demo stop with an error rather than
+    delete it.
+    """
     import shutil
 
     if not ((out / 'summary.json').is_file() or (out / 'logs' / 'commands.txt').is_file()):
@@ -61,7 +69,8 @@ def run(args: argparse.Namespace) -> int:
     overrides = {name: value for name, value in (
         ('seed', args.seed), ('length_m', args.length_m), ('camera_scale', args.scale),
         ('rate_hz', args.rate), ('prune_level', args.prune_level),
-        ('keep_fraction', args.keep_fraction)) if value is not None}
+        ('keep_fraction', args.keep_fraction), ('budget_fraction', args.budget_fraction))
+        if value is not None}
     domain = args.domain_id if args.domain_id is not None else \
         int(os.environ.get('ROS_DOMAIN_ID', '0') or 0)
     overrides['domain_id'] = domain

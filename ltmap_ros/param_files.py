@@ -15,13 +15,15 @@ import sys
 
 from ltmap_ros.params import render_parameter_file
 
-TEACH_HEADER = """Parameters of the teach node (ros2 run ltmap_ros teach --ros-args --params-file ...)
+TEACH_HEADER = """Parameters of the teach node (ros2 run ltmap_ros teach --ros-args \
+--params-file ...)
 and of `ltmap teach BAG --params config/teach.yaml`: both read this file, so a bag taught
 offline and the same bag replayed into the node give the same map. Every parameter, with what
 it does, its unit and its allowed range; the table is ltmap_ros.teach.TeachParameters (the
 single source of truth). Angles are in degrees here (*_deg) and radians inside the code."""
 
-REPEAT_HEADER = """Parameters of the repeat node (ros2 run ltmap_ros repeat --ros-args --params-file ...)
+REPEAT_HEADER = """Parameters of the repeat node (ros2 run ltmap_ros repeat --ros-args \
+--params-file ...)
 and of `ltmap repeat-sim --params config/repeat.yaml`. Every parameter, with what it does, its
 unit and its allowed range; the table is ltmap_ros.repeat.RepeatParameters (the single source
 of truth). Angles are in degrees here (*_deg) and radians inside the code."""

@@ -23,8 +23,8 @@ as ROS 2 does.
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
+import math
 from pathlib import Path
 from typing import Any, Mapping, Sequence, TypeVar
 
@@ -131,7 +131,7 @@ class ParameterSpec:
 def parameter(default: Any, description: str, *, unit: str = '', low: float | None = None,
               high: float | None = None, choices: Sequence[str] = (),
               read_only: bool = False) -> Any:
-    """Return a dataclass field that declares a node parameter (see :class:`ParameterSpec`).
+    """Return a dataclass field that declares a node parameter; see :class:`ParameterSpec`.
 
     :param default: the default value; its type is the parameter's type (use ``5.0`` for a
         float).

@@ -485,7 +485,7 @@ class RepeatParameters(CameraInputParameters):
         low=0, high=1000)
     nav_skip_margin: float = parameter(
         0.5, 'Navigator: skip to a viewframe further along when its similarity is below '
-        'this times the target\'s.', low=0.01, high=1.0)
+        "this times the target's.", low=0.01, high=1.0)
     nav_localise_max_angle_deg: float = parameter(
         20.0, 'Navigator: bearing gate of the matches during localisation.', unit='deg',
         low=0.01, high=180.0)
@@ -537,8 +537,9 @@ class RepeatParameters(CameraInputParameters):
                             image_timeout=self.image_timeout)
 
     def load_map(self, path: str | None = None) -> Any:
-        """Return the map at ``path`` (default ``map_path``), pruned by ``prune_level`` and
-        ``max_entries``.
+        """Return the map at ``path``, pruned by ``prune_level`` and ``max_entries``.
+
+        ``path`` defaults to ``map_path``.
 
         :raises MapFormatError: if the file is not a valid map.
         """

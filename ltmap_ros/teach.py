@@ -25,8 +25,8 @@ Compass (how a view is rotated into the map frame before it is compared or store
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 from pathlib import Path
 from typing import Any, Callable
 
@@ -79,7 +79,7 @@ class CameraInputParameters:
         '/imu', 'sensor_msgs/Imu topic whose orientation yaw is the compass (compass: imu).',
         read_only=True)
     camera_yaml: str = parameter(
-        '', "Camera model YAML (see config/camera_catadioptric.yaml). Empty: the camera.yaml "
+        '', 'Camera model YAML (see config/camera_catadioptric.yaml). Empty: the camera.yaml '
         "beside the bag (ltmap teach), else the package's config/camera_catadioptric.yaml.",
         read_only=True)
     orb_n_features: int = parameter(
@@ -94,7 +94,7 @@ class CameraInputParameters:
     orb_patch_size: int = parameter(
         31, 'ORB descriptor patch size.', unit='px', low=2, high=256)
     orb_border_margin: int = parameter(
-        4, 'The camera mask is eroded by this much before detection, so the mirror ring\'s '
+        4, "The camera mask is eroded by this much before detection, so the mirror ring's "
         'own edges give no corners.', unit='px', low=0, high=64)
     orb_score_harris: bool = parameter(
         True, 'Rank ORB keypoints by the Harris score (else the FAST score).')
@@ -266,8 +266,11 @@ class Compass:
         return view.rotated(yaw_rotation(self._yaw)), self._yaw, fresh
 
     def _visual_yaw(self, view: Viewframe, references: list[Viewframe]) -> float | None:
-        """Return the map_from_base yaw [rad] from the first reference that gives a trusted
-        estimate of :class:`ltmap_ros.vision.compass.VisualCompass`, or None."""
+        """Return the map_from_base yaw [rad] from the visual compass, or None.
+
+        The yaw comes from the first reference that gives a trusted estimate of
+        :class:`ltmap_ros.vision.compass.VisualCompass`.
+        """
         if len(view) < self.config.min_matches:
             return None
         compass = self._visual_compass()
@@ -390,7 +393,7 @@ class TeachParameters(CameraInputParameters):
         20, 'Acquire a new viewframe when fewer landmarks than this match the last one.',
         low=0, high=100000)
     acquire_min_match_fraction: float = parameter(
-        0.3, 'Acquire a new viewframe when fewer than this fraction of the last one\'s '
+        0.3, "Acquire a new viewframe when fewer than this fraction of the last one's "
         'landmarks match.', low=0.0, high=1.0)
 
     def teach_config(self) -> TeachConfig:
@@ -574,8 +577,10 @@ class TeachSession:
         self.tree.save(path)
 
     def summary(self) -> dict[str, Any]:
-        """Return the map's size as a JSON-ready dict (viewframes, entries, edges, depth,
-        bytes, entries by level, frames processed)."""
+        """Return the map's size as a JSON-ready dict.
+
+        Viewframes, entries, edges, depth, bytes, entries by level, frames processed.
+        """
         stats = self.tree.stats()
         return {'frames': self._frames, 'viewframes': int(stats.viewframes),
                 'entries': int(stats.entries), 'edges': int(stats.edges),

@@ -1,19 +1,21 @@
-"""Helpers for tests that talk to rclpy: a Context and a spinning executor per test, deadline
-waits, and a runner for the installed node executables (what ``ros2 run`` starts).
+"""Helpers for tests that talk to rclpy.
+
+A Context and a spinning executor per test, deadline waits, and a runner for the installed node
+executables (what ``ros2 run`` starts).
 """
 
 from __future__ import annotations
 
-import threading
 from pathlib import Path
+import threading
 from typing import Any, Callable
 
 from rclpy.node import Node
 from rclpy.task import Future
 
 # The process runner lives in the package (``ltmap demo`` uses it too); re-exported here.
-from ltmap_ros.ros.processes import (PACKAGE, POLL_S, NodeProcess, config_file,  # noqa: F401
-                                     executable, package_prefix, ros_args, wait_for)
+from ltmap_ros.ros.processes import (config_file, executable, NodeProcess, PACKAGE,  # noqa: F401
+                                     package_prefix, POLL_S, ros_args, wait_for)
 from ltmap_ros.ros.spinning import BackgroundSpinner
 
 

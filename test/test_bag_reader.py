@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import shutil
 from collections import Counter
 from pathlib import Path
+import shutil
 
 import numpy as np
 import pytest

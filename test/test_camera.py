@@ -5,15 +5,14 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+from hypothesis import given, settings, strategies as st
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
 
 from ltmap_ros.core.errors import CameraModelError
-from ltmap_ros.vision.camera import (CameraModel, camera_from_dict, camera_to_dict,
-                                     EquirectangularCamera, load_camera, MOUNT_PRESETS,
-                                     mount_matrix, rotation_from_rpy, save_camera,
-                                     UnifiedCamera)
+from ltmap_ros.vision.camera import (camera_from_dict, camera_to_dict, CameraModel,
+                                     EquirectangularCamera, load_camera, mount_matrix,
+                                     MOUNT_PRESETS, rotation_from_rpy, save_camera, UnifiedCamera)
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 DEFAULT = CONFIG / 'camera_catadioptric.yaml'
@@ -26,9 +25,11 @@ def rz(yaw: float) -> np.ndarray:
 
 def valid_pixels(camera: CameraModel, rng: np.random.Generator,
                  jitter: bool = True) -> np.ndarray:
-    """Every valid pixel centre, moved by up to +-0.49 px (still rounding to the same pixel);
-    with jitter, only pixels whose eight neighbours are valid too (the moved point stays inside
-    the model's domain)."""
+    """Return every valid pixel centre, moved by up to +-0.49 px.
+
+    The moved point still rounds to the same pixel. With jitter, only pixels whose eight
+    neighbours are valid too (the moved point stays inside the model's domain).
+    """
     mask = camera.valid_mask() > 0
     if jitter:
         padded = np.pad(mask, 1)
@@ -53,9 +54,9 @@ def reference_projection(camera: UnifiedCamera, bearing: np.ndarray) -> np.ndarr
     return np.array([camera.fx * xd + camera.skew * yd + camera.cx, camera.fy * yd + camera.cy])
 
 
-DISTORTED = dict(width=400, height=300, fx=110.0, fy=112.0, cx=201.3, cy=148.7, xi=0.9,
-                 skew=0.4, k1=-0.08, k2=0.01, p1=0.002, p2=-0.0015, inner_radius=20.0,
-                 outer_radius=140.0)
+DISTORTED = {'width': 400, 'height': 300, 'fx': 110.0, 'fy': 112.0, 'cx': 201.3, 'cy': 148.7,
+             'xi': 0.9, 'skew': 0.4, 'k1': -0.08, 'k2': 0.01, 'p1': 0.002, 'p2': -0.0015,
+             'inner_radius': 20.0, 'outer_radius': 140.0}
 
 
 # -- the unified model ----------------------------------------------------------------------------
@@ -267,12 +268,12 @@ def test_scaled_camera_sees_the_same_bearings_at_scaled_pixels():
 
 
 @pytest.mark.parametrize('bad, message', [
-    (dict(fx=-1.0), 'fx and fy must be > 0'),
-    (dict(xi=-0.1), 'xi must be >= 0'),
-    (dict(inner_radius=150.0), 'outer_radius .* must be > inner_radius'),
-    (dict(width=0), 'width must be a positive integer'),
-    (dict(cx=float('nan')), 'cx must be finite'),
-    (dict(base_from_camera=np.ones((3, 3))), 'must be orthogonal'),
+    ({'fx': -1.0}, 'fx and fy must be > 0'),
+    ({'xi': -0.1}, 'xi must be >= 0'),
+    ({'inner_radius': 150.0}, 'outer_radius .* must be > inner_radius'),
+    ({'width': 0}, 'width must be a positive integer'),
+    ({'cx': float('nan')}, 'cx must be finite'),
+    ({'base_from_camera': np.ones((3, 3))}, 'must be orthogonal'),
 ])
 def test_impossible_unified_cameras_are_refused(bad, message):
     with pytest.raises(CameraModelError, match=message):

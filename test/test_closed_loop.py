@@ -1,6 +1,7 @@
-"""Closed loop over DDS, as separate processes (installed executables, parameter files): the
-``simulate`` node drives the synthetic robot on the ``repeat`` node's commands to the goal of a
-route taught from a generated bag, forwards and back home; a ``prune_level`` given in the
+"""Closed loop over DDS, as separate processes (installed executables, parameter files).
+
+The ``simulate`` node drives the synthetic robot on the ``repeat`` node's commands to the goal of
+a route taught from a generated bag, forwards and back home; a ``prune_level`` given in the
 parameter file is what the repeat node follows.
 
 Small on purpose: an 8 m straight route, a half-size camera, 5 Hz; each run takes 20-40 s.
@@ -12,18 +13,18 @@ import math
 from pathlib import Path
 from typing import Any, Iterator
 
-import numpy as np
-import pytest
-import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
+import numpy as np
+import pytest
 from std_msgs.msg import String
+import yaml
 
 from ltmap_ros.cli import main as ltmap
 from ltmap_ros.core.tree import LandmarkTree
 from ltmap_ros.ros.common import command_qos, latched_qos, parse_json_message
-from ros_support import Collector, NodeProcess, RosTestContext, config_file, ros_args
+from ros_support import Collector, config_file, NodeProcess, ros_args, RosTestContext
 
 SEED = 4
 LENGTH_M = 8.0
@@ -36,7 +37,7 @@ SMALL = {'orb_n_features': 300, 'orb_edge_threshold': 15, 'orb_patch_size': 15}
 
 @pytest.fixture(scope='module')
 def route(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    """A bag of the route (ltmap make-bag) and the map ``ltmap teach`` makes of it."""
+    """Return a bag of the route, from ``ltmap make-bag``, and the map ``ltmap teach`` makes."""
     folder = tmp_path_factory.mktemp('closed_loop')
     bag = folder / 'bag'
     assert ltmap(['make-bag', '--out', str(bag), '--seed', str(SEED), '--route', 'straight',
@@ -59,7 +60,7 @@ def ros() -> Iterator[RosTestContext]:
 
 
 def repeat_arguments(route: dict[str, Any], folder: Path, **values: Any) -> list[str]:
-    """The installed repeat.yaml, then a second parameter file with this test's values."""
+    """Return the ROS arguments: the installed repeat.yaml, then a file with this test's values."""
     overrides = {'map_path': str(route['map']), 'camera_yaml': str(route['camera']),
                  'nav_lookahead': 0, **SMALL, **values}
     path = folder / 'repeat_test.yaml'

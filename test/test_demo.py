@@ -1,5 +1,7 @@
-"""``ltmap demo``: its plain pieces, the process manager's stop escalation, and one short smoke
-run of the whole story through the installed nodes (a 4 m route, 160x160 images).
+"""Tests of ``ltmap demo``.
+
+Its plain pieces, the process manager's stop escalation, and one short smoke run of the whole
+story through the installed nodes (a 4 m route, 160x160 images).
 """
 
 from __future__ import annotations
@@ -7,14 +9,14 @@ from __future__ import annotations
 import json
 import math
 import os
-import sys
 from pathlib import Path
+import sys
 
 import numpy as np
 import pytest
 
 from ltmap_ros.core.errors import ConfigError
-from ltmap_ros.demo import (DemoConfig, choose_prune_level, format_report, format_summary,
+from ltmap_ros.demo import (choose_prune_level, DemoConfig, format_report, format_summary,
                             path_deviation)
 from ltmap_ros.ros.processes import NodeProcess, ProcessGroup, ros_args, yaml_value
 
@@ -51,7 +53,8 @@ def test_path_deviation_is_the_mean_distance_to_the_reference() -> None:
 @pytest.mark.parametrize('field, value', [
     ('length_m', 1.0), ('camera_scale', 0.0), ('camera_scale', 1.5), ('rate_hz', 0.5),
     ('prune_level', -2), ('keep_fraction', 0.0), ('goal_tolerance_m', -1.0),
-    ('domain_id', 233), ('time_factor', math.nan), ('seed', -1),
+    ('domain_id', 233), ('time_factor', math.nan), ('seed', -1), ('budget_fraction', 1.5),
+    ('budget_fraction', -0.1),
 ])
 def test_config_refuses_values_out_of_range(field: str, value: object) -> None:
     with pytest.raises(ConfigError, match=field):
@@ -154,7 +157,8 @@ def test_demo_smoke_run(tmp_path: Path) -> None:
     except PackageNotFoundError:
         pytest.skip('ltmap_ros is not installed (source install/setup.bash)')
     config = DemoConfig(seed=3, length_m=4.0, camera_scale=0.25, rate_hz=5.0,
-                        replay_rate=2.0, prune_level=-1, keep_fraction=0.8, time_factor=1.0,
+                        replay_rate=2.0, prune_level=-1, keep_fraction=0.8,
+                        budget_fraction=0.65, time_factor=1.0,
                         turn_allowance_s=8.0, domain_id=int(os.environ['ROS_DOMAIN_ID']))
     lines: list[str] = []
     summary = run_demo(config, tmp_path / 'demo', lines.append)
@@ -170,7 +174,12 @@ def test_demo_smoke_run(tmp_path: Path) -> None:
     assert full['viewframes'] >= 2 and teach['viewframes'] == full['viewframes']
     assert [row['level'] for row in prune['levels']] == list(range(1, full['depth'] + 1))
     assert prune['levels'][-1]['entries'] == full['entries']
-    assert prune['entries_fraction'] >= 0.8 or prune['level'] == 0
+    # pruned to the shallowest level keeping >= 80 %, then cut to 65 % by whole viewframes
+    by_level = prune['levels'][(prune['level'] or full['depth']) - 1]
+    assert by_level['entries_fraction'] >= 0.8
+    assert prune['entries'] <= math.floor(0.65 * full['entries'])
+    assert prune['budget_cut'] and 2 <= prune['viewframes'] < by_level['viewframes']
+    assert 'whole viewframes evenly' in prune['what']
     for name in ('forward', 'home'):
         leg = on_disk[name]
         assert leg['state'] in ('following', 'localising', 'arrived', 'lost'), leg
@@ -178,8 +187,8 @@ def test_demo_smoke_run(tmp_path: Path) -> None:
         assert leg['goal_error_m'] is not None
     assert on_disk['home']['direction'] == 'reverse'
     # every node was stopped cleanly by SIGINT
-    assert on_disk['exit_codes'] == {name: 0 for name in (
-        'replay', 'teach', 'repeat_forward', 'repeat_home', 'simulate')}
+    assert on_disk['exit_codes'] == dict.fromkeys((
+        'replay', 'teach', 'repeat_forward', 'repeat_home', 'simulate'), 0)
     for log in ('teach', 'replay', 'simulate', 'repeat_forward', 'repeat_home'):
         assert (tmp_path / 'demo' / 'logs' / f'{log}.log').stat().st_size > 0
     for png in summary['plots']:

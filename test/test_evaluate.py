@@ -25,9 +25,9 @@ SMALL = ['--landmarks', '90', '--box', '60', '--waypoints', '3']
 
 def _config(**overrides) -> ev.EvaluationConfig:
     tree, learning, navigator = ev.PaperParameters().configs(2)
-    base = dict(scenario=Scenario(dim=2, landmarks=90, box=60.0, waypoints=3),
-                learning=learning, tree=tree, navigator=navigator, prune_levels=(None, 2),
-                seeds=2, seed_base=3)
+    base = {'scenario': Scenario(dim=2, landmarks=90, box=60.0, waypoints=3),
+            'learning': learning, 'tree': tree, 'navigator': navigator,
+            'prune_levels': (None, 2), 'seeds': 2, 'seed_base': 3}
     base.update(overrides)
     return ev.EvaluationConfig(**base)
 

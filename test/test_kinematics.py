@@ -5,15 +5,16 @@ from __future__ import annotations
 import math
 from types import SimpleNamespace
 
-import numpy as np
-import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+import numpy as np
+import pytest
 
 from ltmap_ros.core.errors import ConfigError
-from ltmap_ros.sim.kinematics import (DifferentialDrive, DriveLimits, Holonomic3D, Pose, Twist,
+from ltmap_ros.sim.kinematics import (DifferentialDrive, DriveLimits, Holonomic3D, Pose,
                                       quaternion_from_rotation, rotation_from_quaternion,
-                                      rotation_from_rpy, rpy_from_rotation, se3_exp, wrap_angle)
+                                      rotation_from_rpy, rpy_from_rotation, se3_exp, Twist,
+                                      wrap_angle)
 
 angles = st.floats(-math.pi, math.pi, allow_nan=False)
 

@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
+from collections import Counter
 import io
 import json
-from collections import Counter
 from pathlib import Path
 
 import pytest
 
-from ltmap_ros.bag.make_bag_cli import ProgressBar, default_camera_yaml
+from ltmap_ros.bag.make_bag_cli import default_camera_yaml, ProgressBar
 from ltmap_ros.bag.reader import BagReader
 from ltmap_ros.cli import main
 
@@ -52,7 +52,7 @@ def test_make_bag_refuses_to_overwrite(tmp_path: Path, capsys: pytest.CaptureFix
 
 
 def test_make_bag_compressed_and_route_file(tmp_path: Path,
-                                           capsys: pytest.CaptureFixture) -> None:
+                                            capsys: pytest.CaptureFixture) -> None:
     route = tmp_path / 'route.csv'
     route.write_text('0, 0\n1, 0\n2, 0.5\n')
     out = tmp_path / 'bag'

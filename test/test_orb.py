@@ -25,7 +25,7 @@ def camera() -> UnifiedCamera:
 
 
 def textured(shape: tuple[int, int], seed: int, count: int = 900) -> np.ndarray:
-    """A seeded image of random grey rectangles (plenty of corners everywhere)."""
+    """Return a seeded image of random grey rectangles (plenty of corners everywhere)."""
     rng = np.random.default_rng(seed)
     height, width = shape
     image = np.full(shape, 128, dtype=np.uint8)
@@ -44,12 +44,12 @@ def image(camera) -> np.ndarray:
 # -- configuration --------------------------------------------------------------------------------
 
 @pytest.mark.parametrize('bad, name', [
-    (dict(n_features=0), 'n_features'), (dict(n_features=2.5), 'n_features'),
-    (dict(fast_threshold=0), 'fast_threshold'), (dict(fast_threshold=300), 'fast_threshold'),
-    (dict(scale_factor=1.0), 'scale_factor'), (dict(scale_factor=float('nan')), 'scale_factor'),
-    (dict(n_levels=0), 'n_levels'), (dict(edge_threshold=-1), 'edge_threshold'),
-    (dict(patch_size=1), 'patch_size'), (dict(border_margin=-2), 'border_margin'),
-    (dict(score_harris='yes'), 'score_harris'), (dict(n_levels=True), 'n_levels'),
+    ({'n_features': 0}, 'n_features'), ({'n_features': 2.5}, 'n_features'),
+    ({'fast_threshold': 0}, 'fast_threshold'), ({'fast_threshold': 300}, 'fast_threshold'),
+    ({'scale_factor': 1.0}, 'scale_factor'), ({'scale_factor': float('nan')}, 'scale_factor'),
+    ({'n_levels': 0}, 'n_levels'), ({'edge_threshold': -1}, 'edge_threshold'),
+    ({'patch_size': 1}, 'patch_size'), ({'border_margin': -2}, 'border_margin'),
+    ({'score_harris': 'yes'}, 'score_harris'), ({'n_levels': True}, 'n_levels'),
 ])
 def test_orb_config_refuses_out_of_range_values(bad, name):
     with pytest.raises(ConfigError, match=name):
@@ -57,10 +57,10 @@ def test_orb_config_refuses_out_of_range_values(bad, name):
 
 
 @pytest.mark.parametrize('bad, name', [
-    (dict(max_hamming=-1), 'max_hamming'), (dict(min_inliers=0), 'min_inliers'),
-    (dict(min_inlier_ratio=1.5), 'min_inlier_ratio'),
-    (dict(max_elevation_change=0.0), 'max_elevation_change'),
-    (dict(planar=1), 'planar'), (dict(rotation=None), 'rotation'),
+    ({'max_hamming': -1}, 'max_hamming'), ({'min_inliers': 0}, 'min_inliers'),
+    ({'min_inlier_ratio': 1.5}, 'min_inlier_ratio'),
+    ({'max_elevation_change': 0.0}, 'max_elevation_change'),
+    ({'planar': 1}, 'planar'), ({'rotation': None}, 'rotation'),
 ])
 def test_compass_config_refuses_out_of_range_values(bad, name):
     with pytest.raises(ConfigError, match=name):

@@ -19,7 +19,7 @@ def _angles_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _small(dim: int = 2, **overrides) -> paper.Scenario:
-    base = dict(dim=dim, landmarks=80, box=60.0, waypoints=3)
+    base = {'dim': dim, 'landmarks': 80, 'box': 60.0, 'waypoints': 3}
     base.update(overrides)
     return paper.Scenario(**base)
 

@@ -1,5 +1,8 @@
-"""Tests on real catadioptric images (../shared/data/catadioptric): the configured mirror rings,
-ORB landmarks only inside them, and the visual compass on images turned by known angles."""
+"""Tests on real catadioptric images (../shared/data/catadioptric).
+
+The configured mirror rings, ORB landmarks only inside them, and the visual compass on images
+turned by known angles.
+"""
 
 from __future__ import annotations
 
@@ -47,7 +50,7 @@ def camera_of(family: str) -> UnifiedCamera:
 
 
 def turned(image: np.ndarray, centre: tuple[float, float], angle_deg: float) -> np.ndarray:
-    """The image turned counter-clockwise on screen by ``angle_deg`` about ``centre``."""
+    """Return the image turned counter-clockwise on screen by ``angle_deg`` about ``centre``."""
     screen = cv2.getRotationMatrix2D(centre, angle_deg, 1.0)
     return cv2.warpAffine(image, screen, (image.shape[1], image.shape[0]),
                           flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
@@ -73,8 +76,11 @@ def ray_profiles(gray: np.ndarray, centre: tuple[float, float], radii: np.ndarra
 
 def edge_points(profile: np.ndarray, u: np.ndarray, v: np.ndarray, dark_inside: bool,
                 threshold: float, run: int) -> np.ndarray:
-    """Per ray, where it turns dark for ``run`` samples (mirror border) or leaves the dark
-    (camera reflection); (K, 2) pixel points."""
+    """Return the (K, 2) pixel points of the edges found along the rays.
+
+    Per ray, where it turns dark for ``run`` samples (mirror border) or leaves the dark (camera
+    reflection).
+    """
     points = []
     for row, us, vs in zip(profile, u, v):
         if np.any(row < 0):  # leaves the image: no evidence on this ray
@@ -95,9 +101,11 @@ def edge_points(profile: np.ndarray, u: np.ndarray, v: np.ndarray, dark_inside: 
 
 def fit_circle(points: np.ndarray, near: np.ndarray, max_offset: float = 6.0, seed: int = 0,
                tolerance: float = 1.5) -> tuple[np.ndarray, float, float]:
-    """RANSAC circle through 3 points with its centre within ``max_offset`` of ``near``
-    (so a dark object beside the camera's reflection cannot win), refined by algebraic least
-    squares on the inliers; returns centre (2,), radius [px], inlier fraction."""
+    """Fit a circle: RANSAC through 3 points, refined by algebraic least squares on the inliers.
+
+    The centre must lie within ``max_offset`` of ``near`` (so a dark object beside the camera's
+    reflection cannot win). Returns centre (2,), radius [px], inlier fraction.
+    """
     def solve(p: np.ndarray) -> tuple[np.ndarray, float]:
         a = np.c_[p, np.ones(len(p))]
         solution = np.linalg.lstsq(a, (p ** 2).sum(axis=1), rcond=None)[0]
@@ -171,7 +179,7 @@ def test_landmarks_are_found_only_inside_the_configured_ring(catadioptric, famil
     assert radius.max() <= camera.outer_radius - config.border_margin + 1.0
     # texture painted over everything outside the ring changes nothing: the mask holds
     blocks = np.random.default_rng(3).integers(0, 2, (gray.shape[0] // 6 + 1,
-                                                        gray.shape[1] // 6 + 1)) * 255
+                                                      gray.shape[1] // 6 + 1)) * 255
     checker = np.kron(blocks, np.ones((6, 6)))[:gray.shape[0], :gray.shape[1]].astype(np.uint8)
     ring = camera.valid_mask() > 0
     painted = np.where(ring, gray, checker)
@@ -196,10 +204,13 @@ def compass() -> VisualCompass:
 
 @pytest.mark.parametrize('family, name', IMAGES, ids=[n for _, n in IMAGES])
 def test_compass_recovers_the_turn_of_a_real_image_within_a_degree(catadioptric, compass,
-                                                                  family, name):
-    """An image turned counter-clockwise on screen by a about the ring centre is, with the
+                                                                   family, name):
+    """The compass says +a for an image turned counter-clockwise on screen by a.
+
+    An image turned counter-clockwise on screen by a about the ring centre is, with the
     mirror_up mount, the view after the robot turned left by a: the compass must say +a.
-    The turned image is extracted afresh (not its keypoints turned)."""
+    The turned image is extracted afresh (not its keypoints turned).
+    """
     camera = camera_of(family)
     extractor = OrbLandmarkExtractor(camera)
     gray = load_gray(catadioptric, name)

@@ -10,8 +10,8 @@ import pytest
 
 from ltmap_ros.core.errors import ConfigError
 from ltmap_ros.sim.kinematics import Pose
-from ltmap_ros.sim.render import (LABEL_GROUND, LABEL_INVALID, LABEL_OCCLUDER, LABEL_SKY,
-                                  Renderer, RenderOptions, feature_accuracy)
+from ltmap_ros.sim.render import (feature_accuracy, LABEL_GROUND, LABEL_INVALID, LABEL_OCCLUDER,
+                                  LABEL_SKY, Renderer, RenderOptions)
 from ltmap_ros.sim.world import SKY, World
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'

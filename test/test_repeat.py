@@ -13,9 +13,9 @@ import pytest
 from ltmap_ros.core.errors import ConfigError, LtmapError, NavigationError
 from ltmap_ros.core.navigator import NavigatorConfig
 from ltmap_ros.core.tree import LandmarkTree, TreeConfig
-from ltmap_ros.repeat import (RepeatConfig, RepeatController, RepeatParameters,
-                              controller_from_parameters, prepare_map, STATES,
-                              velocity_command, VelocityCommand)
+from ltmap_ros.repeat import (controller_from_parameters, prepare_map, RepeatConfig,
+                              RepeatController, RepeatParameters, STATES, velocity_command,
+                              VelocityCommand)
 from ltmap_ros.teach import CompassConfig, TeachConfig, TeachSession
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -33,7 +33,7 @@ def world() -> PointWorld:
 
 @pytest.fixture(scope='module')
 def route(world) -> LandmarkTree:
-    """A map taught along y = 0 from x = -8 to x = 8 [m]."""
+    """Return a map taught along y = 0 from x = -8 to x = 8 [m]."""
     session = TeachSession(None, TREE, TeachConfig(), CompassConfig(mode='odometry'))
     for i in range(81):
         x = -8.0 + 0.2 * i

@@ -1,7 +1,9 @@
-"""The repeat node in one process, on a simulated clock (so no assertion depends on how loaded
-the machine is): commands drop to zero within ``image_timeout`` of the last image, ~/stop and
-~/start, parameters refused with a reason over a real client (old value kept), bad messages
-counted, and every command finite and within its limits.
+"""The repeat node in one process, on a simulated clock.
+
+The clock is simulated so that no assertion depends on how loaded the machine is. Commands drop
+to zero within ``image_timeout`` of the last image, ~/stop and ~/start, parameters refused with
+a reason over a real client (old value kept), bad messages counted, and every command finite and
+within its limits.
 """
 
 from __future__ import annotations
@@ -9,13 +11,13 @@ from __future__ import annotations
 import math
 from typing import Any, Iterator
 
-import numpy as np
-import pytest
 from builtin_interfaces.msg import Time as TimeMsg
 from geometry_msgs.msg import Twist, TwistStamped
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from nav_msgs.msg import Odometry
+import numpy as np
+import pytest
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.serialization import deserialize_message
@@ -29,7 +31,7 @@ from ltmap_ros.cli import main as ltmap
 from ltmap_ros.params import parameter_specs
 from ltmap_ros.repeat import RepeatConfig, RepeatParameters, VelocityCommand
 from ltmap_ros.ros.common import command_qos, latched_qos, parse_json_message, time_msg
-from ltmap_ros.ros.repeat_node import RepeatNode, limited_command, repeat_node_parameters
+from ltmap_ros.ros.repeat_node import limited_command, repeat_node_parameters, RepeatNode
 from ros_support import Collector, RosTestContext, wait_for
 
 DEADLINE_S = 30.0
@@ -41,7 +43,7 @@ CONTROL_RATE = 20.0
 
 @pytest.fixture(scope='module')
 def route(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    """A taught 8 m route and the first frames of its bag (image + odometry of each stamp)."""
+    """Return a taught 8 m route and the first frames of its bag (image + odometry per stamp)."""
     folder = tmp_path_factory.mktemp('repeat_node')
     bag = folder / 'bag'
     assert ltmap(['make-bag', '--out', str(bag), '--seed', str(SEED), '--route', 'straight',
@@ -276,8 +278,8 @@ components = st.floats(-1e6, 1e6)
 @given(st.lists(components, min_size=6, max_size=6),
        st.floats(0.001, 10.0), st.floats(0.001, 10.0))
 def test_a_published_command_is_never_nan_nor_over_its_limits(values: list[float],
-                                                               speed: float,
-                                                               turn: float) -> None:
+                                                              speed: float,
+                                                              turn: float) -> None:
     config = RepeatConfig(max_linear_speed=speed, max_angular_speed=turn)
     command = VelocityCommand(linear=np.array(values[:3]), angular=np.array(values[3:]))
     limited = limited_command(command, config)

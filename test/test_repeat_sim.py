@@ -29,7 +29,7 @@ SMALL = {'orb_n_features': 300, 'orb_edge_threshold': 15, 'orb_patch_size': 15}
 
 @pytest.fixture(scope='module')
 def small_world(tmp_path_factory):
-    """A straight 8 m route, a half-size copy of the default camera, and a taught map."""
+    """Return a straight 8 m route, a half-size copy of the default camera, and a taught map."""
     from ltmap_ros.sim.render import Renderer, RenderOptions
     from ltmap_ros.sim.route import RouteConfig
     from ltmap_ros.sim.world import World

@@ -1,5 +1,7 @@
-"""The replay node: recorded bytes on the wire, timing, selection, remap, loop, clock, state,
-parameters refused with a reason — on our own small bags and on the real ones in ../shared.
+"""The replay node, on our own small bags and on the real ones in ../shared.
+
+Recorded bytes on the wire, timing, selection, remap, loop, clock, state, parameters refused
+with a reason.
 """
 
 from __future__ import annotations
@@ -8,9 +10,9 @@ import math
 from pathlib import Path
 from typing import Any, Iterator
 
+from geometry_msgs.msg import PoseWithCovarianceStamped
 import numpy as np
 import pytest
-from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -21,8 +23,8 @@ from std_srvs.srv import Trigger
 from ltmap_ros.bag.reader import BagReader, TopicInfo
 from ltmap_ros.core.errors import BagError, ConfigError
 from ltmap_ros.ros.common import image_to_gray, latched_qos, parse_json_message, time_ns
-from ltmap_ros.ros.replay_node import (PlaybackClock, ReplayConfig, ReplayNode, message_class,
-                                       plan_topics)
+from ltmap_ros.ros.replay_node import (message_class, plan_topics, PlaybackClock, ReplayConfig,
+                                       ReplayNode)
 from ros_support import Collector, RosTestContext, wait_for, write_string_bag
 
 DEADLINE_S = 30.0

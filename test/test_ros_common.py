@@ -1,17 +1,19 @@
-"""Shared node pieces: QoS profiles, declared parameters bound to a config, message
-conversions (images without cv_bridge, yaw, twists, JSON state, time), error counting.
+"""Shared node pieces.
+
+QoS profiles, declared parameters bound to a config, message conversions (images without
+cv_bridge, yaw, twists, JSON state, time), error counting.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 from typing import Any, Iterator, Mapping
 
-import numpy as np
-import pytest
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
+import numpy as np
+import pytest
 from rcl_interfaces.msg import ParameterType
 from rclpy.node import Node
 from rclpy.parameter import Parameter

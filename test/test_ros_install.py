@@ -9,19 +9,19 @@ parameters of its file with the file's values, and stops it with SIGINT (exit co
 from __future__ import annotations
 
 import os
-import signal
 from pathlib import Path
+import signal
 from typing import Any
 
 import numpy as np
 import pytest
-import yaml
 from rcl_interfaces.srv import GetParameters, ListParameters
 from rclpy.parameter import parameter_value_to_python
 from std_msgs.msg import String
+import yaml
 
-from ros_support import (Collector, NodeProcess, RosTestContext, config_file, executable,
-                         package_prefix, ros_args, write_string_bag)
+from ros_support import (Collector, config_file, executable, NodeProcess, package_prefix, ros_args,
+                         RosTestContext, write_string_bag)
 
 REPO = Path(__file__).resolve().parents[1]
 EXECUTABLES = ('teach', 'repeat', 'simulate', 'replay')

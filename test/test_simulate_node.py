@@ -1,5 +1,7 @@
-"""The simulate node and the plain closed-loop simulator it wraps: commands move the robot,
-stale commands stop it, images are the renderer's, bad input is counted, parameters checked.
+"""The simulate node and the plain closed-loop simulator it wraps.
+
+Commands move the robot, stale commands stop it, images are the renderer's, bad input is
+counted, parameters checked.
 """
 
 from __future__ import annotations
@@ -8,11 +10,11 @@ import math
 from pathlib import Path
 from typing import Any, Iterator
 
-import numpy as np
-import pytest
 from geometry_msgs.msg import Twist as TwistMsg
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
+import numpy as np
+import pytest
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, Imu
@@ -21,7 +23,7 @@ from std_msgs.msg import String
 from ltmap_ros.core.errors import ConfigError
 from ltmap_ros.ros.common import (image_to_array, latched_qos, make_twist, odometry_yaw,
                                   parse_json_message, sensor_qos, time_ns)
-from ltmap_ros.ros.simulate_node import SimulateConfig, SimulateNode, build_simulator
+from ltmap_ros.ros.simulate_node import build_simulator, SimulateConfig, SimulateNode
 from ltmap_ros.sim.closed_loop import ClosedLoopConfig, ClosedLoopSimulator, start_pose
 from ltmap_ros.sim.kinematics import Pose, Twist
 from ltmap_ros.sim.route import Route
@@ -54,7 +56,7 @@ def small_camera(tmp_path: Path) -> Path:
 
 
 def node_parameters(camera: Path, **values: Any) -> list[Parameter]:
-    """A short route, a small panorama camera and a fast rate, plus ``values``."""
+    """Return parameters for a short route, a small panorama camera, a fast rate, ``values``."""
     base = {'seed': 4, 'route_length_m': 15.0, 'camera_yaml': str(camera), 'rate': 20.0}
     base.update(values)
     return [Parameter(name, value=value) for name, value in base.items()]
@@ -164,7 +166,7 @@ def test_publishes_image_odom_imu_state_that_match_the_renderer(
 
 
 def _values(camera: Path, **values: Any) -> dict[str, Any]:
-    """The node's effective parameter values for ``node_parameters(camera, **values)``."""
+    """Return the node's effective parameter values for ``node_parameters(camera, **values)``."""
     from ltmap_ros.ros.simulate_node import simulate_parameters
     merged = {spec.name: spec.default for spec in simulate_parameters()}
     merged.update({p.name: p.value for p in node_parameters(camera, **values)})

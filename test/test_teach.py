@@ -269,7 +269,7 @@ def test_config_files_are_generated_from_the_tables(tmp_path):
 
 @pytest.fixture(scope='module')
 def tiny_bag(tmp_path_factory):
-    """A 4 m straight route, 160 x 160 px camera, 2 Hz: a handful of frames."""
+    """Return a bag of a 4 m straight route, 160 x 160 px camera, 2 Hz: a handful of frames."""
     from ltmap_ros.cli import main
 
     bag = tmp_path_factory.mktemp('teach_bag') / 'bag'

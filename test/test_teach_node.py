@@ -1,6 +1,8 @@
-"""The teach node: a generated bag replayed into it (installed executables, reliable image QoS)
-gives the same map as ``ltmap teach`` on that bag; run-time pruning and budgets, parameter
-checks over a real client, bad messages, and the image/compass pairing it relies on.
+"""The teach node, on a generated bag replayed into it.
+
+Replayed into it (installed executables, reliable image QoS), the bag gives the same map as
+``ltmap teach`` on that bag; also run-time pruning and budgets, parameter checks over a real
+client, bad messages, and the image/compass pairing it relies on.
 """
 
 from __future__ import annotations
@@ -9,9 +11,9 @@ import json
 from pathlib import Path
 from typing import Any, Iterator
 
+from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
-from nav_msgs.msg import Odometry
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.serialization import deserialize_message
@@ -26,11 +28,10 @@ from ltmap_ros.core.errors import ConfigError
 from ltmap_ros.core.tree import LandmarkTree
 from ltmap_ros.ros.common import gray_to_compressed, image_to_gray, latched_qos, \
     parse_json_message
-from ltmap_ros.ros.teach_node import (CompassSample, StampPairing, TeachNode, image_qos,
-                                      teach_node_parameters)
+from ltmap_ros.ros.teach_node import (CompassSample, image_qos, StampPairing,
+                                      teach_node_parameters, TeachNode)
 from ltmap_ros.teach import teach_parameter_specs
-from ros_support import (Collector, NodeProcess, RosTestContext, config_file, ros_args,
-                         wait_for)
+from ros_support import Collector, config_file, NodeProcess, ros_args, RosTestContext, wait_for
 
 DEADLINE_S = 60.0
 SEED = 4
@@ -40,7 +41,7 @@ SMALL = {'orb_n_features': 300, 'orb_edge_threshold': 15, 'orb_patch_size': 15}
 
 @pytest.fixture(scope='module')
 def taught(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    """A short generated bag (8 m straight, half-size camera, 2.5 Hz) and its offline map."""
+    """Return a short generated bag (8 m straight, half-size camera, 2.5 Hz), its offline map."""
     folder = tmp_path_factory.mktemp('teach_node')
     bag = folder / 'bag'
     assert ltmap(['make-bag', '--out', str(bag), '--seed', str(SEED), '--route', 'straight',
@@ -76,7 +77,7 @@ def test_replaying_a_bag_into_the_teach_node_gives_the_map_of_ltmap_teach(
     # fast (8x): the 50 Hz odometry queue falls behind the images, the pairing must cope
     replay_args = ros_args(config_file('replay.yaml'), {
         'bag': str(taught['bag']), 'rate': '8.0', 'qos_depth': '0',
-        "topics": "['/camera/image_raw', '/odom']", 'wait_for_subscribers': '2'})
+        'topics': "['/camera/image_raw', '/odom']", 'wait_for_subscribers': '2'})
     helper = ros.node('teach_test_client')
     states = Collector(helper, String, '/teach/state', latched_qos())
     with NodeProcess('teach', teach_args, tmp_path) as teach, \
@@ -215,7 +216,7 @@ def test_prune_level_and_budget_set_at_run_time_apply_at_once(
         assert words in result.reason and name in result.reason, (name, result.reason)
     future = client.get_parameters(['prune_level', 'acquire_threshold', 'tree_max_angle_deg'])
     assert ros.wait_for_future(future, DEADLINE_S)
-    values = [v for v in future.result().values]
+    values = list(future.result().values)
     assert values[0].integer_value == 4
     assert values[1].double_value == pytest.approx(0.004)
     assert values[2].double_value == pytest.approx(2.0)

@@ -437,7 +437,7 @@ def test_bearings_at_the_edge_of_the_unit_tolerance_stay_valid():
 
 
 def _chain_route(count: int = 24) -> LandmarkTree:
-    """A route whose views share a far landmark (a skyline) and others for 1 to 14 views.
+    """Return a route whose views share a far landmark (a skyline) and others for 1 to 14 views.
 
     Algorithm 1 nests such a route into a deep chain (the oldest viewframes deepest), the way
     it does with ORB landmarks of a real route.

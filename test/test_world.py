@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from ltmap_ros.core.errors import ConfigError
-from ltmap_ros.sim.route import Route, RouteConfig, load_route, make_route
-from ltmap_ros.sim.world import SKY, BoardBand, World, WorldConfig
+from ltmap_ros.sim.route import load_route, make_route, Route, RouteConfig
+from ltmap_ros.sim.world import BoardBand, SKY, World, WorldConfig
 
 
 @pytest.fixture(scope='module')

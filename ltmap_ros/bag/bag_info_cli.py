@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
+import sys
 from typing import Any
 
 
@@ -39,7 +39,7 @@ def bag_info(path: str | Path, count: bool = False) -> dict[str, Any]:
         topics = {name: {'type': info.type, 'count': info.count}
                   for name, info in sorted(reader.topics.items())}
         if count:
-            counted = {name: 0 for name in topics}
+            counted = dict.fromkeys(topics, 0)
             for message in reader.messages():
                 counted[message.topic] = counted.get(message.topic, 0) + 1
             for name, value in counted.items():

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 import sys
 import time
-from pathlib import Path
 from typing import TextIO
 
 ROUTE_CHOICES = ('random', 'straight', 's_curve')

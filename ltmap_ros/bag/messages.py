@@ -43,7 +43,7 @@ _ENCODINGS: dict[str, tuple[int, str]] = {
 
 @lru_cache(maxsize=1)
 def typestore() -> Any:
-    """Return rosbags' ROS 2 Jazzy typestore (built once)."""
+    """Return rosbags' ROS 2 Jazzy typestore, built once."""
     from rosbags.typesys import Stores, get_typestore
     return get_typestore(Stores.ROS2_JAZZY)
 
@@ -168,7 +168,7 @@ def odometry_message(stamp: int, position: Any, orientation_xyzw: Any,
         position=types['geometry_msgs/msg/Point'](x=x, y=y, z=z),
         orientation=_quaternion(orientation_xyzw))
     twist = types['geometry_msgs/msg/Twist'](linear=_vector3(linear_velocity),
-                                            angular=_vector3(angular_velocity))
+                                             angular=_vector3(angular_velocity))
     return types[ODOMETRY](
         header=_header(stamp, frame_id), child_frame_id=child_frame_id,
         pose=types['geometry_msgs/msg/PoseWithCovariance'](

@@ -26,11 +26,11 @@ which has been seen to return no messages for MCAP files that rosbag2 wrote.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 import heapq
 import io
-import re
-from dataclasses import dataclass, field
 from pathlib import Path
+import re
 from types import TracebackType
 from typing import Any, BinaryIO, Iterable, Iterator
 
@@ -56,7 +56,7 @@ class TopicInfo:
     """
 
     name: str
-    type: str
+    type: str  # noqa: A003 (a public field, named as in rosbag2's metadata)
     count: int
     serialization: str
 
@@ -72,7 +72,7 @@ class RawMessage:
     """
 
     topic: str
-    type: str
+    type: str  # noqa: A003 (a public field, named as in rosbag2's metadata)
     log_time_ns: int
     data: bytes = field(repr=False)
 

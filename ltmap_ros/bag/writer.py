@@ -1,5 +1,6 @@
-"""Write rosbag2 bags (metadata.yaml + MCAP or .db3) with rosbags' writer, and the synthetic
-bag generator that drives a route through the rendered world.
+"""Write rosbag2 bags (metadata.yaml + MCAP or .db3) with rosbags' writer.
+
+Also the synthetic bag generator that drives a route through the rendered world.
 
 ::
 
@@ -12,10 +13,10 @@ bag generator that drives a route through the rendered world.
 
 from __future__ import annotations
 
-import math
-import shutil
 from dataclasses import asdict, dataclass, field
+import math
 from pathlib import Path
+import shutil
 from types import TracebackType
 from typing import Any, Callable
 
@@ -211,9 +212,8 @@ class SyntheticBagSummary:
     distance_m: float = 0.0
 
 
-def _profile(length: float, speed: float, accel: float) -> tuple[float, Callable[[float],
-                                                                              tuple[float, float,
-                                                                                    float]]]:
+def _profile(length: float, speed: float,
+             accel: float) -> tuple[float, Callable[[float], tuple[float, float, float]]]:
     """Trapezoidal speed profile over ``length``: total time [s] and t -> (s, v, a)."""
     ramp = speed / accel
     ramp_distance = 0.5 * accel * ramp ** 2

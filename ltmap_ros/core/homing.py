@@ -1,5 +1,7 @@
-"""Homing from matched landmark bearings: the secant vector, the Pseudo-Huber similarity, and the
-rotation between two views (the visual compass). Pure numpy.
+"""Homing from matched landmark bearings, in pure numpy.
+
+The secant vector, the Pseudo-Huber similarity, and the rotation between two views (the visual
+compass).
 """
 
 from __future__ import annotations
@@ -250,7 +252,7 @@ def _planar_consensus(reference: np.ndarray, current: np.ndarray, config: Rotati
     dot_xy = current[:, 0] * reference[:, 0] + current[:, 1] * reference[:, 1]
     cross_z = current[:, 0] * reference[:, 1] - current[:, 1] * reference[:, 0]
     horizontal = np.hypot(current[:, 0], current[:, 1]) * np.hypot(reference[:, 0],
-                                                                    reference[:, 1])
+                                                                   reference[:, 1])
     usable = np.flatnonzero(horizontal > 1e-9)
     if usable.size == 0:
         return None

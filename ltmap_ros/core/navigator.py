@@ -1,5 +1,7 @@
-"""Route following on an LT-Map: localise top-down, home on the target viewframe, advance, skip
-ahead, make a final approach to the goal, and say when the route is lost. Pure numpy.
+"""Route following on an LT-Map.
+
+Localise top-down, home on the target viewframe, advance, skip ahead, make a final approach to
+the goal, and say when the route is lost. Pure numpy.
 """
 
 from __future__ import annotations
@@ -332,7 +334,7 @@ class Navigator:
 
     @property
     def state(self) -> str:
-        """Return the current state (one of :data:`STATES`)."""
+        """Return the current state, one of :data:`STATES`."""
         return self._state
 
     @property

@@ -775,9 +775,9 @@ class LandmarkTree:
         the early route. Thinning keeps the viewframes it keeps exactly as they were (every
         landmark of their paths) and forgets the others: a forgotten viewframe's leaf and the
         nodes no kept viewframe uses. It keeps as many viewframes as fit, spread evenly in
-        teach order (where viewframes were taught densely, e.g. in turns, they stay denser). The first and the last viewframe (the
-        route's start and goal) are always kept. Nodes left with one child are merged with
-        it. Cost O(nodes log V).
+        teach order (where viewframes were taught densely, e.g. in turns, they stay denser).
+        The first and the last viewframe (the route's start and goal) are always kept. Nodes
+        left with one child are merged with it. Cost O(nodes log V).
 
         :param max_entries: budget of landmark entries, >= 0.
         :param strict: raise (changing nothing) if even the first and last viewframe alone do
@@ -908,8 +908,8 @@ class LandmarkTree:
         if len(leaves) != len(leaf_stamp) or len(leaves) != len(leaf_position):
             raise ValueError(f'{len(leaves)} leaves but {len(leaf_stamp)} stamps and '
                              f'{len(leaf_position)} positions')
-        for sequence, (leaf, stamp, position) in enumerate(zip(leaves, leaf_stamp,
-                                                                leaf_position)):
+        pairs = zip(leaves, leaf_stamp, leaf_position)
+        for sequence, (leaf, stamp, position) in enumerate(pairs):
             leaf._sequence = sequence
             leaf._stamp = None if math.isnan(stamp) else float(stamp)
             if np.all(np.isfinite(position)):

@@ -1,29 +1,31 @@
-"""What the ltmap_ros nodes share: QoS profiles, declared parameters bound to frozen configs,
-message conversions without cv_bridge, error counting, and the Jazzy ``main()`` pattern.
+"""What the ltmap_ros nodes share.
+
+QoS profiles, declared parameters bound to frozen configs, message conversions without
+cv_bridge, error counting, and the Jazzy ``main()`` pattern.
 """
 
 from __future__ import annotations
 
 import array
+from dataclasses import dataclass
 import json
 import math
 import time
-from dataclasses import dataclass
 from typing import Any, Callable, Generic, Iterable, Mapping, Sequence, TypeVar
 
-import numpy as np
-import rclpy
-import rclpy.logging
 from builtin_interfaces.msg import Time as TimeMsg
 from geometry_msgs.msg import Twist, TwistStamped
+import numpy as np
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
+import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
+import rclpy.logging
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
-                       qos_profile_sensor_data)
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, qos_profile_sensor_data, QoSProfile,
+                       ReliabilityPolicy)
 from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import String
 

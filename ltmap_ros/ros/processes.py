@@ -1,16 +1,17 @@
-"""Run the installed ltmap_ros node executables as child processes, as ``ros2 run`` does, and
-stop them in order (SIGINT, then SIGTERM, then SIGKILL at deadlines). Used by ``ltmap demo`` and
-by the tests that start nodes.
+"""Run the installed ltmap_ros node executables as child processes, as ``ros2 run`` does.
+
+They are stopped in order (SIGINT, then SIGTERM, then SIGKILL at deadlines). Used by ``ltmap
+demo`` and by the tests that start nodes.
 """
 
 from __future__ import annotations
 
 import os
+from pathlib import Path
 import shlex
 import signal
 import subprocess
 import time
-from pathlib import Path
 from typing import Any, Callable, Sequence
 
 PACKAGE = 'ltmap_ros'

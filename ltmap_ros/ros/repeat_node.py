@@ -17,21 +17,21 @@ import math
 import threading
 from typing import Any, Mapping, Sequence
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Twist, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
+import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import CompressedImage, Image, Imu
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from ltmap_ros.params import from_mapping, parameter_specs
-from ltmap_ros.repeat import (REPEAT_NODE_NAME, RepeatConfig, RepeatController,
-                              RepeatParameters, VelocityCommand, controller_from_parameters)
-from ltmap_ros.ros.common import (ErrorCounter, NodeParameters, ParamSpec, command_qos,
-                                  image_to_gray, imu_yaw, json_message, latched_qos,
-                                  make_twist, odometry_yaw, run_node, sensor_qos, time_ns)
+from ltmap_ros.repeat import (controller_from_parameters, REPEAT_NODE_NAME, RepeatConfig,
+                              RepeatController, RepeatParameters, VelocityCommand)
+from ltmap_ros.ros.common import (command_qos, ErrorCounter, image_to_gray, imu_yaw, json_message,
+                                  latched_qos, make_twist, NodeParameters, odometry_yaw, ParamSpec,
+                                  run_node, sensor_qos, time_ns)
 from ltmap_ros.ros.teach_node import CompassSample, StampPairing
 
 # Parameters a running controller takes over without starting the route again.
@@ -232,9 +232,12 @@ class RepeatNode(Node):
     # ------------------------------------------------------------------- commands
 
     def _on_timer(self) -> None:
-        """Publish the command: while running the controller's (zero when the images are
-        stale or it is still localising); after it stops (arrived, lost, ~/stop), zeros for
-        ``image_timeout`` more, then nothing, so another source (teleop) can take over."""
+        """Publish the command, or zeros, or nothing.
+
+        While running, the controller's command (zero when the images are stale or it is still
+        localising); after it stops (arrived, lost, ~/stop), zeros for ``image_timeout`` more,
+        then nothing, so another source (teleop) can take over.
+        """
         with self._lock:
             now = self._now()
             running = self._controller.running

@@ -7,12 +7,12 @@ loop, pause/resume services, an optional ``/clock`` and a latched JSON ``~/state
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 import importlib
 import math
+from pathlib import Path
 import threading
 import time
-from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 from rclpy.node import Node
@@ -23,8 +23,8 @@ from std_srvs.srv import Trigger
 
 from ltmap_ros.bag.reader import BagReader
 from ltmap_ros.core.errors import ConfigError
-from ltmap_ros.ros.common import (ErrorCounter, NodeParameters, ParamSpec, json_message,
-                                  latched_qos, reliability_policy, run_node, time_msg)
+from ltmap_ros.ros.common import (ErrorCounter, json_message, latched_qos, NodeParameters,
+                                  ParamSpec, reliability_policy, run_node, time_msg)
 
 _RELIABILITIES = ('reliable', 'best_effort')
 
@@ -180,7 +180,7 @@ class PlannedTopic:
 
     recorded: str
     published: str
-    type: str
+    type: str  # noqa: A003 (a public field, named as TopicInfo.type)
     msg_class: Any
     latched: bool
 
@@ -369,7 +369,7 @@ class ReplayNode(Node):
         self._stop = False
         self._state = 'waiting' if config.wait_for_subscribers else (
             'paused' if config.start_paused else 'playing')
-        self._counts = {name: 0 for name in self._plan.topics}
+        self._counts = dict.fromkeys(self._plan.topics, 0)
         self._published = 0
         self._loops = 0
         self._position_ns = 0
@@ -456,8 +456,10 @@ class ReplayNode(Node):
     # ----------------------------------------------------------------- playback
 
     def _sleep_until(self, wall_ns: float) -> bool:
-        """Sleep until monotonic time ``wall_ns`` [ns], or less if woken (pause, resume,
-        rate change, stop) or after at most 1 s; the caller then recomputes what is due.
+        """Sleep until monotonic time ``wall_ns`` [ns], or less.
+
+        Less if woken (pause, resume, rate change, stop) or after at most 1 s; the caller then
+        recomputes what is due.
 
         :returns: False if the node is stopping.
         """

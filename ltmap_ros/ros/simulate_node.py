@@ -8,10 +8,10 @@ Subscribes ``/cmd_vel`` (Twist or TwistStamped), and at the camera rate publishe
 
 from __future__ import annotations
 
-import math
-import threading
 from dataclasses import dataclass
+import math
 from pathlib import Path
+import threading
 from typing import Any, Mapping, Sequence
 
 from geometry_msgs.msg import Twist as TwistMsg
@@ -23,11 +23,11 @@ from sensor_msgs.msg import Image, Imu
 from std_msgs.msg import String
 
 from ltmap_ros.core.errors import ConfigError
-from ltmap_ros.ros.common import (ErrorCounter, NodeParameters, ParamSpec, array_to_image,
-                                  command_qos, json_message, latched_qos, run_node, sensor_qos,
+from ltmap_ros.ros.common import (array_to_image, command_qos, ErrorCounter, json_message,
+                                  latched_qos, NodeParameters, ParamSpec, run_node, sensor_qos,
                                   time_msg, twist_components)
-from ltmap_ros.sim.closed_loop import (DRIVES, START_MODES, ClosedLoopConfig,
-                                       ClosedLoopSimulator, SimFrame, start_pose)
+from ltmap_ros.sim.closed_loop import (ClosedLoopConfig, ClosedLoopSimulator, DRIVES, SimFrame,
+                                       START_MODES, start_pose)
 from ltmap_ros.sim.kinematics import Twist
 
 _RELIABILITIES = ('best_effort', 'reliable')
@@ -320,7 +320,7 @@ class SimulateNode(Node):
 
     @property
     def world(self) -> Any:
-        """The synthetic world (route, boards) being simulated."""
+        """The synthetic world being simulated: its route and boards."""
         return self._world
 
 

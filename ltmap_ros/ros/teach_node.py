@@ -12,16 +12,16 @@ Parameters: the table :class:`ltmap_ros.teach.TeachParameters` (``config/teach.y
 from __future__ import annotations
 
 import bisect
-import math
-import threading
 from collections import deque
 from dataclasses import dataclass
+import math
+import threading
 from typing import Any, Callable, Generic, Mapping, Sequence, TypeVar
 
-import numpy as np
-import rclpy.logging
 from geometry_msgs.msg import Point
 from nav_msgs.msg import Odometry
+import numpy as np
+import rclpy.logging
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CompressedImage, Image, Imu
@@ -31,10 +31,10 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from ltmap_ros.core.errors import ConfigError, LtmapError
 from ltmap_ros.params import from_mapping
-from ltmap_ros.ros.common import (ErrorCounter, NodeParameters, ParamSpec, image_to_gray,
-                                  imu_yaw, json_message, latched_qos, odometry_yaw, run_node,
-                                  sensor_qos, time_ns)
-from ltmap_ros.teach import TEACH_NODE_NAME, TeachParameters, TeachSession, teach_parameter_specs
+from ltmap_ros.ros.common import (ErrorCounter, image_to_gray, imu_yaw, json_message, latched_qos,
+                                  NodeParameters, odometry_yaw, ParamSpec, run_node, sensor_qos,
+                                  time_ns)
+from ltmap_ros.teach import TEACH_NODE_NAME, teach_parameter_specs, TeachParameters, TeachSession
 
 T = TypeVar('T')
 
@@ -379,8 +379,11 @@ class TeachNode(Node):
         super().destroy_node()
 
     def _shutdown_safe_logger(self) -> Any:
-        """The node's logger, or (once the context is shut down, as on SIGINT) a console-only
-        logger: the node's would try to publish on /rosout and fail."""
+        """Return the node's logger, or a console-only one once the context is shut down.
+
+        Once the context is shut down (as on SIGINT), the node's logger would try to publish on
+        /rosout and fail.
+        """
         if self.context.ok():
             return self.get_logger()
         return rclpy.logging.get_logger(f'ltmap_ros.{self.get_name()}')

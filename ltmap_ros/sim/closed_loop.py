@@ -8,8 +8,8 @@ the new pose. It knows nothing of ROS; the node only turns its frames into messa
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 from typing import Any
 
 import numpy as np
@@ -84,8 +84,9 @@ class SimFrame:
 def start_pose(route: Any, mode: str, lateral_offset_m: float = 0.0,
                yaw_offset: float = 0.0, explicit: tuple[float, float, float] = (0.0, 0.0, 0.0),
                z: float = 0.0) -> Pose:
-    """Return a start pose at the route's start or end (looking along the route as driven),
-    or at an explicit ``(x, y, yaw)``.
+    """Return a start pose at the route's start or end, or at an explicit ``(x, y, yaw)``.
+
+    At the start or end, the pose looks along the route as driven.
 
     :param route: a :class:`ltmap_ros.sim.route.Route`.
     :param mode: ``'route_start'``, ``'route_end'`` or ``'explicit'``.
@@ -153,7 +154,7 @@ class ClosedLoopSimulator:
         self.robot.limits = config.limits()
 
     def command(self, command: Twist | Any) -> None:
-        """Take a velocity command (base frame), valid from the current simulated time.
+        """Take a velocity command in the base frame, valid from the current simulated time.
 
         :param command: a kinematics :class:`Twist`, a ROS Twist, or ``(v, omega)``.
         :raises ValueError: for a non-finite command.

@@ -8,11 +8,11 @@ JSON layout of ``ltmap evaluate --json``.
 
 from __future__ import annotations
 
+from dataclasses import asdict, dataclass, field
 import math
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass, field
 from typing import Callable, Iterator, Sequence
 
 import numpy as np
@@ -20,8 +20,8 @@ import numpy as np
 from ltmap_ros.core.errors import ConfigError
 from ltmap_ros.core.navigator import NavigatorConfig
 from ltmap_ros.core.tree import TreeConfig
-from ltmap_ros.sim.paper import (BearingSensor, LearningConfig, RunConfig, Scenario, Teaching,
-                                 World, flat_map, learning_walk, make_world, navigate)
+from ltmap_ros.sim.paper import (BearingSensor, flat_map, learning_walk, LearningConfig,
+                                 make_world, navigate, RunConfig, Scenario, Teaching, World)
 
 # Stream identifiers for the per-seed random generators (world+teaching, navigation runs):
 # each run of a seed gets its own reproducible noise, whatever set of levels is evaluated.
@@ -484,12 +484,12 @@ def _targets(config: EvaluationConfig, summary: dict) -> list[str]:
         good = [lv for lv in small if lv['success_rate'] >= 0.95]
         if good:
             best = min(good, key=lambda lv: lv['entries_fraction'])
-            out.append(f"- a level keeping <= 15 % of the entries succeeds >= 95 %: level "
+            out.append(f'- a level keeping <= 15 % of the entries succeeds >= 95 %: level '
                        f"{best['prune_level']} keeps {100 * best['entries_fraction']:.1f} % and "
                        f"succeeds {100 * best['success_rate']:.1f} % (met)")
         elif small:
             best = max(small, key=lambda lv: lv['success_rate'])
-            out.append(f"- a level keeping <= 15 % of the entries succeeds >= 95 %: best is "
+            out.append(f'- a level keeping <= 15 % of the entries succeeds >= 95 %: best is '
                        f"level {best['prune_level']} ({100 * best['entries_fraction']:.1f} %, "
                        f"{100 * best['success_rate']:.1f} %) (NOT met)")
         else:
@@ -624,7 +624,7 @@ def write_report(config: EvaluationConfig, results: Sequence[SeedResult], summar
         '',
         format_table(summary),
         '',
-        'Means over seeds; entries fraction relative to the same seed\'s full tree.',
+        "Means over seeds; entries fraction relative to the same seed's full tree.",
         '',
         '## Targets',
         '',

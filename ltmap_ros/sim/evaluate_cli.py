@@ -10,10 +10,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from pathlib import Path
 import shlex
 import sys
 import time
-from pathlib import Path
 
 
 def _levels(text: str) -> tuple[int | None, ...]:

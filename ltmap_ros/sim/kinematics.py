@@ -1,5 +1,7 @@
-"""Robot poses and kinematics: differential drive (v, omega) and holonomic 3D, integrating
-Twist-like velocity commands exactly over a time step (constant body twist on SE(3)).
+"""Robot poses and kinematics: differential drive (v, omega) and holonomic 3D.
+
+Twist-like velocity commands are integrated exactly over a time step (constant body twist on
+SE(3)).
 
 Frames (REP-103): the world frame is ``odom`` / ``map``, x forward, y left, z up in
 ``base_link``. A :class:`Pose` is ``base_link`` in the world: ``p_world = position + rotation @
@@ -8,8 +10,8 @@ p_base``. Angles are radians; ``yaw`` is about +z (counter-clockwise seen from a
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
+import math
 from typing import Any, Sequence
 
 import numpy as np
@@ -182,8 +184,10 @@ class Pose:
 
     @classmethod
     def coerce(cls, value: Any) -> Pose:
-        """Return ``value`` as a Pose: a Pose, ``(x, y, z, yaw)``, ``(x, y, yaw)``,
-        ``(x, y, z, roll, pitch, yaw)`` or ``(position (3,), rotation (3, 3))``.
+        """Return ``value`` as a Pose.
+
+        ``value`` is a Pose, ``(x, y, z, yaw)``, ``(x, y, yaw)``, ``(x, y, z, roll, pitch,
+        yaw)`` or ``(position (3,), rotation (3, 3))``.
 
         :raises ValueError: anything else
         """
@@ -202,17 +206,17 @@ class Pose:
 
     @property
     def x(self) -> float:
-        """[m]"""
+        """The x coordinate of the position [m]."""
         return float(self.position[0])
 
     @property
     def y(self) -> float:
-        """[m]"""
+        """The y coordinate of the position [m]."""
         return float(self.position[1])
 
     @property
     def z(self) -> float:
-        """[m]"""
+        """The z coordinate of the position [m]."""
         return float(self.position[2])
 
     @property
@@ -279,8 +283,11 @@ class Twist:
 
     @classmethod
     def coerce(cls, value: Any) -> Twist:
-        """Return a Twist from a Twist, ``(v, omega)``, ``(linear (3,), angular (3,))``, or
-        anything with ``.linear.x`` ... ``.angular.z`` fields (a ROS message)."""
+        """Return ``value`` as a Twist.
+
+        ``value`` is a Twist, ``(v, omega)``, ``(linear (3,), angular (3,))``, or anything with
+        ``.linear.x`` ... ``.angular.z`` fields (a ROS message).
+        """
         if isinstance(value, Twist):
             return value
         if hasattr(value, 'linear') and hasattr(value, 'angular'):

@@ -1,5 +1,7 @@
-"""The paper's Section III simulation: a bearing-only world, its sensor, the learning walk, the
-discrete-step navigation of a point robot and the flat snapshot-list baseline.
+"""The paper's Section III simulation.
+
+A bearing-only world, its sensor, the learning walk, the discrete-step navigation of a point
+robot and the flat snapshot-list baseline.
 
 Everything is seeded by a :class:`numpy.random.Generator` passed in (no global RNG). Positions
 are in the paper's unit-less length unit; a planar world is the case ``z = 0``.
@@ -7,8 +9,8 @@ are in the paper's unit-less length unit; a planar world is the case ``z = 0``.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
+import math
 
 import numpy as np
 
@@ -82,9 +84,9 @@ class Scenario:
         ``[-100, 100]^3``, 8 waypoints; both with noise variance 5 deg^2 and 5 % outliers.
         """
         if dim == 3:
-            base = dict(dim=3, landmarks=100, box=100.0, waypoints=8)
+            base = {'dim': 3, 'landmarks': 100, 'box': 100.0, 'waypoints': 8}
         else:
-            base = dict(dim=dim, landmarks=500, box=200.0, waypoints=15)
+            base = {'dim': dim, 'landmarks': 500, 'box': 200.0, 'waypoints': 15}
         base.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**base)  # type: ignore[arg-type]
 

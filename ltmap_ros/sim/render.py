@@ -16,8 +16,8 @@ point (texture corner) that is visible: its bearing in ``base_link``, its pixel 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
+import math
 from typing import Any, Callable
 
 import numpy as np
@@ -216,8 +216,10 @@ class Renderer:
         return np.where(np.isfinite(angle), angle, fill)
 
     def _noise_bank(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """Noise larger than the frame, as its positive and negative parts (uint8, for two
-        saturating adds); each frame uses a random crop of it."""
+        """Return noise larger than the frame, as its positive and negative parts.
+
+        Both are uint8, for two saturating adds; each frame uses a random crop of them.
+        """
         if self.options.noise_std <= 0:
             return None
         pad = 64
@@ -246,8 +248,11 @@ class Renderer:
         self._build_atlas()
 
     def _build_atlas(self) -> None:
-        """Pack every mip level of every board side into one image (2-texel replicated border)
-        so that all boards are sampled by a single ``cv2.remap``."""
+        """Pack every mip level of every board side into one image.
+
+        Each has a 2-texel replicated border, so that all boards are sampled by a single
+        ``cv2.remap``.
+        """
         cv2 = self._cv2
         boards = self.world.boards
         depth = max((len(b.textures[side]) for b in boards for side in (0, 1)), default=1)
@@ -431,9 +436,12 @@ class Renderer:
 
     def _haze_weights(self, camera_height: float
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """For a level camera at ``camera_height`` [m]: the ground pixels that still show the
+        """Return the ground pixels seen through the haze by a level camera.
+
+        For a level camera at ``camera_height`` [m]: the ground pixels that still show the
         ground through the haze (weight >= 1/512), their ground offsets per metre of height
-        (x, y) and their ground weights (cached: the camera height rarely changes)."""
+        (x, y) and their ground weights (cached: the camera height rarely changes).
+        """
         cached = self._haze_cache.get(camera_height)
         if cached is None:
             weights = np.exp(-self._ground_rho * np.float32(
@@ -448,8 +456,9 @@ class Renderer:
 
     def _draw_boards(self, image: np.ndarray, labels: np.ndarray, rotation: np.ndarray,
                      camera_position: np.ndarray, level: bool) -> np.ndarray:
-        """Draw every board in range into ``image`` and its id into ``labels``; return the
-        flat indices of the board pixels.
+        """Draw every board in range into ``image`` and its id into ``labels``.
+
+        Return the flat indices of the board pixels.
 
         Coverage: each board's outline (corners and edge samples) is projected through the
         camera and filled as a polygon into the id buffer, far boards first (painter's order by
@@ -571,8 +580,11 @@ class Renderer:
         return pixel
 
     def _project(self, bearings_camera: np.ndarray) -> np.ndarray:
-        """(N, 2) pixels of camera-frame directions, without the mask test when the camera
-        offers that (``project``), else through ``bearing_to_pixel``."""
+        """Return the (N, 2) pixels of camera-frame directions.
+
+        Without the mask test when the camera offers that (``project``), else through
+        ``bearing_to_pixel``.
+        """
         project = getattr(self.camera, 'project', None)
         if project is not None:
             return project(bearings_camera)[0]
@@ -690,7 +702,7 @@ class FeatureAccuracy:
 
     @property
     def matched_fraction(self) -> float:
-        """matched / keypoints (0 when there are none)."""
+        """The fraction of keypoints matched: matched / keypoints (0 when there are none)."""
         return self.matched / self.keypoints if self.keypoints else 0.0
 
 

@@ -10,8 +10,8 @@ kinematics for one camera period.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
+import math
 from typing import Any, Callable
 
 import numpy as np
@@ -108,8 +108,10 @@ class RepeatSimulation:
         self.config = config or RepeatSimConfig()
 
     def max_frames(self) -> int:
-        """Return the frame limit: the route's time at full speed, times the factor, plus the
-        extra time."""
+        """Return the frame limit.
+
+        That is the route's time at full speed, times the factor, plus the extra time.
+        """
         speed = self.controller.config.max_linear_speed
         seconds = self.config.time_factor * self.route.length / speed + self.config.min_time
         return max(1, int(math.ceil(seconds * self.config.rate)))
@@ -156,8 +158,9 @@ class RepeatSimulation:
 
 
 def start_pose(route: Any, reverse: bool, config: RepeatSimConfig) -> Any:
-    """Return the robot's start pose: the route's start (or end, with ``reverse``), looking
-    along the route as it was driven, shifted by the configured offsets.
+    """Return the robot's start pose, shifted by the configured offsets.
+
+    The route's start (or end, with ``reverse``), looking along the route as it was driven.
 
     Reverse starts where the teach run ended, facing the way it drove: the robot has to turn
     round to go home. The same rule as the ``simulate`` node's (:func:`closed_loop.start_pose`).

@@ -12,9 +12,9 @@ import argparse
 import json
 import math
 import multiprocessing
+from pathlib import Path
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
 VARIANTS = (('forward', False, None), ('forward, pruned', False, 'fraction'),

@@ -23,9 +23,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from pathlib import Path
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
 from ltmap_ros.core.errors import ConfigError

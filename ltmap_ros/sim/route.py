@@ -1,13 +1,15 @@
-"""Routes of the synthetic world: smooth planar paths (a spline through waypoints), sampled by
-arc length; a seeded random loop-free route of a given length, or fixed shapes, or a file.
+"""Routes of the synthetic world: smooth planar paths (a spline through waypoints).
+
+Sampled by arc length; a seeded random loop-free route of a given length, or fixed shapes, or a
+file.
 
 A route lives on the ground plane (z = 0) of the world frame; its poses look along the path.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 from pathlib import Path
 from typing import Any
 
@@ -230,8 +232,11 @@ class Route:
         return self.project(xy)[1]
 
     def min_self_distance(self, separation_m: float, spacing_m: float = 1.0) -> float:
-        """Return the least distance [m] between route points more than ``separation_m`` apart
-        along the route (``inf`` if no such pair), sampled every ``spacing_m``."""
+        """Return the least distance [m] between route points far apart along the route.
+
+        Points count when more than ``separation_m`` apart along the route (``inf`` if no such
+        pair), sampled every ``spacing_m``.
+        """
         stations = np.arange(0.0, self.length + 1e-9, spacing_m)
         xy = self.xy_at(stations)
         far = np.abs(stations[:, None] - stations[None, :]) > separation_m

@@ -1,5 +1,7 @@
-"""The synthetic world the catadioptric renderer draws: textured boards and posts near and far
-along a route, a skyline panorama at infinity, and a ground plane, all made from one seed.
+"""The synthetic world the catadioptric renderer draws, all made from one seed.
+
+Textured boards and posts near and far along a route, a skyline panorama at infinity, and a
+ground plane.
 
 Every corner of every texture patch has a known 3-D position (or, for the skyline, a known
 direction), so an ORB keypoint can be checked against the ground truth. Sizes in metres, angles
@@ -12,14 +14,14 @@ in radians. The world frame is REP-103 (z up); the ground is the plane z = 0.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
+import math
 from typing import Any
 
 import numpy as np
 
 from ltmap_ros.core.errors import ConfigError
-from ltmap_ros.sim.route import Route, RouteConfig, check_range, make_route
+from ltmap_ros.sim.route import check_range, make_route, Route, RouteConfig
 
 SKY = -1  # landmark id of skyline features (they belong to no board)
 
@@ -175,7 +177,7 @@ class Board:
         in the front side's board coordinates
     """
 
-    id: int
+    id: int  # noqa: A003 (a public field: the landmark id)
     center: np.ndarray
     axis_u: np.ndarray
     width: float
@@ -262,8 +264,10 @@ def _mip_levels(texture: np.ndarray) -> tuple[np.ndarray, ...]:
 
 def _blob_texture(rng: np.random.Generator, nx: int, ny: int, config: WorldConfig,
                   kind: str) -> tuple[np.ndarray, np.ndarray]:
-    """Return a texture (ny, nx) of blobs (discs and small squares, anti-aliased) and their
-    centres (k, 2) as continuous texel coordinates ``(column, row)`` from the top-left corner.
+    """Return a texture (ny, nx) of blobs and their centres (k, 2).
+
+    Blobs are discs and small squares, anti-aliased; the centres are continuous texel
+    coordinates ``(column, row)`` from the top-left corner.
 
     Blobs are symmetric, so a corner detector such as FAST fires at their centres (at the
     pyramid level where they are a few pixels wide): the centres are the ground truth.
@@ -323,7 +327,7 @@ def _blob_texture(rng: np.random.Generator, nx: int, ny: int, config: WorldConfi
 
 
 def _contrasting_gray(rng: np.random.Generator, background: float) -> float:
-    """A blob gray at least 60 levels from the background: dark or bright."""
+    """Return a blob gray at least 60 levels from the background: dark or bright."""
     dark = rng.uniform(15.0, 70.0)
     bright = rng.uniform(185.0, 245.0)
     choices = [g for g in (dark, bright) if abs(g - background) >= 60.0]
@@ -569,7 +573,7 @@ class World:
         return np.array([b.center for b in self.boards]).reshape(-1, 3)
 
     def summary(self) -> dict[str, Any]:
-        """Counts of what the world holds (for reports and tests)."""
+        """Return counts of what the world holds (for reports and tests)."""
         kinds: dict[str, int] = {}
         for board in self.boards:
             kinds[board.kind] = kinds.get(board.kind, 0) + 1

@@ -6,9 +6,9 @@ in :mod:`ltmap_ros.vision.orb` and :mod:`ltmap_ros.vision.compass` and are impor
 
 from __future__ import annotations
 
-from ltmap_ros.vision.camera import (CameraModel, camera_from_dict, camera_to_dict,
-                                     EquirectangularCamera, load_camera, mount_matrix,
-                                     save_camera, UnifiedCamera)
+from ltmap_ros.vision.camera import (camera_from_dict, camera_to_dict, CameraModel,
+                                     EquirectangularCamera, load_camera, mount_matrix, save_camera,
+                                     UnifiedCamera)
 
 __all__ = ['CameraModel', 'camera_from_dict', 'camera_to_dict', 'EquirectangularCamera',
            'load_camera', 'mount_matrix', 'save_camera', 'UnifiedCamera']

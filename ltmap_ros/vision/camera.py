@@ -1,5 +1,7 @@
-"""Camera models that turn pixels into bearings and back: Mei's unified (catadioptric) model and
-the equirectangular panorama, their masks, their mount on the robot, and the camera YAML.
+"""Camera models that turn pixels into bearings and back.
+
+Mei's unified (catadioptric) model and the equirectangular panorama, their masks, their mount on
+the robot, and the camera YAML.
 
 Frames and conventions (shared by every model here):
 
@@ -447,15 +449,20 @@ class UnifiedCamera:
         self._mask, self._bearing_map = mask, bearing_map
 
     def valid_mask(self) -> np.ndarray:
-        """Return the (H, W) uint8 mask: 255 on pixels whose centre is inside the mirror ring
-        and whose lifted bearing re-projects onto the pixel (read-only, cached)."""
+        """Return the (H, W) uint8 mask of the valid pixels (read-only, cached).
+
+        255 on pixels whose centre is inside the mirror ring and whose lifted bearing
+        re-projects onto the pixel.
+        """
         if self._mask is None:
             self._compute_maps()
         return self._mask
 
     def bearing_map(self) -> np.ndarray:
-        """Return the (H, W, 3) float64 camera-frame bearing of every pixel centre, NaN where
-        :meth:`valid_mask` is 0 (read-only, cached)."""
+        """Return the (H, W, 3) float64 camera-frame bearing of every pixel centre.
+
+        NaN where :meth:`valid_mask` is 0 (read-only, cached).
+        """
         if self._bearing_map is None:
             self._compute_maps()
         return self._bearing_map

@@ -17,8 +17,8 @@ the view after a yaw of ``+a``.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
+import math
 
 import numpy as np
 

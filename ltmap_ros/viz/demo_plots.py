@@ -1,5 +1,7 @@
-"""Pictures of ``ltmap demo``: taught vs repeated paths (forwards and home) over the synthetic
-world, the map's memory by prune level, and the landmark tree.
+"""Pictures of ``ltmap demo``.
+
+Taught vs repeated paths (forwards and home) over the synthetic world, the map's memory by prune
+level, and the landmark tree.
 """
 
 from __future__ import annotations
@@ -67,13 +69,16 @@ def draw_paths(ax: Any, taught: np.ndarray, repeated: Mapping[str, np.ndarray],
     ax.legend(fontsize=7, loc='best')
 
 
-def draw_memory(ax: Any, levels: Sequence[Mapping[str, Any]], prune_level: int) -> None:
+def draw_memory(ax: Any, levels: Sequence[Mapping[str, Any]], prune_level: int,
+                repeated: Mapping[str, Any] | None = None) -> None:
     """Draw the entries kept when pruned at each level (bars) and their share (line).
 
     :param ax: a matplotlib ``Axes``.
     :param levels: rows ``{"level", "entries", "bytes", "entries_fraction", "viewframes"}``
         (:func:`ltmap_ros.demo.level_table`).
     :param prune_level: the level repeated (0: the whole map, the last row).
+    :param repeated: ``{"bytes", "viewframes"}`` of the map repeated when it was also cut to
+        an entry budget (drawn as a dashed line); ``None`` if not.
     """
     if not levels:
         ax.text(0.5, 0.5, 'empty map', ha='center', va='center', transform=ax.transAxes)
@@ -93,14 +98,20 @@ def draw_memory(ax: Any, levels: Sequence[Mapping[str, Any]], prune_level: int) 
     share.plot(k, 100.0 * entries / entries[-1], color='tab:blue', marker='o', ms=3)
     share.set_ylabel('entries kept [%]', color='tab:blue')
     share.set_ylim(0, 105)
-    ax.set_title(f'memory by level (green: repeated, level {chosen})', fontsize=9)
+    if repeated is not None:
+        ax.axhline(repeated['bytes'] / 1024.0, color='tab:red', ls='--', lw=1.2,
+                   label=f'repeated: level {chosen} cut to the budget, '
+                         f'{repeated["viewframes"]} vf')
+        ax.legend(loc='upper left', fontsize=7)
+    ax.set_title(f'memory by level (green: level {chosen}'
+                 f'{"" if repeated is None else ", then the budget"})', fontsize=9)
 
 
 def save_demo_figure(path: str | Path, taught: np.ndarray, repeated: Mapping[str, np.ndarray],
                      full_viewframes: np.ndarray, viewframes: np.ndarray,
                      levels: Sequence[Mapping[str, Any]], prune_level: int,
                      boards: np.ndarray | None = None, title: str = 'ltmap demo',
-                     dpi: int = 130) -> Path:
+                     dpi: int = 130, repeated_map: Mapping[str, Any] | None = None) -> Path:
     """Save the demo's overview PNG: paths on the left, memory by level on the right.
 
     :param path: the PNG to write.
@@ -113,13 +124,14 @@ def save_demo_figure(path: str | Path, taught: np.ndarray, repeated: Mapping[str
     :param boards: see :func:`draw_paths`.
     :param title: figure title.
     :param dpi: resolution [dots per inch].
+    :param repeated_map: see ``repeated`` of :func:`draw_memory`.
     :returns: the path written.
     """
     figure = _figure(12.0, 5.5, dpi)
     grid = figure.add_gridspec(1, 2, width_ratios=(1.6, 1.0))
     draw_paths(figure.add_subplot(grid[0, 0]), taught, repeated, full_viewframes, viewframes,
                boards)
-    draw_memory(figure.add_subplot(grid[0, 1]), levels, prune_level)
+    draw_memory(figure.add_subplot(grid[0, 1]), levels, prune_level, repeated_map)
     figure.suptitle(title, fontsize=11)
     path = Path(path)
     figure.savefig(path)

@@ -1,5 +1,7 @@
-"""The pictures of the paper's Section III: Fig. 5 (homing vector fields), Fig. 7 (2D runs),
-Fig. 8 (accuracy and memory against the pruning level) and Fig. 9 (3D runs), as PNGs.
+"""The pictures of the paper's Section III, as PNGs.
+
+Fig. 5 (homing vector fields), Fig. 7 (2D runs), Fig. 8 (accuracy and memory against the pruning
+level) and Fig. 9 (3D runs).
 
 matplotlib is imported inside each function (Agg backend), so importing this module is cheap.
 The Fig. 6 tree sketch lives in :mod:`ltmap_ros.viz.tree_plot`.

@@ -95,7 +95,7 @@ def draw_tree(ax: Any, tree: LandmarkTree, prune_levels: Sequence[int] = (),
                    linewidths=0.5, zorder=2)
         ax.figure.colorbar(points, ax=ax, label='entries per node', fraction=0.03, pad=0.01)
     level_stats = tree.level_stats()
-    for level in sorted(set(int(k) for k in prune_levels), reverse=True):
+    for level in sorted({int(k) for k in prune_levels}, reverse=True):
         if level < 1 or level >= stats.depth:
             continue
         kept = level_stats[level - 1]
