@@ -65,7 +65,7 @@ repeat:
     max_entries: 0
     # How max_entries is met: viewframes (forget whole viewframes evenly along the route, keeping
     # the first and last) or levels (cut the deepest tree levels, the paper). (string, one of
-    # levels|viewframes, read-only)
+    # levels|viewframes|landmarks, read-only)
     budget_strategy: viewframes
     # forward: from the start towards the end of the route; reverse: retrace it back home towards
     # its first viewframe. (string, one of forward|reverse)
@@ -147,6 +147,18 @@ repeat:
     # Navigator: this many consecutive weak frames -> lost (the robot stops) [frames]. (int, [1,
     # 100000])
     nav_max_weak_frames: 20
+    # Navigator: a viewframe counts as reached by the thresholds (and the goal as near) only when
+    # at least this fraction of its entries matched; far away only landmarks that barely move
+    # match, and their low cost looks like arrival. (float, [0.0, 1.0])
+    nav_arrival_min_match_fraction: 0.25
+    # Navigator: after this many frames without progress towards the target, the viewframe within
+    # nav_recover_window of it (before or after) that the view covers best becomes the target (a
+    # robot that skipped too far ahead or drifted off homes on a place it can reach). 0: off
+    # [frames]. (int, [0, 100000])
+    nav_recover_patience: 30
+    # Navigator: viewframes on each side of the target tested by the recovery rule [viewframes].
+    # (int, [1, 1000])
+    nav_recover_window: 8
     # Navigator: viewframes beyond the target tested each frame for skipping ahead. (int, [0,
     # 1000])
     nav_lookahead: 3

@@ -70,7 +70,7 @@ teach:
     # How max_entries is kept: viewframes (forget whole viewframes evenly along the route, keeping
     # the first and last; kept ones stay intact) or levels (cut the deepest tree levels, the paper;
     # loses whole stretches of a route whose tree is a deep chain). (string, one of
-    # levels|viewframes)
+    # levels|viewframes|landmarks)
     budget_strategy: viewframes
     # Tree: largest descriptor distance of the same landmark in two viewframes [bits]. (int, [0,
     # 256])

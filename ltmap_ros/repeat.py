@@ -480,6 +480,19 @@ class RepeatParameters(CameraInputParameters):
     nav_max_weak_frames: int = parameter(
         20, 'Navigator: this many consecutive weak frames -> lost (the robot stops).',
         unit='frames', low=1, high=100000)
+    nav_arrival_min_match_fraction: float = parameter(
+        0.25, 'Navigator: a viewframe counts as reached by the thresholds (and the goal as '
+        'near) only when at least this fraction of its entries matched; far away only '
+        'landmarks that barely move match, and their low cost looks like arrival.',
+        low=0.0, high=1.0)
+    nav_recover_patience: int = parameter(
+        30, 'Navigator: after this many frames without progress towards the target, the '
+        'viewframe within nav_recover_window of it (before or after) that the view covers '
+        'best becomes the target (a robot that skipped too far ahead or drifted off homes on '
+        'a place it can reach). 0: off.', unit='frames', low=0, high=100000)
+    nav_recover_window: int = parameter(
+        8, 'Navigator: viewframes on each side of the target tested by the recovery rule.',
+        unit='viewframes', low=1, high=1000)
     nav_lookahead: int = parameter(
         3, 'Navigator: viewframes beyond the target tested each frame for skipping ahead.',
         low=0, high=1000)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 import math
+from typing import Callable
 
 import numpy as np
 
@@ -60,6 +61,11 @@ class NavigatorConfig:
         drops below this; > 0.
     :param goal_threshold: the goal counts as reached when the similarity drops below this;
         in (0, arrival_threshold].
+    :param arrival_min_match_fraction: the two thresholds count only when at least this
+        fraction of the viewframe's entries (the goal's own entries in the final approach)
+        matched, in [0, 1]. Far from a viewframe the homing gate lets through only landmarks
+        that barely move, whose mean cost is low: without this, a viewframe metres away can
+        look "reached" and the robot skips ahead or arrives far from the goal.
     :param advance_patience: an intermediate target also counts as reached when the robot
         circles it: the last ``advance_patience`` homing directions to it disagree so much that
         their mean unit vector is shorter than ``circling_resultant``. The robot has then
@@ -84,6 +90,13 @@ class NavigatorConfig:
     :param min_matches: a frame with fewer matches to every candidate viewframe is "weak"
         (no homing from it); >= 1.
     :param max_weak_frames: this many consecutive weak frames -> ``lost``; >= 1.
+    :param recover_patience: after this many consecutive frames without a new best similarity
+        to the target, the viewframes within ``recover_window`` before and after it are
+        evaluated and the one with the best coverage becomes the target, even one behind:
+        a robot that skipped too far ahead, or drifted off, homes on a place it can reach
+        again. 0 switches the rule off; >= 0.
+    :param recover_window: viewframes on each side of the target tested by the recovery rule;
+        >= 1.
     :param lookahead: how many viewframes beyond the target are tested for skipping ahead
         each frame; >= 0.
     :param skip_margin: skip to a viewframe further along when its coverage (the mean
@@ -114,6 +127,7 @@ class NavigatorConfig:
     huber_b: float = 0.05
     arrival_threshold: float = 0.01
     goal_threshold: float = 0.002
+    arrival_min_match_fraction: float = 0.0
     advance_patience: int = 3
     goal_patience: int = 5
     goal_stall_needs_circling: bool = False
@@ -123,6 +137,8 @@ class NavigatorConfig:
     min_matches: int = 8
     max_weak_frames: int = 10
     lookahead: int = 3
+    recover_patience: int = 0
+    recover_window: int = 8
     skip_margin: float = 1.0
     localise_max_angle: float = math.radians(20.0)
     localise_min_fraction: float = 0.3
@@ -139,6 +155,10 @@ class NavigatorConfig:
                  f'huber_b must be a finite number > 0, got {self.huber_b}')
         _require(_is_real(self.arrival_threshold) and self.arrival_threshold > 0.0,
                  f'arrival_threshold must be a finite number > 0, got {self.arrival_threshold}')
+        _require(_is_real(self.arrival_min_match_fraction) and
+                 0.0 <= self.arrival_min_match_fraction <= 1.0,
+                 f'arrival_min_match_fraction must be in [0, 1], got '
+                 f'{self.arrival_min_match_fraction}')
         _require(_is_real(self.goal_threshold) and
                  0.0 < self.goal_threshold <= self.arrival_threshold,
                  f'goal_threshold must be in (0, arrival_threshold={self.arrival_threshold}], '
@@ -156,6 +176,12 @@ class NavigatorConfig:
                  f'min_matches must be an integer >= 1, got {self.min_matches}')
         _require(_is_int(self.max_weak_frames) and self.max_weak_frames >= 1,
                  f'max_weak_frames must be an integer >= 1 [frames], got {self.max_weak_frames}')
+        _require(_is_int(self.recover_patience) and self.recover_patience >= 0,
+                 f'recover_patience must be an integer >= 0 [frames], got '
+                 f'{self.recover_patience}')
+        _require(_is_int(self.recover_window) and self.recover_window >= 1,
+                 f'recover_window must be an integer >= 1 [viewframes], got '
+                 f'{self.recover_window}')
         _require(_is_int(self.lookahead) and self.lookahead >= 0,
                  f'lookahead must be an integer >= 0 [viewframes], got {self.lookahead}')
         _require(_is_real(self.skip_margin) and 0.0 < self.skip_margin <= 1.0,
@@ -215,6 +241,7 @@ class _Evaluation:
     similarity: float
     homing: np.ndarray
     coverage: float
+    entries: int = 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -540,7 +567,12 @@ class Navigator:
         coverage = ((float(np.sum(costs)) + ceiling * (entries - costs.size)) / entries
                     if entries else math.inf)
         return _Evaluation(index, costs.size, float(np.mean(costs)) if costs.size else math.inf,
-                           secant_homing(stored, seen), coverage)
+                           secant_homing(stored, seen), coverage, entries)
+
+    def _below(self, evaluation: _Evaluation, threshold: float) -> bool:
+        """Return whether the similarity is below ``threshold`` with enough entries matched."""
+        return (evaluation.similarity < threshold and evaluation.matches >=
+                self._config.arrival_min_match_fraction * evaluation.entries)
 
     def _result(self, state: str, evaluation: _Evaluation | None = None) -> NavigationStep:
         self._state = state
@@ -618,8 +650,10 @@ class Navigator:
             if target.matches < config.min_matches or \
                     best.coverage < config.skip_margin * target.coverage:
                 target = best
+        if config.recover_patience and self._stall_frames >= config.recover_patience:
+            target = self._recover(target, evaluate)
         # Advance past targets already reached by threshold.
-        while target.index != self._goal and target.similarity < config.arrival_threshold:
+        while target.index != self._goal and self._below(target, config.arrival_threshold):
             target = evaluate(target.index + self._direction)
         self._set_target(target.index)
         if self._target != self._goal:
@@ -635,6 +669,23 @@ class Navigator:
         approach = self._approach(current, target)
         self._track(approach)
         return self._final_approach(approach)
+
+    def _recover(self, target: _Evaluation,
+                 evaluate: Callable[[int], _Evaluation]) -> _Evaluation:
+        """Return the viewframe near ``target`` that the current view covers best.
+
+        The recovery rule (see ``recover_patience``): the window of ``recover_window``
+        viewframes before and after the target, within the route and not beyond the goal.
+        """
+        config = self._config
+        count = len(self._tree)
+        window = [target.index + k * self._direction
+                  for k in range(-config.recover_window, config.recover_window + 1)]
+        window = [i for i in window if 0 <= i < count and not self._beyond(i, self._goal)]
+        candidates = [evaluate(i) for i in window]
+        good = [e for e in candidates if e.matches >= config.min_matches] or [target]
+        self._stall_frames = 0
+        return min(good, key=lambda e: e.coverage)
 
     def _goal_reference(self) -> Viewframe | None:
         """Return the goal path's most recently measured entries, or None for the whole path.
@@ -700,11 +751,12 @@ class Navigator:
         config = self._config
         if evaluation.matches < config.min_matches:
             return self._result(FOLLOWING, evaluation)
-        if evaluation.similarity < config.goal_threshold:
+        if self._below(evaluation, config.goal_threshold):
             return self._result(ARRIVED, evaluation)
-        near = self._circling(config.goal_patience) or (
+        enough = evaluation.matches >= config.arrival_min_match_fraction * evaluation.entries
+        near = enough and (self._circling(config.goal_patience) or (
             not config.goal_stall_needs_circling and
-            evaluation.similarity < config.arrival_threshold)
+            evaluation.similarity < config.arrival_threshold))
         if near and self._stall_frames >= config.goal_patience:
             return self._result(ARRIVED, evaluation)
         return self._result(FOLLOWING, evaluation)

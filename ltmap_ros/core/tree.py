@@ -159,8 +159,27 @@ def _stored_position(position: np.ndarray | None) -> np.ndarray | None:
 
 
 #: How :meth:`LandmarkTree.fit_budget` makes a map fit: cut the deepest tree levels (the
-#: paper), or forget whole viewframes evenly along the route (:meth:`LandmarkTree.thin`).
-BUDGET_STRATEGIES = ('levels', 'viewframes')
+#: paper), forget whole viewframes evenly along the route (:meth:`LandmarkTree.thin`), or
+#: forget landmarks of every leaf (:meth:`LandmarkTree.trim`).
+BUDGET_STRATEGIES = ('levels', 'viewframes', 'landmarks')
+
+
+def _spread(bearings: np.ndarray, count: int) -> np.ndarray:
+    """Return the indices of ``count`` bearings spread over the sphere (farthest-point order).
+
+    :param bearings: (k, 3) unit vectors.
+    :param count: how many to choose, in [0, k].
+    :returns: (count,) sorted indices, starting from index 0.
+    """
+    if count <= 0:
+        return np.zeros(0, dtype=np.intp)
+    chosen = np.zeros(count, dtype=np.intp)
+    nearest = bearings @ bearings[0]  # cosine to the nearest chosen bearing
+    for i in range(1, count):
+        chosen[i] = int(np.argmin(nearest))
+        np.maximum(nearest, bearings @ bearings[chosen[i]], out=nearest)
+    return np.sort(chosen)
+
 
 _EMPTY_BEARINGS = _stored_bearings(np.zeros((0, 3)))
 _EMPTY_DESCRIPTORS = _stored_descriptors(np.zeros((0, DESCRIPTOR_BYTES), dtype=np.uint8))
@@ -698,23 +717,27 @@ class LandmarkTree:
 
         ``strategy='viewframes'`` forgets whole viewframes evenly along the route instead (see
         :meth:`thin`); the first and the last viewframe are never forgotten, and ``strict`` is
-        about those two the same way.
+        about those two the same way. ``strategy='landmarks'`` keeps every viewframe and
+        forgets landmarks of the leaves (see :meth:`trim`).
 
         :param max_entries: budget of landmark entries, >= 0.
         :param strict: raise instead of staying over budget.
         :param strategy: ``'levels'`` or ``'viewframes'`` (see :data:`BUDGET_STRATEGIES`).
-        :returns: ``None`` if the tree fitted already; else the level pruned at (``'levels'``)
-            or the number of viewframes forgotten (``'viewframes'``).
+        :returns: ``None`` if the tree fitted already; else the level pruned at (``'levels'``),
+            the number of viewframes forgotten (``'viewframes'``) or the most entries a leaf
+            keeps (``'landmarks'``).
         :raises ConfigError: if ``max_entries`` or ``strategy`` is invalid, or ``strict`` and
             the smallest tree that can be kept does not fit.
         """
         if strategy not in BUDGET_STRATEGIES:
             raise ConfigError(f'budget strategy must be one of {", ".join(BUDGET_STRATEGIES)}, '
                               f'got {strategy!r}')
-        if strategy == 'viewframes':
+        if strategy in ('viewframes', 'landmarks'):
             before = len(self)
             if self.stats().entries <= self._check_budget(max_entries):
                 return None
+            if strategy == 'landmarks':
+                return self.trim(max_entries, strict)
             self.thin(max_entries, strict)
             return before - len(self)
         level = self.budget_level(max_entries)
@@ -847,6 +870,49 @@ class LandmarkTree:
         tree = self.copy()
         mapping = tree.thin(max_entries)
         return tree, mapping
+
+    def trim(self, max_entries: int, strict: bool = False) -> int:
+        """Forget landmarks of the leaves until at most ``max_entries`` entries remain.
+
+        Every viewframe stays, with every shared (upper) landmark of its path; each leaf, the
+        landmarks only its own viewframe has, keeps at most the same number ``m`` of them
+        (the largest that fits), chosen spread over the sphere of bearings (farthest-point
+        order, from the leaf's first entry) so that homing still sees every direction.
+
+        :param max_entries: budget of landmark entries, >= 0.
+        :param strict: raise (changing nothing) if the inner nodes alone do not fit, instead of
+            emptying every leaf and staying over budget.
+        :returns: ``m``, the most entries a leaf keeps (-1 if the tree fitted already).
+        :raises ConfigError: if ``max_entries`` is invalid, or ``strict`` and the inner nodes
+            do not fit.
+        """
+        max_entries = self._check_budget(max_entries)
+        index = self._index
+        entries = self.stats().entries
+        if entries <= max_entries:
+            return -1
+        leaves = [leaf for leaf in index.leaves if len(leaf)]
+        sizes = np.sort(np.array([len(leaf) for leaf in leaves], dtype=np.int64))
+        inner = entries - int(sizes.sum())
+        if inner > max_entries and strict:
+            raise ConfigError(f'max_entries {max_entries} is below the {inner} entries of the '
+                              f'inner nodes, the smallest map trimming can keep')
+        # Entries kept with at most m per leaf: inner + sum(min(size, m)); the largest m fits.
+        low, high = 0, int(sizes[-1])
+        while high - low > 1:
+            middle = (low + high) // 2
+            if inner + int(np.minimum(sizes, middle).sum()) <= max_entries:
+                low = middle
+            else:
+                high = middle
+        keep = low
+        for leaf in leaves:
+            if len(leaf) > keep:
+                chosen = _spread(leaf._bearings, keep)
+                leaf._bearings = _stored_bearings(leaf._bearings[chosen])
+                leaf._descriptors = _stored_descriptors(leaf._descriptors[chosen])
+        self._changed()
+        return keep
 
     # ----------------------------------------------------------------- arrays and files
 
