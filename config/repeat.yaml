@@ -64,8 +64,9 @@ repeat:
     # (after prune_level). 0: no budget [entries]. (int, [0, 2147483647], read-only)
     max_entries: 0
     # How max_entries is met: viewframes (forget whole viewframes evenly along the route, keeping
-    # the first and last) or levels (cut the deepest tree levels, the paper). (string, one of
-    # levels|viewframes|landmarks, read-only)
+    # the first and last), levels (cut the deepest tree levels, the paper) or landmarks (keep every
+    # viewframe, forget landmarks of the leaves). (string, one of levels|viewframes|landmarks,
+    # read-only)
     budget_strategy: viewframes
     # forward: from the start towards the end of the route; reverse: retrace it back home towards
     # its first viewframe. (string, one of forward|reverse)

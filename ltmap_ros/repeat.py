@@ -390,8 +390,9 @@ class RepeatParameters(CameraInputParameters):
         read_only=True)
     budget_strategy: str = parameter(
         'viewframes', 'How max_entries is met: viewframes (forget whole viewframes evenly '
-        'along the route, keeping the first and last) or levels (cut the deepest tree levels, '
-        'the paper).', choices=BUDGET_STRATEGIES, read_only=True)
+        'along the route, keeping the first and last), levels (cut the deepest tree levels, '
+        'the paper) or landmarks (keep every viewframe, forget landmarks of the leaves).',
+        choices=BUDGET_STRATEGIES, read_only=True)
     direction: str = parameter(
         'forward', 'forward: from the start towards the end of the route; reverse: retrace '
         'it back home towards its first viewframe.', choices=DIRECTIONS)

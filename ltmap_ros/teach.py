@@ -317,7 +317,8 @@ class TeachConfig:
         matched -> acquire, in [0, 1].
     :param max_entries: entry budget kept after every insert with ``fit_budget`` (0: none).
     :param budget_strategy: how the budget is kept: ``'viewframes'`` (forget whole viewframes
-        evenly along the route) or ``'levels'`` (cut the deepest tree levels, the paper).
+        evenly along the route), ``'levels'`` (cut the deepest tree levels, the paper) or
+        ``'landmarks'`` (forget landmarks of every leaf).
     """
 
     acquire_threshold: float = 0.004
@@ -367,9 +368,10 @@ class TeachParameters(CameraInputParameters):
         high=2 ** 31 - 1)
     budget_strategy: str = parameter(
         'viewframes', 'How max_entries is kept: viewframes (forget whole viewframes evenly '
-        'along the route, keeping the first and last; kept ones stay intact) or levels (cut '
+        'along the route, keeping the first and last; kept ones stay intact), levels (cut '
         'the deepest tree levels, the paper; loses whole stretches of a route whose tree is '
-        'a deep chain).', choices=BUDGET_STRATEGIES)
+        'a deep chain) or landmarks (keep every viewframe, forget landmarks of the leaves).',
+        choices=BUDGET_STRATEGIES)
     tree_max_hamming: int = parameter(
         50, 'Tree: largest descriptor distance of the same landmark in two viewframes.',
         unit='bits', low=0, high=256)

@@ -117,8 +117,18 @@ def test_prune_to_a_budget_forgets_whole_viewframes_by_default(map_path, tmp_pat
                                       full.viewframe(old).descriptors)
 
 
+def test_prune_to_a_budget_by_landmarks_keeps_every_viewframe(map_path, tmp_path, capsys):
+    out = tmp_path / 'trim.ltmap'
+    assert main(['prune', str(map_path), '--max-entries', '15', '--strategy', 'landmarks',
+                 '--out', str(out)]) == 0
+    trimmed, full = LandmarkTree.load(out), LandmarkTree.load(map_path)
+    assert len(trimmed) == len(full) and trimmed.stats().entries <= 15
+    assert 'every leaf keeps at most 1 of its own landmarks' in capsys.readouterr().out
+
+
 @pytest.mark.parametrize('strategy, reason', [('levels', 'level 1'),
-                                              ('viewframes', 'first and last viewframe')])
+                                              ('viewframes', 'first and last viewframe'),
+                                              ('landmarks', 'inner nodes')])
 def test_prune_refuses_an_impossible_budget(map_path, tmp_path, capsys, strategy, reason):
     out = tmp_path / 'small.ltmap'
     assert main(['prune', str(map_path), '--max-entries', '10', '--strategy', strategy,

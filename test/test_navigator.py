@@ -270,6 +270,46 @@ def test_final_approach_never_arrives_far_from_the_goal(taught: Taught) -> None:
         assert np.linalg.norm(run.end - taught.goal) < GOAL_RADIUS
 
 
+def test_thresholds_need_enough_of_the_viewframe_matched(taught: Taught) -> None:
+    goal = len(taught.tree) - 1
+    world = taught.world
+    # At the goal itself, but seeing only a fifth of the landmarks: the similarity of the few
+    # is as low as at the goal, yet too little of the viewframe matched to call it arrived.
+    few = np.zeros(len(world.points), dtype=bool)
+    few[::5] = True
+    # Thresholds loose enough that the few, seen at the goal, are below them.
+    strict = replace(NAV, arrival_threshold=0.004, goal_threshold=0.0025,
+                     arrival_min_match_fraction=0.3)
+    navigator = Navigator(taught.tree, strict, start=goal)
+    states = {navigator.step(world.view(taught.goal, few)).state for _ in range(20)}
+    assert states == {'following'}
+    run = drive(world, Navigator(taught.tree, strict, start=goal - 3), taught.places[goal - 3])
+    assert run.final.state == 'arrived'   # seeing it all, it arrives as before
+    assert np.linalg.norm(run.end - taught.goal) < GOAL_RADIUS
+    lenient = Navigator(taught.tree, replace(strict, arrival_min_match_fraction=0.0),
+                        start=goal)
+    states = [lenient.step(world.view(taught.goal, few)).state for _ in range(20)]
+    assert 'arrived' in states
+    with pytest.raises(ConfigError, match='arrival_min_match_fraction'):
+        NavigatorConfig(arrival_min_match_fraction=1.5)
+
+
+def test_recovery_brings_back_a_target_set_too_far_ahead(taught: Taught) -> None:
+    # The robot stands at viewframe 2 but its target is 8 (24 units on, out of reach).
+    view_at = taught.places[2]
+    config = replace(NAV, lookahead=0, advance_patience=1, recover_patience=6,
+                     recover_window=8)
+    navigator = Navigator(taught.tree, config, start=8)
+    targets = [navigator.step(taught.world.view(view_at)).target for _ in range(12)]
+    assert targets[0] == 8
+    assert abs(targets[-1] - 2) <= 1, targets   # went back to where the robot is
+    stuck = Navigator(taught.tree, replace(config, recover_patience=0), start=8)
+    assert {stuck.step(taught.world.view(view_at)).target for _ in range(12)} == {8}
+    for field, value in (('recover_patience', -1), ('recover_window', 0)):
+        with pytest.raises(ConfigError, match=field):
+            replace(NAV, **{field: value})
+
+
 # ---------------------------------------------------------------- localisation -----------
 
 def test_localise_picks_the_right_leaf_mid_route(taught: Taught) -> None:

@@ -300,3 +300,35 @@ def test_teaching_with_a_viewframe_budget_after_every_insert(scenario, budget):
         got = tree.viewframe(new)
         assert sorted(world.identify(got.descriptors).tolist()) == sorted(
             world.identify(originals[int(leaf.stamp)].descriptors).tolist())
+
+
+@SETTINGS
+@given(scenarios(), st.integers(0, 200))
+def test_trimming_keeps_every_viewframe_and_its_shared_landmarks(scenario, budget):
+    _, tree, _ = teach(*scenario)
+    full = tree.stats()
+    trimmed = tree.copy()
+    keep = trimmed.trim(budget)
+    assert tree.stats() == full  # the copy shares nothing that trimming changes
+    assert_stats_recount(trimmed)
+    assert len(trimmed) == len(tree)
+    if full.entries <= budget:
+        assert keep == -1 and trimmed.stats() == full
+        return
+    sizes = np.array([len(leaf) for leaf in tree.leaves()])
+    inner = full.entries - int(sizes.sum())
+    assert trimmed.stats().entries <= budget or (inner > budget and keep == 0)
+    if keep < sizes.max():  # the most a leaf keeps is the largest that fits
+        assert inner + int(np.minimum(sizes, keep + 1).sum()) > budget
+    for k in range(len(tree)):
+        old_path, new_path = tree.path(k), trimmed.path(k)
+        assert len(old_path) == len(new_path)
+        for old_node, new_node in zip(old_path[:-1], new_path[:-1]):
+            np.testing.assert_array_equal(old_node.descriptors, new_node.descriptors)
+        old_leaf, new_leaf = old_path[-1], new_path[-1]
+        assert len(new_leaf) == min(len(old_leaf), keep)
+        rows = {bytes(row) for row in old_leaf.descriptors}
+        assert all(bytes(row) in rows for row in new_leaf.descriptors)
+        assert new_leaf.stamp == old_leaf.stamp
+    assert trimmed.fit_budget(budget, strategy='landmarks') is None or \
+        trimmed.stats().entries > budget

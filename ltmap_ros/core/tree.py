@@ -897,6 +897,8 @@ class LandmarkTree:
         if inner > max_entries and strict:
             raise ConfigError(f'max_entries {max_entries} is below the {inner} entries of the '
                               f'inner nodes, the smallest map trimming can keep')
+        if not leaves:
+            return 0
         # Entries kept with at most m per leaf: inner + sum(min(size, m)); the largest m fits.
         low, high = 0, int(sizes[-1])
         while high - low > 1:
