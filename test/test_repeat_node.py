@@ -1,14 +1,17 @@
-"""The repeat node in one process, on a simulated clock.
+"""The repeat node in one process, on a simulated clock, and its installed executable.
 
 The clock is simulated so that no assertion depends on how loaded the machine is. Commands drop
 to zero within ``image_timeout`` of the last image, ~/stop and ~/start, parameters refused with
 a reason over a real client (old value kept), bad messages counted, and every command finite and
-within its limits.
+within its limits. The installed ``repeat`` publishes a last zero command on SIGINT and SIGTERM
+(over real DDS, to another process) and exits 0.
 """
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
+import signal
 from typing import Any, Iterator
 
 from builtin_interfaces.msg import Time as TimeMsg
@@ -32,7 +35,7 @@ from ltmap_ros.params import parameter_specs
 from ltmap_ros.repeat import RepeatConfig, RepeatParameters, VelocityCommand
 from ltmap_ros.ros.common import command_qos, latched_qos, parse_json_message, time_msg
 from ltmap_ros.ros.repeat_node import limited_command, repeat_node_parameters, RepeatNode
-from ros_support import Collector, RosTestContext, wait_for
+from ros_support import Collector, config_file, NodeProcess, ros_args, RosTestContext, wait_for
 
 DEADLINE_S = 30.0
 SEED = 4
@@ -258,6 +261,42 @@ def test_holonomic_drive_with_plain_twist_commands(route: dict[str, Any],
     # along the homing direction at the speed limit (half of it on the final approach)
     speeds = {round(math.hypot(c.linear.x, c.linear.y), 9) for c in moving}
     assert speeds <= {0.4, 0.2}, speeds
+
+
+@pytest.mark.parametrize('signum, stamped', [(signal.SIGINT, True), (signal.SIGTERM, False)],
+                         ids=['sigint-twist-stamped', 'sigterm-twist'])
+def test_a_signal_to_the_repeat_process_publishes_a_last_zero_command(
+        route: dict[str, Any], ros: RosTestContext, tmp_path: Path, signum: int,
+        stamped: bool) -> None:
+    # not started: the node publishes no command before the signal, so what arrives after
+    # it is the shutdown's
+    args = ros_args(config_file('repeat.yaml'), {
+        'map_path': str(route['map']), 'camera_yaml': str(route['camera']), 'autostart': False,
+        'stamped_cmd_vel': stamped, **SMALL})
+    helper = ros.node('repeat_signal_probe')
+    # /cmd_vel before the state: once the latched state has come, the node has matched both
+    commands = Collector(helper, TwistStamped if stamped else Twist, '/cmd_vel', command_qos())
+    states = Collector(helper, String, '/repeat/state', latched_qos())
+    with NodeProcess('repeat', args, tmp_path) as child:
+        assert states.wait(1, DEADLINE_S), child.output()
+        assert wait_for(lambda: commands.subscription.get_publisher_count() == 1, DEADLINE_S)
+        state = parse_json_message(states.last())
+        assert state['state'] == 'idle' and not state['running'], state
+        assert len(commands) == 0, commands.messages
+        child.process.send_signal(signum)
+        code = child.process.wait(timeout=DEADLINE_S)
+    output = child.output()
+    assert code == 0, f'exit code {code}; output:\n{output}'
+    assert 'Traceback' not in output, output
+    assert commands.wait(1, DEADLINE_S), f'no command after the signal; output:\n{output}'
+    assert len(commands) == 1, commands.messages
+    last = commands.last()
+    assert isinstance(last, TwistStamped if stamped else Twist)
+    twist = last.twist if stamped else last
+    assert all(v == 0.0 for v in (twist.linear.x, twist.linear.y, twist.linear.z,
+                                  twist.angular.x, twist.angular.y, twist.angular.z)), last
+    if stamped:
+        assert last.header.frame_id == 'base_link' and last.header.stamp.sec > 0, last.header
 
 
 def test_node_parameters_are_the_repeat_table() -> None:

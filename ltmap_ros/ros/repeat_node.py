@@ -5,7 +5,8 @@ runs: loads ``map_path`` (pruned by ``prune_level`` / ``max_entries``), turns ev
 (and the compass: ``/odom`` or ``/imu`` yaw) into a velocity command. A timer at
 ``control_rate`` publishes ``/cmd_vel`` (TwistStamped or Twist): the latest command while
 following, zero on arrival, when lost, after ``~/stop``, and once the last image is older than
-``image_timeout``. Also ``~/homing`` (geometry_msgs/Vector3Stamped, base frame), ``~/state``
+``image_timeout``; on shutdown (SIGINT/SIGTERM) one last zero, whose delivery it awaits for at
+most ``STOP_DELIVERY_S``. Also ``~/homing`` (geometry_msgs/Vector3Stamped, base frame), ``~/state``
 (std_msgs/String JSON, transient-local) and ``/diagnostics``. Services ``~/start``, ``~/stop``
 (std_srvs/Trigger). Parameters: :class:`ltmap_ros.repeat.RepeatParameters`
 (``config/repeat.yaml``).
@@ -21,6 +22,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Twist, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 import numpy as np
+from rclpy.duration import Duration
 from rclpy.node import Node
 from sensor_msgs.msg import CompressedImage, Image, Imu
 from std_msgs.msg import String
@@ -101,6 +103,10 @@ class RepeatNode(Node):
     """
 
     DIAGNOSTICS_PERIOD_S = 1.0
+    # Longest wait for the last zero command to be acknowledged [s]. The message itself leaves
+    # at once; a subscriber in another process acknowledges it on the writer's next heartbeat,
+    # which Fast DDS sends every 3 s by default (measured: 2.6-3.0 s; in-process: at once).
+    STOP_DELIVERY_S = 3.5
 
     def __init__(self, node_name: str = REPEAT_NODE_NAME, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
@@ -132,6 +138,7 @@ class RepeatNode(Node):
         self._diagnosed = -math.inf
         self._last_image_time: float | None = None   # node clock at the last image used [s]
         self._quiet_after: float | None = None   # publish zeros until this time [s]
+        self._stopped_on_destroy = False
         stamped = params.stamped_cmd_vel
         self._cmd_pub = self.create_publisher(TwistStamped if stamped else Twist,
                                               params.cmd_vel_topic, command_qos())
@@ -303,6 +310,31 @@ class RepeatNode(Node):
             response.success, response.message = True, 'stopped'
             return response
 
+    # ------------------------------------------------------------------- shutdown
+
+    def destroy_node(self) -> None:
+        """Publish one zero command, wait until it is delivered, then destroy the node.
+
+        ``run_node(..., publish_on_shutdown=True)`` (the ``repeat`` executable) calls this on
+        SIGINT/SIGTERM while the context is still valid, so the robot stops at once rather than
+        at its own ``/cmd_vel`` timeout. Delivery (acknowledgement by every matched reliable
+        subscriber) is awaited for at most :attr:`STOP_DELIVERY_S`. Once the context is shut
+        down nothing can be published and the node is only destroyed.
+        """
+        if not self._stopped_on_destroy and self.context.ok():
+            self._stopped_on_destroy = True
+            with self._lock:
+                self._publish_command(VelocityCommand.zero())
+            delivered = self._cmd_pub.wait_for_all_acked(Duration(seconds=self.STOP_DELIVERY_S))
+            topic = self._cmd_pub.topic_name
+            if delivered:
+                self.get_logger().info(f'shutting down: zero command published on {topic}')
+            else:
+                self.get_logger().warning(
+                    f'shutting down: the zero command on {topic} was not acknowledged within '
+                    f'{self.STOP_DELIVERY_S} s')
+        super().destroy_node()
+
     # ----------------------------------------------------------------- parameters
 
     def _on_parameters(self, old: RepeatParameters, new: RepeatParameters,
@@ -389,7 +421,7 @@ def main(args: Sequence[str] | None = None) -> int:
     :param args: command line (default ``sys.argv``).
     :returns: the exit code.
     """
-    return run_node(RepeatNode, args)
+    return run_node(RepeatNode, args, publish_on_shutdown=True)
 
 
 __all__ = ['RepeatNode', 'limited_command', 'main', 'repeat_node_parameters',
