@@ -63,11 +63,12 @@ repeat:
     # Cut the loaded map by budget_strategy until it holds at most this many landmark entries
     # (after prune_level). 0: no budget [entries]. (int, [0, 2147483647], read-only)
     max_entries: 0
-    # How max_entries is met: viewframes (forget whole viewframes evenly along the route, keeping
-    # the first and last), levels (cut the deepest tree levels, the paper) or landmarks (keep every
-    # viewframe, forget landmarks of the leaves). (string, one of levels|viewframes|landmarks,
-    # read-only)
-    budget_strategy: viewframes
+    # How max_entries is met: mixed (forget whole viewframes evenly along the route until 1.5 times
+    # the budget, then landmarks of every leaf), viewframes (forget whole viewframes evenly,
+    # keeping the first and last), levels (cut the deepest tree levels, the paper) or landmarks
+    # (keep every viewframe, forget landmarks of the leaves). (string, one of
+    # levels|viewframes|landmarks|mixed, read-only)
+    budget_strategy: mixed
     # forward: from the start towards the end of the route; reverse: retrace it back home towards
     # its first viewframe. (string, one of forward|reverse)
     direction: forward

@@ -67,11 +67,13 @@ teach:
     # Landmark entry budget kept while teaching (after each insert the map is cut by
     # budget_strategy until it fits). 0: no budget [entries]. (int, [0, 2147483647])
     max_entries: 0
-    # How max_entries is kept: viewframes (forget whole viewframes evenly along the route, keeping
-    # the first and last; kept ones stay intact), levels (cut the deepest tree levels, the paper;
-    # loses whole stretches of a route whose tree is a deep chain) or landmarks (keep every
-    # viewframe, forget landmarks of the leaves). (string, one of levels|viewframes|landmarks)
-    budget_strategy: viewframes
+    # How max_entries is kept: mixed (forget whole viewframes evenly along the route until 1.5
+    # times the budget, then landmarks of every leaf), viewframes (forget whole viewframes evenly,
+    # keeping the first and last; kept ones stay intact), levels (cut the deepest tree levels, the
+    # paper; loses whole stretches of a route whose tree is a deep chain) or landmarks (keep every
+    # viewframe, forget landmarks of the leaves). (string, one of
+    # levels|viewframes|landmarks|mixed)
+    budget_strategy: mixed
     # Tree: largest descriptor distance of the same landmark in two viewframes [bits]. (int, [0,
     # 256])
     tree_max_hamming: 50

@@ -21,14 +21,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                      help='keep the nodes of depth <= K (root depth 0; K >= 1)')
     how.add_argument('--max-entries', type=int, metavar='N',
                      help='cut the map until at most N landmark entries remain (see --strategy)')
-    parser.add_argument('--strategy', choices=('viewframes', 'levels', 'landmarks'),
-                        default='viewframes',
-                        help='how --max-entries is met: viewframes (default) forgets whole '
-                             'viewframes evenly along the route, keeping the first and last '
-                             'and the kept ones intact; levels cuts the deepest tree levels '
-                             '(the paper), which can merge whole stretches of a route; '
-                             'landmarks keeps every viewframe and forgets landmarks of the '
-                             'leaves')
+    parser.add_argument('--strategy', choices=('mixed', 'viewframes', 'levels', 'landmarks'),
+                        default='mixed',
+                        help='how --max-entries is met: mixed (default) forgets whole '
+                             'viewframes evenly until 1.5 times the budget, then landmarks of '
+                             'every leaf; viewframes forgets whole viewframes evenly along the '
+                             'route, keeping the first and last and the kept ones intact; '
+                             'levels cuts the deepest tree levels (the paper), which can merge '
+                             'whole stretches of a route; landmarks keeps every viewframe and '
+                             'forgets landmarks of the leaves')
     parser.add_argument('--out', type=Path, required=True, metavar='NEW',
                         help='where to write the pruned map (never the input file)')
     parser.add_argument('--force', action='store_true',
@@ -75,6 +76,9 @@ def run(args: argparse.Namespace) -> int:
         elif args.strategy == 'landmarks':
             how = (f'every leaf keeps at most {cut} of its own landmarks to fit '
                    f'{args.max_entries} entries')
+        elif args.strategy == 'mixed':
+            how = (f'forgot {cut} of {before.viewframes} viewframes evenly and trimmed the '
+                   f'leaves to fit {args.max_entries} entries')
         else:
             how = (f'forgot {cut} of {before.viewframes} viewframes evenly to fit '
                    f'{args.max_entries} entries')

@@ -389,10 +389,11 @@ class RepeatParameters(CameraInputParameters):
         'entries (after prune_level). 0: no budget.', unit='entries', low=0, high=2 ** 31 - 1,
         read_only=True)
     budget_strategy: str = parameter(
-        'viewframes', 'How max_entries is met: viewframes (forget whole viewframes evenly '
-        'along the route, keeping the first and last), levels (cut the deepest tree levels, '
-        'the paper) or landmarks (keep every viewframe, forget landmarks of the leaves).',
-        choices=BUDGET_STRATEGIES, read_only=True)
+        'mixed', 'How max_entries is met: mixed (forget whole viewframes evenly along the '
+        'route until 1.5 times the budget, then landmarks of every leaf), viewframes (forget '
+        'whole viewframes evenly, keeping the first and last), levels (cut the deepest tree '
+        'levels, the paper) or landmarks (keep every viewframe, forget landmarks of the '
+        'leaves).', choices=BUDGET_STRATEGIES, read_only=True)
     direction: str = parameter(
         'forward', 'forward: from the start towards the end of the route; reverse: retrace '
         'it back home towards its first viewframe.', choices=DIRECTIONS)
@@ -564,7 +565,7 @@ class RepeatParameters(CameraInputParameters):
 
 
 def prepare_map(tree: Any, prune_level: int = 0, max_entries: int = 0,
-                budget_strategy: str = 'viewframes') -> Any:
+                budget_strategy: str = 'mixed') -> Any:
     """Return ``tree`` pruned to ``prune_level`` (0: not) and then to ``max_entries`` (0: not).
 
     The tree is cut in place and returned.

@@ -328,7 +328,7 @@ class TeachConfig:
     min_matches: int = 20
     min_match_fraction: float = 0.3
     max_entries: int = 0
-    budget_strategy: str = 'viewframes'
+    budget_strategy: str = 'mixed'
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.acquire_threshold) and self.acquire_threshold > 0.0):
@@ -367,11 +367,12 @@ class TeachParameters(CameraInputParameters):
         'budget_strategy until it fits). 0: no budget.', unit='entries', low=0,
         high=2 ** 31 - 1)
     budget_strategy: str = parameter(
-        'viewframes', 'How max_entries is kept: viewframes (forget whole viewframes evenly '
-        'along the route, keeping the first and last; kept ones stay intact), levels (cut '
-        'the deepest tree levels, the paper; loses whole stretches of a route whose tree is '
-        'a deep chain) or landmarks (keep every viewframe, forget landmarks of the leaves).',
-        choices=BUDGET_STRATEGIES)
+        'mixed', 'How max_entries is kept: mixed (forget whole viewframes evenly along the '
+        'route until 1.5 times the budget, then landmarks of every leaf), viewframes (forget '
+        'whole viewframes evenly, keeping the first and last; kept ones stay intact), levels '
+        '(cut the deepest tree levels, the paper; loses whole stretches of a route whose tree '
+        'is a deep chain) or landmarks (keep every viewframe, forget landmarks of the '
+        'leaves).', choices=BUDGET_STRATEGIES)
     tree_max_hamming: int = parameter(
         50, 'Tree: largest descriptor distance of the same landmark in two viewframes.',
         unit='bits', low=0, high=256)

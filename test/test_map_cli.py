@@ -105,7 +105,8 @@ def test_prune_to_a_budget_forgets_whole_viewframes_by_default(map_path, tmp_pat
     out = tmp_path / 'thin.ltmap'
     full = LandmarkTree.load(map_path)
     budget = full.stats().entries - 1
-    assert main(['prune', str(map_path), '--max-entries', str(budget), '--out', str(out)]) == 0
+    assert main(['prune', str(map_path), '--max-entries', str(budget), '--strategy',
+                 'viewframes', '--out', str(out)]) == 0
     thinned = LandmarkTree.load(out)
     assert thinned.stats().entries <= budget
     assert 2 <= len(thinned) < len(full)

@@ -159,9 +159,15 @@ def _stored_position(position: np.ndarray | None) -> np.ndarray | None:
 
 
 #: How :meth:`LandmarkTree.fit_budget` makes a map fit: cut the deepest tree levels (the
-#: paper), forget whole viewframes evenly along the route (:meth:`LandmarkTree.thin`), or
-#: forget landmarks of every leaf (:meth:`LandmarkTree.trim`).
-BUDGET_STRATEGIES = ('levels', 'viewframes', 'landmarks')
+#: paper), forget whole viewframes evenly along the route (:meth:`LandmarkTree.thin`), forget
+#: landmarks of every leaf (:meth:`LandmarkTree.trim`), or both (``mixed``: thin to
+#: :data:`MIXED_THIN_FACTOR` times the budget, then trim).
+BUDGET_STRATEGIES = ('levels', 'viewframes', 'landmarks', 'mixed')
+
+#: ``mixed`` budgets first forget whole viewframes until the map holds this many times the
+#: budget, then trim every leaf's own landmarks to fit: with a 35 % budget about half the
+#: viewframes stay, each with about two thirds of its own landmarks.
+MIXED_THIN_FACTOR = 1.5
 
 
 def _spread(bearings: np.ndarray, count: int) -> np.ndarray:
@@ -718,26 +724,31 @@ class LandmarkTree:
         ``strategy='viewframes'`` forgets whole viewframes evenly along the route instead (see
         :meth:`thin`); the first and the last viewframe are never forgotten, and ``strict`` is
         about those two the same way. ``strategy='landmarks'`` keeps every viewframe and
-        forgets landmarks of the leaves (see :meth:`trim`).
+        forgets landmarks of the leaves (see :meth:`trim`). ``strategy='mixed'`` thins to
+        :data:`MIXED_THIN_FACTOR` times the budget, then trims (``strict`` is about trimming).
 
         :param max_entries: budget of landmark entries, >= 0.
         :param strict: raise instead of staying over budget.
         :param strategy: ``'levels'`` or ``'viewframes'`` (see :data:`BUDGET_STRATEGIES`).
         :returns: ``None`` if the tree fitted already; else the level pruned at (``'levels'``),
-            the number of viewframes forgotten (``'viewframes'``) or the most entries a leaf
-            keeps (``'landmarks'``).
+            the number of viewframes forgotten (``'viewframes'``, ``'mixed'``) or the most
+            entries a leaf keeps (``'landmarks'``).
         :raises ConfigError: if ``max_entries`` or ``strategy`` is invalid, or ``strict`` and
             the smallest tree that can be kept does not fit.
         """
         if strategy not in BUDGET_STRATEGIES:
             raise ConfigError(f'budget strategy must be one of {", ".join(BUDGET_STRATEGIES)}, '
                               f'got {strategy!r}')
-        if strategy in ('viewframes', 'landmarks'):
+        if strategy in ('viewframes', 'landmarks', 'mixed'):
             before = len(self)
             if self.stats().entries <= self._check_budget(max_entries):
                 return None
             if strategy == 'landmarks':
                 return self.trim(max_entries, strict)
+            if strategy == 'mixed':
+                self.thin(int(math.floor(MIXED_THIN_FACTOR * max_entries)))
+                self.trim(max_entries, strict)
+                return before - len(self)
             self.thin(max_entries, strict)
             return before - len(self)
         level = self.budget_level(max_entries)
