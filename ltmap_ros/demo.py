@@ -48,8 +48,9 @@ class DemoConfig:
     :param keep_fraction: with ``prune_level`` -1, the share of entries the pruned map keeps at
         least, in (0, 1].
     :param budget_fraction: the repeated map is then cut to at most this share of the taught
-        map's entries by forgetting whole viewframes evenly along the route (the first and the
-        last are kept; ``LandmarkTree.thin``), in [0, 1]; 0 or 1: no budget.
+        map's entries the way the repeat node's default ``budget_strategy`` (``mixed``) does:
+        whole viewframes forgotten evenly along the route (the first and the last are kept),
+        then landmarks of every leaf; in [0, 1]; 0 or 1: no budget.
     :param repeat_speed_m_s: speed limit of the repeat node [m/s], in (0, 2].
     :param goal_tolerance_m: a leg succeeds when ``repeat`` says arrived and ``/odom`` is within
         this distance of the goal viewframe's taught position [m], > 0.
@@ -70,7 +71,7 @@ class DemoConfig:
     replay_rate: float = 2.0
     prune_level: int = 0
     keep_fraction: float = 0.8
-    budget_fraction: float = 0.65
+    budget_fraction: float = 0.35
     repeat_speed_m_s: float = 0.5
     goal_tolerance_m: float = 0.5
     time_factor: float = 3.0
@@ -588,7 +589,7 @@ class Demo:
             budget = int(math.floor(c.budget_fraction * full.entries))
             if by_level.stats().entries > budget:
                 pruned = by_level.copy()
-                pruned.fit_budget(budget, strategy='viewframes')
+                pruned.fit_budget(budget, strategy='mixed')
         stats = pruned.stats()
         name = (f'route_level{level}' if level else 'route') + (
             f'_budget{budget}' if pruned is not by_level else '')
@@ -600,7 +601,7 @@ class Demo:
         if pruned is not by_level:
             what += (f', cut to {100 * c.budget_fraction:.0f} % of the entries by forgetting '
                      f'{by_level.stats().viewframes - stats.viewframes} whole viewframes '
-                     f'evenly')
+                     f'evenly and trimming the leaves')
         self.say(f'prune: {full.viewframes} viewframes, {full.entries} entries, depth '
                  f'{full.depth}; repeating {what}: {stats.viewframes} viewframes, '
                  f'{stats.entries} entries, {stats.nbytes} bytes')

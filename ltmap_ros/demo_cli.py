@@ -34,7 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              '(default 0.8)')
     parser.add_argument('--budget-fraction', type=float, default=None,
                         help='cut the repeated map to this share of the entries by forgetting '
-                             'whole viewframes evenly (default 0.65; 0: repeat it whole)')
+                             'whole viewframes evenly, then landmarks of the leaves (default '
+                             '0.35; 0: repeat it whole)')
     parser.add_argument('--domain-id', type=int, default=None,
                         help='ROS_DOMAIN_ID of the nodes (default: $ROS_DOMAIN_ID, else 0)')
     parser.add_argument('--quick', action='store_true',

@@ -158,7 +158,7 @@ def test_demo_smoke_run(tmp_path: Path) -> None:
         pytest.skip('ltmap_ros is not installed (source install/setup.bash)')
     config = DemoConfig(seed=3, length_m=4.0, camera_scale=0.25, rate_hz=5.0,
                         replay_rate=2.0, prune_level=-1, keep_fraction=0.8,
-                        budget_fraction=0.65, time_factor=1.0,
+                        budget_fraction=0.5, time_factor=1.0,
                         turn_allowance_s=8.0, domain_id=int(os.environ['ROS_DOMAIN_ID']))
     lines: list[str] = []
     summary = run_demo(config, tmp_path / 'demo', lines.append)
@@ -174,10 +174,10 @@ def test_demo_smoke_run(tmp_path: Path) -> None:
     assert full['viewframes'] >= 2 and teach['viewframes'] == full['viewframes']
     assert [row['level'] for row in prune['levels']] == list(range(1, full['depth'] + 1))
     assert prune['levels'][-1]['entries'] == full['entries']
-    # pruned to the shallowest level keeping >= 80 %, then cut to 65 % by whole viewframes
+    # pruned to the shallowest level keeping >= 80 %, then cut to 50 % (mixed budget)
     by_level = prune['levels'][(prune['level'] or full['depth']) - 1]
     assert by_level['entries_fraction'] >= 0.8
-    assert prune['entries'] <= math.floor(0.65 * full['entries'])
+    assert prune['entries'] <= math.floor(0.5 * full['entries'])
     assert prune['budget_cut'] and 2 <= prune['viewframes'] < by_level['viewframes']
     assert 'whole viewframes evenly' in prune['what']
     for name in ('forward', 'home'):

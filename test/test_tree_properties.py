@@ -9,6 +9,7 @@ import numpy as np
 
 from ltmap_ros.core import LandmarkTree, TreeConfig, Viewframe
 from ltmap_ros.core.matching import hamming_distances
+from ltmap_ros.core.tree import MIXED_THIN_FACTOR
 
 POOL = 24
 MAX_HAMMING = 40
@@ -332,3 +333,22 @@ def test_trimming_keeps_every_viewframe_and_its_shared_landmarks(scenario, budge
         assert new_leaf.stamp == old_leaf.stamp
     assert trimmed.fit_budget(budget, strategy='landmarks') is None or \
         trimmed.stats().entries > budget
+
+
+@SETTINGS
+@given(scenarios(), st.integers(0, 200))
+def test_mixed_budget_thins_to_one_and_a_half_times_then_trims(scenario, budget):
+    _, tree, _ = teach(*scenario)
+    mixed = tree.copy()
+    mixed.fit_budget(budget, strategy='mixed')
+    assert_stats_recount(mixed)
+    if tree.stats().entries <= budget:
+        assert mixed.stats() == tree.stats()
+        return
+    expected = tree.copy()
+    expected.thin(int(MIXED_THIN_FACTOR * budget))
+    expected.trim(budget)
+    for name, array in expected.to_arrays().items():
+        np.testing.assert_array_equal(mixed.to_arrays()[name], array)
+    stamps = [leaf.stamp for leaf in mixed.leaves()]
+    assert stamps[0] == 0.0 and stamps[-1] == float(len(tree) - 1)  # start and goal kept
