@@ -11,6 +11,8 @@ import threading
 from typing import Any, Callable
 
 from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
 from rclpy.task import Future
 
 # The process runner lives in the package (``ltmap demo`` uses it too); re-exported here.
@@ -71,6 +73,34 @@ class RosTestContext:
         self.close()
         if exc_type is None and self.spin_errors:
             raise AssertionError(f'a callback raised while spinning: {self.spin_errors[0]!r}')
+
+
+class RemoteParameters:
+    """Set and get the parameters of a running node over its parameter services.
+
+    :param ros: the test's context (its spin thread completes the futures).
+    :param node_name: the remote node's name.
+    :param timeout_s: deadline of each call [s].
+    """
+
+    def __init__(self, ros: RosTestContext, node_name: str, timeout_s: float) -> None:
+        self._ros, self._timeout_s = ros, timeout_s
+        self._client = AsyncParameterClient(ros.node(f'{node_name}_param_client'), node_name)
+        assert self._client.wait_for_services(timeout_sec=timeout_s)
+
+    def assign(self, name: str, value: Any) -> Any:
+        """Set one parameter; return its ``SetParametersResult`` (successful, reason)."""
+        future = self._client.set_parameters([Parameter(name, value=value)])
+        assert self._ros.wait_for_future(future, self._timeout_s)
+        return future.result().results[0]
+
+    def value(self, name: str) -> Any:
+        """Return the current value of one parameter: a bool, int, float or str."""
+        future = self._client.get_parameters([name])
+        assert self._ros.wait_for_future(future, self._timeout_s)
+        value = future.result().values[0]
+        return {1: value.bool_value, 2: value.integer_value, 3: value.double_value,
+                4: value.string_value}[value.type]
 
 
 def write_string_bag(path: Path, topics: dict[str, int], period_ns: int = 10_000_000,

@@ -22,7 +22,6 @@ from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
-from rclpy.parameter_client import AsyncParameterClient
 from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image
@@ -35,7 +34,8 @@ from ltmap_ros.params import parameter_specs
 from ltmap_ros.repeat import RepeatConfig, RepeatParameters, VelocityCommand
 from ltmap_ros.ros.common import command_qos, latched_qos, parse_json_message, time_msg
 from ltmap_ros.ros.repeat_node import limited_command, repeat_node_parameters, RepeatNode
-from ros_support import Collector, config_file, NodeProcess, ros_args, RosTestContext, wait_for
+from ros_support import (Collector, config_file, NodeProcess, RemoteParameters, ros_args,
+                         RosTestContext, wait_for)
 
 DEADLINE_S = 30.0
 SEED = 4
@@ -186,20 +186,8 @@ def test_stopping_the_images_gives_a_zero_command_within_image_timeout(
 def test_parameters_out_of_range_are_refused_with_a_reason_and_the_old_value_kept(
         route: dict[str, Any], ros: RosTestContext) -> None:
     robot = Robot(ros, route)
-    client = AsyncParameterClient(ros.node('repeat_param_client'), 'repeat')
-    assert client.wait_for_services(timeout_sec=DEADLINE_S)
-
-    def set_remote(name: str, value: Any) -> Any:
-        future = client.set_parameters([Parameter(name, value=value)])
-        assert ros.wait_for_future(future, DEADLINE_S)
-        return future.result().results[0]
-
-    def get_remote(name: str) -> Any:
-        future = client.get_parameters([name])
-        assert ros.wait_for_future(future, DEADLINE_S)
-        value = future.result().values[0]
-        return {1: value.bool_value, 2: value.integer_value, 3: value.double_value,
-                4: value.string_value}[value.type]
+    remote = RemoteParameters(ros, 'repeat', DEADLINE_S)
+    set_remote, get_remote = remote.assign, remote.value
 
     refusals = [('max_linear_speed', 50.0, 'out of range'),
                 ('image_timeout', 0.0, 'out of range'),

@@ -15,7 +15,6 @@ from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
-from rclpy.parameter_client import AsyncParameterClient
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CompressedImage, Image, Imu
 from std_msgs.msg import String
@@ -31,7 +30,8 @@ from ltmap_ros.ros.common import gray_to_compressed, image_to_gray, latched_qos,
 from ltmap_ros.ros.teach_node import (CompassSample, image_qos, StampPairing,
                                       teach_node_parameters, TeachNode)
 from ltmap_ros.teach import teach_parameter_specs
-from ros_support import Collector, config_file, NodeProcess, ros_args, RosTestContext, wait_for
+from ros_support import (Collector, config_file, NodeProcess, RemoteParameters, ros_args,
+                         RosTestContext, wait_for)
 
 DEADLINE_S = 60.0
 SEED = 4
@@ -182,13 +182,8 @@ def test_prune_level_and_budget_set_at_run_time_apply_at_once(
     assert dots.header.frame_id == 'odom' and dots.type == dots.SPHERE_LIST
     xs = [point.x for point in dots.points]
     assert xs == sorted(xs) and xs[0] == pytest.approx(0.0, abs=1e-6) and xs[-1] > 6.0
-    client = AsyncParameterClient(ros.node('teach_param_client'), 'teach')
-    assert client.wait_for_services(timeout_sec=DEADLINE_S)
-
-    def set_remote(name: str, value: Any) -> Any:
-        future = client.set_parameters([Parameter(name, value=value)])
-        assert ros.wait_for_future(future, DEADLINE_S)
-        return future.result().results[0]
+    remote = RemoteParameters(ros, 'teach', DEADLINE_S)
+    set_remote = remote.assign
 
     expected = node.session.tree.pruned(4).stats()     # the map is idle: all frames taught
     assert set_remote('prune_level', 4).successful
@@ -214,12 +209,9 @@ def test_prune_level_and_budget_set_at_run_time_apply_at_once(
         result = set_remote(name, value)
         assert not result.successful, name
         assert words in result.reason and name in result.reason, (name, result.reason)
-    future = client.get_parameters(['prune_level', 'acquire_threshold', 'tree_max_angle_deg'])
-    assert ros.wait_for_future(future, DEADLINE_S)
-    values = list(future.result().values)
-    assert values[0].integer_value == 4
-    assert values[1].double_value == pytest.approx(0.004)
-    assert values[2].double_value == pytest.approx(2.0)
+    assert remote.value('prune_level') == 4
+    assert remote.value('acquire_threshold') == pytest.approx(0.004)
+    assert remote.value('tree_max_angle_deg') == pytest.approx(2.0)
 
 
 def test_bad_images_are_counted_and_teaching_goes_on(taught: dict[str, Any],
