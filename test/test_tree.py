@@ -491,3 +491,13 @@ def test_thinning_strict_refuses_a_budget_below_the_start_and_goal_and_changes_n
     assert len(tree) == 2 and tree.stats().entries > 5
     with pytest.raises(ConfigError, match='budget strategy'):
         tree.fit_budget(5, strategy='widest')
+
+
+def test_strict_mixed_and_landmark_budgets_refuse_without_changing_the_map():
+    tree = _chain_route()
+    before = tree.to_arrays()
+    for strategy in ('mixed', 'landmarks'):
+        with pytest.raises(ConfigError, match='inner nodes'):
+            tree.fit_budget(0, strict=True, strategy=strategy)
+        for name, array in tree.to_arrays().items():
+            np.testing.assert_array_equal(array, before[name])

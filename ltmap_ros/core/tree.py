@@ -739,18 +739,25 @@ class LandmarkTree:
         if strategy not in BUDGET_STRATEGIES:
             raise ConfigError(f'budget strategy must be one of {", ".join(BUDGET_STRATEGIES)}, '
                               f'got {strategy!r}')
-        if strategy in ('viewframes', 'landmarks', 'mixed'):
-            before = len(self)
-            if self.stats().entries <= self._check_budget(max_entries):
-                return None
-            if strategy == 'landmarks':
-                return self.trim(max_entries, strict)
-            if strategy == 'mixed':
-                self.thin(int(math.floor(MIXED_THIN_FACTOR * max_entries)))
-                self.trim(max_entries, strict)
-                return before - len(self)
+        if strategy == 'levels':
+            return self._prune_to_budget(max_entries, strict)
+        if self.stats().entries <= self._check_budget(max_entries):
+            return None
+        if strategy == 'landmarks':
+            return self.trim(max_entries, strict)
+        before = len(self)
+        if strategy == 'viewframes':
             self.thin(max_entries, strict)
-            return before - len(self)
+        else:  # mixed; on a copy, so that a strict refusal changes nothing
+            candidate = self.copy()
+            candidate.thin(int(math.floor(MIXED_THIN_FACTOR * max_entries)))
+            candidate.trim(max_entries, strict)
+            self._root = candidate._root
+            self._recount()
+        return before - len(self)
+
+    def _prune_to_budget(self, max_entries: int, strict: bool) -> int | None:
+        """Cut the deepest levels until the tree fits (``fit_budget``'s ``'levels'``)."""
         level = self.budget_level(max_entries)
         if level is None:
             return None
