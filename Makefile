@@ -16,7 +16,7 @@ ROS_ENV := source install/setup.bash
 PYTEST_ARGS ?=
 TEST_TIMEOUT ?= 3000
 
-.PHONY: setup demo test build clean evaluate bench
+.PHONY: setup demo test test-fast build clean evaluate bench
 
 setup: $(VENV)/.installed install/.built
 
@@ -45,6 +45,13 @@ test: setup
 	source $(VENV)/bin/activate && $(ROS_ENV) && \
 	    timeout -k 30 $(TEST_TIMEOUT) python -m pytest -p no:cacheprovider -n 2 \
 	    --timeout 600 -q $(PYTEST_ARGS)
+
+# The unit tier: no ROS runtime, no closed loops (markers set by test/conftest.py); no colcon
+# build needed.
+test-fast: $(VENV)/.installed
+	source $(VENV)/bin/activate && \
+	    timeout -k 30 900 python -m pytest -p no:cacheprovider -n 2 \
+	    --timeout 300 -q -m 'not ros and not slow' $(PYTEST_ARGS)
 
 evaluate: setup
 	source $(VENV)/bin/activate && ltmap evaluate --out out/evaluate --json out/evaluate/summary.json

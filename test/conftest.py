@@ -1,4 +1,17 @@
-"""Shared pytest set-up: isolated DDS per worker, the real data folder, fixed seeds."""
+"""Shared pytest set-up: isolated DDS per worker, the real data folder, fixed seeds, tiers.
+
+Test tiers: every test gets its module's markers, set here at collection (registered in
+``setup.cfg``), so that ``make test-fast`` (``-m 'not ros and not slow'``) runs the unit tier:
+
+- ``ros``: the module imports the ROS runtime: ``rclpy``, a ROS interface package (``*_msgs``,
+  ``*_srvs``, ``*_interfaces``), ``ltmap_ros.ros`` or the test helper ``ros_support``, anywhere
+  in the file (read with ``ast``). These tests start nodes, DDS participants or the installed
+  executables, and need ``source install/setup.bash``.
+- ``slow``: the module is in ``tiers.SLOW_MODULES``: closed-loop runs, the demo, the paper's
+  evaluation end to end.
+
+``make test`` runs every tier.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +19,8 @@ import os
 from pathlib import Path
 
 import pytest
+
+from tiers import module_tiers
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPO.parent / 'shared' / 'data'
@@ -32,3 +47,10 @@ def rng():
     """Return a numpy Generator with a fixed seed."""
     import numpy as np
     return np.random.default_rng(12345)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Mark every test with its module's tiers."""
+    for item in items:
+        for tier in sorted(module_tiers(Path(str(item.path)))):
+            item.add_marker(getattr(pytest.mark, tier))
