@@ -47,7 +47,8 @@ def secant_homing(reference: np.ndarray, current: np.ndarray) -> np.ndarray:
     reference, current = _pairs(reference, current)
     if reference.shape[0] == 0:
         return np.zeros(3)
-    return np.mean(current - reference, axis=0)
+    mean: np.ndarray = np.mean(current - reference, axis=0)
+    return mean
 
 
 def pseudo_huber(residual: np.ndarray, huber_b: float) -> np.ndarray:
@@ -178,13 +179,15 @@ def _angles(reference: np.ndarray, rotated: np.ndarray) -> np.ndarray:
     # atan2(|a x b|, a . b) is accurate for small and large angles alike.
     cross = np.linalg.norm(np.cross(reference, rotated), axis=-1)
     dot = np.sum(reference * rotated, axis=-1)
-    return np.arctan2(cross, dot)
+    angles: np.ndarray = np.arctan2(cross, dot)
+    return angles
 
 
 def _unit_rows(vectors: np.ndarray) -> np.ndarray:
     """Return the rows scaled to unit length (rows of zero length stay zero)."""
     norms = np.linalg.norm(vectors, axis=1, keepdims=True)
-    return np.divide(vectors, norms, out=np.zeros_like(vectors), where=norms > 0.0)
+    units: np.ndarray = np.divide(vectors, norms, out=np.zeros_like(vectors), where=norms > 0.0)
+    return units
 
 
 def _kabsch(reference: np.ndarray, current: np.ndarray) -> np.ndarray:
@@ -192,7 +195,8 @@ def _kabsch(reference: np.ndarray, current: np.ndarray) -> np.ndarray:
     covariance = current.T @ reference
     u, _, vt = np.linalg.svd(covariance)
     sign = 1.0 if np.linalg.det(vt.T @ u.T) >= 0.0 else -1.0
-    return vt.T @ np.diag([1.0, 1.0, sign]) @ u.T
+    rotation: np.ndarray = vt.T @ np.diag([1.0, 1.0, sign]) @ u.T
+    return rotation
 
 
 def _planar_yaw(reference: np.ndarray, current: np.ndarray) -> float | None:
@@ -206,7 +210,8 @@ def _planar_yaw(reference: np.ndarray, current: np.ndarray) -> float | None:
 
 def _msac_cost(angles: np.ndarray, threshold: float) -> np.ndarray:
     """Return the truncated quadratic (MSAC) cost summed over the last axis."""
-    return np.sum(np.minimum(angles, threshold) ** 2, axis=-1)
+    cost: np.ndarray = np.sum(np.minimum(angles, threshold) ** 2, axis=-1)
+    return cost
 
 
 def _invalid(count: int) -> RotationEstimate:
@@ -280,7 +285,8 @@ def _triad(reference: np.ndarray, current: np.ndarray) -> np.ndarray:
         normal = _unit_rows(np.cross(pair[:, 0], pair[:, 1]))
         third = np.cross(first, normal)
         return np.stack([first, normal, third], axis=2)             # columns: (K, 3, 3)
-    return frames(reference) @ np.transpose(frames(current), (0, 2, 1))
+    rotations: np.ndarray = frames(reference) @ np.transpose(frames(current), (0, 2, 1))
+    return rotations
 
 
 def _spatial_consensus(reference: np.ndarray, current: np.ndarray, config: RotationConfig,
@@ -306,7 +312,8 @@ def _spatial_consensus(reference: np.ndarray, current: np.ndarray, config: Rotat
     rotated = np.einsum('kab,nb->kna', rotations, current)                     # (K, N, 3)
     angles = _angles(reference[None, :, :], rotated)
     best = int(np.argmin(_msac_cost(angles, config.inlier_angle)))
-    return rotations[best]
+    rotation: np.ndarray = rotations[best]
+    return rotation
 
 
 def estimate_rotation(reference: np.ndarray, current: np.ndarray, planar: bool = True,

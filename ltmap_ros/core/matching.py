@@ -58,7 +58,8 @@ def hamming_distances(query: np.ndarray, reference: np.ndarray) -> np.ndarray:
         # products ten times slower than the popcount below.
         a = np.unpackbits(query, axis=1).astype(np.float32) * 2.0 - 1.0
         b = np.unpackbits(reference, axis=1).astype(np.float32) * 2.0 - 1.0
-        return ((a.shape[1] - a @ b.T) * 0.5).astype(np.int32)
+        distances: np.ndarray = ((a.shape[1] - a @ b.T) * 0.5).astype(np.int32)
+        return distances
     # XOR + popcount over 64-bit words (a quarter of the work of byte-wise counting).
     if query.shape[1] % 8 == 0:
         q = np.ascontiguousarray(query).view(np.uint64)
@@ -66,7 +67,8 @@ def hamming_distances(query: np.ndarray, reference: np.ndarray) -> np.ndarray:
     else:
         q, r = query, reference
     xor = np.bitwise_xor(q[:, None, :], r[None, :, :])
-    return np.bitwise_count(xor).sum(axis=2, dtype=np.int32)
+    counted: np.ndarray = np.bitwise_count(xor).sum(axis=2, dtype=np.int32)
+    return counted
 
 
 def mutual_nearest(distances: np.ndarray, max_distance: int) -> Matches:

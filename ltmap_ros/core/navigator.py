@@ -704,7 +704,8 @@ class Navigator:
                 keep = age <= np.sort(age)[needed - 1]
                 if not np.all(keep):
                     self._goal_recent = reference.subset(np.flatnonzero(keep))
-        return self._goal_recent or None
+        recent = self._goal_recent
+        return recent if isinstance(recent, Viewframe) and len(recent) else None
 
     def _approach(self, current: Viewframe, evaluation: _Evaluation) -> _Evaluation:
         """Return the evaluation the final approach homes on (see ``goal_own_entries``)."""

@@ -14,8 +14,9 @@ from typing import Any, Mapping
 import numpy as np
 
 from ltmap_ros.core import budget as _budget
-# Re-exported: the budget constants were defined here before core/budget.py held them.
-from ltmap_ros.core.budget import BUDGET_STRATEGIES, MIXED_THIN_FACTOR  # noqa: F401
+# Re-exported (``as``): the budget constants were defined here before core/budget.py held them.
+from ltmap_ros.core.budget import BUDGET_STRATEGIES as BUDGET_STRATEGIES  # noqa: F401
+from ltmap_ros.core.budget import MIXED_THIN_FACTOR as MIXED_THIN_FACTOR  # noqa: F401
 from ltmap_ros.core.errors import ConfigError, ViewframeError
 from ltmap_ros.core.matching import match_landmarks
 from ltmap_ros.core.viewframe import DESCRIPTOR_BYTES, Viewframe

@@ -23,7 +23,8 @@ def normalize_bearings(vectors: np.ndarray) -> np.ndarray:
     norms = np.linalg.norm(vectors, axis=1, keepdims=True)
     if not np.all(np.isfinite(norms)) or np.any(norms <= 0.0):
         raise ViewframeError('cannot normalise a zero or non-finite bearing vector')
-    return vectors / norms
+    units: np.ndarray = vectors / norms
+    return units
 
 
 @dataclass(frozen=True, eq=False)

@@ -85,9 +85,10 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any, Mapping, Protocol, runtime_checkable
+from typing import Any, Callable, Mapping, Protocol, runtime_checkable
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ltmap_ros.core.errors import CameraModelError
 
@@ -136,8 +137,16 @@ class CameraModel(Protocol):
         """Return the (H, W, 3) camera-frame bearing of every pixel centre, NaN where invalid."""
         ...
 
+    def elevation_range(self) -> tuple[float, float]:
+        """Return the lowest and highest elevation [rad] the camera sees."""
+        ...
 
-def rotation_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    def scaled(self, factor: float) -> CameraModel:
+        """Return the same camera for images scaled by ``factor``."""
+        ...
+
+
+def rotation_from_rpy(roll: float, pitch: float, yaw: float) -> NDArray[np.float64]:
     """Return ``Rz(yaw) @ Ry(pitch) @ Rx(roll)`` (REP-103 fixed-axis roll, pitch, yaw).
 
     :param roll: rotation about x [rad].
@@ -151,11 +160,12 @@ def rotation_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
     rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
     ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
     rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
-    return rz @ ry @ rx
+    rotation: NDArray[np.float64] = rz @ ry @ rx
+    return rotation
 
 
 def mount_matrix(preset: str = 'mirror_up', roll: float = 0.0, pitch: float = 0.0,
-                 yaw: float = 0.0) -> np.ndarray:
+                 yaw: float = 0.0) -> NDArray[np.float64]:
     """Return ``base_from_camera`` for a named mount turned by an extra roll, pitch and yaw.
 
     :param preset: one of :data:`MOUNT_PRESETS` (``mirror_up``, ``mirror_down``, ``identity``).
@@ -168,23 +178,24 @@ def mount_matrix(preset: str = 'mirror_up', roll: float = 0.0, pitch: float = 0.
     if preset not in MOUNT_PRESETS:
         raise CameraModelError(
             f'unknown mount preset {preset!r}; expected one of {sorted(MOUNT_PRESETS)}')
-    return rotation_from_rpy(roll, pitch, yaw) @ MOUNT_PRESETS[preset]
+    mount: NDArray[np.float64] = rotation_from_rpy(roll, pitch, yaw) @ MOUNT_PRESETS[preset]
+    return mount
 
 
-def _check_orthogonal(matrix: Any) -> np.ndarray:
+def _check_orthogonal(values: object) -> NDArray[np.float64]:
     try:
-        matrix = np.array(matrix, dtype=np.float64)
+        matrix = np.array(values, dtype=np.float64)
     except (TypeError, ValueError) as error:
         raise CameraModelError(f'base_from_camera is not a 3x3 matrix of numbers: {error}') \
             from error
     if matrix.shape != (3, 3) or not np.all(np.isfinite(matrix)):
         raise CameraModelError(
             f'base_from_camera must be a finite 3x3 matrix, got shape {matrix.shape}')
-    error = np.max(np.abs(matrix @ matrix.T - np.eye(3)))
-    if error > _ORTHOGONALITY_TOLERANCE:
+    deviation = float(np.max(np.abs(matrix @ matrix.T - np.eye(3))))
+    if deviation > _ORTHOGONALITY_TOLERANCE:
         raise CameraModelError(
             f'base_from_camera must be orthogonal (R R^T = I within '
-            f'{_ORTHOGONALITY_TOLERANCE}), off by {error:.3g}')
+            f'{_ORTHOGONALITY_TOLERANCE}), off by {deviation:.3g}')
     matrix.setflags(write=False)
     return matrix
 
@@ -456,6 +467,7 @@ class UnifiedCamera:
         """
         if self._mask is None:
             self._compute_maps()
+        assert self._mask is not None
         return self._mask
 
     def bearing_map(self) -> np.ndarray:
@@ -465,6 +477,7 @@ class UnifiedCamera:
         """
         if self._bearing_map is None:
             self._compute_maps()
+        assert self._bearing_map is not None
         return self._bearing_map
 
     # -- helpers ----------------------------------------------------------------------------------
@@ -709,13 +722,16 @@ def camera_from_dict(d: Mapping[str, Any], source: str = '') -> CameraModel:
         raise CameraModelError(
             f'{where}a camera must be a mapping of keys, got {type(d).__name__}')
     model = d.get('model')
-    width, height = d.get('width'), d.get('height')
-    for key, value in (('width', width), ('height', height)):
+    size: dict[str, int] = {}
+    for key in ('width', 'height'):
         if key not in d:
             raise CameraModelError(f'{where}missing key {key!r}')
+        value = d[key]
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise CameraModelError(
                 f'{where}bad key {key!r}: must be a positive integer [px], got {value!r}')
+        size[key] = value
+    width, height = size['width'], size['height']
     name = str(d.get('name', '') or Path(source).stem)
     try:
         if model == 'unified':
@@ -784,7 +800,7 @@ def load_camera(path: str | Path) -> CameraModel:
 
 def camera_to_dict(camera: CameraModel) -> dict[str, Any]:
     """Return a YAML-ready dict that :func:`camera_from_dict` turns back into ``camera``."""
-    to_dict = getattr(camera, 'to_dict', None)
+    to_dict: Callable[[], dict[str, Any]] | None = getattr(camera, 'to_dict', None)
     if to_dict is None:
         raise CameraModelError(f'{type(camera).__name__} cannot be written as a camera YAML')
     return to_dict()

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 import math
+from typing import Protocol
 
 import numpy as np
 
@@ -27,7 +28,15 @@ from ltmap_ros.core.homing import estimate_rotation, RotationConfig
 from ltmap_ros.core.matching import match_viewframes, Matches
 from ltmap_ros.core.viewframe import Viewframe
 
-__all__ = ['CompassConfig', 'CompassResult', 'VisualCompass']
+__all__ = ['CompassConfig', 'CompassResult', 'LandmarkExtractor', 'VisualCompass']
+
+
+class LandmarkExtractor(Protocol):
+    """What :meth:`VisualCompass.estimate_images` needs: ``OrbLandmarkExtractor`` has it."""
+
+    def extract(self, image: np.ndarray) -> Viewframe:
+        """Return the landmarks of ``image`` as a viewframe."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -138,7 +147,7 @@ class VisualCompass:
             inliers=inliers, residual=float(estimate.residual), valid=valid, pairs=pairs,
             inlier_mask=np.asarray(estimate.inliers, dtype=bool))
 
-    def estimate_images(self, extractor: object, reference_image: np.ndarray,
+    def estimate_images(self, extractor: LandmarkExtractor, reference_image: np.ndarray,
                         current_image: np.ndarray) -> CompassResult:
         """Extract ORB landmarks from both images and return :meth:`estimate` of them.
 

@@ -18,7 +18,7 @@ import numpy as np
 
 from ltmap_ros.core.errors import ConfigError, ImageError
 from ltmap_ros.core.viewframe import DESCRIPTOR_BYTES, normalize_bearings, Viewframe
-from ltmap_ros.vision.camera import CameraModel
+from ltmap_ros.vision.camera import CameraModel, UnifiedCamera
 
 __all__ = ['draw_landmarks', 'Keypoints', 'OrbConfig', 'OrbLandmarkExtractor', 'to_gray']
 
@@ -152,12 +152,12 @@ class OrbLandmarkExtractor:
         self.config = OrbConfig() if config is None else config
         c = self.config
         candidates = c.n_features * (c.candidate_factor if c.azimuth_sectors > 1 else 1)
-        self._orb = cv2.ORB_create(
+        self._orb = cv2.ORB.create(
             nfeatures=candidates, scaleFactor=float(c.scale_factor), nlevels=c.n_levels,
             edgeThreshold=c.edge_threshold, firstLevel=0, WTA_K=2,
             scoreType=cv2.ORB_HARRIS_SCORE if c.score_harris else cv2.ORB_FAST_SCORE,
             patchSize=c.patch_size, fastThreshold=c.fast_threshold)
-        mask = np.ascontiguousarray(camera.valid_mask(), dtype=np.uint8)
+        mask: np.ndarray = np.ascontiguousarray(camera.valid_mask(), dtype=np.uint8)
         if c.border_margin > 0:
             size = 2 * c.border_margin + 1
             kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
@@ -298,7 +298,7 @@ def draw_landmarks(image: np.ndarray, keypoints: Keypoints, camera: CameraModel 
     """
     gray = to_gray(image)
     picture = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
-    if camera is not None and hasattr(camera, 'center'):
+    if isinstance(camera, UnifiedCamera):  # the camera with a mirror ring
         centre = camera.center
         shift = 4  # draw with sub-pixel precision
         c = (int(round(centre[0] * 16)), int(round(centre[1] * 16)))
