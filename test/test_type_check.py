@@ -1,4 +1,4 @@
-"""Type check: mypy (mypy.ini: strict for core/ and vision/, default elsewhere) finds nothing."""
+"""Type check: mypy (mypy.ini: strict for core/, vision/, bag/, default elsewhere) is clean."""
 
 from __future__ import annotations
 
@@ -41,19 +41,20 @@ def test_type_check() -> None:
 
 
 @pytest.mark.linter
-def test_core_and_vision_are_checked_strictly(tmp_path: Path) -> None:
-    # The same untyped function: an error in core/ and vision/, accepted elsewhere.
+def test_core_vision_and_bag_are_checked_strictly(tmp_path: Path) -> None:
+    # The same untyped function: an error in core/, vision/ and bag/, accepted elsewhere.
     untyped = 'def double(value):\n    return 2 * value\n'
-    for package in ('ltmap_ros', 'ltmap_ros/core', 'ltmap_ros/vision', 'ltmap_ros/viz'):
+    for package in ('ltmap_ros', 'ltmap_ros/core', 'ltmap_ros/vision', 'ltmap_ros/bag',
+                    'ltmap_ros/viz'):
         (tmp_path / package).mkdir(parents=True, exist_ok=True)
         (tmp_path / package / '__init__.py').write_text('', encoding='utf-8')
     files = []
-    for package in ('core', 'vision', 'viz'):
+    for package in ('core', 'vision', 'bag', 'viz'):
         (tmp_path / 'ltmap_ros' / package / 'untyped.py').write_text(untyped, encoding='utf-8')
         files.append(f'ltmap_ros/{package}/untyped.py')
     result = mypy('--cache-dir', str(tmp_path / 'cache'), *files, cwd=tmp_path)
     assert result.returncode == 1, result.stdout + result.stderr
     flagged = {FINDING.match(line)['path'] for line in result.stdout.splitlines()
                if FINDING.match(line) and '[no-untyped-def]' in line}
-    assert flagged == {'ltmap_ros/core/untyped.py', 'ltmap_ros/vision/untyped.py'}, \
-        result.stdout
+    strict = {f'ltmap_ros/{package}/untyped.py' for package in ('core', 'vision', 'bag')}
+    assert flagged == strict, result.stdout

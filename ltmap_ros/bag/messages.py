@@ -318,7 +318,8 @@ def _raw_to_gray(msg: Any) -> np.ndarray:
         red, blue = (pixels[..., 0], pixels[..., 2]) if layout == 'rgb' else \
             (pixels[..., 2], pixels[..., 0])
         luma = 0.299 * red + 0.587 * pixels[..., 1] + 0.114 * blue
-        return np.clip(np.rint(luma), 0, 255).astype(np.uint8)
+        gray: np.ndarray = np.clip(np.rint(luma), 0, 255).astype(np.uint8)
+        return gray
     if layout.startswith('bayer_'):
         import cv2
         # ROS names the top-left 2x2 pattern; OpenCV names the second row's: cv_bridge's table
