@@ -13,10 +13,10 @@ from pathlib import Path
 import pytest
 
 from ltmap_ros import cli
+from ltmap_ros.cli import evaluate as evaluate_cli
 from ltmap_ros.core.errors import ConfigError
-from ltmap_ros.sim import evaluate as ev
-from ltmap_ros.sim import evaluate_cli
-from ltmap_ros.sim.paper import Scenario
+from ltmap_ros.paper import evaluate as ev
+from ltmap_ros.paper.simulation import Scenario
 
 LEVEL_KEYS = {'prune_level', 'runs', 'success_rate', 'median_goal_error', 'p95_goal_error',
               'mean_path_deviation', 'viewframes', 'entries', 'edges', 'entries_fraction'}

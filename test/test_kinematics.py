@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from ltmap_ros.core.errors import ConfigError
-from ltmap_ros.sim.kinematics import (DifferentialDrive, DriveLimits, Holonomic3D, Pose,
-                                      quaternion_from_rotation, rotation_from_quaternion,
-                                      rotation_from_rpy, rpy_from_rotation, se3_exp, Twist,
-                                      wrap_angle)
+from ltmap_ros.synth.kinematics import (DifferentialDrive, DriveLimits, Holonomic3D, Pose,
+                                        quaternion_from_rotation, rotation_from_quaternion,
+                                        rotation_from_rpy, rpy_from_rotation, se3_exp, Twist,
+                                        wrap_angle)
 
 angles = st.floats(-math.pi, math.pi, allow_nan=False)
 

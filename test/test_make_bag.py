@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from ltmap_ros.bag.make_bag_cli import default_camera_yaml, ProgressBar
 from ltmap_ros.bag.reader import BagReader
 from ltmap_ros.cli import main
+from ltmap_ros.cli.make_bag import default_camera_yaml, ProgressBar
 
 SMALL = ['--route', 'straight', '--length-m', '1.5', '--rate', '4', '--state-rate', '10',
          '--scale', '0.25', '--quiet']

@@ -10,8 +10,8 @@ import pytest
 from ltmap_ros.core.errors import ConfigError, ViewframeError
 from ltmap_ros.core.navigator import NavigatorConfig
 from ltmap_ros.core.tree import TreeConfig
-from ltmap_ros.sim import paper
-from ltmap_ros.sim.evaluate import PaperParameters
+from ltmap_ros.paper import simulation as paper
+from ltmap_ros.paper.evaluate import PaperParameters
 
 
 def _angles_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from ltmap_ros.core.errors import ConfigError
-from ltmap_ros.sim.kinematics import Pose
-from ltmap_ros.sim.render import (feature_accuracy, LABEL_GROUND, LABEL_INVALID, LABEL_OCCLUDER,
-                                  LABEL_SKY, Renderer, RenderOptions)
-from ltmap_ros.sim.world import SKY, World
+from ltmap_ros.synth.kinematics import Pose
+from ltmap_ros.synth.render import (feature_accuracy, LABEL_GROUND, LABEL_INVALID, LABEL_OCCLUDER,
+                                    LABEL_SKY, Renderer, RenderOptions)
+from ltmap_ros.synth.world import SKY, World
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 CLEAN = RenderOptions(noise_std=0.0, blur_sigma_px=0.0)

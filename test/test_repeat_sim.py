@@ -13,12 +13,12 @@ import pytest
 import yaml
 
 from ltmap_ros.cli import main
+from ltmap_ros.cli.repeat_sim import parse_seeds
 from ltmap_ros.core.errors import ConfigError
 from ltmap_ros.core.tree import LandmarkTree
 from ltmap_ros.repeat import controller_from_parameters, RepeatParameters
-from ltmap_ros.sim.repeat_sim import (plot_run, RepeatSimConfig, RepeatSimulation,
-                                      start_pose)
-from ltmap_ros.sim.repeat_sim_cli import parse_seeds
+from ltmap_ros.synth.repeat_sim import (plot_run, RepeatSimConfig, RepeatSimulation,
+                                        start_pose)
 from ltmap_ros.teach import TeachParameters, TeachSession
 
 REPO = Path(__file__).resolve().parents[1]
@@ -30,9 +30,9 @@ SMALL = {'orb_n_features': 300, 'orb_edge_threshold': 15, 'orb_patch_size': 15}
 @pytest.fixture(scope='module')
 def small_world(tmp_path_factory):
     """Return a straight 8 m route, a half-size copy of the default camera, and a taught map."""
-    from ltmap_ros.sim.render import Renderer, RenderOptions
-    from ltmap_ros.sim.route import RouteConfig
-    from ltmap_ros.sim.world import World
+    from ltmap_ros.synth.render import Renderer, RenderOptions
+    from ltmap_ros.synth.route import RouteConfig
+    from ltmap_ros.synth.world import World
     from ltmap_ros.vision.camera import load_camera
 
     folder = tmp_path_factory.mktemp('repeat_sim')
@@ -53,7 +53,7 @@ def small_world(tmp_path_factory):
 
 
 def run_once(small_world, reverse: bool, **overrides):
-    from ltmap_ros.sim.kinematics import DifferentialDrive, DriveLimits
+    from ltmap_ros.synth.kinematics import DifferentialDrive, DriveLimits
 
     params = RepeatParameters(camera_yaml=str(small_world['camera_yaml']),
                               direction='reverse' if reverse else 'forward', **SMALL,

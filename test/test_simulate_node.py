@@ -24,9 +24,9 @@ from ltmap_ros.core.errors import ConfigError
 from ltmap_ros.ros.common import (image_to_array, latched_qos, make_twist, odometry_yaw,
                                   parse_json_message, sensor_qos, time_ns)
 from ltmap_ros.ros.simulate_node import build_simulator, SimulateConfig, SimulateNode
-from ltmap_ros.sim.closed_loop import ClosedLoopConfig, ClosedLoopSimulator, start_pose
-from ltmap_ros.sim.kinematics import Pose, Twist
-from ltmap_ros.sim.route import Route
+from ltmap_ros.synth.closed_loop import ClosedLoopConfig, ClosedLoopSimulator, start_pose
+from ltmap_ros.synth.kinematics import Pose, Twist
+from ltmap_ros.synth.route import Route
 from ros_support import Collector, RosTestContext, wait_for
 
 DEADLINE_S = 30.0

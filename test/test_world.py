@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from ltmap_ros.core.errors import ConfigError
-from ltmap_ros.sim.route import load_route, make_route, Route, RouteConfig
-from ltmap_ros.sim.world import BoardBand, SKY, World, WorldConfig
+from ltmap_ros.synth.route import load_route, make_route, Route, RouteConfig
+from ltmap_ros.synth.world import BoardBand, SKY, World, WorldConfig
 
 
 @pytest.fixture(scope='module')

@@ -167,7 +167,7 @@ class SyntheticBagConfig:
     frame_id: str = 'camera'
 
     def __post_init__(self) -> None:
-        from ltmap_ros.sim.route import ROUTE_KINDS, check_range
+        from ltmap_ros.synth.route import ROUTE_KINDS, check_range
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ConfigError(f'seed must be an integer >= 0, got {self.seed!r}')
         if self.route_kind not in ROUTE_KINDS:
@@ -261,9 +261,9 @@ def write_synthetic_bag(out: str | Path, config: SyntheticBagConfig,
     import yaml
 
     from ltmap_ros.bag import messages
-    from ltmap_ros.sim.render import Renderer, RenderOptions
-    from ltmap_ros.sim.route import RouteConfig, load_route
-    from ltmap_ros.sim.world import World
+    from ltmap_ros.synth.render import Renderer, RenderOptions
+    from ltmap_ros.synth.route import RouteConfig, load_route
+    from ltmap_ros.synth.world import World
     from ltmap_ros.vision.camera import camera_to_dict, load_camera
 
     out = Path(out)

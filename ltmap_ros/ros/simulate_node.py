@@ -3,7 +3,7 @@
 Subscribes ``/cmd_vel`` (Twist or TwistStamped), and at the camera rate publishes
 ``/camera/image_raw`` (sensor_msgs/Image mono8), ``/odom`` (ground truth) and ``/imu``
 (orientation, angular velocity), optionally ``/clock`` (the simulated time), and a latched JSON
-``~/state``. The stepping lives in :class:`ltmap_ros.sim.closed_loop.ClosedLoopSimulator`.
+``~/state``. The stepping lives in :class:`ltmap_ros.synth.closed_loop.ClosedLoopSimulator`.
 """
 
 from __future__ import annotations
@@ -26,9 +26,9 @@ from ltmap_ros.core.errors import ConfigError
 from ltmap_ros.ros.common import (array_to_image, command_qos, ErrorCounter, json_message,
                                   latched_qos, NodeParameters, ParamSpec, run_node, sensor_qos,
                                   time_msg, twist_components)
-from ltmap_ros.sim.closed_loop import (ClosedLoopConfig, ClosedLoopSimulator, DRIVES, SimFrame,
-                                       START_MODES, start_pose)
-from ltmap_ros.sim.kinematics import Twist
+from ltmap_ros.synth.closed_loop import (ClosedLoopConfig, ClosedLoopSimulator, DRIVES, SimFrame,
+                                         START_MODES, start_pose)
+from ltmap_ros.synth.kinematics import Twist
 
 _RELIABILITIES = ('best_effort', 'reliable')
 _ROUTE_KINDS = ('random', 'straight', 's_curve')
@@ -184,9 +184,9 @@ def build_simulator(config: SimulateConfig) -> tuple[ClosedLoopSimulator, Any]:
     :raises ConfigError: for an unusable route or render option.
     :raises CameraModelError: if the camera YAML cannot be loaded.
     """
-    from ltmap_ros.sim.render import Renderer, RenderOptions
-    from ltmap_ros.sim.route import RouteConfig
-    from ltmap_ros.sim.world import World
+    from ltmap_ros.synth.render import Renderer, RenderOptions
+    from ltmap_ros.synth.route import RouteConfig
+    from ltmap_ros.synth.world import World
     from ltmap_ros.vision.camera import load_camera
 
     world = World.from_seed(config.seed, route_config=RouteConfig(

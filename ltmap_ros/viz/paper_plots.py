@@ -43,7 +43,7 @@ def plot_homing_fields(fields: Sequence[tuple[str, object]], path: str | Path) -
     """Draw Fig. 5: unit homing vectors on a grid, streamlines from the border, landmarks, goal.
 
     :param fields: ``(title, HomingField)`` per panel (see
-        :func:`ltmap_ros.sim.paper.homing_field`).
+        :func:`ltmap_ros.paper.simulation.homing_field`).
     :param path: PNG to write.
     :returns: the PNG path.
     """

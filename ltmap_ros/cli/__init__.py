@@ -16,18 +16,18 @@ from ltmap_ros.core.errors import LtmapError
 
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    'make-bag': ('ltmap_ros.bag.make_bag_cli',
+    'make-bag': ('ltmap_ros.cli.make_bag',
                  'drive a route in a synthetic world and record a rosbag2 MCAP bag'),
-    'bag-info': ('ltmap_ros.bag.bag_info_cli', 'topics, types, counts and duration of a bag'),
-    'teach': ('ltmap_ros.teach_cli', 'build an LT-Map from the images in a bag'),
-    'repeat-sim': ('ltmap_ros.sim.repeat_sim_cli',
+    'bag-info': ('ltmap_ros.cli.bag_info', 'topics, types, counts and duration of a bag'),
+    'teach': ('ltmap_ros.cli.teach', 'build an LT-Map from the images in a bag'),
+    'repeat-sim': ('ltmap_ros.cli.repeat_sim',
                    'repeat a taught route in closed loop in the synthetic world'),
-    'info': ('ltmap_ros.map_cli', 'statistics of a map by level, and a drawing of its tree'),
-    'prune': ('ltmap_ros.map_prune_cli', 'prune a map to a level or an entry budget'),
-    'evaluate': ('ltmap_ros.sim.evaluate_cli',
+    'info': ('ltmap_ros.cli.info', 'statistics of a map by level, and a drawing of its tree'),
+    'prune': ('ltmap_ros.cli.prune', 'prune a map to a level or an entry budget'),
+    'evaluate': ('ltmap_ros.cli.evaluate',
                  "the paper's Section III experiments, over many seeds, with a report"),
-    'demo': ('ltmap_ros.demo_cli', 'the end-to-end demo on a synthetic world'),
-    'bench': ('ltmap_ros.bench_cli',
+    'demo': ('ltmap_ros.cli.demo', 'the end-to-end demo on a synthetic world'),
+    'bench': ('ltmap_ros.cli.bench',
               'per-stage cost, as ratios against a baseline in the same run'),
 }
 
@@ -65,7 +65,3 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f'ltmap {args.command}: interrupted', file=sys.stderr)
         return 130
-
-
-if __name__ == '__main__':
-    sys.exit(main())

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from ltmap_ros.core.errors import ConfigError
-from ltmap_ros.sim.kinematics import DifferentialDrive, DriveLimits, Holonomic3D, Pose, Twist
+from ltmap_ros.synth.kinematics import DifferentialDrive, DriveLimits, Holonomic3D, Pose, Twist
 
 DRIVES = ('differential', 'holonomic')
 START_MODES = ('route_start', 'route_end', 'explicit')
@@ -88,7 +88,7 @@ def start_pose(route: Any, mode: str, lateral_offset_m: float = 0.0,
 
     At the start or end, the pose looks along the route as driven.
 
-    :param route: a :class:`ltmap_ros.sim.route.Route`.
+    :param route: a :class:`ltmap_ros.synth.route.Route`.
     :param mode: ``'route_start'``, ``'route_end'`` or ``'explicit'``.
     :param lateral_offset_m: shift to the left of the route direction [m] (not for explicit).
     :param yaw_offset: added to the route direction [rad] (not for explicit).
@@ -115,7 +115,7 @@ class ClosedLoopSimulator:
     """A robot in a rendered world, stepped at the camera rate by outside commands.
 
     :param renderer: anything with ``render(pose) -> result`` whose ``result.image`` is the
-        (H, W) uint8 image (:class:`ltmap_ros.sim.render.Renderer`), or a plain callable
+        (H, W) uint8 image (:class:`ltmap_ros.synth.render.Renderer`), or a plain callable
         ``render(pose) -> image``.
     :param start: the start pose.
     :param config: rate, drive and limits.

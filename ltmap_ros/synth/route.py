@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from ltmap_ros.core.errors import ConfigError
-from ltmap_ros.sim.kinematics import Pose
+from ltmap_ros.synth.kinematics import Pose
 
 ROUTE_KINDS = ('random', 'straight', 's_curve')
 

@@ -491,7 +491,7 @@ class Demo:
 
     def make_bag(self) -> dict[str, Any]:
         """Drive the route in the synthetic world and record the bag (``ltmap make-bag``)."""
-        from ltmap_ros.bag.make_bag_cli import default_camera_yaml
+        from ltmap_ros.cli.make_bag import default_camera_yaml
         from ltmap_ros.bag.writer import SyntheticBagConfig, write_synthetic_bag
 
         c = self.config
@@ -804,8 +804,8 @@ def leaf_positions(tree: Any) -> np.ndarray:
 
 def world_board_positions(seed: int, length_m: float) -> np.ndarray:
     """Return the (B, 2) board centres [m] of the demo's synthetic world (for the picture)."""
-    from ltmap_ros.sim.route import RouteConfig
-    from ltmap_ros.sim.world import World
+    from ltmap_ros.synth.route import RouteConfig
+    from ltmap_ros.synth.world import World
 
     world = World.from_seed(seed, route_config=RouteConfig(kind='random', length_m=length_m))
     return np.array([board.center[:2] for board in world.boards],

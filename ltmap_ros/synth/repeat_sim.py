@@ -92,8 +92,8 @@ class RepeatSimulation:
     :param render: ``render(pose) -> (H, W) uint8`` image at a kinematics ``Pose``.
     :param controller: the repeat controller (started by :meth:`run`).
     :param robot: kinematics with ``.pose`` and ``.step(command, dt)``
-        (``DifferentialDrive`` or ``Holonomic3D`` of :mod:`ltmap_ros.sim.kinematics`).
-    :param route: the taught route (:class:`ltmap_ros.sim.route.Route`), for the deviation.
+        (``DifferentialDrive`` or ``Holonomic3D`` of :mod:`ltmap_ros.synth.kinematics`).
+    :param route: the taught route (:class:`ltmap_ros.synth.route.Route`), for the deviation.
     :param goal_xy: (2,) the taught goal [m].
     :param config: rate, time limit and success radius.
     """
@@ -121,7 +121,7 @@ class RepeatSimulation:
 
         :param progress: ``progress(frame, max_frames, step)`` after each frame.
         """
-        from ltmap_ros.sim.kinematics import Twist
+        from ltmap_ros.synth.kinematics import Twist
 
         dt = 1.0 / self.config.rate
         limit = self.max_frames()
@@ -165,7 +165,7 @@ def start_pose(route: Any, reverse: bool, config: RepeatSimConfig) -> Any:
     Reverse starts where the teach run ended, facing the way it drove: the robot has to turn
     round to go home. The same rule as the ``simulate`` node's (:func:`closed_loop.start_pose`).
     """
-    from ltmap_ros.sim.closed_loop import start_pose as closed_loop_start_pose
+    from ltmap_ros.synth.closed_loop import start_pose as closed_loop_start_pose
 
     return closed_loop_start_pose(route, 'route_end' if reverse else 'route_start',
                                   lateral_offset_m=config.start_offset,

@@ -64,7 +64,7 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
 
 def default_params_file(name: str) -> Path:
     """Return the package's ``config/<name>`` (source tree, else the installed share dir)."""
-    here = Path(__file__).resolve().parents[1] / 'config' / name
+    here = Path(__file__).resolve().parents[2] / 'config' / name
     if here.is_file():
         return here
     try:

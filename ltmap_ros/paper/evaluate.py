@@ -20,8 +20,8 @@ import numpy as np
 from ltmap_ros.core.errors import ConfigError
 from ltmap_ros.core.navigator import NavigatorConfig
 from ltmap_ros.core.tree import TreeConfig
-from ltmap_ros.sim.paper import (BearingSensor, flat_map, learning_walk, LearningConfig,
-                                 make_world, navigate, RunConfig, Scenario, Teaching, World)
+from ltmap_ros.paper.simulation import (BearingSensor, flat_map, learning_walk, LearningConfig,
+                                        make_world, navigate, RunConfig, Scenario, Teaching, World)
 
 # Stream identifiers for the per-seed random generators (world+teaching, navigation runs):
 # each run of a seed gets its own reproducible noise, whatever set of levels is evaluated.
@@ -518,7 +518,7 @@ def write_plots(config: EvaluationConfig, results: Sequence[SeedResult], out_dir
     """
     from pathlib import Path
 
-    from ltmap_ros.sim.paper import homing_field
+    from ltmap_ros.paper.simulation import homing_field
     from ltmap_ros.viz.paper_plots import (RunPanel, plot_accuracy_memory, plot_homing_fields,
                                            plot_runs_2d, plot_runs_3d)
     from ltmap_ros.viz.tree_plot import save_tree_plot

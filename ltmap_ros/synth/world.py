@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from ltmap_ros.core.errors import ConfigError
-from ltmap_ros.sim.route import check_range, make_route, Route, RouteConfig
+from ltmap_ros.synth.route import check_range, make_route, Route, RouteConfig
 
 SKY = -1  # landmark id of skyline features (they belong to no board)
 

@@ -24,7 +24,7 @@ VARIANTS = (('forward', False, None), ('forward, pruned', False, 'fraction'),
 def _seed_job(job: dict[str, Any]) -> list[dict[str, Any]]:
     """Make the bag and the map of one seed and run every variant; return the summaries."""
     from ltmap_ros.cli import main
-    from ltmap_ros.sim.repeat_sim_cli import simulate
+    from ltmap_ros.cli.repeat_sim import simulate
 
     seed = job['seed']
     workdir = Path(job['workdir'])
@@ -106,8 +106,8 @@ def table(results: list[dict[str, Any]], radius: float) -> str:
 
 def run_batch(args: argparse.Namespace) -> int:
     """Run the batch described by the ``ltmap repeat-sim --seeds`` options; return 0."""
-    from ltmap_ros.sim.repeat_sim_cli import parse_seeds
-    from ltmap_ros.teach_cli import parse_overrides
+    from ltmap_ros.cli.repeat_sim import parse_seeds
+    from ltmap_ros.cli.teach import parse_overrides
 
     seeds = parse_seeds(args.seeds)
     workdir = Path(args.workdir)

@@ -62,11 +62,11 @@ def run(args: argparse.Namespace) -> int:
     from ltmap_ros.core.tree import LandmarkTree
     from ltmap_ros.params import load_parameters
     from ltmap_ros.repeat import REPEAT_NODE_NAME, RepeatController, RepeatParameters
-    from ltmap_ros.sim.render import Renderer
-    from ltmap_ros.sim.route import RouteConfig
-    from ltmap_ros.sim.world import World
+    from ltmap_ros.synth.render import Renderer
+    from ltmap_ros.synth.route import RouteConfig
+    from ltmap_ros.synth.world import World
     from ltmap_ros.teach import TEACH_NODE_NAME, TeachParameters, TeachSession
-    from ltmap_ros.teach_cli import default_params_file
+    from ltmap_ros.cli.teach import default_params_file
     from ltmap_ros.vision.camera import load_camera
 
     if args.frames < 2 or args.repeats < 1:

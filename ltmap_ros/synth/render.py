@@ -23,9 +23,9 @@ from typing import Any, Callable
 import numpy as np
 
 from ltmap_ros.core.errors import ConfigError
-from ltmap_ros.sim.kinematics import Pose
-from ltmap_ros.sim.route import check_range
-from ltmap_ros.sim.world import SKY, World
+from ltmap_ros.synth.kinematics import Pose
+from ltmap_ros.synth.route import check_range
+from ltmap_ros.synth.world import SKY, World
 
 # Labels of the per-pixel id buffer besides board ids (>= 0).
 LABEL_SKY = SKY
@@ -151,7 +151,7 @@ class RenderResult:
 
 
 class Renderer:
-    """Draws a :class:`~ltmap_ros.sim.world.World` as seen by a camera on the robot.
+    """Draws a :class:`~ltmap_ros.synth.world.World` as seen by a camera on the robot.
 
     :param world: what to draw
     :param camera: any camera model with ``bearing_map()``, ``valid_mask()``,
@@ -293,7 +293,7 @@ class Renderer:
     def render(self, pose: Pose | Any) -> RenderResult:
         """Render the view from ``pose``.
 
-        :param pose: a :class:`~ltmap_ros.sim.kinematics.Pose`, ``(x, y, z, yaw)``,
+        :param pose: a :class:`~ltmap_ros.synth.kinematics.Pose`, ``(x, y, z, yaw)``,
             ``(x, y, yaw)``, ``(x, y, z, roll, pitch, yaw)`` or ``(position, rotation)``
         :returns: the image and its ground truth
         """
@@ -765,7 +765,7 @@ def measure(seed: int = 3, camera_yaml: str | None = None, step_m: float = 2.0,
     if threads is not None:
         cv2.setNumThreads(threads)
     if camera_yaml is None:
-        from ltmap_ros.bag.make_bag_cli import default_camera_yaml
+        from ltmap_ros.cli.make_bag import default_camera_yaml
         camera_yaml = str(default_camera_yaml())
     camera = load_camera(camera_yaml)
     world = World.from_seed(seed)
@@ -802,7 +802,7 @@ def measure(seed: int = 3, camera_yaml: str | None = None, step_m: float = 2.0,
     }
 
 
-if __name__ == '__main__':  # python -m ltmap_ros.sim.render [--seed S] [--step M] [--json]
+if __name__ == '__main__':  # python -m ltmap_ros.synth.render [--seed S] [--step M] [--json]
     import argparse
     import json
 

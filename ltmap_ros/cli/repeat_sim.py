@@ -118,7 +118,7 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
     """Run one closed-loop repeat of a map in the world of ``seed``; return the JSON summary.
 
     The summary holds ``arrived``, ``goal_error_m``, ``mean_path_deviation_m``, ``frames``,
-    ``lost_frames`` (see :class:`~ltmap_ros.sim.repeat_sim.RepeatSimResult`) and the map's
+    ``lost_frames`` (see :class:`~ltmap_ros.synth.repeat_sim.RepeatSimResult`) and the map's
     size (``viewframes``, ``entries``, ``entries_fraction`` of the loaded map).
 
     :param localise: let the navigator localise the robot; otherwise (and unless the
@@ -132,13 +132,13 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
     from ltmap_ros.core.tree import LandmarkTree
     from ltmap_ros.params import load_parameters
     from ltmap_ros.repeat import controller_from_parameters, REPEAT_NODE_NAME, RepeatParameters
-    from ltmap_ros.sim.kinematics import DifferentialDrive, DriveLimits, Holonomic3D
-    from ltmap_ros.sim.render import Renderer, RenderOptions
-    from ltmap_ros.sim.repeat_sim import (plot_run, RepeatSimConfig, RepeatSimulation,
-                                          start_pose)
-    from ltmap_ros.sim.route import RouteConfig
-    from ltmap_ros.sim.world import World
-    from ltmap_ros.teach_cli import default_params_file
+    from ltmap_ros.synth.kinematics import DifferentialDrive, DriveLimits, Holonomic3D
+    from ltmap_ros.synth.render import Renderer, RenderOptions
+    from ltmap_ros.synth.repeat_sim import (plot_run, RepeatSimConfig, RepeatSimulation,
+                                            start_pose)
+    from ltmap_ros.synth.route import RouteConfig
+    from ltmap_ros.synth.world import World
+    from ltmap_ros.cli.teach import default_params_file
     from ltmap_ros.vision.camera import load_camera
 
     values = dict(overrides or {})
@@ -206,10 +206,10 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
 
 def run(args: argparse.Namespace) -> int:
     """Run ``ltmap repeat-sim``; return the exit code (0 when the robot arrived)."""
-    from ltmap_ros.teach_cli import parse_overrides
+    from ltmap_ros.cli.teach import parse_overrides
 
     if args.seeds is not None:
-        from ltmap_ros.sim.repeat_sim_batch import run_batch
+        from ltmap_ros.synth.batch import run_batch
 
         return run_batch(args)
     if args.map is None:

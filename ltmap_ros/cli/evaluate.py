@@ -40,7 +40,7 @@ def _levels(text: str) -> tuple[int | None, ...]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register the options of ``ltmap evaluate`` (defaults: the paper's 2D scenario)."""
-    from ltmap_ros.sim.evaluate import PaperParameters
+    from ltmap_ros.paper.evaluate import PaperParameters
     tuned = PaperParameters()
     world = parser.add_argument_group('scenario (defaults: the paper; --dim 3 switches them)')
     world.add_argument('--dim', type=int, choices=(2, 3), default=2,
@@ -91,17 +91,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _parameters(args: argparse.Namespace):
-    from ltmap_ros.sim.evaluate import PaperParameters
+    from ltmap_ros.paper.evaluate import PaperParameters
     overrides = {name: getattr(args, name) for name in PaperParameters().describe()
                  if getattr(args, name, None) is not None}
     return PaperParameters(**overrides)
 
 
 def build_config(args: argparse.Namespace):
-    """Return the :class:`~ltmap_ros.sim.evaluate.EvaluationConfig` the options describe."""
+    """Return the :class:`~ltmap_ros.paper.evaluate.EvaluationConfig` the options describe."""
     from ltmap_ros.core.errors import ConfigError
-    from ltmap_ros.sim.evaluate import EvaluationConfig
-    from ltmap_ros.sim.paper import RunConfig, Scenario
+    from ltmap_ros.paper.evaluate import EvaluationConfig
+    from ltmap_ros.paper.simulation import RunConfig, Scenario
     scenario = Scenario.paper(args.dim, landmarks=args.landmarks, box=args.box,
                               waypoints=args.waypoints, waypoint_margin=args.waypoint_margin,
                               noise_var_deg2=args.noise_var_deg2, outliers=args.outliers,
@@ -120,7 +120,7 @@ def build_config(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     """Run the evaluation, print the table, write the report (and the JSON)."""
-    from ltmap_ros.sim.evaluate import Progress, evaluate, format_table, summarise, write_report
+    from ltmap_ros.paper.evaluate import Progress, evaluate, format_table, summarise, write_report
     config = build_config(args)
     args.out.mkdir(parents=True, exist_ok=True)
     progress = None if args.quiet else Progress(config.seeds)
