@@ -5,6 +5,10 @@ comment (what it does, unit, range) and its default; ``test_teach.py`` checks th
 ``config/`` hold exactly the tables' parameters and defaults, so edit the tables
 (:class:`ltmap_ros.teach.TeachParameters`, :class:`ltmap_ros.repeat.RepeatParameters`), then
 run this.
+
+Also the lookups of the package's configuration files: :func:`default_params_file` and
+:func:`default_camera_yaml` find a file of ``config/`` (in the source tree, else in the installed
+share folder), and :func:`parse_overrides` reads the ``-p NAME:=VALUE`` options of ``ltmap``.
 """
 
 from __future__ import annotations
@@ -12,8 +16,13 @@ from __future__ import annotations
 import os
 from pathlib import Path
 import sys
+from typing import Any
 
+from ltmap_ros.core.errors import ConfigError
 from ltmap_ros.params import render_parameter_file
+
+CONFIG_DIR = Path(__file__).resolve().parents[1] / 'config'
+DEFAULT_CAMERA = 'camera_catadioptric.yaml'
 
 TEACH_HEADER = """Parameters of the teach node (ros2 run ltmap_ros teach --ros-args \
 --params-file ...)
@@ -27,6 +36,58 @@ REPEAT_HEADER = """Parameters of the repeat node (ros2 run ltmap_ros repeat --ro
 and of `ltmap repeat-sim --params config/repeat.yaml`. Every parameter, with what it does, its
 unit and its allowed range; the table is ltmap_ros.repeat.RepeatParameters (the single source
 of truth). Angles are in degrees here (*_deg) and radians inside the code."""
+
+
+def parse_overrides(items: list[str]) -> dict[str, Any]:
+    """Return ``{name: value}`` from ``NAME:=VALUE`` (or ``NAME=VALUE``) strings, YAML values.
+
+    :raises ConfigError: for an item without ``:=`` or ``=``.
+    """
+    import yaml
+
+    values: dict[str, Any] = {}
+    for item in items:
+        name, sep, text = item.partition(':=')
+        if not sep:
+            name, sep, text = item.partition('=')
+        if not sep or not name:
+            raise ConfigError(f'parameter override {item!r} is not NAME:=VALUE')
+        values[name.strip()] = yaml.safe_load(text)
+    return values
+
+
+def default_params_file(name: str) -> Path:
+    """Return the package's ``config/<name>`` (source tree, else the installed share dir)."""
+    here = CONFIG_DIR / name
+    if here.is_file():
+        return here
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        return Path(get_package_share_directory('ltmap_ros')) / 'config' / name
+    except Exception:  # noqa: BLE001 - not installed: report the source path
+        return here
+
+
+def default_camera_yaml() -> Path:
+    """Return the package's default camera YAML (source tree, else the installed share dir).
+
+    :raises ConfigError: if neither exists.
+    """
+    here = CONFIG_DIR / DEFAULT_CAMERA
+    if here.is_file():
+        return here
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        shared = Path(get_package_share_directory('ltmap_ros')) / 'config' / DEFAULT_CAMERA
+    except Exception as error:  # noqa: BLE001 - ament raises its own lookup errors
+        raise ConfigError(f'no camera given and the default camera {here} is missing and '
+                          f'ltmap_ros is not installed ({error})') from error
+    if not shared.is_file():
+        raise ConfigError(f'no camera given and the default camera is neither at {here} nor '
+                          f'at {shared}')
+    return shared
 
 
 def write_config_files(folder: str | Path) -> list[Path]:

@@ -147,6 +147,8 @@ class CameraInputParameters:
             folder = folder if folder.is_dir() else folder.parent
             if (folder / 'camera.yaml').is_file():
                 return folder / 'camera.yaml'
+        from ltmap_ros.param_files import default_camera_yaml
+
         return default_camera_yaml()
 
     def make_extractor(self, beside: str | Path | None = None) -> Any:
@@ -156,27 +158,6 @@ class CameraInputParameters:
 
         return OrbLandmarkExtractor(load_camera(self.resolve_camera_yaml(beside)),
                                     self.orb_config())
-
-
-def default_camera_yaml() -> Path:
-    """Return the package's default camera YAML (source tree, else the installed share dir).
-
-    :raises ConfigError: if neither exists.
-    """
-    here = Path(__file__).resolve().parents[1] / 'config' / 'camera_catadioptric.yaml'
-    if here.is_file():
-        return here
-    try:
-        from ament_index_python.packages import get_package_share_directory
-
-        shared = Path(get_package_share_directory('ltmap_ros')) / 'config' / \
-            'camera_catadioptric.yaml'
-    except Exception as error:  # noqa: BLE001 - ament raises its own lookup errors
-        raise ConfigError(f'no camera_yaml given and the default camera {here} is missing '
-                          f'({error})') from error
-    if not shared.is_file():
-        raise ConfigError(f'no camera_yaml given and the default camera {shared} is missing')
-    return shared
 
 
 @dataclass(frozen=True)

@@ -13,8 +13,9 @@ import yaml
 
 from ltmap_ros.bag import messages as M
 from ltmap_ros.bag.reader import BagReader, RawMessage
-from ltmap_ros.bag.writer import BagWriter, SyntheticBagConfig, write_synthetic_bag
+from ltmap_ros.bag.writer import BagWriter
 from ltmap_ros.core.errors import BagError, ConfigError
+from ltmap_ros.synth.bag import SyntheticBagConfig, write_synthetic_bag
 
 CAMERA = Path(__file__).resolve().parents[1] / 'config' / 'camera_catadioptric.yaml'
 

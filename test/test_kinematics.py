@@ -10,11 +10,11 @@ from hypothesis import strategies as st
 import numpy as np
 import pytest
 
+from ltmap_ros.core.angles import wrap_angle
 from ltmap_ros.core.errors import ConfigError
 from ltmap_ros.synth.kinematics import (DifferentialDrive, DriveLimits, Holonomic3D, Pose,
                                         quaternion_from_rotation, rotation_from_quaternion,
-                                        rotation_from_rpy, rpy_from_rotation, se3_exp, Twist,
-                                        wrap_angle)
+                                        rotation_from_rpy, rpy_from_rotation, se3_exp, Twist)
 
 angles = st.floats(-math.pi, math.pi, allow_nan=False)
 

@@ -11,7 +11,8 @@ import pytest
 
 from ltmap_ros.bag.reader import BagReader
 from ltmap_ros.cli import main
-from ltmap_ros.cli.make_bag import default_camera_yaml, ProgressBar
+from ltmap_ros.cli.make_bag import ProgressBar
+from ltmap_ros.param_files import default_camera_yaml
 
 SMALL = ['--route', 'straight', '--length-m', '1.5', '--rate', '4', '--state-rate', '10',
          '--scale', '0.25', '--quiet']

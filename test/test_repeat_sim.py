@@ -13,10 +13,10 @@ import pytest
 import yaml
 
 from ltmap_ros.cli import main
-from ltmap_ros.cli.repeat_sim import parse_seeds
 from ltmap_ros.core.errors import ConfigError
 from ltmap_ros.core.tree import LandmarkTree
 from ltmap_ros.repeat import controller_from_parameters, RepeatParameters
+from ltmap_ros.synth.batch import parse_seeds
 from ltmap_ros.synth.repeat_sim import (plot_run, RepeatSimConfig, RepeatSimulation,
                                         start_pose)
 from ltmap_ros.teach import TeachParameters, TeachSession

@@ -289,7 +289,7 @@ def test_teach_command_gives_the_same_map_as_the_session(tiny_bag, tmp_path):
     from ltmap_ros.bag.reader import BagReader
     from ltmap_ros.cli import main
     from ltmap_ros.core.tree import LandmarkTree
-    from ltmap_ros.cli.teach import bag_frames
+    from ltmap_ros.bag.frames import bag_frames
 
     out, summary = tmp_path / 'route.ltmap', tmp_path / 'route.json'
     assert main(['teach', str(tiny_bag), '--out', str(out), '--json', str(summary),

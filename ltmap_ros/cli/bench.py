@@ -60,13 +60,13 @@ def run(args: argparse.Namespace) -> int:
     from ltmap_ros.core.matching import match_viewframes
     from ltmap_ros.core.navigator import Navigator
     from ltmap_ros.core.tree import LandmarkTree
+    from ltmap_ros.param_files import default_params_file
     from ltmap_ros.params import load_parameters
     from ltmap_ros.repeat import REPEAT_NODE_NAME, RepeatController, RepeatParameters
     from ltmap_ros.synth.render import Renderer
     from ltmap_ros.synth.route import RouteConfig
     from ltmap_ros.synth.world import World
     from ltmap_ros.teach import TEACH_NODE_NAME, TeachParameters, TeachSession
-    from ltmap_ros.cli.teach import default_params_file
     from ltmap_ros.vision.camera import load_camera
 
     if args.frames < 2 or args.repeats < 1:

@@ -53,28 +53,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--quiet', action='store_true', help='no progress bar')
 
 
-def default_camera_yaml() -> Path:
-    """Return the package's default camera YAML (source tree, else the installed share).
-
-    :raises ConfigError: if neither exists
-    """
-    from ltmap_ros.core.errors import ConfigError
-
-    name = 'camera_catadioptric.yaml'
-    here = Path(__file__).resolve().parents[2] / 'config' / name
-    if here.is_file():
-        return here
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        shared = Path(get_package_share_directory('ltmap_ros')) / 'config' / name
-    except Exception as error:  # noqa: BLE001 - ament raises its own lookup errors
-        raise ConfigError(f'default camera {here} is missing and ltmap_ros is not installed '
-                          f'({error}); pass --camera') from error
-    if not shared.is_file():
-        raise ConfigError(f'default camera not found at {here} or {shared}; pass --camera')
-    return shared
-
-
 class ProgressBar:
     """A one-line progress bar on a stream (a line per 10 % when it is not a terminal).
 
@@ -111,8 +89,9 @@ class ProgressBar:
 
 def run(args: argparse.Namespace) -> int:
     """Make the bag; return 0."""
-    from ltmap_ros.bag.writer import SyntheticBagConfig, write_synthetic_bag
     from ltmap_ros.core.errors import BagError
+    from ltmap_ros.param_files import default_camera_yaml
+    from ltmap_ros.synth.bag import SyntheticBagConfig, write_synthetic_bag
 
     if args.out.exists():
         raise BagError(f'{args.out} exists already; refusing to overwrite it')

@@ -25,7 +25,6 @@ import json
 import math
 from pathlib import Path
 import sys
-import time
 from typing import Any
 
 from ltmap_ros.core.errors import ConfigError
@@ -88,130 +87,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        help='batch mode: override a teach parameter; repeatable')
 
 
-def parse_seeds(text: str) -> list[int]:
-    """Return the seeds of ``'0-19'``, ``'3'`` or ``'1,5,7-9'``.
+def batch_config(args: argparse.Namespace) -> Any:
+    """Return the :class:`~ltmap_ros.synth.batch.BatchConfig` of the batch-mode options."""
+    from ltmap_ros.param_files import parse_overrides
+    from ltmap_ros.synth.batch import BatchConfig
 
-    :raises ConfigError: for anything else.
-    """
-    seeds: list[int] = []
-    try:
-        for part in text.split(','):
-            if '-' in part.strip()[1:]:
-                low, high = part.split('-', 1)
-                seeds.extend(range(int(low), int(high) + 1))
-            else:
-                seeds.append(int(part))
-    except ValueError as error:
-        raise ConfigError(f'--seeds {text!r} is not like 0-19 or 1,5,7') from error
-    if not seeds:
-        raise ConfigError(f'--seeds {text!r} names no seed')
-    return seeds
-
-
-def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path | None = None,
-             overrides: dict[str, Any] | None = None, prune_level: int | None = None,
-             entries_fraction: float | None = None, camera: str | None = None,
-             length_m: float = 100.0, route_kind: str = 'random', rate: float = 5.0,
-             start_offset: float = 0.0, start_yaw: float = 0.0, time_factor: float = 3.0,
-             out_png: Path | None = None, progress: bool = False,
-             localise: bool = False) -> dict[str, Any]:
-    """Run one closed-loop repeat of a map in the world of ``seed``; return the JSON summary.
-
-    The summary holds ``arrived``, ``goal_error_m``, ``mean_path_deviation_m``, ``frames``,
-    ``lost_frames`` (see :class:`~ltmap_ros.synth.repeat_sim.RepeatSimResult`) and the map's
-    size (``viewframes``, ``entries``, ``entries_fraction`` of the loaded map).
-
-    :param localise: let the navigator localise the robot; otherwise (and unless the
-        parameters name a ``start``) it is told it starts at the route's first viewframe (the
-        last with ``reverse``), where the simulation puts it.
-    """
-    import dataclasses
-
-    import numpy as np
-
-    from ltmap_ros.core.tree import LandmarkTree
-    from ltmap_ros.params import load_parameters
-    from ltmap_ros.repeat import controller_from_parameters, REPEAT_NODE_NAME, RepeatParameters
-    from ltmap_ros.synth.kinematics import DifferentialDrive, DriveLimits, Holonomic3D
-    from ltmap_ros.synth.render import Renderer, RenderOptions
-    from ltmap_ros.synth.repeat_sim import (plot_run, RepeatSimConfig, RepeatSimulation,
-                                            start_pose)
-    from ltmap_ros.synth.route import RouteConfig
-    from ltmap_ros.synth.world import World
-    from ltmap_ros.cli.teach import default_params_file
-    from ltmap_ros.vision.camera import load_camera
-
-    values = dict(overrides or {})
-    if camera is not None:
-        values['camera_yaml'] = str(camera)
-    if prune_level is not None:
-        values['prune_level'] = prune_level
-    values['direction'] = 'reverse' if reverse else 'forward'
-    params = load_parameters(RepeatParameters, params_file or default_params_file('repeat.yaml'),
-                             REPEAT_NODE_NAME, values)
-    full = LandmarkTree.load(map_path)
-    full_entries = full.stats().entries
-    tree = params.load_map(str(map_path))
-    if entries_fraction is not None:
-        if not 0.0 < entries_fraction <= 1.0:
-            raise ConfigError(f'--entries-fraction is {entries_fraction}; allowed (0, 1]')
-        tree.fit_budget(int(math.floor(entries_fraction * full_entries)),
-                        strategy=params.budget_strategy)
-    if not localise and params.start < 0:
-        params = dataclasses.replace(params, start=len(tree) - 1 if reverse else 0)
-    world = World.from_seed(seed, route_config=RouteConfig(kind=route_kind, length_m=length_m))
-    params = dataclasses.replace(params,
-                                 camera_yaml=str(params.resolve_camera_yaml(map_path.parent)))
-    camera_model = load_camera(params.camera_yaml)
-    renderer = Renderer(world, camera_model, RenderOptions(seed=seed))
-    controller = controller_from_parameters(params, tree)
-    sim_config = RepeatSimConfig(rate=rate, time_factor=time_factor, start_offset=start_offset,
-                                 start_yaw_offset=start_yaw)
-    limits = DriveLimits(max_linear_speed=params.max_linear_speed,
-                         max_angular_speed=params.max_angular_speed)
-    pose = start_pose(world.route, reverse, sim_config)
-    robot = Holonomic3D(pose, limits) if params.drive == 'holonomic' \
-        else DifferentialDrive(pose, limits)
-    goal = world.route.xy_at(0.0 if reverse else world.route.length)
-    simulation = RepeatSimulation(lambda p: renderer.render(p).image, controller, robot,
-                                  world.route, goal, sim_config)
-
-    def report(frame: int, limit: int, step: Any) -> None:
-        if frame % 10 == 0 or step.state in ('arrived', 'lost'):
-            print(f'\rrepeat-sim: frame {frame}/{limit} {step.state:10s} target '
-                  f'{step.target}/{step.goal}', end='', file=sys.stderr)
-
-    started = time.perf_counter()
-    result = simulation.run(report if progress else None)
-    if progress:
-        print('', file=sys.stderr)
-    stats = tree.stats()
-    summary = result.summary()
-    summary.update({'seed': seed, 'reverse': reverse, 'viewframes': int(stats.viewframes),
-                    'entries': int(stats.entries),
-                    'entries_fraction': float(stats.entries) / max(full_entries, 1),
-                    'depth': int(stats.depth), 'budget_strategy': params.budget_strategy,
-                    'wall_time_s': time.perf_counter() - started})
-    if out_png is not None:
-        Path(out_png).parent.mkdir(parents=True, exist_ok=True)
-        leaves = np.array([leaf.position[:2] for leaf in tree.leaves()
-                           if leaf.position is not None]).reshape(-1, 2)
-        title = (f'seed {seed}, {"reverse" if reverse else "forward"}, '
-                 f'{stats.viewframes} viewframes, {stats.entries} entries '
-                 f'({100 * summary["entries_fraction"]:.0f} % of the map)')
-        plot_run(world.route, result, out_png, title=title, leaves_xy=leaves,
-                 board_xy=np.asarray(world.board_centers())[:, :2])
-    return summary
+    return BatchConfig(
+        length_m=args.length_m, route=args.route, bag_rate=args.bag_rate,
+        bag_speed=args.bag_speed, teach_params=args.teach_params,
+        teach_overrides=list(args.teach_overrides), params=args.params,
+        overrides=parse_overrides(args.overrides), prune_level=args.prune_level,
+        entries_fraction=args.entries_fraction or 0.35, camera=args.camera, rate=args.rate,
+        start_offset=args.start_offset, start_yaw=math.radians(args.start_yaw_deg),
+        time_factor=args.time_factor)
 
 
 def run(args: argparse.Namespace) -> int:
     """Run ``ltmap repeat-sim``; return the exit code (0 when the robot arrived)."""
-    from ltmap_ros.cli.teach import parse_overrides
+    from ltmap_ros.param_files import parse_overrides
+    from ltmap_ros.synth.repeat_sim import simulate
 
     if args.seeds is not None:
-        from ltmap_ros.synth.batch import run_batch
+        from ltmap_ros.synth.batch import parse_seeds, run_batch
 
-        return run_batch(args)
+        return run_batch(parse_seeds(args.seeds), Path(args.workdir), batch_config(args),
+                         args.jobs)
     if args.map is None:
         raise ConfigError('--map is required (or --seeds for batch mode)')
     summary = simulate(args.map, args.seed, args.reverse, args.params,

@@ -491,8 +491,8 @@ class Demo:
 
     def make_bag(self) -> dict[str, Any]:
         """Drive the route in the synthetic world and record the bag (``ltmap make-bag``)."""
-        from ltmap_ros.cli.make_bag import default_camera_yaml
-        from ltmap_ros.bag.writer import SyntheticBagConfig, write_synthetic_bag
+        from ltmap_ros.param_files import default_camera_yaml
+        from ltmap_ros.synth.bag import SyntheticBagConfig, write_synthetic_bag
 
         c = self.config
         started = time.monotonic()

@@ -172,7 +172,7 @@ class SimulateConfig:
         """Return the camera YAML to load (the package default when none is given)."""
         if self.camera_yaml:
             return Path(self.camera_yaml).expanduser()
-        from ltmap_ros.teach import default_camera_yaml
+        from ltmap_ros.param_files import default_camera_yaml
         return default_camera_yaml()
 
 

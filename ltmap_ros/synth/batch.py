@@ -1,65 +1,148 @@
-"""Batch mode of ``ltmap repeat-sim``: make-bag -> teach -> repeat (4 ways) over many seeds.
+"""Batch mode of ``ltmap repeat-sim``: make a bag, teach it, repeat it (4 ways) over many seeds.
 
-For every seed: ``ltmap make-bag`` writes the bag of the seed's route, ``ltmap teach`` builds
-its map (the same code path as the teach node), and the map is repeated forwards and in reverse,
-whole and pruned to ``--entries-fraction`` (default 0.35) of its entries. Results go to
-``WORKDIR/results.json`` (every run) and ``WORKDIR/table.md`` (the summary table).
+For every seed: :func:`~ltmap_ros.synth.bag.write_synthetic_bag` records the bag of the seed's
+route (as ``ltmap make-bag`` does), :func:`~ltmap_ros.bag.frames.teach_from_bag` builds its map
+(as ``ltmap teach`` does: the same code path as the teach node), and the map is repeated
+forwards and in reverse, whole and pruned to ``entries_fraction`` (default 0.35) of its entries.
+Results go to ``WORKDIR/results.json`` (every run) and ``WORKDIR/table.md`` (the summary table).
 """
 
 from __future__ import annotations
 
-import argparse
+from dataclasses import dataclass, field
 import json
-import math
 import multiprocessing
 from pathlib import Path
 import sys
 import time
 from typing import Any
 
+from ltmap_ros.core.errors import ConfigError, LtmapError
+
 VARIANTS = (('forward', False, None), ('forward, pruned', False, 'fraction'),
             ('reverse', True, None), ('reverse, pruned', True, 'fraction'))
 
 
-def _seed_job(job: dict[str, Any]) -> list[dict[str, Any]]:
-    """Make the bag and the map of one seed and run every variant; return the summaries."""
-    from ltmap_ros.cli import main
-    from ltmap_ros.cli.repeat_sim import simulate
+@dataclass(frozen=True)
+class BatchConfig:
+    """What every seed of a batch does (the ``ltmap repeat-sim`` batch-mode options).
 
-    seed = job['seed']
-    workdir = Path(job['workdir'])
+    :param length_m: route length of the bags [m].
+    :param route: route kind of the bags (``random``, ``straight``, ``s_curve``).
+    :param bag_rate: camera rate of the bags [Hz] (None: make-bag's default).
+    :param bag_speed: cruising speed of the bags [m/s] (None: make-bag's default).
+    :param teach_params: teach parameter file (None: the package's config/teach.yaml).
+    :param teach_overrides: teach parameter overrides, ``NAME:=VALUE`` strings.
+    :param params: repeat parameter file (None: the package's config/repeat.yaml).
+    :param overrides: repeat parameter overrides ``{name: value}``.
+    :param prune_level: the pruned variants: prune to this level instead of a fraction.
+    :param entries_fraction: the pruned variants: fraction of the map's entries kept, (0, 1].
+    :param camera: camera YAML of the repeat (None: the bag's camera.yaml).
+    :param rate: camera and control rate of the repeat simulation [Hz].
+    :param start_offset: lateral offset of the start from the route [m], left positive.
+    :param start_yaw: heading offset of the start from the route direction [rad].
+    :param time_factor: give up after this times the route time at full speed.
+    """
+
+    length_m: float = 100.0
+    route: str = 'random'
+    bag_rate: float | None = None
+    bag_speed: float | None = None
+    teach_params: Path | None = None
+    teach_overrides: list[str] = field(default_factory=list)
+    params: Path | None = None
+    overrides: dict[str, Any] = field(default_factory=dict)
+    prune_level: int | None = None
+    entries_fraction: float = 0.35
+    camera: str | None = None
+    rate: float = 5.0
+    start_offset: float = 0.0
+    start_yaw: float = 0.0
+    time_factor: float = 3.0
+
+
+def parse_seeds(text: str) -> list[int]:
+    """Return the seeds of ``'0-19'``, ``'3'`` or ``'1,5,7-9'``.
+
+    :raises ConfigError: for anything else.
+    """
+    seeds: list[int] = []
+    try:
+        for part in text.split(','):
+            if '-' in part.strip()[1:]:
+                low, high = part.split('-', 1)
+                seeds.extend(range(int(low), int(high) + 1))
+            else:
+                seeds.append(int(part))
+    except ValueError as error:
+        raise ConfigError(f'--seeds {text!r} is not like 0-19 or 1,5,7') from error
+    if not seeds:
+        raise ConfigError(f'--seeds {text!r} names no seed')
+    return seeds
+
+
+def make_bag(bag: Path, seed: int, config: BatchConfig) -> None:
+    """Record the synthetic bag of ``seed`` into ``bag`` (as ``ltmap make-bag`` would)."""
+    from ltmap_ros.param_files import default_camera_yaml
+    from ltmap_ros.synth.bag import SyntheticBagConfig, write_synthetic_bag
+
+    options: dict[str, Any] = {}
+    if config.bag_rate is not None:
+        options['rate_hz'] = config.bag_rate
+    if config.bag_speed is not None:
+        options['speed_m_s'] = config.bag_speed
+    write_synthetic_bag(bag, SyntheticBagConfig(seed=seed, route_kind=config.route,
+                                                length_m=config.length_m, **options),
+                        default_camera_yaml())
+
+
+def teach_map(bag: Path, map_path: Path, summary_path: Path, config: BatchConfig) -> None:
+    """Teach ``bag`` into ``map_path`` and its JSON summary (as ``ltmap teach`` would)."""
+    from ltmap_ros.bag.frames import teach_from_bag
+    from ltmap_ros.param_files import default_params_file, parse_overrides
+    from ltmap_ros.params import load_parameters
+    from ltmap_ros.teach import TEACH_NODE_NAME, TeachParameters
+
+    params = load_parameters(TeachParameters,
+                             config.teach_params or default_params_file('teach.yaml'),
+                             TEACH_NODE_NAME, parse_overrides(config.teach_overrides))
+    session = teach_from_bag(bag, params)
+    map_path.parent.mkdir(parents=True, exist_ok=True)
+    session.save(map_path)
+    summary = session.summary()
+    summary['map'] = str(map_path)
+    summary_path.write_text(json.dumps(summary, indent=2) + '\n', encoding='utf-8')
+
+
+def _seed_job(job: tuple[int, str, BatchConfig]) -> list[dict[str, Any]]:
+    """Make the bag and the map of one seed and run every variant; return the summaries."""
+    from ltmap_ros.synth.repeat_sim import simulate
+
+    seed, folder, config = job
+    workdir = Path(folder)
     bag = workdir / f'bag_{seed}'
     map_path = workdir / f'route_{seed}.ltmap'
     started = time.perf_counter()
-    if not bag.exists():
-        argv = ['make-bag', '--out', str(bag), '--seed', str(seed),
-                '--length-m', str(job['length_m']), '--route', job['route']]
-        if job['bag_rate'] is not None:
-            argv += ['--rate', str(job['bag_rate'])]
-        if job['bag_speed'] is not None:
-            argv += ['--speed', str(job['bag_speed'])]
-        if job['quiet']:
-            argv += ['--quiet']
-        if main(argv) != 0:
-            return [{'seed': seed, 'error': 'make-bag failed'}]
-    if not map_path.exists():
-        argv = ['teach', str(bag), '--out', str(map_path), '--quiet',
-                '--json', str(workdir / f'route_{seed}.json')]
-        if job['teach_params'] is not None:
-            argv += ['--params', str(job['teach_params'])]
-        for item in job['teach_overrides']:
-            argv += ['-p', item]
-        if main(argv) != 0:
-            return [{'seed': seed, 'error': 'teach failed'}]
+    for step, done, action in (
+            ('make-bag', bag, lambda: make_bag(bag, seed, config)),
+            ('teach', map_path, lambda: teach_map(bag, map_path,
+                                                  workdir / f'route_{seed}.json', config))):
+        if done.exists():
+            continue
+        try:
+            action()
+        except LtmapError as error:
+            print(f'seed {seed}: {step} failed: {error}', file=sys.stderr, flush=True)
+            return [{'seed': seed, 'error': f'{step} failed'}]
     prepared = time.perf_counter() - started
     results = []
     for name, reverse, pruned in VARIANTS:
         slug = name.replace(', ', '_')
-        summary = simulate(map_path, seed, reverse, job['params'], job['overrides'],
-                           job['prune_level'] if pruned else None,
-                           job['entries_fraction'] if pruned else None, job['camera'],
-                           job['length_m'], job['route'], job['rate'], job['start_offset'],
-                           job['start_yaw'], job['time_factor'],
+        summary = simulate(map_path, seed, reverse, config.params, config.overrides,
+                           config.prune_level if pruned else None,
+                           config.entries_fraction if pruned else None, config.camera,
+                           config.length_m, config.route, config.rate, config.start_offset,
+                           config.start_yaw, config.time_factor,
                            workdir / f'run_{seed}_{slug}.png')
         summary.update({'variant': name, 'prepare_s': prepared})
         results.append(summary)
@@ -104,23 +187,15 @@ def table(results: list[dict[str, Any]], radius: float) -> str:
     return text
 
 
-def run_batch(args: argparse.Namespace) -> int:
-    """Run the batch described by the ``ltmap repeat-sim --seeds`` options; return 0."""
-    from ltmap_ros.cli.repeat_sim import parse_seeds
-    from ltmap_ros.cli.teach import parse_overrides
+def run_batch(seeds: list[int], workdir: Path, config: BatchConfig, jobs: int = 1) -> int:
+    """Run ``config`` for every seed, ``jobs`` seeds in parallel; return 0.
 
-    seeds = parse_seeds(args.seeds)
-    workdir = Path(args.workdir)
+    Bags and maps already in ``workdir`` are reused; ``results.json`` and ``table.md`` are
+    rewritten after every seed, so an interrupted batch keeps what it measured.
+    """
+    workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
-    jobs = [{'seed': seed, 'workdir': str(workdir), 'length_m': args.length_m,
-             'route': args.route, 'bag_rate': args.bag_rate, 'bag_speed': args.bag_speed,
-             'quiet': True, 'teach_params': args.teach_params,
-             'teach_overrides': list(args.teach_overrides), 'params': args.params,
-             'overrides': parse_overrides(args.overrides), 'prune_level': args.prune_level,
-             'entries_fraction': args.entries_fraction or 0.35, 'camera': args.camera,
-             'rate': args.rate, 'start_offset': args.start_offset,
-             'start_yaw': math.radians(args.start_yaw_deg), 'time_factor': args.time_factor}
-            for seed in seeds]
+    work = [(seed, str(workdir), config) for seed in seeds]
     started = time.perf_counter()
     results: list[dict[str, Any]] = []
 
@@ -136,12 +211,12 @@ def run_batch(args: argparse.Namespace) -> int:
                  'wall time.\n')
         (workdir / 'table.md').write_text(text, encoding='utf-8')
 
-    if args.jobs > 1:
-        with multiprocessing.get_context('spawn').Pool(args.jobs) as pool:
-            for chunk in pool.imap_unordered(_seed_job, jobs):
+    if jobs > 1:
+        with multiprocessing.get_context('spawn').Pool(jobs) as pool:
+            for chunk in pool.imap_unordered(_seed_job, work):
                 record(chunk)
     else:
-        for job in jobs:
+        for job in work:
             record(_seed_job(job))
     print((workdir / 'table.md').read_text(encoding='utf-8'))
     return 0

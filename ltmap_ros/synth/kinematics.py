@@ -16,6 +16,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from ltmap_ros.core.angles import wrap_angle
 from ltmap_ros.core.errors import ConfigError
 
 
@@ -125,12 +126,6 @@ def se3_exp(angular: np.ndarray, linear: np.ndarray) -> tuple[np.ndarray, np.nda
         rotation = np.eye(3) + a * k + b * k @ k
         jacobian = np.eye(3) + b * k + c * k @ k
     return rotation, jacobian @ v
-
-
-def wrap_angle(angle: float | np.ndarray) -> Any:
-    """Return ``angle`` wrapped into [-pi, pi) [rad]: a float for a scalar, else an array."""
-    wrapped = (np.asarray(angle, dtype=float) + math.pi) % (2.0 * math.pi) - math.pi
-    return float(wrapped) if wrapped.ndim == 0 else wrapped
 
 
 # ---------------------------------------------------------------------------- pose and twist

@@ -765,7 +765,7 @@ def measure(seed: int = 3, camera_yaml: str | None = None, step_m: float = 2.0,
     if threads is not None:
         cv2.setNumThreads(threads)
     if camera_yaml is None:
-        from ltmap_ros.cli.make_bag import default_camera_yaml
+        from ltmap_ros.param_files import default_camera_yaml
         camera_yaml = str(default_camera_yaml())
     camera = load_camera(camera_yaml)
     world = World.from_seed(seed)
