@@ -1,8 +1,16 @@
-"""The end-to-end demo (``ltmap demo``): the ROS nodes teach a synthetic route and repeat it."""
+"""The end-to-end demo (``ltmap demo``): the ROS nodes teach a synthetic route and repeat it.
 
-from ltmap_ros.demo.run import (bag_odometry, choose_prune_level, Demo, DemoConfig, DemoObserver,
-                                format_report, format_summary, LegResult, level_table, OdomTrack,
-                                path_deviation, run_demo, StateWatch, write_json)
+:mod:`~ltmap_ros.demo.config` holds the settings, :mod:`~ltmap_ros.demo.run` the orchestration
+(bag, replay -> teach, prune, simulate + repeat forwards and home), :mod:`~ltmap_ros.demo.observe`
+the observer node that watches the ROS graph, and :mod:`~ltmap_ros.demo.report` the measures,
+the printed summary and ``report.md``.
+"""
+
+from ltmap_ros.demo.config import DemoConfig
+from ltmap_ros.demo.observe import DemoObserver, OdomTrack, StateWatch
+from ltmap_ros.demo.report import (bag_odometry, choose_prune_level, format_report,
+                                   format_summary, level_table, path_deviation, write_json)
+from ltmap_ros.demo.run import Demo, LegResult, run_demo
 
 __all__ = ['Demo', 'DemoConfig', 'DemoObserver', 'LegResult', 'OdomTrack', 'StateWatch',
            'bag_odometry', 'choose_prune_level', 'format_report', 'format_summary',

@@ -75,7 +75,7 @@ def draw_memory(ax: Any, levels: Sequence[Mapping[str, Any]], prune_level: int,
 
     :param ax: a matplotlib ``Axes``.
     :param levels: rows ``{"level", "entries", "bytes", "entries_fraction", "viewframes"}``
-        (:func:`ltmap_ros.demo.level_table`).
+        (:func:`ltmap_ros.demo.report.level_table`).
     :param prune_level: the level repeated (0: the whole map, the last row).
     :param repeated: ``{"bytes", "viewframes"}`` of the map repeated when it was also cut to
         an entry budget (drawn as a dashed line); ``None`` if not.
