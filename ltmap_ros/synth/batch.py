@@ -1,0 +1,222 @@
+"""Batch mode of ``ltmap repeat-sim``: make a bag, teach it, repeat it (4 ways) over many seeds.
+
+For every seed: :func:`~ltmap_ros.synth.bag.write_synthetic_bag` records the bag of the seed's
+route (as ``ltmap make-bag`` does), :func:`~ltmap_ros.bag.frames.teach_from_bag` builds its map
+(as ``ltmap teach`` does: the same code path as the teach node), and the map is repeated
+forwards and in reverse, whole and pruned to ``entries_fraction`` (default 0.35) of its entries.
+Results go to ``WORKDIR/results.json`` (every run) and ``WORKDIR/table.md`` (the summary table).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import json
+import multiprocessing
+from pathlib import Path
+import sys
+import time
+from typing import Any
+
+from ltmap_ros.core.errors import ConfigError, LtmapError
+
+VARIANTS = (('forward', False, None), ('forward, pruned', False, 'fraction'),
+            ('reverse', True, None), ('reverse, pruned', True, 'fraction'))
+
+
+@dataclass(frozen=True)
+class BatchConfig:
+    """What every seed of a batch does (the ``ltmap repeat-sim`` batch-mode options).
+
+    :param length_m: route length of the bags [m].
+    :param route: route kind of the bags (``random``, ``straight``, ``s_curve``).
+    :param bag_rate: camera rate of the bags [Hz] (None: make-bag's default).
+    :param bag_speed: cruising speed of the bags [m/s] (None: make-bag's default).
+    :param teach_params: teach parameter file (None: the package's config/teach.yaml).
+    :param teach_overrides: teach parameter overrides, ``NAME:=VALUE`` strings.
+    :param params: repeat parameter file (None: the package's config/repeat.yaml).
+    :param overrides: repeat parameter overrides ``{name: value}``.
+    :param prune_level: the pruned variants: prune to this level instead of a fraction.
+    :param entries_fraction: the pruned variants: fraction of the map's entries kept, (0, 1].
+    :param camera: camera YAML of the repeat (None: the bag's camera.yaml).
+    :param rate: camera and control rate of the repeat simulation [Hz].
+    :param start_offset: lateral offset of the start from the route [m], left positive.
+    :param start_yaw: heading offset of the start from the route direction [rad].
+    :param time_factor: give up after this times the route time at full speed.
+    """
+
+    length_m: float = 100.0
+    route: str = 'random'
+    bag_rate: float | None = None
+    bag_speed: float | None = None
+    teach_params: Path | None = None
+    teach_overrides: list[str] = field(default_factory=list)
+    params: Path | None = None
+    overrides: dict[str, Any] = field(default_factory=dict)
+    prune_level: int | None = None
+    entries_fraction: float = 0.35
+    camera: str | None = None
+    rate: float = 5.0
+    start_offset: float = 0.0
+    start_yaw: float = 0.0
+    time_factor: float = 3.0
+
+
+def parse_seeds(text: str) -> list[int]:
+    """Return the seeds of ``'0-19'``, ``'3'`` or ``'1,5,7-9'``.
+
+    :raises ConfigError: for anything else.
+    """
+    seeds: list[int] = []
+    try:
+        for part in text.split(','):
+            if '-' in part.strip()[1:]:
+                low, high = part.split('-', 1)
+                seeds.extend(range(int(low), int(high) + 1))
+            else:
+                seeds.append(int(part))
+    except ValueError as error:
+        raise ConfigError(f'--seeds {text!r} is not like 0-19 or 1,5,7') from error
+    if not seeds:
+        raise ConfigError(f'--seeds {text!r} names no seed')
+    return seeds
+
+
+def make_bag(bag: Path, seed: int, config: BatchConfig) -> None:
+    """Record the synthetic bag of ``seed`` into ``bag`` (as ``ltmap make-bag`` would)."""
+    from ltmap_ros.param_files import default_camera_yaml
+    from ltmap_ros.synth.bag import SyntheticBagConfig, write_synthetic_bag
+
+    options: dict[str, Any] = {}
+    if config.bag_rate is not None:
+        options['rate_hz'] = config.bag_rate
+    if config.bag_speed is not None:
+        options['speed_m_s'] = config.bag_speed
+    write_synthetic_bag(bag, SyntheticBagConfig(seed=seed, route_kind=config.route,
+                                                length_m=config.length_m, **options),
+                        default_camera_yaml())
+
+
+def teach_map(bag: Path, map_path: Path, summary_path: Path, config: BatchConfig) -> None:
+    """Teach ``bag`` into ``map_path`` and its JSON summary (as ``ltmap teach`` would)."""
+    from ltmap_ros.bag.frames import teach_from_bag
+    from ltmap_ros.param_files import default_params_file, parse_overrides
+    from ltmap_ros.params import load_parameters
+    from ltmap_ros.teach import TEACH_NODE_NAME, TeachParameters
+
+    params = load_parameters(TeachParameters,
+                             config.teach_params or default_params_file('teach.yaml'),
+                             TEACH_NODE_NAME, parse_overrides(config.teach_overrides))
+    session = teach_from_bag(bag, params)
+    map_path.parent.mkdir(parents=True, exist_ok=True)
+    session.save(map_path)
+    summary = session.summary()
+    summary['map'] = str(map_path)
+    summary_path.write_text(json.dumps(summary, indent=2) + '\n', encoding='utf-8')
+
+
+def _seed_job(job: tuple[int, str, BatchConfig]) -> list[dict[str, Any]]:
+    """Make the bag and the map of one seed and run every variant; return the summaries."""
+    from ltmap_ros.synth.repeat_sim import simulate
+
+    seed, folder, config = job
+    workdir = Path(folder)
+    bag = workdir / f'bag_{seed}'
+    map_path = workdir / f'route_{seed}.ltmap'
+    started = time.perf_counter()
+    for step, done, action in (
+            ('make-bag', bag, lambda: make_bag(bag, seed, config)),
+            ('teach', map_path, lambda: teach_map(bag, map_path,
+                                                  workdir / f'route_{seed}.json', config))):
+        if done.exists():
+            continue
+        try:
+            action()
+        except LtmapError as error:
+            print(f'seed {seed}: {step} failed: {error}', file=sys.stderr, flush=True)
+            return [{'seed': seed, 'error': f'{step} failed'}]
+    prepared = time.perf_counter() - started
+    results = []
+    for name, reverse, pruned in VARIANTS:
+        slug = name.replace(', ', '_')
+        summary = simulate(map_path, seed, reverse, config.params, config.overrides,
+                           config.prune_level if pruned else None,
+                           config.entries_fraction if pruned else None, config.camera,
+                           config.length_m, config.route, config.rate, config.start_offset,
+                           config.start_yaw, config.time_factor,
+                           workdir / f'run_{seed}_{slug}.png')
+        summary.update({'variant': name, 'prepare_s': prepared})
+        results.append(summary)
+        print(f'seed {seed} {name}: {"arrived" if summary["arrived"] else "FAILED"} '
+              f'goal error {summary["goal_error_m"]:.2f} m, deviation '
+              f'{summary["mean_path_deviation_m"]:.2f} m, {summary["frames"]} frames, '
+              f'entries {100 * summary["entries_fraction"]:.0f} %', file=sys.stderr,
+              flush=True)
+    return results
+
+
+def table(results: list[dict[str, Any]], radius: float) -> str:
+    """Return the Markdown summary table of a batch (one row per variant)."""
+    lines = ['| run | seeds | arrived (goal error <= %.1f m) | median goal error [m] | '
+             'p90 goal error [m] | mean path deviation [m] | map entries kept | '
+             'viewframes | lost frames |' % radius,
+             '|---|---|---|---|---|---|---|---|---|']
+    import numpy as np
+
+    for name, _, _ in VARIANTS:
+        runs = [r for r in results if r.get('variant') == name]
+        if not runs:
+            continue
+        ok = [r for r in runs if r['arrived'] and r['goal_error_m'] <= radius]
+        errors = np.array([r['goal_error_m'] for r in runs])
+        lines.append(
+            f'| {name} | {len(runs)} | {len(ok)}/{len(runs)} ({100 * len(ok) / len(runs):.0f} %)'
+            f' | {np.median(errors):.2f} | {np.percentile(errors, 90):.2f} | '
+            f'{np.mean([r["mean_path_deviation_m"] for r in runs]):.2f} | '
+            f'{100 * np.mean([r["entries_fraction"] for r in runs]):.0f} % | '
+            f'{np.mean([r["viewframes"] for r in runs]):.1f} | '
+            f'{np.mean([r["lost_frames"] for r in runs]):.1f} |')
+    failed = [f'seed {r["seed"]} {r["variant"]} ({r["state"]}, {r["goal_error_m"]:.2f} m)'
+              for r in results if 'variant' in r and not
+              (r['arrived'] and r['goal_error_m'] <= radius)]
+    errors = [f'seed {r["seed"]}: {r["error"]}' for r in results if 'error' in r]
+    text = '\n'.join(lines) + '\n'
+    if failed:
+        text += '\nNot arrived: ' + '; '.join(failed) + '\n'
+    if errors:
+        text += '\nErrors: ' + '; '.join(errors) + '\n'
+    return text
+
+
+def run_batch(seeds: list[int], workdir: Path, config: BatchConfig, jobs: int = 1) -> int:
+    """Run ``config`` for every seed, ``jobs`` seeds in parallel; return 0.
+
+    Bags and maps already in ``workdir`` are reused; ``results.json`` and ``table.md`` are
+    rewritten after every seed, so an interrupted batch keeps what it measured.
+    """
+    workdir = Path(workdir)
+    workdir.mkdir(parents=True, exist_ok=True)
+    work = [(seed, str(workdir), config) for seed in seeds]
+    started = time.perf_counter()
+    results: list[dict[str, Any]] = []
+
+    def record(chunk: list[dict[str, Any]]) -> None:
+        # Written after every seed, so an interrupted batch keeps what it measured.
+        results.extend(chunk)
+        results.sort(key=lambda r: (r['seed'], r.get('variant', '')))
+        (workdir / 'results.json').write_text(json.dumps(results, indent=1) + '\n',
+                                              encoding='utf-8')
+        done = len({r['seed'] for r in results})
+        text = table(results, 0.5)
+        text += (f'\n{done} of {len(seeds)} seeds, {time.perf_counter() - started:.0f} s '
+                 'wall time.\n')
+        (workdir / 'table.md').write_text(text, encoding='utf-8')
+
+    if jobs > 1:
+        with multiprocessing.get_context('spawn').Pool(jobs) as pool:
+            for chunk in pool.imap_unordered(_seed_job, work):
+                record(chunk)
+    else:
+        for job in work:
+            record(_seed_job(job))
+    print((workdir / 'table.md').read_text(encoding='utf-8'))
+    return 0
