@@ -36,16 +36,7 @@ SIMULATORS = ('paper', 'synth', 'sim')
 #: (importing module, imported module). The list is to be empty once that layout is merged; an
 #: entry whose import is gone fails :func:`test_known_violations_still_exist`, so it cannot
 #: linger.
-KNOWN_VIOLATIONS: frozenset[tuple[str, str]] = frozenset({
-    ('ltmap_ros.sim.repeat_sim_batch', 'ltmap_ros.cli'),
-    ('ltmap_ros.sim.repeat_sim_batch', 'ltmap_ros.teach_cli'),
-    ('ltmap_ros.sim.repeat_sim_batch', 'ltmap_ros.sim.repeat_sim_cli'),
-    ('ltmap_ros.bag.writer', 'ltmap_ros.sim.render'),
-    ('ltmap_ros.bag.writer', 'ltmap_ros.sim.route'),
-    ('ltmap_ros.bag.writer', 'ltmap_ros.sim.world'),
-    ('ltmap_ros.sim.render', 'ltmap_ros.bag.make_bag_cli'),
-    ('ltmap_ros.demo', 'ltmap_ros.bag.make_bag_cli'),
-})
+KNOWN_VIOLATIONS: frozenset[tuple[str, str]] = frozenset()
 
 
 @dataclass(frozen=True)

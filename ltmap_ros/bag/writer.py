@@ -49,7 +49,8 @@ class BagWriter:
             raise BagError(f'{self.path.parent}: no such folder to create the bag in')
         self.storage = storage
         try:
-            self._writer = Writer(self.path, version=version, storage_plugin=plugins[storage])
+            self._writer = Writer(self.path, version=8 if version == 8 else 9,
+                                  storage_plugin=plugins[storage])
             for key, value in (custom_data or {}).items():
                 self._writer.set_custom_data(str(key), str(value))
             self._writer.open()
