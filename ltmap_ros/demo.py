@@ -245,7 +245,8 @@ class DemoObserver:
             return self.watches[topic]
         from std_msgs.msg import String
 
-        from ltmap_ros.ros.common import latched_qos, parse_json_message
+        from ltmap_ros.ros.conversions import parse_json_message
+        from ltmap_ros.ros.qos import latched_qos
 
         watch = StateWatch(topic)
 
@@ -268,7 +269,7 @@ class DemoObserver:
         if self._odom_subscription is None:
             from nav_msgs.msg import Odometry
 
-            from ltmap_ros.ros.common import odometry_yaw
+            from ltmap_ros.ros.conversions import odometry_yaw
 
             def on_odom(msg: Odometry) -> None:
                 p = msg.pose.pose.position

@@ -32,6 +32,9 @@ from ltmap_ros.core.errors import ConfigError
 
 T = TypeVar('T')
 
+# QoS reliabilities a node parameter may name (ltmap_ros.ros.qos.reliability_policy)
+RELIABILITIES = ('best_effort', 'reliable')
+
 _KIND_NAMES = {bool: 'bool', int: 'int', float: 'float', str: 'string'}
 
 

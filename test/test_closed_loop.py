@@ -23,7 +23,8 @@ import yaml
 
 from ltmap_ros.cli import main as ltmap
 from ltmap_ros.core.tree import LandmarkTree
-from ltmap_ros.ros.common import command_qos, latched_qos, parse_json_message
+from ltmap_ros.ros.conversions import parse_json_message
+from ltmap_ros.ros.qos import command_qos, latched_qos
 from ros_support import Collector, config_file, NodeProcess, ros_args, RosTestContext
 
 SEED = 4

@@ -32,7 +32,8 @@ from ltmap_ros.bag.reader import BagReader
 from ltmap_ros.cli import main as ltmap
 from ltmap_ros.params import parameter_specs
 from ltmap_ros.repeat import RepeatConfig, RepeatParameters, VelocityCommand
-from ltmap_ros.ros.common import command_qos, latched_qos, parse_json_message, time_msg
+from ltmap_ros.ros.conversions import parse_json_message, time_msg
+from ltmap_ros.ros.qos import command_qos, latched_qos
 from ltmap_ros.ros.repeat_node import limited_command, repeat_node_parameters, RepeatNode
 from ros_support import (Collector, config_file, NodeProcess, RemoteParameters, ros_args,
                          RosTestContext, wait_for)

@@ -22,7 +22,8 @@ from std_srvs.srv import Trigger
 
 from ltmap_ros.bag.reader import BagReader, TopicInfo
 from ltmap_ros.core.errors import BagError, ConfigError
-from ltmap_ros.ros.common import image_to_gray, latched_qos, parse_json_message, time_ns
+from ltmap_ros.ros.conversions import image_to_gray, parse_json_message, time_ns
+from ltmap_ros.ros.qos import latched_qos
 from ltmap_ros.ros.replay_node import (message_class, plan_topics, PlaybackClock, ReplayConfig,
                                        ReplayNode)
 from ros_support import Collector, RosTestContext, wait_for, write_string_bag

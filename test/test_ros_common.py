@@ -1,4 +1,4 @@
-"""Shared node pieces.
+"""Shared node pieces (ltmap_ros.ros.qos, .parameters, .conversions, .diagnostics).
 
 QoS profiles, declared parameters bound to a config, message conversions (images without
 cv_bridge, yaw, twists, JSON state, time), error counting.
@@ -21,8 +21,9 @@ from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 from sensor_msgs.msg import CompressedImage, Image, Imu
 from std_msgs.msg import String
 
+from ltmap_ros.core import angles
 from ltmap_ros.core.errors import ConfigError, MessageError
-from ltmap_ros.ros import common
+from ltmap_ros.ros import conversions, diagnostics, parameters, qos
 from ros_support import RosTestContext
 
 
@@ -35,17 +36,17 @@ def ros() -> Iterator[RosTestContext]:
 # ---------------------------------------------------------------------------------- QoS
 
 def test_qos_profiles() -> None:
-    assert common.sensor_qos().reliability == ReliabilityPolicy.BEST_EFFORT
-    assert common.sensor_qos('reliable', 3).reliability == ReliabilityPolicy.RELIABLE
-    assert common.sensor_qos('reliable', 3).depth == 3
-    latched = common.latched_qos()
+    assert qos.sensor_qos().reliability == ReliabilityPolicy.BEST_EFFORT
+    assert qos.sensor_qos('reliable', 3).reliability == ReliabilityPolicy.RELIABLE
+    assert qos.sensor_qos('reliable', 3).depth == 3
+    latched = qos.latched_qos()
     assert latched.durability == DurabilityPolicy.TRANSIENT_LOCAL and latched.depth == 1
-    assert common.command_qos().reliability == ReliabilityPolicy.RELIABLE
-    assert common.command_qos().depth == 10
+    assert qos.command_qos().reliability == ReliabilityPolicy.RELIABLE
+    assert qos.command_qos().depth == 10
     with pytest.raises(ConfigError, match='reliability must be one of'):
-        common.sensor_qos('sometimes')
+        qos.sensor_qos('sometimes')
     with pytest.raises(ConfigError, match='depth'):
-        common.sensor_qos('reliable', 0)
+        qos.sensor_qos('reliable', 0)
 
 
 # --------------------------------------------------------------------------- parameters
@@ -69,10 +70,10 @@ class _Config:
 
 
 SPECS = [
-    common.ParamSpec('speed', 1.0, 'speed [m/s]', minimum=-2.0, maximum=2.0),
-    common.ParamSpec('name', 'a', 'a name', choices=('a', 'b')),
-    common.ParamSpec('items', [], 'some topics', read_only=True, array_type='string'),
-    common.ParamSpec('count', 3, 'a count', minimum=0, maximum=10),
+    parameters.ParamSpec('speed', 1.0, 'speed [m/s]', minimum=-2.0, maximum=2.0),
+    parameters.ParamSpec('name', 'a', 'a name', choices=('a', 'b')),
+    parameters.ParamSpec('items', [], 'some topics', read_only=True, array_type='string'),
+    parameters.ParamSpec('count', 3, 'a count', minimum=0, maximum=10),
 ]
 
 
@@ -84,15 +85,15 @@ def test_param_spec_types_and_descriptors() -> None:
     assert SPECS[2].descriptor().read_only
     assert 'one of: a, b' in SPECS[1].descriptor().additional_constraints
     with pytest.raises(ConfigError, match='array_type'):
-        common.ParamSpec('bad', [], 'no type')
+        parameters.ParamSpec('bad', [], 'no type')
 
 
 def test_node_parameters_validate_then_apply(ros: RosTestContext) -> None:
     changes: list[tuple[Any, Any, frozenset[str]]] = []
     node = ros.add(Node('params_probe', context=ros.context, parameter_overrides=[
         Parameter('items', value=['/x', '/y'])]))
-    params = common.NodeParameters(node, SPECS, _Config.build,
-                                   lambda old, new, names: changes.append((old, new, names)))
+    params = parameters.NodeParameters(node, SPECS, _Config.build,
+                                       lambda old, new, names: changes.append((old, new, names)))
     assert params.config == _Config(1.0, 'a', ('/x', '/y'), 3)
     refused = node.set_parameters([Parameter('name', value='c')])[0]
     assert not refused.successful and "name must be a or b, got 'c'" in refused.reason
@@ -111,7 +112,7 @@ def test_node_parameters_validate_then_apply(ros: RosTestContext) -> None:
 
 def test_empty_string_array_default_is_declared_as_string_array(ros: RosTestContext) -> None:
     node = ros.add(Node('array_probe', context=ros.context))
-    values = common.declare_parameters(node, SPECS)
+    values = parameters.declare_parameters(node, SPECS)
     assert values['items'] == ()
     parameter = node.get_parameter('items')
     assert parameter.type_ == Parameter.Type.STRING_ARRAY and list(parameter.value) == []
@@ -122,11 +123,11 @@ def test_bad_initial_values_raise_config_error(ros: RosTestContext) -> None:
     node = ros.add(Node('bad_probe', context=ros.context, parameter_overrides=[
         Parameter('speed', value=9.0)]))
     with pytest.raises(ConfigError, match="parameter 'speed'"):
-        common.declare_parameters(node, SPECS)
+        parameters.declare_parameters(node, SPECS)
     node2 = ros.add(Node('bad_probe2', context=ros.context, parameter_overrides=[
         Parameter('count', value=2.5)]))
     with pytest.raises(ConfigError, match="parameter 'count'"):
-        common.declare_parameters(node2, SPECS)
+        parameters.declare_parameters(node2, SPECS)
 
 
 # ------------------------------------------------------------------------------- images
@@ -141,11 +142,16 @@ def test_image_round_trip(rng: np.random.Generator, encoding: str, dtype: Any,
         pixels = rng.standard_normal(shape).astype(dtype)
     else:
         pixels = rng.integers(0, np.iinfo(dtype).max, size=shape, endpoint=True).astype(dtype)
-    msg = common.array_to_image(pixels, frame_id='camera', encoding=encoding)
+    msg = conversions.array_to_image(pixels, frame_id='camera', encoding=encoding)
     assert (msg.height, msg.width, msg.encoding, msg.header.frame_id) == (7, 5, encoding,
                                                                           'camera')
     assert msg.step == 5 * channels * np.dtype(dtype).itemsize
-    np.testing.assert_array_equal(common.image_to_array(msg), pixels)
+    little = np.dtype(dtype).newbyteorder('<')
+    packed = np.frombuffer(bytes(msg.data), dtype=little).reshape(shape)
+    np.testing.assert_array_equal(packed, pixels)   # packed rows, little endian
+    if encoding in ('mono8', 'mono16'):   # the one decoder: 16 bit becomes its high byte
+        expected = pixels if dtype == np.uint8 else (pixels >> 8).astype(np.uint8)
+        np.testing.assert_array_equal(conversions.image_to_gray(msg), expected)
 
 
 def test_image_with_row_padding_and_big_endian() -> None:
@@ -153,107 +159,105 @@ def test_image_with_row_padding_and_big_endian() -> None:
     msg = Image(height=3, width=4, encoding='mono16', is_bigendian=1, step=10)
     rows = [values[r].tobytes() + b'\xff\xee' for r in range(3)]
     msg.data = b''.join(rows)
-    np.testing.assert_array_equal(common.image_to_array(msg), values.astype(np.uint16))
-    np.testing.assert_array_equal(common.image_to_gray(msg), (values >> 8).astype(np.uint8))
+    np.testing.assert_array_equal(conversions.image_to_gray(msg), (values >> 8).astype(np.uint8))
 
 
 def test_broken_images_raise_message_error() -> None:
     short = Image(height=480, width=640, encoding='rgb8', step=1920)
     short.data = bytes(30)  # as in the many_types bag
     with pytest.raises(MessageError, match='needs'):
-        common.image_to_array(short)
-    with pytest.raises(MessageError):
-        common.image_to_gray(short)
-    with pytest.raises(MessageError, match='unsupported image encoding'):
-        common.image_to_array(Image(height=1, width=1, encoding='weird', step=1, data=b'x'))
-    with pytest.raises(MessageError, match='step'):
-        common.image_to_array(Image(height=1, width=4, encoding='mono8', step=2, data=b'xx'))
+        conversions.image_to_gray(short)
+    with pytest.raises(MessageError, match='unsupported encoding'):
+        conversions.image_to_gray(Image(height=1, width=1, encoding='weird', step=1, data=b'x'))
+    with pytest.raises(MessageError, match='step is shorter'):
+        conversions.image_to_gray(Image(height=1, width=4, encoding='mono8', step=2, data=b'xx'))
     jpeg_header = CompressedImage(format='jpeg')
     jpeg_header.data = b'\xff\xd8\xff\xe0' + bytes(6)
     with pytest.raises(MessageError):
-        common.image_to_gray(jpeg_header)
+        conversions.image_to_gray(jpeg_header)
     with pytest.raises(MessageError, match='not a mono8 image'):
-        common.array_to_image(np.zeros((2, 2, 3), np.uint8), encoding='mono8')
+        conversions.array_to_image(np.zeros((2, 2, 3), np.uint8), encoding='mono8')
 
 
 def test_gray_from_colour_and_compressed(rng: np.random.Generator) -> None:
     gray = rng.integers(0, 256, size=(16, 24), dtype=np.uint8)
-    np.testing.assert_array_equal(common.image_to_gray(common.array_to_image(gray)), gray)
-    png = common.gray_to_compressed(gray, image_format='png')
+    back = conversions.image_to_gray(conversions.array_to_image(gray))
+    np.testing.assert_array_equal(back, gray)
+    png = conversions.gray_to_compressed(gray, image_format='png')
     assert png.format == 'png'
-    np.testing.assert_array_equal(common.image_to_gray(png), gray)  # PNG is lossless
+    np.testing.assert_array_equal(conversions.image_to_gray(png), gray)  # PNG is lossless
     colour = np.zeros((2, 2, 3), np.uint8)
     colour[..., 2] = 255  # pure red in BGR order
-    luma = common.image_to_gray(common.array_to_image(colour))  # bgr8 by default
+    luma = conversions.image_to_gray(conversions.array_to_image(colour))  # bgr8 by default
     assert np.all(luma == round(0.299 * 255))
-    rgb = common.array_to_image(colour[..., ::-1].copy(), encoding='rgb8')
-    np.testing.assert_array_equal(common.image_to_gray(rgb), luma)
+    rgb = conversions.array_to_image(colour[..., ::-1].copy(), encoding='rgb8')
+    np.testing.assert_array_equal(conversions.image_to_gray(rgb), luma)
 
 
 # ------------------------------------------------------------------------------ yaw, twist
 
 @pytest.mark.parametrize('yaw', [0.0, 0.3, -2.0, math.pi - 1e-6, 3.0])
 def test_yaw_round_trip(yaw: float) -> None:
-    assert common.yaw_from_quaternion(*common.quaternion_from_yaw(yaw)) == pytest.approx(yaw)
-    x, y, z, w = common.quaternion_from_yaw(yaw)
-    assert common.yaw_from_quaternion(2 * x, 2 * y, 2 * z, 2 * w) == pytest.approx(yaw)
+    assert angles.yaw_from_quaternion(*angles.quaternion_from_yaw(yaw)) == pytest.approx(yaw)
+    x, y, z, w = angles.quaternion_from_yaw(yaw)
+    assert angles.yaw_from_quaternion(2 * x, 2 * y, 2 * z, 2 * w) == pytest.approx(yaw)
 
 
 def test_yaw_of_odometry_and_imu() -> None:
     odom = Odometry()
-    q = common.quaternion_from_yaw(1.25)
+    q = angles.quaternion_from_yaw(1.25)
     (odom.pose.pose.orientation.x, odom.pose.pose.orientation.y,
      odom.pose.pose.orientation.z, odom.pose.pose.orientation.w) = q
-    assert common.odometry_yaw(odom) == pytest.approx(1.25)
+    assert conversions.odometry_yaw(odom) == pytest.approx(1.25)
     imu = Imu()
     imu.orientation.z, imu.orientation.w = q[2], q[3]
-    assert common.imu_yaw(imu) == pytest.approx(1.25)
+    assert conversions.imu_yaw(imu) == pytest.approx(1.25)
     imu.orientation_covariance[0] = -1.0
     with pytest.raises(MessageError, match='no orientation'):
-        common.imu_yaw(imu)
+        conversions.imu_yaw(imu)
     with pytest.raises(MessageError, match='invalid orientation'):
-        common.yaw_from_quaternion(0.0, 0.0, 0.0, 0.0)
+        angles.yaw_from_quaternion(0.0, 0.0, 0.0, 0.0)
     with pytest.raises(MessageError, match='invalid orientation'):
-        common.yaw_from_quaternion(math.nan, 0.0, 0.0, 1.0)
+        angles.yaw_from_quaternion(math.nan, 0.0, 0.0, 1.0)
 
 
 def test_twist_building_and_reading() -> None:
-    plain = common.make_twist((0.5, 0.0, 0.0), (0.0, 0.0, -0.2))
+    plain = conversions.make_twist((0.5, 0.0, 0.0), (0.0, 0.0, -0.2))
     assert isinstance(plain, Twist) and plain.linear.x == 0.5 and plain.angular.z == -0.2
-    stamped = common.make_twist((0.1, 0.2, 0.3), (0.4, 0.5, 0.6), stamped=True,
-                                stamp=common.time_msg(1_500_000_000), frame_id='base')
+    stamped = conversions.make_twist((0.1, 0.2, 0.3), (0.4, 0.5, 0.6), stamped=True,
+                                     stamp=conversions.time_msg(1_500_000_000), frame_id='base')
     assert isinstance(stamped, TwistStamped) and stamped.header.frame_id == 'base'
-    assert common.time_ns(stamped.header.stamp) == 1_500_000_000
-    linear, angular = common.twist_components(stamped)
+    assert conversions.time_ns(stamped.header.stamp) == 1_500_000_000
+    linear, angular = conversions.twist_components(stamped)
     np.testing.assert_array_equal(linear, [0.1, 0.2, 0.3])
     np.testing.assert_array_equal(angular, [0.4, 0.5, 0.6])
     with pytest.raises(MessageError):
-        common.make_twist((math.nan, 0.0, 0.0), (0.0, 0.0, 0.0))
+        conversions.make_twist((math.nan, 0.0, 0.0), (0.0, 0.0, 0.0))
     bad = Twist()
     bad.angular.z = math.inf
     with pytest.raises(MessageError):
-        common.twist_components(bad)
+        conversions.twist_components(bad)
 
 
 # ------------------------------------------------------------------------ JSON and time
 
 def test_json_state_is_strict_and_sorted() -> None:
-    msg = common.json_message({'b': np.float64(1.5), 'a': math.nan, 'c': np.arange(2),
-                               'd': {'e': math.inf}})
+    msg = conversions.json_message({'b': np.float64(1.5), 'a': math.nan, 'c': np.arange(2),
+                                    'd': {'e': math.inf}})
     assert isinstance(msg, String)
     assert msg.data == '{"a":null,"b":1.5,"c":[0,1],"d":{"e":null}}'
-    assert common.parse_json_message(msg) == {'a': None, 'b': 1.5, 'c': [0, 1],
-                                              'd': {'e': None}}
+    assert conversions.parse_json_message(msg) == {'a': None, 'b': 1.5, 'c': [0, 1],
+                                                   'd': {'e': None}}
     with pytest.raises(MessageError):
-        common.parse_json_message(String(data='[1, 2]'))
+        conversions.parse_json_message(String(data='[1, 2]'))
     with pytest.raises(MessageError):
-        common.parse_json_message(String(data='{nope'))
+        conversions.parse_json_message(String(data='{nope'))
 
 
 def test_time_conversions() -> None:
-    stamp = common.time_msg(12_345_678_901)
+    stamp = conversions.time_msg(12_345_678_901)
     assert (stamp.sec, stamp.nanosec) == (12, 345_678_901)
-    assert common.time_ns(stamp) == 12_345_678_901
+    assert conversions.time_ns(stamp) == 12_345_678_901
 
 
 # -------------------------------------------------------------------------- error counter
@@ -268,12 +272,12 @@ class _Logger:
 
 def test_error_counter_counts_every_error_but_logs_throttled() -> None:
     logger = _Logger()
-    counter = common.ErrorCounter(logger, 'image conversion', period_s=3600.0)
+    counter = diagnostics.ErrorCounter(logger, 'image conversion', period_s=3600.0)
     for i in range(5):
         counter.record(ValueError(f'bad {i}'))
     assert counter.count == 5
     assert logger.lines == ['image conversion failed (1 so far): bad 0']
-    every = common.ErrorCounter(logger, 'x', period_s=0.0)
+    every = diagnostics.ErrorCounter(logger, 'x', period_s=0.0)
     every.record(ValueError('a'))
     every.record(ValueError('b'))
     assert logger.lines[-2:] == ['x failed (1 so far): a', 'x failed (2 so far): b']

@@ -177,5 +177,5 @@ def test_replay_refuses_to_start_without_a_bag(tmp_path: Path) -> None:
 
 
 def _latched() -> Any:
-    from ltmap_ros.ros.common import latched_qos
+    from ltmap_ros.ros.qos import latched_qos
     return latched_qos()

@@ -20,9 +20,10 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, Imu
 from std_msgs.msg import String
 
+from ltmap_ros.bag.messages import image_from_message
 from ltmap_ros.core.errors import ConfigError
-from ltmap_ros.ros.common import (image_to_array, latched_qos, make_twist, odometry_yaw,
-                                  parse_json_message, sensor_qos, time_ns)
+from ltmap_ros.ros.conversions import make_twist, odometry_yaw, parse_json_message, time_ns
+from ltmap_ros.ros.qos import latched_qos, sensor_qos
 from ltmap_ros.ros.simulate_node import build_simulator, SimulateConfig, SimulateNode
 from ltmap_ros.sim.closed_loop import ClosedLoopConfig, ClosedLoopSimulator, start_pose
 from ltmap_ros.sim.kinematics import Pose, Twist
@@ -159,7 +160,7 @@ def test_publishes_image_odom_imu_state_that_match_the_renderer(
     p = odom.pose.pose.position
     assert (p.x, p.y) == pytest.approx((start.x, start.y))  # no command: still at the start
     assert odometry_yaw(odom) == pytest.approx(start.yaw)
-    np.testing.assert_array_equal(image_to_array(image), reference.step().image)
+    np.testing.assert_array_equal(image_from_message(image), reference.step().image)
     imu = imus.last()
     assert imu.linear_acceleration.z == pytest.approx(9.80665)
     assert parse_json_message(state.last())['state'] == 'running'

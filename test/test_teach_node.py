@@ -25,8 +25,8 @@ from ltmap_ros.bag.reader import BagReader
 from ltmap_ros.cli import main as ltmap
 from ltmap_ros.core.errors import ConfigError
 from ltmap_ros.core.tree import LandmarkTree
-from ltmap_ros.ros.common import gray_to_compressed, image_to_gray, latched_qos, \
-    parse_json_message
+from ltmap_ros.ros.conversions import gray_to_compressed, image_to_gray, parse_json_message
+from ltmap_ros.ros.qos import latched_qos
 from ltmap_ros.ros.teach_node import (CompassSample, image_qos, StampPairing,
                                       teach_node_parameters, TeachNode)
 from ltmap_ros.teach import teach_parameter_specs

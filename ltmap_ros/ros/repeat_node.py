@@ -31,9 +31,12 @@ from std_srvs.srv import Trigger
 from ltmap_ros.params import from_mapping, parameter_specs
 from ltmap_ros.repeat import (controller_from_parameters, REPEAT_NODE_NAME, RepeatConfig,
                               RepeatController, RepeatParameters, VelocityCommand)
-from ltmap_ros.ros.common import (command_qos, ErrorCounter, image_to_gray, imu_yaw, json_message,
-                                  latched_qos, make_twist, NodeParameters, odometry_yaw, ParamSpec,
-                                  run_node, sensor_qos, time_ns)
+from ltmap_ros.ros.conversions import (image_to_gray, imu_yaw, json_message, make_twist,
+                                       odometry_yaw, time_ns)
+from ltmap_ros.ros.diagnostics import ErrorCounter
+from ltmap_ros.ros.parameters import NodeParameters, ParamSpec
+from ltmap_ros.ros.qos import command_qos, latched_qos, sensor_qos
+from ltmap_ros.ros.runner import run_node
 from ltmap_ros.ros.teach_node import CompassSample, StampPairing
 
 # Parameters a running controller takes over without starting the route again.

@@ -23,8 +23,11 @@ from std_srvs.srv import Trigger
 
 from ltmap_ros.bag.reader import BagReader
 from ltmap_ros.core.errors import ConfigError
-from ltmap_ros.ros.common import (ErrorCounter, json_message, latched_qos, NodeParameters,
-                                  ParamSpec, reliability_policy, run_node, time_msg)
+from ltmap_ros.ros.conversions import json_message, time_msg
+from ltmap_ros.ros.diagnostics import ErrorCounter
+from ltmap_ros.ros.parameters import NodeParameters, ParamSpec
+from ltmap_ros.ros.qos import latched_qos, reliability_policy
+from ltmap_ros.ros.runner import run_node
 
 _RELIABILITIES = ('reliable', 'best_effort')
 

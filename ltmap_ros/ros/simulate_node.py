@@ -23,9 +23,11 @@ from sensor_msgs.msg import Image, Imu
 from std_msgs.msg import String
 
 from ltmap_ros.core.errors import ConfigError
-from ltmap_ros.ros.common import (array_to_image, command_qos, ErrorCounter, json_message,
-                                  latched_qos, NodeParameters, ParamSpec, run_node, sensor_qos,
-                                  time_msg, twist_components)
+from ltmap_ros.ros.conversions import array_to_image, json_message, time_msg, twist_components
+from ltmap_ros.ros.diagnostics import ErrorCounter
+from ltmap_ros.ros.parameters import NodeParameters, ParamSpec
+from ltmap_ros.ros.qos import command_qos, latched_qos, sensor_qos
+from ltmap_ros.ros.runner import run_node
 from ltmap_ros.sim.closed_loop import (ClosedLoopConfig, ClosedLoopSimulator, DRIVES, SimFrame,
                                        START_MODES, start_pose)
 from ltmap_ros.sim.kinematics import Twist

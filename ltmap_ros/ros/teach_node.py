@@ -31,9 +31,11 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from ltmap_ros.core.errors import ConfigError, LtmapError
 from ltmap_ros.params import from_mapping
-from ltmap_ros.ros.common import (ErrorCounter, image_to_gray, imu_yaw, json_message, latched_qos,
-                                  NodeParameters, odometry_yaw, ParamSpec, run_node, sensor_qos,
-                                  time_ns)
+from ltmap_ros.ros.conversions import image_to_gray, imu_yaw, json_message, odometry_yaw, time_ns
+from ltmap_ros.ros.diagnostics import ErrorCounter
+from ltmap_ros.ros.parameters import NodeParameters, ParamSpec
+from ltmap_ros.ros.qos import latched_qos, sensor_qos
+from ltmap_ros.ros.runner import run_node
 from ltmap_ros.teach import TEACH_NODE_NAME, teach_parameter_specs, TeachParameters, TeachSession
 
 T = TypeVar('T')
