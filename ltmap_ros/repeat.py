@@ -23,11 +23,12 @@ from typing import Any
 
 import numpy as np
 
+from ltmap_ros.core.angles import yaw_rotation
 from ltmap_ros.core.errors import ConfigError, LtmapError, NavigationError
 from ltmap_ros.core.tree import BUDGET_STRATEGIES
 from ltmap_ros.core.viewframe import normalize_bearings, Viewframe
 from ltmap_ros.params import parameter, validate_fields
-from ltmap_ros.teach import CameraInputParameters, Compass, CompassConfig, yaw_rotation
+from ltmap_ros.teach import CameraInputParameters, Compass, CompassConfig
 
 DRIVES = ('differential', 'holonomic')
 DIRECTIONS = ('forward', 'reverse')

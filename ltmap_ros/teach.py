@@ -32,25 +32,14 @@ from typing import Any, Callable
 
 import numpy as np
 
+from ltmap_ros.core.angles import wrap_angle, yaw_rotation
 from ltmap_ros.core.errors import ConfigError, LtmapError
 from ltmap_ros.core.matching import match_viewframes
 from ltmap_ros.core.tree import BUDGET_STRATEGIES
 from ltmap_ros.core.viewframe import Viewframe
-from ltmap_ros.params import parameter, parameter_specs, validate_fields
+from ltmap_ros.params import parameter, parameter_specs, RELIABILITIES, validate_fields
 
 COMPASS_MODES = ('odometry', 'imu', 'visual', 'none')
-RELIABILITIES = ('best_effort', 'reliable')
-
-
-def yaw_rotation(yaw: float) -> np.ndarray:
-    """Return the (3, 3) rotation about +z by ``yaw`` [rad] (REP-103: counter-clockwise)."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def wrap_angle(angle: float) -> float:
-    """Return ``angle`` [rad] wrapped into [-pi, pi)."""
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
 @dataclass(frozen=True)

@@ -9,13 +9,14 @@ import sys
 import numpy as np
 import pytest
 
+from ltmap_ros.core.angles import wrap_angle
 from ltmap_ros.core.errors import ConfigError, LtmapError
 from ltmap_ros.core.tree import TreeConfig
 from ltmap_ros.params import (from_mapping, load_parameters, parameter_specs,
                               read_parameter_file, render_parameter_file)
 from ltmap_ros.repeat import RepeatParameters
 from ltmap_ros.teach import (CompassConfig, TEACH_NODE_NAME, TeachConfig, TeachParameters,
-                             TeachSession, wrap_angle)
+                             TeachSession)
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from teach_repeat_support import PointWorld  # noqa: E402

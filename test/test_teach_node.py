@@ -2,7 +2,7 @@
 
 Replayed into it (installed executables, reliable image QoS), the bag gives the same map as
 ``ltmap teach`` on that bag; also run-time pruning and budgets, parameter checks over a real
-client, bad messages, and the image/compass pairing it relies on.
+client, bad messages (the image/compass pairing it relies on: test_pairing.py).
 """
 
 from __future__ import annotations
@@ -23,12 +23,10 @@ from visualization_msgs.msg import MarkerArray
 
 from ltmap_ros.bag.reader import BagReader
 from ltmap_ros.cli import main as ltmap
-from ltmap_ros.core.errors import ConfigError
 from ltmap_ros.core.tree import LandmarkTree
 from ltmap_ros.ros.conversions import gray_to_compressed, image_to_gray, parse_json_message
 from ltmap_ros.ros.qos import latched_qos
-from ltmap_ros.ros.teach_node import (CompassSample, image_qos, StampPairing,
-                                      teach_node_parameters, TeachNode)
+from ltmap_ros.ros.teach_node import image_qos, teach_node_parameters, TeachNode
 from ltmap_ros.teach import teach_parameter_specs
 from ros_support import (Collector, config_file, NodeProcess, RemoteParameters, ros_args,
                          RosTestContext, wait_for)
@@ -302,42 +300,3 @@ def test_node_parameters_are_the_teach_table() -> None:
             assert descriptor.integer_range[0].from_value == table[name].minimum
     assert declared['tree_max_angle_deg'].read_only and not table['tree_max_angle_deg'].read_only
     assert not declared['prune_level'].read_only and not declared['max_entries'].read_only
-
-
-def test_pairing_gives_every_image_the_reading_of_its_stamp_whatever_the_order() -> None:
-    def sample(t: int) -> CompassSample:
-        return CompassSample(t, yaw=t / 100.0, position=np.array([t, 0.0, 0.0]))
-
-    # the image at 10 arrives before the odometry at 10: it waits for it
-    pairing: StampPairing[str] = StampPairing(max_wait=0.5)
-    assert pairing.add_compass(sample(0)) == []
-    assert pairing.add_image(10, 'a') == []
-    assert pairing.waiting == 1
-    released = pairing.add_compass(sample(10))
-    assert [(item, s.stamp_ns) for item, s in released] == [('a', 10)]
-    # odometry at 20 and 30 before the image at 25: the image takes 20 at once
-    pairing.add_compass(sample(20))
-    pairing.add_compass(sample(30))
-    released = pairing.add_image(25, 'b')
-    assert [(item, s.stamp_ns) for item, s in released] == [('b', 20)]
-    # an out-of-order reading is dropped
-    assert pairing.add_compass(sample(5)) == [] and pairing.latest(29).stamp_ns == 20
-    # nothing newer comes: a later image beyond max_wait releases it; flush releases the rest
-    assert pairing.add_image(40, 'c') == []
-    released = pairing.add_image(40 + 600_000_000, 'd')
-    assert [(item, s.stamp_ns) for item, s in released] == [('c', 30)]
-    assert [(item, s.stamp_ns) for item, s in pairing.flush()] == [('d', 30)]
-    # max_wait None: an image waits however much newer the next images are
-    patient: StampPairing[str] = StampPairing(max_wait=None)
-    patient.add_compass(sample(0))
-    assert patient.add_image(10, 'p') == [] and patient.add_image(10 ** 12, 'q') == []
-    assert [(item, s.stamp_ns) for item, s in patient.add_compass(sample(10))] == [('p', 10)]
-    assert patient.waiting == 1
-    # before any reading: paired with None
-    early: StampPairing[str] = StampPairing(max_wait=0.0)
-    early.add_image(1, 'x')
-    assert early.add_image(2, 'y') == [('x', None)]
-    with pytest.raises(ConfigError):
-        StampPairing(max_wait=-1.0)
-    with pytest.raises(ConfigError):
-        StampPairing(history=0)

@@ -28,6 +28,7 @@ from sensor_msgs.msg import CompressedImage, Image, Imu
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from ltmap_ros.pairing import CompassSample, StampPairing
 from ltmap_ros.params import from_mapping, parameter_specs
 from ltmap_ros.repeat import (controller_from_parameters, REPEAT_NODE_NAME, RepeatConfig,
                               RepeatController, RepeatParameters, VelocityCommand)
@@ -37,7 +38,6 @@ from ltmap_ros.ros.diagnostics import ErrorCounter
 from ltmap_ros.ros.parameters import NodeParameters, ParamSpec
 from ltmap_ros.ros.qos import command_qos, latched_qos, sensor_qos
 from ltmap_ros.ros.runner import run_node
-from ltmap_ros.ros.teach_node import CompassSample, StampPairing
 
 # Parameters a running controller takes over without starting the route again.
 _DRIVING = frozenset({'max_linear_speed', 'max_angular_speed', 'heading_gain',

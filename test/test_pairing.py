@@ -1,0 +1,57 @@
+"""StampPairing: images and compass readings paired by stamp, whatever order they arrive in."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ltmap_ros.core.errors import ConfigError
+from ltmap_ros.pairing import CompassSample, StampPairing
+
+
+def test_pairing_gives_every_image_the_reading_of_its_stamp_whatever_the_order() -> None:
+    def sample(t: int) -> CompassSample:
+        return CompassSample(t, yaw=t / 100.0, position=np.array([t, 0.0, 0.0]))
+
+    # the image at 10 arrives before the odometry at 10: it waits for it
+    pairing: StampPairing[str] = StampPairing(max_wait=0.5)
+    assert pairing.add_compass(sample(0)) == []
+    assert pairing.add_image(10, 'a') == []
+    assert pairing.waiting == 1
+    released = pairing.add_compass(sample(10))
+    assert [(item, s.stamp_ns) for item, s in released] == [('a', 10)]
+    # odometry at 20 and 30 before the image at 25: the image takes 20 at once
+    pairing.add_compass(sample(20))
+    pairing.add_compass(sample(30))
+    released = pairing.add_image(25, 'b')
+    assert [(item, s.stamp_ns) for item, s in released] == [('b', 20)]
+    # an out-of-order reading is dropped
+    assert pairing.add_compass(sample(5)) == [] and pairing.latest(29).stamp_ns == 20
+    # nothing newer comes: a later image beyond max_wait releases it; flush releases the rest
+    assert pairing.add_image(40, 'c') == []
+    released = pairing.add_image(40 + 600_000_000, 'd')
+    assert [(item, s.stamp_ns) for item, s in released] == [('c', 30)]
+    assert [(item, s.stamp_ns) for item, s in pairing.flush()] == [('d', 30)]
+    # max_wait None: an image waits however much newer the next images are
+    patient: StampPairing[str] = StampPairing(max_wait=None)
+    patient.add_compass(sample(0))
+    assert patient.add_image(10, 'p') == [] and patient.add_image(10 ** 12, 'q') == []
+    assert [(item, s.stamp_ns) for item, s in patient.add_compass(sample(10))] == [('p', 10)]
+    assert patient.waiting == 1
+    # before any reading: paired with None
+    early: StampPairing[str] = StampPairing(max_wait=0.0)
+    early.add_image(1, 'x')
+    assert early.add_image(2, 'y') == [('x', None)]
+    with pytest.raises(ConfigError):
+        StampPairing(max_wait=-1.0)
+    with pytest.raises(ConfigError):
+        StampPairing(history=0)
+
+
+def test_pairing_keeps_only_the_history_it_is_given() -> None:
+    pairing: StampPairing[str] = StampPairing(max_wait=None, history=3)
+    for t in range(5):
+        pairing.add_compass(CompassSample(t * 10, yaw=float(t), position=None))
+    assert pairing.readings == 3
+    assert pairing.latest(5) is None            # readings 0 and 10 were forgotten
+    assert pairing.latest(25).stamp_ns == 20
