@@ -2,6 +2,8 @@
 # and of `ltmap repeat-sim --params config/repeat.yaml`. Every parameter, with what it does, its
 # unit and its allowed range; the table is ltmap_ros.repeat.RepeatParameters (the single source
 # of truth). Angles are in degrees here (*_deg) and radians inside the code.
+# live: a running node applies a change at once; restart: it takes the change and rebuilds what
+# uses it; read-only: fixed once the node runs.
 repeat:
   ros__parameters:
     # Topic of the omnidirectional camera images (sensor_msgs/Image mono8/bgr8/rgb8, or
@@ -26,34 +28,36 @@ repeat:
     # Camera model YAML (see config/camera_catadioptric.yaml). Empty: the camera.yaml beside the
     # bag (ltmap teach), else the package's config/camera_catadioptric.yaml. (string, read-only)
     camera_yaml: ''
-    # Largest number of ORB landmarks extracted per image. (int, [1, 100000])
+    # Largest number of ORB landmarks extracted per image. (int, [1, 100000], restart)
     orb_n_features: 800
-    # FAST corner threshold of the ORB detector [grey levels]. (int, [1, 255])
+    # FAST corner threshold of the ORB detector [grey levels]. (int, [1, 255], restart)
     orb_fast_threshold: 20
-    # Scale factor between ORB pyramid levels. (float, [1.01, 4.0])
+    # Scale factor between ORB pyramid levels. (float, [1.01, 4.0], restart)
     orb_scale_factor: 1.2
-    # Number of ORB pyramid levels. (int, [1, 32])
+    # Number of ORB pyramid levels. (int, [1, 32], restart)
     orb_n_levels: 8
-    # ORB border (no features closer to the image edge) [px]. (int, [0, 256])
+    # ORB border (no features closer to the image edge) [px]. (int, [0, 256], restart)
     orb_edge_threshold: 31
-    # ORB descriptor patch size [px]. (int, [2, 256])
+    # ORB descriptor patch size [px]. (int, [2, 256], restart)
     orb_patch_size: 31
     # The camera mask is eroded by this much before detection, so the mirror ring's own edges give
-    # no corners [px]. (int, [0, 64])
+    # no corners [px]. (int, [0, 64], restart)
     orb_border_margin: 4
-    # Rank ORB keypoints by the Harris score (else the FAST score). (bool)
+    # Rank ORB keypoints by the Harris score (else the FAST score). (bool, restart)
     orb_score_harris: true
-    # Largest descriptor distance of a match used by the visual compass [bits]. (int, [0, 256])
+    # Largest descriptor distance of a match used by the visual compass [bits]. (int, [0, 256],
+    # restart)
     compass_max_hamming: 60
-    # Fewest matches the visual compass needs; with fewer the last yaw is kept. (int, [2, 10000])
+    # Fewest matches the visual compass needs; with fewer the last yaw is kept. (int, [2, 10000],
+    # restart)
     compass_min_matches: 8
     # Visual compass: a match is an inlier if its bearings agree within this angle after rotation
-    # [deg]. (float, [0.01, 90.0])
+    # [deg]. (float, [0.01, 90.0], restart)
     compass_inlier_angle_deg: 1.0
-    # Visual compass: robust (RANSAC) iterations. (int, [1, 100000])
+    # Visual compass: robust (RANSAC) iterations. (int, [1, 100000], restart)
     compass_iterations: 200
     # Visual compass: seed of its random sampling (results are reproducible). (int, [0,
-    # 2147483647])
+    # 2147483647], restart)
     compass_seed: 0
     # The taught map (.ltmap) to repeat. (string, read-only)
     map_path: route.ltmap
@@ -70,35 +74,36 @@ repeat:
     # levels|viewframes|landmarks|mixed, read-only)
     budget_strategy: mixed
     # forward: from the start towards the end of the route; reverse: retrace it back home towards
-    # its first viewframe. (string, one of forward|reverse)
+    # its first viewframe. (string, one of forward|reverse, restart)
     direction: forward
     # Index of the viewframe the robot starts at; -1: localise in the map from the first images.
-    # (int, [-1, 2147483647])
+    # (int, [-1, 2147483647], restart)
     start: -1
     # Index of the goal viewframe; -1: the last viewframe (forward) or the first (reverse). (int,
-    # [-1, 2147483647])
+    # [-1, 2147483647], restart)
     goal: -1
-    # Start following as soon as the node runs (otherwise wait for ~/start). (bool)
+    # Start following as soon as the node runs (otherwise wait for ~/start). (bool, live)
     autostart: true
     # Robot type: differential (turns towards the homing direction, linear.x and angular.z) or
     # holonomic (moves along it, linear.x/y/z). (string, one of differential|holonomic, read-only)
     drive: differential
-    # Speed limit of the command [m/s]. (float, [0.001, 10.0])
+    # Speed limit of the command [m/s]. (float, [0.001, 10.0], live)
     max_linear_speed: 0.5
-    # Turn rate limit of the command [rad/s]. (float, [0.001, 10.0])
+    # Turn rate limit of the command [rad/s]. (float, [0.001, 10.0], live)
     max_angular_speed: 1.0
-    # Differential drive: turn rate per radian of heading error [1/s]. (float, [0.001, 100.0])
+    # Differential drive: turn rate per radian of heading error [1/s]. (float, [0.001, 100.0],
+    # live)
     heading_gain: 1.5
     # Differential drive: with a larger heading error the robot only turns [deg]. (float, [1.0,
-    # 180.0])
+    # 180.0], live)
     turn_in_place_angle_deg: 45.0
     # Differential drive: drive backwards to a target behind the robot instead of turning round.
-    # (bool)
+    # (bool, live)
     allow_backwards: false
-    # Speed factor while homing on the goal viewframe (final approach). (float, [0.01, 1.0])
+    # Speed factor while homing on the goal viewframe (final approach). (float, [0.01, 1.0], live)
     approach_speed_fraction: 0.5
     # Weight of the previous homing direction in an exponential filter of the direction (0: no
-    # filter). (float, [0.0, 0.99])
+    # filter). (float, [0.0, 0.99], live)
     homing_smoothing: 0.0
     # Publish geometry_msgs/TwistStamped (as Jazzy Nav2 does) instead of geometry_msgs/Twist.
     # (bool, read-only)
@@ -110,68 +115,72 @@ repeat:
     # Rate of the command timer (publishes the latest command, or zero when the images are stale)
     # [Hz]. (float, [0.1, 1000.0], read-only)
     control_rate: 20.0
-    # The command drops to zero when the last image is older than this [s]. (float, [0.001, 60.0])
+    # The command drops to zero when the last image is older than this [s]. (float, [0.001, 60.0],
+    # live)
     image_timeout: 0.5
-    # Navigator: largest descriptor distance of a match [bits]. (int, [0, 256])
+    # Navigator: largest descriptor distance of a match [bits]. (int, [0, 256], restart)
     nav_max_hamming: 50
     # Navigator: largest bearing change of a match used for homing (the robot is displaced, so
-    # bearings move; rejects mismatches). 0: no gate [deg]. (float, [0.0, 180.0])
+    # bearings move; rejects mismatches). 0: no gate [deg]. (float, [0.0, 180.0], restart)
     nav_homing_max_angle_deg: 30.0
-    # Navigator: Pseudo-Huber width b of the similarity, in chord length. (float, [1e-06, 10.0])
+    # Navigator: Pseudo-Huber width b of the similarity, in chord length. (float, [1e-06, 10.0],
+    # restart)
     nav_huber_b: 0.1
     # Navigator: a target viewframe counts as reached below this similarity. (float, [1e-09,
-    # 100.0])
+    # 100.0], restart)
     nav_arrival_threshold: 0.004
     # Navigator: the goal counts as reached below this similarity (<= nav_arrival_threshold).
-    # (float, [1e-09, 100.0])
+    # (float, [1e-09, 100.0], restart)
     nav_goal_threshold: 0.0005
     # Navigator: an intermediate target also counts as reached after this many frames without a new
-    # best similarity to it [frames]. (int, [1, 100000])
+    # best similarity to it [frames]. (int, [1, 100000], restart)
     nav_advance_patience: 20
     # Navigator: near the goal, arrive after this many frames without a new best similarity
-    # [frames]. (int, [1, 100000])
+    # [frames]. (int, [1, 100000], restart)
     nav_goal_patience: 5
     # Navigator: the stall rule arrives only once the robot circles the goal (its homing directions
     # disagree), not already when the similarity is below nav_arrival_threshold (which can happen
-    # metres short of the goal). (bool)
+    # metres short of the goal). (bool, restart)
     nav_goal_stall_needs_circling: true
     # Navigator: relative drop of the best similarity to a target that counts as progress in the
-    # patience rules. (float, [0.0, 0.99])
+    # patience rules. (float, [0.0, 0.99], restart)
     nav_min_improvement: 0.02
     # Navigator: the robot counts as circling the goal when the mean of its recent unit homing
-    # directions is shorter than this (0: test off). (float, [0.0, 1.0])
+    # directions is shorter than this (0: test off). (float, [0.0, 1.0], restart)
     nav_circling_resultant: 0.5
     # Navigator: in the final approach, home on the goal viewframe's own entries (measured at the
-    # goal) rather than its whole root-to-leaf path. (bool)
+    # goal) rather than its whole root-to-leaf path. (bool, restart)
     nav_goal_own_entries: true
-    # Navigator: a frame with fewer matches is weak (no homing from it). (int, [1, 100000])
+    # Navigator: a frame with fewer matches is weak (no homing from it). (int, [1, 100000],
+    # restart)
     nav_min_matches: 12
     # Navigator: this many consecutive weak frames -> lost (the robot stops) [frames]. (int, [1,
-    # 100000])
+    # 100000], restart)
     nav_max_weak_frames: 20
     # Navigator: a viewframe counts as reached by the thresholds (and the goal as near) only when
     # at least this fraction of its entries matched; far away only landmarks that barely move
-    # match, and their low cost looks like arrival. (float, [0.0, 1.0])
+    # match, and their low cost looks like arrival. (float, [0.0, 1.0], restart)
     nav_arrival_min_match_fraction: 0.25
     # Navigator: after this many frames without progress towards the target, the viewframe within
     # nav_recover_window of it (before or after) that the view covers best becomes the target (a
     # robot that skipped too far ahead or drifted off homes on a place it can reach). 0: off
-    # [frames]. (int, [0, 100000])
+    # [frames]. (int, [0, 100000], restart)
     nav_recover_patience: 30
     # Navigator: viewframes on each side of the target tested by the recovery rule [viewframes].
-    # (int, [1, 1000])
+    # (int, [1, 1000], restart)
     nav_recover_window: 8
     # Navigator: viewframes beyond the target tested each frame for skipping ahead. (int, [0,
-    # 1000])
+    # 1000], restart)
     nav_lookahead: 3
     # Navigator: skip to a viewframe further along when its similarity is below this times the
-    # target's. (float, [0.01, 1.0])
+    # target's. (float, [0.01, 1.0], restart)
     nav_skip_margin: 0.5
-    # Navigator: bearing gate of the matches during localisation [deg]. (float, [0.01, 180.0])
+    # Navigator: bearing gate of the matches during localisation [deg]. (float, [0.01, 180.0],
+    # restart)
     nav_localise_max_angle_deg: 20.0
     # Navigator: localisation descends into a tree node when this fraction of its landmarks match.
-    # (float, [0.0, 1.0])
+    # (float, [0.0, 1.0], restart)
     nav_localise_min_fraction: 0.3
     # Navigator: partial root-to-node paths kept per tree level while localising. (int, [1,
-    # 100000])
+    # 100000], restart)
     nav_localise_beam_width: 8

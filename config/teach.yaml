@@ -3,6 +3,8 @@
 # offline and the same bag replayed into the node give the same map. Every parameter, with what
 # it does, its unit and its allowed range; the table is ltmap_ros.teach.TeachParameters (the
 # single source of truth). Angles are in degrees here (*_deg) and radians inside the code.
+# live: a running node applies a change at once; restart: it takes the change and rebuilds what
+# uses it; read-only: fixed once the node runs.
 teach:
   ros__parameters:
     # Topic of the omnidirectional camera images (sensor_msgs/Image mono8/bgr8/rgb8, or
@@ -27,73 +29,76 @@ teach:
     # Camera model YAML (see config/camera_catadioptric.yaml). Empty: the camera.yaml beside the
     # bag (ltmap teach), else the package's config/camera_catadioptric.yaml. (string, read-only)
     camera_yaml: ''
-    # Largest number of ORB landmarks extracted per image. (int, [1, 100000])
+    # Largest number of ORB landmarks extracted per image. (int, [1, 100000], restart)
     orb_n_features: 800
-    # FAST corner threshold of the ORB detector [grey levels]. (int, [1, 255])
+    # FAST corner threshold of the ORB detector [grey levels]. (int, [1, 255], restart)
     orb_fast_threshold: 20
-    # Scale factor between ORB pyramid levels. (float, [1.01, 4.0])
+    # Scale factor between ORB pyramid levels. (float, [1.01, 4.0], restart)
     orb_scale_factor: 1.2
-    # Number of ORB pyramid levels. (int, [1, 32])
+    # Number of ORB pyramid levels. (int, [1, 32], restart)
     orb_n_levels: 8
-    # ORB border (no features closer to the image edge) [px]. (int, [0, 256])
+    # ORB border (no features closer to the image edge) [px]. (int, [0, 256], restart)
     orb_edge_threshold: 31
-    # ORB descriptor patch size [px]. (int, [2, 256])
+    # ORB descriptor patch size [px]. (int, [2, 256], restart)
     orb_patch_size: 31
     # The camera mask is eroded by this much before detection, so the mirror ring's own edges give
-    # no corners [px]. (int, [0, 64])
+    # no corners [px]. (int, [0, 64], restart)
     orb_border_margin: 4
-    # Rank ORB keypoints by the Harris score (else the FAST score). (bool)
+    # Rank ORB keypoints by the Harris score (else the FAST score). (bool, restart)
     orb_score_harris: true
-    # Largest descriptor distance of a match used by the visual compass [bits]. (int, [0, 256])
+    # Largest descriptor distance of a match used by the visual compass [bits]. (int, [0, 256],
+    # read-only)
     compass_max_hamming: 60
-    # Fewest matches the visual compass needs; with fewer the last yaw is kept. (int, [2, 10000])
+    # Fewest matches the visual compass needs; with fewer the last yaw is kept. (int, [2, 10000],
+    # read-only)
     compass_min_matches: 8
     # Visual compass: a match is an inlier if its bearings agree within this angle after rotation
-    # [deg]. (float, [0.01, 90.0])
+    # [deg]. (float, [0.01, 90.0], read-only)
     compass_inlier_angle_deg: 1.0
-    # Visual compass: robust (RANSAC) iterations. (int, [1, 100000])
+    # Visual compass: robust (RANSAC) iterations. (int, [1, 100000], read-only)
     compass_iterations: 200
     # Visual compass: seed of its random sampling (results are reproducible). (int, [0,
-    # 2147483647])
+    # 2147483647], read-only)
     compass_seed: 0
-    # Where the map is saved (~/save_map, and on shutdown). (string)
+    # Where the map is saved (~/save_map, and on shutdown). (string, live)
     map_path: route.ltmap
     # Frame of the viewframe markers (~/viewframes): the frame the compass yaw and the stored
-    # positions are in. (string)
+    # positions are in. (string, live)
     map_frame: odom
     # Keep only tree levels <= this (root is 0); set at run time it prunes at once. 0: no pruning.
-    # (int, [0, 1000])
+    # (int, [0, 1000], live)
     prune_level: 0
     # Landmark entry budget kept while teaching (after each insert the map is cut by
-    # budget_strategy until it fits). 0: no budget [entries]. (int, [0, 2147483647])
+    # budget_strategy until it fits). 0: no budget [entries]. (int, [0, 2147483647], live)
     max_entries: 0
     # How max_entries is kept: mixed (forget whole viewframes evenly along the route until 1.5
     # times the budget, then landmarks of every leaf), viewframes (forget whole viewframes evenly,
     # keeping the first and last; kept ones stay intact), levels (cut the deepest tree levels, the
     # paper; loses whole stretches of a route whose tree is a deep chain) or landmarks (keep every
     # viewframe, forget landmarks of the leaves). (string, one of
-    # levels|viewframes|landmarks|mixed)
+    # levels|viewframes|landmarks|mixed, live)
     budget_strategy: mixed
     # Tree: largest descriptor distance of the same landmark in two viewframes [bits]. (int, [0,
-    # 256])
+    # 256], read-only)
     tree_max_hamming: 50
     # Tree: largest bearing change of the same landmark ('same element' gate: landmarks that move
-    # less are shared by consecutive viewframes) [deg]. (float, [0.01, 180.0])
+    # less are shared by consecutive viewframes) [deg]. (float, [0.01, 180.0], read-only)
     tree_max_angle_deg: 2.0
     # Acquire a new viewframe when the similarity (Pseudo-Huber cost) to the last one exceeds this.
-    # (float, [1e-09, 100.0])
+    # (float, [1e-09, 100.0], live)
     acquire_threshold: 0.004
     # Pseudo-Huber width b of the similarity, in chord length of the bearing change. (float,
-    # [1e-06, 10.0])
+    # [1e-06, 10.0], live)
     acquire_huber_b: 0.1
     # Largest descriptor distance of a match between the current and the last acquired view [bits].
-    # (int, [0, 256])
+    # (int, [0, 256], live)
     acquire_max_hamming: 50
     # Largest bearing change of a match between the current and the last acquired view [deg].
-    # (float, [0.01, 180.0])
+    # (float, [0.01, 180.0], live)
     acquire_max_angle_deg: 20.0
-    # Acquire a new viewframe when fewer landmarks than this match the last one. (int, [0, 100000])
+    # Acquire a new viewframe when fewer landmarks than this match the last one. (int, [0, 100000],
+    # live)
     acquire_min_matches: 20
     # Acquire a new viewframe when fewer than this fraction of the last one's landmarks match.
-    # (float, [0.0, 1.0])
+    # (float, [0.0, 1.0], live)
     acquire_min_match_fraction: 0.3

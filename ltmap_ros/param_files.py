@@ -1,10 +1,12 @@
-"""Write config/teach.yaml and config/repeat.yaml from the parameter tables (their only source).
+"""Write the node parameter files of config/ from the parameter tables (their only source).
 
-``python -m ltmap_ros.param_files [CONFIG_DIR]`` rewrites both files with every parameter, its
-comment (what it does, unit, range) and its default; ``test_teach.py`` checks that the files in
-``config/`` hold exactly the tables' parameters and defaults, so edit the tables
-(:class:`ltmap_ros.teach.TeachParameters`, :class:`ltmap_ros.repeat.RepeatParameters`), then
-run this.
+``python -m ltmap_ros.param_files [CONFIG_DIR]`` rewrites ``teach.yaml``, ``repeat.yaml``,
+``simulate.yaml`` and ``replay.yaml`` with every parameter, its comment (what it does, unit,
+range, when a running node takes a change) and its default; ``test_teach.py`` checks that the
+files in ``config/`` are exactly what this writes, so edit the tables
+(:class:`ltmap_ros.teach.TeachParameters`, :class:`ltmap_ros.repeat.RepeatParameters`,
+:class:`ltmap_ros.node_params.SimulateParameters`,
+:class:`ltmap_ros.node_params.ReplayParameters`), then run this.
 """
 
 from __future__ import annotations
@@ -29,17 +31,48 @@ unit and its allowed range; the table is ltmap_ros.repeat.RepeatParameters (the 
 of truth). Angles are in degrees here (*_deg) and radians inside the code."""
 
 
-def write_config_files(folder: str | Path) -> list[Path]:
-    """Write ``teach.yaml`` and ``repeat.yaml`` into ``folder`` atomically; return the paths."""
+SIMULATE_HEADER = """Parameters of the `simulate` node (ros2 run ltmap_ros simulate --ros-args \
+--params-file
+install/ltmap_ros/share/ltmap_ros/config/simulate.yaml).
+The synthetic world in closed loop: subscribes /cmd_vel (geometry_msgs/TwistStamped, or Twist
+with stamped_cmd_vel: false) and publishes at the camera rate /camera/image_raw
+(sensor_msgs/Image mono8), /odom (nav_msgs/Odometry, ground truth), /imu (sensor_msgs/Imu:
+orientation, angular velocity, gravity), optionally /clock, and ~/state (std_msgs/String JSON,
+transient-local: frame, time_s, x, y, z, yaw, stale, command_age_s, commands, bad_commands).
+Section '/**' applies to the node whatever it is named. Floats are written with a decimal
+point (5.0, not 5): a parameter's type is fixed when it is declared. The table is
+ltmap_ros.node_params.SimulateParameters (the single source of truth). Angles in degrees here."""
+
+REPLAY_HEADER = """Parameters of the `replay` node (ros2 run ltmap_ros replay --ros-args \
+--params-file
+install/ltmap_ros/share/ltmap_ros/config/replay.yaml -p bag:=PATH).
+Plays a recorded rosbag2 bag (MCAP via the mcap library, .db3 via rosbags) onto its topics,
+publishing the recorded CDR bytes unchanged. Topics whose message type is not installed are
+skipped with a warning. Services: ~/pause, ~/resume (std_srvs/Trigger). Publishes ~/state
+(std_msgs/String JSON, transient-local): state (waiting|playing|paused|finished|stopped),
+published, per-topic counts, skipped topics, loops, position_s, duration_s, rate, errors.
+Section '/**' applies to the node whatever it is named. Floats are written with a decimal
+point (5.0, not 5): a parameter's type is fixed when it is declared. The table is
+ltmap_ros.node_params.ReplayParameters (the single source of truth)."""
+
+
+def config_tables() -> list[tuple[str, type, str, str]]:
+    """Return ``(file name, table, section, header)`` of every node parameter file."""
+    from ltmap_ros.node_params import ReplayParameters, SimulateParameters
     from ltmap_ros.repeat import REPEAT_NODE_NAME, RepeatParameters
     from ltmap_ros.teach import TEACH_NODE_NAME, TeachParameters
 
+    return [('teach.yaml', TeachParameters, TEACH_NODE_NAME, TEACH_HEADER),
+            ('repeat.yaml', RepeatParameters, REPEAT_NODE_NAME, REPEAT_HEADER),
+            ('simulate.yaml', SimulateParameters, '/**', SIMULATE_HEADER),
+            ('replay.yaml', ReplayParameters, '/**', REPLAY_HEADER)]
+
+
+def write_config_files(folder: str | Path) -> list[Path]:
+    """Write every node parameter file into ``folder`` atomically; return the paths."""
     folder = Path(folder)
     written = []
-    for name, cls, node, header in (('teach.yaml', TeachParameters, TEACH_NODE_NAME,
-                                     TEACH_HEADER),
-                                    ('repeat.yaml', RepeatParameters, REPEAT_NODE_NAME,
-                                     REPEAT_HEADER)):
+    for name, cls, node, header in config_tables():
         path = folder / name
         temporary = path.with_suffix('.yaml.tmp')
         temporary.write_text(render_parameter_file(cls, node, header), encoding='utf-8')

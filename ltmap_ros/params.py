@@ -1,7 +1,8 @@
 """Node parameters declared once: a frozen dataclass per node whose fields ARE the parameter names.
 
-The teach and repeat nodes, ``ltmap teach`` and ``ltmap repeat-sim`` all read the same ROS 2
-parameter files (``config/teach.yaml``, ``config/repeat.yaml``)::
+All four nodes (teach, repeat, simulate, replay) declare their parameters this way; the teach
+and repeat nodes, ``ltmap teach`` and ``ltmap repeat-sim`` also read the same ROS 2 parameter
+files (``config/teach.yaml``, ``config/repeat.yaml``)::
 
     teach:                       # the node name, '/teach', or '/**' (every node)
       ros__parameters:
@@ -9,10 +10,11 @@ parameter files (``config/teach.yaml``, ``config/repeat.yaml``)::
         tree_max_angle_deg: 2.0
 
 A node parameter dataclass declares each field with :func:`parameter`, which stores its
-description, unit, range or choices and read-only flag in the field's metadata.
-:func:`parameter_specs` turns that into a table of :class:`ParameterSpec` that a ROS node
-iterates to declare ``ParameterDescriptor`` objects (ranges as ``FloatingPointRange`` /
-``IntegerRange``), :func:`validate_fields` checks an instance against it (call it from
+description, unit, range or choices and run-time rule (:data:`RUNTIME_RULES`) in the field's
+metadata. :func:`parameter_specs` turns that into a table of :class:`ParameterSpec` that a ROS
+node iterates to declare ``ParameterDescriptor`` objects (:mod:`ltmap_ros.ros.parameters`:
+ranges as ``FloatingPointRange`` / ``IntegerRange``, ``read_only`` where the rule is
+``'never'``), :func:`validate_fields` checks an instance against it (call it from
 ``__post_init__``), :func:`from_mapping` builds an instance from a flat ``{name: value}`` mapping
 (the ROS parameters, or a parameter file's section) and :func:`render_parameter_file` writes
 the commented YAML file from the same table, so the table is the single source of truth.
@@ -35,7 +37,15 @@ T = TypeVar('T')
 # QoS reliabilities a node parameter may name (ltmap_ros.ros.qos.reliability_policy)
 RELIABILITIES = ('best_effort', 'reliable')
 
-_KIND_NAMES = {bool: 'bool', int: 'int', float: 'float', str: 'string'}
+# When a running node may take a new value of a parameter:
+#   live     applied at once, the node keeps its state (a speed limit, a pruning level);
+#   restart  accepted, and the node rebuilds what uses it (the repeat node starts following
+#            the route again, the teach node makes a new landmark extractor);
+#   never    read-only once the node runs (topics, QoS, what the map built so far depends on).
+RUNTIME_RULES = ('live', 'restart', 'never')
+
+# a tuple default declares a string array parameter (a YAML list of strings)
+_KIND_NAMES = {bool: 'bool', int: 'int', float: 'float', str: 'string', tuple: 'string array'}
 
 
 @dataclass(frozen=True)
@@ -43,14 +53,15 @@ class ParameterSpec:
     """One node parameter: name, type, default, documentation and allowed values.
 
     :param name: the ROS parameter name (the dataclass field name).
-    :param kind: ``bool``, ``int``, ``float`` or ``str``.
+    :param kind: ``bool``, ``int``, ``float``, ``str``, or ``tuple`` (of strings).
     :param default: the default value.
     :param description: what the parameter does (one or two sentences).
     :param unit: its unit (``'m/s'``, ``'rad/s'``, ``'s'``, ``'deg'``, ``'bits'``), or ``''``.
     :param minimum: smallest allowed value (numbers, inclusive), or ``None``.
     :param maximum: largest allowed value (numbers, inclusive), or ``None``.
     :param choices: the allowed values (strings); empty: any string.
-    :param read_only: True where the value cannot change once the node runs.
+    :param runtime: when a running node takes a new value: one of :data:`RUNTIME_RULES`.
+    :raises ConfigError: for an unknown run-time rule.
     """
 
     name: str
@@ -61,7 +72,17 @@ class ParameterSpec:
     minimum: float | None = None
     maximum: float | None = None
     choices: tuple[str, ...] = ()
-    read_only: bool = False
+    runtime: str = 'live'
+
+    def __post_init__(self) -> None:
+        if self.runtime not in RUNTIME_RULES:
+            raise ConfigError(f'parameter {self.name!r}: run-time rule {self.runtime!r} is not '
+                              f'one of {RUNTIME_RULES}')
+
+    @property
+    def read_only(self) -> bool:
+        """Return True where the value cannot change once the node runs (rule ``'never'``)."""
+        return self.runtime == 'never'
 
     @property
     def kind_name(self) -> str:
@@ -85,15 +106,6 @@ class ParameterSpec:
         text = self.description.rstrip('.')
         return f'{text} [{self.unit}].'
 
-    def ros_kwargs(self) -> dict[str, Any]:
-        """Return the keyword arguments of ``ltmap_ros.ros.common.ParamSpec`` for this one.
-
-        ``{name, default, description (with unit), read_only, minimum, maximum, choices}``.
-        """
-        return {'name': self.name, 'default': self.default,
-                'description': self.full_description(), 'read_only': self.read_only,
-                'minimum': self.minimum, 'maximum': self.maximum, 'choices': self.choices}
-
     def check(self, value: Any) -> Any:
         """Return ``value`` converted to this parameter's type, or raise if not allowed.
 
@@ -103,6 +115,11 @@ class ParameterSpec:
         :raises ConfigError: naming the parameter, the bad value and the allowed range.
         """
         where = f'parameter {self.name!r}'
+        if self.kind is tuple:
+            if not isinstance(value, (list, tuple)) or \
+                    not all(isinstance(item, str) for item in value):
+                raise ConfigError(f'{where} must be a list of strings, got {value!r}')
+            return tuple(value)
         if self.kind is bool:
             if not isinstance(value, bool):
                 raise ConfigError(f'{where} must be a bool (true/false), got {value!r}')
@@ -133,23 +150,50 @@ class ParameterSpec:
 
 def parameter(default: Any, description: str, *, unit: str = '', low: float | None = None,
               high: float | None = None, choices: Sequence[str] = (),
-              read_only: bool = False) -> Any:
+              runtime: str = 'live') -> Any:
     """Return a dataclass field that declares a node parameter; see :class:`ParameterSpec`.
 
     :param default: the default value; its type is the parameter's type (use ``5.0`` for a
-        float).
+        float, a tuple of strings for a string array).
     :param description: what the parameter does.
     :param unit: its unit, or ``''``.
     :param low: smallest allowed value (inclusive), numbers only.
     :param high: largest allowed value (inclusive), numbers only.
     :param choices: the allowed values, strings only.
-    :param read_only: the value cannot change while the node runs.
+    :param runtime: when a running node takes a new value: ``'live'`` (at once),
+        ``'restart'`` (the node rebuilds what uses it) or ``'never'`` (read-only).
     :returns: a ``dataclasses.field`` carrying the documentation in its metadata.
+    :raises ConfigError: for an unknown run-time rule.
     """
+    if runtime not in RUNTIME_RULES:
+        raise ConfigError(f'run-time rule {runtime!r} is not one of {RUNTIME_RULES}')
     metadata = {'ltmap_parameter': {
         'description': description, 'unit': unit, 'minimum': low, 'maximum': high,
-        'choices': tuple(choices), 'read_only': read_only}}
+        'choices': tuple(choices), 'runtime': runtime}}
     return dataclasses.field(default=default, metadata=metadata)
+
+
+def with_runtime(base: type, name: str, runtime: str) -> Any:
+    """Return the field ``name`` of the parameter dataclass ``base`` with another run-time rule.
+
+    For a subclass table that shares a parameter but not its rule, e.g. in the teach node the
+    visual compass's settings are ``'never'`` (its yaw is built with them), while the repeat
+    node rebuilds its compass (``'restart'``)::
+
+        compass_seed: int = with_runtime(CameraInputParameters, 'compass_seed', 'never')
+
+    :param base: the dataclass that declares the parameter.
+    :param name: the field name.
+    :param runtime: the rule in the subclass, one of :data:`RUNTIME_RULES`.
+    :returns: a ``dataclasses.field`` with the same default and documentation.
+    :raises ConfigError: if ``base`` has no such parameter or the rule is unknown.
+    """
+    found = {item.name: item for item in dataclasses.fields(base)}.get(name)
+    meta = None if found is None else found.metadata.get('ltmap_parameter')
+    if meta is None:
+        raise ConfigError(f'{base.__name__} declares no parameter {name!r}')
+    return parameter(found.default, meta['description'], unit=meta['unit'], low=meta['minimum'],
+                     high=meta['maximum'], choices=meta['choices'], runtime=runtime)
 
 
 def parameter_specs(cls: type) -> tuple[ParameterSpec, ...]:
@@ -164,7 +208,8 @@ def parameter_specs(cls: type) -> tuple[ParameterSpec, ...]:
         if meta is None:
             raise ConfigError(f'{cls.__name__}.{item.name} is not declared with parameter()')
         kind = type(item.default)
-        if kind not in _KIND_NAMES:
+        if kind not in _KIND_NAMES or \
+                (kind is tuple and not all(isinstance(v, str) for v in item.default)):
             raise ConfigError(f'{cls.__name__}.{item.name}: unsupported type {kind.__name__}')
         specs.append(ParameterSpec(name=item.name, kind=kind, default=item.default, **meta))
     return tuple(specs)
@@ -288,6 +333,8 @@ def load_parameters(cls: type[T], path: str | Path, node_name: str,
 
 
 def _yaml_scalar(value: Any) -> str:
+    if isinstance(value, tuple):
+        return '[' + ', '.join(_yaml_scalar(item) for item in value) + ']'
     if isinstance(value, bool):
         return 'true' if value else 'false'
     if isinstance(value, float):
@@ -301,6 +348,11 @@ def _yaml_scalar(value: Any) -> str:
     return value
 
 
+_RUNTIME_WORDS = {'live': 'live', 'restart': 'restart', 'never': 'read-only'}
+_RUNTIME_NOTE = ('live: a running node applies a change at once; restart: it takes the change '
+                 'and rebuilds what uses it; read-only: fixed once the node runs.')
+
+
 def render_parameter_file(cls: type, node_name: str, header: str = '',
                           values: Mapping[str, Any] | None = None, width: int = 99) -> str:
     """Return a commented ROS 2 parameter YAML file holding every parameter of ``cls``.
@@ -312,14 +364,14 @@ def render_parameter_file(cls: type, node_name: str, header: str = '',
     import textwrap
 
     lines = [f'# {line}'.rstrip() for line in header.splitlines()]
+    lines += [f'# {line}' for line in textwrap.wrap(_RUNTIME_NOTE, width=width - 2)]
     lines += [f'{node_name}:', '  ros__parameters:']
     for spec in parameter_specs(cls):
         value = spec.check((values or {}).get(spec.name, spec.default))
         facts = [spec.kind_name]
         if spec.allowed() != 'any':
             facts.append(spec.allowed())
-        if spec.read_only:
-            facts.append('read-only')
+        facts.append(_RUNTIME_WORDS[spec.runtime])
         notes = f'{spec.full_description()} ({", ".join(facts)})'
         for line in textwrap.wrap(notes, width=width - 6, break_on_hyphens=False):
             lines.append(f'    # {line}')

@@ -381,35 +381,35 @@ class RepeatParameters(CameraInputParameters):
     """Every parameter of the ``repeat`` node (and of ``ltmap repeat-sim --params``)."""
 
     map_path: str = parameter('route.ltmap', 'The taught map (.ltmap) to repeat.',
-                              read_only=True)
+                              runtime='never')
     prune_level: int = parameter(
         0, 'Prune the loaded map to tree levels <= this before following it (root is 0). '
-        '0: the whole map.', low=0, high=1000, read_only=True)
+        '0: the whole map.', low=0, high=1000, runtime='never')
     max_entries: int = parameter(
         0, 'Cut the loaded map by budget_strategy until it holds at most this many landmark '
         'entries (after prune_level). 0: no budget.', unit='entries', low=0, high=2 ** 31 - 1,
-        read_only=True)
+        runtime='never')
     budget_strategy: str = parameter(
         'mixed', 'How max_entries is met: mixed (forget whole viewframes evenly along the '
         'route until 1.5 times the budget, then landmarks of every leaf), viewframes (forget '
         'whole viewframes evenly, keeping the first and last), levels (cut the deepest tree '
         'levels, the paper) or landmarks (keep every viewframe, forget landmarks of the '
-        'leaves).', choices=BUDGET_STRATEGIES, read_only=True)
+        'leaves).', choices=BUDGET_STRATEGIES, runtime='never')
     direction: str = parameter(
         'forward', 'forward: from the start towards the end of the route; reverse: retrace '
-        'it back home towards its first viewframe.', choices=DIRECTIONS)
+        'it back home towards its first viewframe.', choices=DIRECTIONS, runtime='restart')
     start: int = parameter(
         -1, 'Index of the viewframe the robot starts at; -1: localise in the map from the '
-        'first images.', low=-1, high=2 ** 31 - 1)
+        'first images.', low=-1, high=2 ** 31 - 1, runtime='restart')
     goal: int = parameter(
         -1, 'Index of the goal viewframe; -1: the last viewframe (forward) or the first '
-        '(reverse).', low=-1, high=2 ** 31 - 1)
+        '(reverse).', low=-1, high=2 ** 31 - 1, runtime='restart')
     autostart: bool = parameter(
         True, 'Start following as soon as the node runs (otherwise wait for ~/start).')
     drive: str = parameter(
         'differential', 'Robot type: differential (turns towards the homing direction, '
         'linear.x and angular.z) or holonomic (moves along it, linear.x/y/z).',
-        choices=DRIVES, read_only=True)
+        choices=DRIVES, runtime='never')
     max_linear_speed: float = parameter(
         0.5, 'Speed limit of the command.', unit='m/s', low=0.001, high=10.0)
     max_angular_speed: float = parameter(
@@ -431,86 +431,88 @@ class RepeatParameters(CameraInputParameters):
         'direction (0: no filter).', low=0.0, high=0.99)
     stamped_cmd_vel: bool = parameter(
         True, 'Publish geometry_msgs/TwistStamped (as Jazzy Nav2 does) instead of '
-        'geometry_msgs/Twist.', read_only=True)
+        'geometry_msgs/Twist.', runtime='never')
     cmd_vel_topic: str = parameter('/cmd_vel', 'Topic of the velocity commands.',
-                                   read_only=True)
+                                   runtime='never')
     base_frame: str = parameter('base_link', 'frame_id of TwistStamped commands and of '
-                                '~/homing.', read_only=True)
+                                '~/homing.', runtime='never')
     control_rate: float = parameter(
         20.0, 'Rate of the command timer (publishes the latest command, or zero when the '
-        'images are stale).', unit='Hz', low=0.1, high=1000.0, read_only=True)
+        'images are stale).', unit='Hz', low=0.1, high=1000.0, runtime='never')
     image_timeout: float = parameter(
         0.5, 'The command drops to zero when the last image is older than this.', unit='s',
         low=0.001, high=60.0)
     nav_max_hamming: int = parameter(
         50, 'Navigator: largest descriptor distance of a match.', unit='bits', low=0,
-        high=256)
+        high=256, runtime='restart')
     nav_homing_max_angle_deg: float = parameter(
         30.0, 'Navigator: largest bearing change of a match used for homing (the robot is '
         'displaced, so bearings move; rejects mismatches). 0: no gate.', unit='deg',
-        low=0.0, high=180.0)
+        low=0.0, high=180.0, runtime='restart')
     nav_huber_b: float = parameter(
         0.1, 'Navigator: Pseudo-Huber width b of the similarity, in chord length.',
-        low=1e-6, high=10.0)
+        low=1e-6, high=10.0, runtime='restart')
     nav_arrival_threshold: float = parameter(
         0.004, 'Navigator: a target viewframe counts as reached below this similarity.',
-        low=1e-9, high=100.0)
+        low=1e-9, high=100.0, runtime='restart')
     nav_goal_threshold: float = parameter(
         0.0005, 'Navigator: the goal counts as reached below this similarity '
-        '(<= nav_arrival_threshold).', low=1e-9, high=100.0)
+        '(<= nav_arrival_threshold).', low=1e-9, high=100.0, runtime='restart')
     nav_advance_patience: int = parameter(
         20, 'Navigator: an intermediate target also counts as reached after this many frames '
-        'without a new best similarity to it.', unit='frames', low=1, high=100000)
+        'without a new best similarity to it.', unit='frames', low=1, high=100000,
+        runtime='restart')
     nav_goal_patience: int = parameter(
         5, 'Navigator: near the goal, arrive after this many frames without a new best '
-        'similarity.', unit='frames', low=1, high=100000)
+        'similarity.', unit='frames', low=1, high=100000, runtime='restart')
     nav_goal_stall_needs_circling: bool = parameter(
         True, 'Navigator: the stall rule arrives only once the robot circles the goal (its '
         'homing directions disagree), not already when the similarity is below '
-        'nav_arrival_threshold (which can happen metres short of the goal).')
+        'nav_arrival_threshold (which can happen metres short of the goal).', runtime='restart')
     nav_min_improvement: float = parameter(
         0.02, 'Navigator: relative drop of the best similarity to a target that counts as '
-        'progress in the patience rules.', low=0.0, high=0.99)
+        'progress in the patience rules.', low=0.0, high=0.99, runtime='restart')
     nav_circling_resultant: float = parameter(
         0.5, 'Navigator: the robot counts as circling the goal when the mean of its recent '
-        'unit homing directions is shorter than this (0: test off).', low=0.0, high=1.0)
+        'unit homing directions is shorter than this (0: test off).', low=0.0, high=1.0,
+        runtime='restart')
     nav_goal_own_entries: bool = parameter(
         True, "Navigator: in the final approach, home on the goal viewframe's own entries "
-        '(measured at the goal) rather than its whole root-to-leaf path.')
+        '(measured at the goal) rather than its whole root-to-leaf path.', runtime='restart')
     nav_min_matches: int = parameter(
         12, 'Navigator: a frame with fewer matches is weak (no homing from it).', low=1,
-        high=100000)
+        high=100000, runtime='restart')
     nav_max_weak_frames: int = parameter(
         20, 'Navigator: this many consecutive weak frames -> lost (the robot stops).',
-        unit='frames', low=1, high=100000)
+        unit='frames', low=1, high=100000, runtime='restart')
     nav_arrival_min_match_fraction: float = parameter(
         0.25, 'Navigator: a viewframe counts as reached by the thresholds (and the goal as '
         'near) only when at least this fraction of its entries matched; far away only '
         'landmarks that barely move match, and their low cost looks like arrival.',
-        low=0.0, high=1.0)
+        low=0.0, high=1.0, runtime='restart')
     nav_recover_patience: int = parameter(
         30, 'Navigator: after this many frames without progress towards the target, the '
         'viewframe within nav_recover_window of it (before or after) that the view covers '
         'best becomes the target (a robot that skipped too far ahead or drifted off homes on '
-        'a place it can reach). 0: off.', unit='frames', low=0, high=100000)
+        'a place it can reach). 0: off.', unit='frames', low=0, high=100000, runtime='restart')
     nav_recover_window: int = parameter(
         8, 'Navigator: viewframes on each side of the target tested by the recovery rule.',
-        unit='viewframes', low=1, high=1000)
+        unit='viewframes', low=1, high=1000, runtime='restart')
     nav_lookahead: int = parameter(
         3, 'Navigator: viewframes beyond the target tested each frame for skipping ahead.',
-        low=0, high=1000)
+        low=0, high=1000, runtime='restart')
     nav_skip_margin: float = parameter(
         0.5, 'Navigator: skip to a viewframe further along when its similarity is below '
-        "this times the target's.", low=0.01, high=1.0)
+        "this times the target's.", low=0.01, high=1.0, runtime='restart')
     nav_localise_max_angle_deg: float = parameter(
         20.0, 'Navigator: bearing gate of the matches during localisation.', unit='deg',
-        low=0.01, high=180.0)
+        low=0.01, high=180.0, runtime='restart')
     nav_localise_min_fraction: float = parameter(
         0.3, 'Navigator: localisation descends into a tree node when this fraction of its '
-        'landmarks match.', low=0.0, high=1.0)
+        'landmarks match.', low=0.0, high=1.0, runtime='restart')
     nav_localise_beam_width: int = parameter(
         8, 'Navigator: partial root-to-node paths kept per tree level while localising.',
-        low=1, high=100000)
+        low=1, high=100000, runtime='restart')
 
     def __post_init__(self) -> None:
         validate_fields(self)

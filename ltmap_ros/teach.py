@@ -37,7 +37,7 @@ from ltmap_ros.core.errors import ConfigError, LtmapError
 from ltmap_ros.core.matching import match_viewframes
 from ltmap_ros.core.tree import BUDGET_STRATEGIES
 from ltmap_ros.core.viewframe import Viewframe
-from ltmap_ros.params import parameter, parameter_specs, RELIABILITIES, validate_fields
+from ltmap_ros.params import parameter, RELIABILITIES, validate_fields, with_runtime
 
 COMPASS_MODES = ('odometry', 'imu', 'visual', 'none')
 
@@ -49,58 +49,62 @@ class CameraInputParameters:
     image_topic: str = parameter(
         '/camera/image_raw', 'Topic of the omnidirectional camera images '
         '(sensor_msgs/Image mono8/bgr8/rgb8, or sensor_msgs/CompressedImage if compressed).',
-        read_only=True)
+        runtime='never')
     compressed: bool = parameter(
         False, 'Subscribe to sensor_msgs/CompressedImage instead of sensor_msgs/Image.',
-        read_only=True)
+        runtime='never')
     image_reliability: str = parameter(
         'best_effort', 'QoS reliability of the image subscription: best_effort for a live '
         'camera, reliable when no frame may be dropped (replaying a bag to teach a map).',
-        choices=RELIABILITIES, read_only=True)
+        choices=RELIABILITIES, runtime='never')
     compass: str = parameter(
         'odometry', 'How views are rotated into the map frame: odometry (yaw of odom_topic), '
         'imu (orientation of imu_topic), visual (ORB rotation estimate against the map), '
-        'none (assume aligned).', choices=COMPASS_MODES, read_only=True)
+        'none (assume aligned).', choices=COMPASS_MODES, runtime='never')
     odom_topic: str = parameter(
         '/odom', 'nav_msgs/Odometry topic whose orientation yaw is the compass '
-        '(compass: odometry).', read_only=True)
+        '(compass: odometry).', runtime='never')
     imu_topic: str = parameter(
         '/imu', 'sensor_msgs/Imu topic whose orientation yaw is the compass (compass: imu).',
-        read_only=True)
+        runtime='never')
     camera_yaml: str = parameter(
         '', 'Camera model YAML (see config/camera_catadioptric.yaml). Empty: the camera.yaml '
         "beside the bag (ltmap teach), else the package's config/camera_catadioptric.yaml.",
-        read_only=True)
+        runtime='never')
     orb_n_features: int = parameter(
-        800, 'Largest number of ORB landmarks extracted per image.', low=1, high=100000)
+        800, 'Largest number of ORB landmarks extracted per image.', low=1, high=100000,
+        runtime='restart')
     orb_fast_threshold: int = parameter(
-        20, 'FAST corner threshold of the ORB detector.', unit='grey levels', low=1, high=255)
+        20, 'FAST corner threshold of the ORB detector.', unit='grey levels', low=1, high=255,
+        runtime='restart')
     orb_scale_factor: float = parameter(
-        1.2, 'Scale factor between ORB pyramid levels.', low=1.01, high=4.0)
-    orb_n_levels: int = parameter(8, 'Number of ORB pyramid levels.', low=1, high=32)
+        1.2, 'Scale factor between ORB pyramid levels.', low=1.01, high=4.0, runtime='restart')
+    orb_n_levels: int = parameter(8, 'Number of ORB pyramid levels.', low=1, high=32,
+                                  runtime='restart')
     orb_edge_threshold: int = parameter(
-        31, 'ORB border (no features closer to the image edge).', unit='px', low=0, high=256)
+        31, 'ORB border (no features closer to the image edge).', unit='px', low=0, high=256,
+        runtime='restart')
     orb_patch_size: int = parameter(
-        31, 'ORB descriptor patch size.', unit='px', low=2, high=256)
+        31, 'ORB descriptor patch size.', unit='px', low=2, high=256, runtime='restart')
     orb_border_margin: int = parameter(
         4, "The camera mask is eroded by this much before detection, so the mirror ring's "
-        'own edges give no corners.', unit='px', low=0, high=64)
+        'own edges give no corners.', unit='px', low=0, high=64, runtime='restart')
     orb_score_harris: bool = parameter(
-        True, 'Rank ORB keypoints by the Harris score (else the FAST score).')
+        True, 'Rank ORB keypoints by the Harris score (else the FAST score).', runtime='restart')
     compass_max_hamming: int = parameter(
         60, 'Largest descriptor distance of a match used by the visual compass.',
-        unit='bits', low=0, high=256)
+        unit='bits', low=0, high=256, runtime='restart')
     compass_min_matches: int = parameter(
         8, 'Fewest matches the visual compass needs; with fewer the last yaw is kept.',
-        low=2, high=10000)
+        low=2, high=10000, runtime='restart')
     compass_inlier_angle_deg: float = parameter(
         1.0, 'Visual compass: a match is an inlier if its bearings agree within this angle '
-        'after rotation.', unit='deg', low=0.01, high=90.0)
+        'after rotation.', unit='deg', low=0.01, high=90.0, runtime='restart')
     compass_iterations: int = parameter(
-        200, 'Visual compass: robust (RANSAC) iterations.', low=1, high=100000)
+        200, 'Visual compass: robust (RANSAC) iterations.', low=1, high=100000, runtime='restart')
     compass_seed: int = parameter(
         0, 'Visual compass: seed of its random sampling (results are reproducible).',
-        low=0, high=2 ** 31 - 1)
+        low=0, high=2 ** 31 - 1, runtime='restart')
 
     def __post_init__(self) -> None:
         validate_fields(self)
@@ -343,6 +347,16 @@ class TeachConfig:
 class TeachParameters(CameraInputParameters):
     """Every parameter of the ``teach`` node (and of ``ltmap teach --params``)."""
 
+    # the visual compass keeps state (its yaw) built with its settings: fixed while teaching
+    compass_max_hamming: int = with_runtime(CameraInputParameters, 'compass_max_hamming',
+                                            'never')
+    compass_min_matches: int = with_runtime(CameraInputParameters, 'compass_min_matches',
+                                            'never')
+    compass_inlier_angle_deg: float = with_runtime(CameraInputParameters,
+                                                   'compass_inlier_angle_deg', 'never')
+    compass_iterations: int = with_runtime(CameraInputParameters, 'compass_iterations', 'never')
+    compass_seed: int = with_runtime(CameraInputParameters, 'compass_seed', 'never')
+
     map_path: str = parameter(
         'route.ltmap', 'Where the map is saved (~/save_map, and on shutdown).')
     map_frame: str = parameter(
@@ -364,11 +378,11 @@ class TeachParameters(CameraInputParameters):
         'leaves).', choices=BUDGET_STRATEGIES)
     tree_max_hamming: int = parameter(
         50, 'Tree: largest descriptor distance of the same landmark in two viewframes.',
-        unit='bits', low=0, high=256)
+        unit='bits', low=0, high=256, runtime='never')
     tree_max_angle_deg: float = parameter(
         2.0, "Tree: largest bearing change of the same landmark ('same element' gate: "
         'landmarks that move less are shared by consecutive viewframes).', unit='deg',
-        low=0.01, high=180.0)
+        low=0.01, high=180.0, runtime='never')
     acquire_threshold: float = parameter(
         0.004, 'Acquire a new viewframe when the similarity (Pseudo-Huber cost) to the last '
         'one exceeds this.', low=1e-9, high=100.0)
@@ -578,8 +592,3 @@ class TeachSession:
                 'entries': int(stats.entries), 'edges': int(stats.edges),
                 'depth': int(stats.depth), 'bytes': int(stats.nbytes),
                 'entries_by_level': [int(n) for n in stats.entries_by_level]}
-
-
-def teach_parameter_specs() -> tuple:
-    """Return the teach node's parameter table (see :mod:`ltmap_ros.params`)."""
-    return parameter_specs(TeachParameters)

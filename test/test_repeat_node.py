@@ -33,8 +33,9 @@ from ltmap_ros.cli import main as ltmap
 from ltmap_ros.params import parameter_specs
 from ltmap_ros.repeat import RepeatConfig, RepeatParameters, VelocityCommand
 from ltmap_ros.ros.conversions import parse_json_message, time_msg
+from ltmap_ros.ros.parameters import descriptor
 from ltmap_ros.ros.qos import command_qos, latched_qos
-from ltmap_ros.ros.repeat_node import limited_command, repeat_node_parameters, RepeatNode
+from ltmap_ros.ros.repeat_node import limited_command, RepeatNode
 from ros_support import (Collector, config_file, NodeProcess, RemoteParameters, ros_args,
                          RosTestContext, wait_for)
 
@@ -289,14 +290,18 @@ def test_a_signal_to_the_repeat_process_publishes_a_last_zero_command(
 
 
 def test_node_parameters_are_the_repeat_table() -> None:
-    table = [spec.name for spec in parameter_specs(RepeatParameters)]
-    declared = repeat_node_parameters()
-    assert [spec.name for spec in declared] == table
-    by_name = {spec.name: spec for spec in declared}
-    speed = by_name['max_linear_speed'].descriptor()
+    by_name = {spec.name: spec for spec in parameter_specs(RepeatParameters)}
+    speed = descriptor(by_name['max_linear_speed'])
     assert speed.floating_point_range[0].to_value == 10.0 and 'm/s' in speed.description
-    assert by_name['drive'].descriptor().read_only
-    assert 'forward' in by_name['direction'].descriptor().additional_constraints
+    assert descriptor(by_name['drive']).read_only
+    assert not descriptor(by_name['direction']).read_only
+    assert 'forward' in descriptor(by_name['direction']).additional_constraints
+    # what the running controller takes over without starting the route again
+    assert {name for name, spec in by_name.items() if spec.runtime == 'live'} == {
+        'max_linear_speed', 'max_angular_speed', 'heading_gain', 'turn_in_place_angle_deg',
+        'allow_backwards', 'approach_speed_fraction', 'homing_smoothing', 'image_timeout',
+        'autostart'}
+    assert by_name['nav_max_hamming'].runtime == by_name['direction'].runtime == 'restart'
 
 
 components = st.floats(-1e6, 1e6)

@@ -22,10 +22,11 @@ from std_srvs.srv import Trigger
 
 from ltmap_ros.bag.reader import BagReader, TopicInfo
 from ltmap_ros.core.errors import BagError, ConfigError
+from ltmap_ros.node_params import ReplayParameters
+from ltmap_ros.params import from_mapping
 from ltmap_ros.ros.conversions import image_to_gray, parse_json_message, time_ns
 from ltmap_ros.ros.qos import latched_qos
-from ltmap_ros.ros.replay_node import (message_class, plan_topics, PlaybackClock, ReplayConfig,
-                                       ReplayNode)
+from ltmap_ros.ros.replay_node import message_class, plan_topics, PlaybackClock, ReplayNode
 from ros_support import Collector, RosTestContext, wait_for, write_string_bag
 
 DEADLINE_S = 30.0
@@ -59,33 +60,35 @@ def wait_state(collector: Collector, wanted: str, timeout_s: float = DEADLINE_S)
 
 def test_config_refuses_out_of_range_values_with_a_reason() -> None:
     with pytest.raises(ConfigError, match="'bag' is empty"):
-        ReplayConfig(bag='')
+        ReplayParameters(bag='')
     with pytest.raises(ConfigError, match="'rate' is 0.0"):
-        ReplayConfig(bag='b', rate=0.0)
+        ReplayParameters(bag='b', rate=0.0)
     with pytest.raises(ConfigError, match='start_offset'):
-        ReplayConfig(bag='b', start_offset=-1.0)
+        ReplayParameters(bag='b', start_offset=-1.0)
     with pytest.raises(ConfigError, match='qos_reliability'):
-        ReplayConfig(bag='b', qos_reliability='sometimes')
+        ReplayParameters(bag='b', qos_reliability='sometimes')
     with pytest.raises(ConfigError, match="not 'recorded:=published'"):
-        ReplayConfig.from_parameters({'bag': 'b', 'remap': ['/a=/b']})
+        ReplayParameters(bag='b', remap=('/a=/b',))
     with pytest.raises(ConfigError, match='renames a topic twice'):
-        ReplayConfig.from_parameters({'bag': 'b', 'remap': ['/a:=/b', 'a:=/c']})
-    config = ReplayConfig.from_parameters({'bag': 'b', 'remap': ['/a:=/b'], 'topics': ['/a']})
-    assert config.remap == (('/a', '/b'),) and config.topics == ('/a',)
+        ReplayParameters(bag='b', remap=('/a:=/b', 'a:=/c'))
+    config = from_mapping(ReplayParameters, {'bag': 'b', 'remap': ['/a:=/b'], 'topics': ['/a']})
+    assert config.remap_pairs() == (('/a', '/b'),) and config.topics == ('/a',)
+    with pytest.raises(ConfigError, match='list of strings'):
+        from_mapping(ReplayParameters, {'bag': 'b', 'topics': '/a'})
 
 
 def test_plan_skips_unknown_types_and_renames() -> None:
     topics = {name: TopicInfo(name, kind, 1, 'cdr') for name, kind in [
         ('/a', 'std_msgs/msg/String'), ('b', 'std_msgs/msg/String'),
         ('/c', 'no_such_pkg/msg/Thing')]}
-    plan = plan_topics(topics, ReplayConfig(bag='x', remap=(('/b', '/renamed'),)))
+    plan = plan_topics(topics, ReplayParameters(bag='x', remap=('/b:=/renamed',)))
     assert sorted(plan.topics) == ['/a', 'b']
     assert plan.topics['b'].published == '/renamed'
     assert plan.skipped == {'/c': 'type no_such_pkg/msg/Thing is not installed'}
     with pytest.raises(ConfigError, match=r"\['/nope'\] are not in the bag"):
-        plan_topics(topics, ReplayConfig(bag='x', topics=('/a', '/nope')))
+        plan_topics(topics, ReplayParameters(bag='x', topics=('/a', '/nope')))
     with pytest.raises(ConfigError, match='would both be published'):
-        plan_topics(topics, ReplayConfig(bag='x', remap=(('/a', '/b'),)))
+        plan_topics(topics, ReplayParameters(bag='x', remap=('/a:=/b',)))
 
 
 def test_message_class_resolves_installed_types_only() -> None:

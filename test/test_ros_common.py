@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-from typing import Any, Iterator, Mapping
+from typing import Any, Iterator
 
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
@@ -23,6 +23,7 @@ from std_msgs.msg import String
 
 from ltmap_ros.core import angles
 from ltmap_ros.core.errors import ConfigError, MessageError
+from ltmap_ros.params import parameter, parameter_specs, validate_fields
 from ltmap_ros.ros import conversions, diagnostics, parameters, qos
 from ros_support import RosTestContext
 
@@ -52,51 +53,47 @@ def test_qos_profiles() -> None:
 # --------------------------------------------------------------------------- parameters
 
 @dataclass(frozen=True)
-class _Config:
-    speed: float
-    name: str
-    items: tuple[str, ...]
-    count: int
+class _Table:
+    """A node parameter table as the nodes declare theirs (ltmap_ros.params)."""
+
+    speed: float = parameter(1.0, 'Speed.', unit='m/s', low=-2.0, high=2.0)
+    name: str = parameter('a', 'A name.', choices=('a', 'b'))
+    items: tuple[str, ...] = parameter((), 'Some topics.', runtime='never')
+    count: int = parameter(3, 'A count.', low=0, high=10, runtime='restart')
 
     def __post_init__(self) -> None:
+        validate_fields(self)
         if self.speed == 0.0:
             raise ConfigError('speed must not be 0.0')
-        if self.name not in ('a', 'b'):
-            raise ConfigError(f'name must be a or b, got {self.name!r}')
-
-    @classmethod
-    def build(cls, values: Mapping[str, Any]) -> _Config:
-        return cls(values['speed'], values['name'], values['items'], values['count'])
 
 
-SPECS = [
-    parameters.ParamSpec('speed', 1.0, 'speed [m/s]', minimum=-2.0, maximum=2.0),
-    parameters.ParamSpec('name', 'a', 'a name', choices=('a', 'b')),
-    parameters.ParamSpec('items', [], 'some topics', read_only=True, array_type='string'),
-    parameters.ParamSpec('count', 3, 'a count', minimum=0, maximum=10),
-]
+SPECS = parameter_specs(_Table)
 
 
-def test_param_spec_types_and_descriptors() -> None:
-    assert SPECS[0].descriptor().type == ParameterType.PARAMETER_DOUBLE
-    assert SPECS[0].descriptor().floating_point_range[0].to_value == 2.0
-    assert SPECS[3].descriptor().integer_range[0].from_value == 0
-    assert SPECS[2].descriptor().type == ParameterType.PARAMETER_STRING_ARRAY
-    assert SPECS[2].descriptor().read_only
-    assert 'one of: a, b' in SPECS[1].descriptor().additional_constraints
-    with pytest.raises(ConfigError, match='array_type'):
-        parameters.ParamSpec('bad', [], 'no type')
+def test_descriptors_follow_the_table() -> None:
+    speed, name, items, count = (parameters.descriptor(spec) for spec in SPECS)
+    assert speed.type == ParameterType.PARAMETER_DOUBLE
+    assert speed.floating_point_range[0].to_value == 2.0
+    assert speed.description == 'Speed [m/s].' and not speed.read_only
+    assert count.type == ParameterType.PARAMETER_INTEGER
+    assert count.integer_range[0].from_value == 0 and not count.read_only
+    assert items.type == ParameterType.PARAMETER_STRING_ARRAY
+    assert items.read_only   # run-time rule 'never'
+    assert 'one of: a, b' in name.additional_constraints
+    with pytest.raises(ConfigError, match='run-time rule'):
+        parameter(1, 'Bad.', runtime='sometimes')
 
 
 def test_node_parameters_validate_then_apply(ros: RosTestContext) -> None:
     changes: list[tuple[Any, Any, frozenset[str]]] = []
     node = ros.add(Node('params_probe', context=ros.context, parameter_overrides=[
         Parameter('items', value=['/x', '/y'])]))
-    params = parameters.NodeParameters(node, SPECS, _Config.build,
+    params = parameters.NodeParameters(node, _Table,
                                        lambda old, new, names: changes.append((old, new, names)))
-    assert params.config == _Config(1.0, 'a', ('/x', '/y'), 3)
+    assert params.config == _Table(1.0, 'a', ('/x', '/y'), 3)
+    assert params.runtime(['speed', 'count']) == {'live', 'restart'}
     refused = node.set_parameters([Parameter('name', value='c')])[0]
-    assert not refused.successful and "name must be a or b, got 'c'" in refused.reason
+    assert not refused.successful and "'name' is 'c'; allowed: one of a|b" in refused.reason
     refused = node.set_parameters([Parameter('speed', value=0.0)])[0]
     assert not refused.successful and 'speed must not be 0.0' in refused.reason
     refused = node.set_parameters([Parameter('speed', value=5.0)])[0]
@@ -106,8 +103,8 @@ def test_node_parameters_validate_then_apply(ros: RosTestContext) -> None:
     assert params.config.speed == 1.0 and params.config.name == 'a' and not changes
     assert node.set_parameters([Parameter('speed', value=-1.5)])[0].successful
     assert params.config.speed == -1.5
-    assert changes == [(_Config(1.0, 'a', ('/x', '/y'), 3),
-                        _Config(-1.5, 'a', ('/x', '/y'), 3), frozenset({'speed'}))]
+    assert changes == [(_Table(1.0, 'a', ('/x', '/y'), 3),
+                        _Table(-1.5, 'a', ('/x', '/y'), 3), frozenset({'speed'}))]
 
 
 def test_empty_string_array_default_is_declared_as_string_array(ros: RosTestContext) -> None:

@@ -22,9 +22,11 @@ from std_msgs.msg import String
 
 from ltmap_ros.bag.messages import image_from_message
 from ltmap_ros.core.errors import ConfigError
+from ltmap_ros.node_params import SimulateParameters
+from ltmap_ros.params import from_mapping, parameter_specs
 from ltmap_ros.ros.conversions import make_twist, odometry_yaw, parse_json_message, time_ns
 from ltmap_ros.ros.qos import latched_qos, sensor_qos
-from ltmap_ros.ros.simulate_node import build_simulator, SimulateConfig, SimulateNode
+from ltmap_ros.ros.simulate_node import build_simulator, SimulateNode
 from ltmap_ros.sim.closed_loop import ClosedLoopConfig, ClosedLoopSimulator, start_pose
 from ltmap_ros.sim.kinematics import Pose, Twist
 from ltmap_ros.sim.route import Route
@@ -153,8 +155,8 @@ def test_publishes_image_odom_imu_state_that_match_the_renderer(
     odom = next((o for o in odoms.messages if time_ns(o.header.stamp) == stamp), None)
     assert odom is not None, 'no /odom with the stamp of the image'
     assert (odom.header.frame_id, odom.child_frame_id) == ('odom', 'base_link')
-    config = SimulateConfig.from_parameters(_values(small_camera, noise_std=0.0,
-                                                    start_lateral_offset_m=0.5))
+    config = from_mapping(SimulateParameters, _values(small_camera, noise_std=0.0,
+                                                      start_lateral_offset_m=0.5))
     reference, world = build_simulator(config)
     start = reference.pose
     p = odom.pose.pose.position
@@ -168,8 +170,7 @@ def test_publishes_image_odom_imu_state_that_match_the_renderer(
 
 def _values(camera: Path, **values: Any) -> dict[str, Any]:
     """Return the node's effective parameter values for ``node_parameters(camera, **values)``."""
-    from ltmap_ros.ros.simulate_node import simulate_parameters
-    merged = {spec.name: spec.default for spec in simulate_parameters()}
+    merged = {spec.name: spec.default for spec in parameter_specs(SimulateParameters)}
     merged.update({p.name: p.value for p in node_parameters(camera, **values)})
     return merged
 

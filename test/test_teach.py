@@ -12,6 +12,7 @@ import pytest
 from ltmap_ros.core.angles import wrap_angle
 from ltmap_ros.core.errors import ConfigError, LtmapError
 from ltmap_ros.core.tree import TreeConfig
+from ltmap_ros.node_params import ReplayParameters, SimulateParameters
 from ltmap_ros.params import (from_mapping, load_parameters, parameter_specs,
                               read_parameter_file, render_parameter_file)
 from ltmap_ros.repeat import RepeatParameters
@@ -39,15 +40,21 @@ def teach_line(world: PointWorld, mode: str = 'odometry', frames: int = 81,
 # ------------------------------------------------------------------ parameter tables and files
 
 @pytest.mark.parametrize('cls, node, name', [(TeachParameters, 'teach', 'teach.yaml'),
-                                             (RepeatParameters, 'repeat', 'repeat.yaml')])
+                                             (RepeatParameters, 'repeat', 'repeat.yaml'),
+                                             (SimulateParameters, 'simulate', 'simulate.yaml'),
+                                             (ReplayParameters, 'replay', 'replay.yaml')])
 def test_config_file_holds_every_parameter_with_its_default(cls, node, name):
     path = REPO / 'config' / name
     values = read_parameter_file(path, node)
     names = [spec.name for spec in parameter_specs(cls)]
     assert sorted(values) == sorted(names)
     for spec in parameter_specs(cls):
-        assert values[spec.name] == spec.default, spec.name
-        assert type(values[spec.name]) is spec.kind, spec.name
+        value = values[spec.name]
+        if spec.kind is tuple:   # a YAML list
+            assert isinstance(value, list), spec.name
+            value = tuple(value)
+        assert value == spec.default, spec.name
+        assert type(value) is spec.kind, spec.name
     text = path.read_text()
     for spec in parameter_specs(cls):   # each parameter has a comment line right above it
         lines = text.splitlines()
@@ -64,12 +71,9 @@ def test_parameter_table_documents_units_and_ranges():
     assert specs['direction'].choices == ('forward', 'reverse')
     assert specs['compass'].choices == ('odometry', 'imu', 'visual', 'none')
     for spec in specs.values():
-        assert spec.description
-        kwargs = spec.ros_kwargs()
-        assert set(kwargs) == {'name', 'default', 'description', 'read_only', 'minimum',
-                               'maximum', 'choices'}
+        assert spec.description and spec.runtime in ('live', 'restart', 'never')
         if spec.unit:
-            assert f'[{spec.unit}]' in kwargs['description']
+            assert f'[{spec.unit}]' in spec.full_description()
     assert {'image_topic', 'compressed', 'image_reliability', 'compass', 'map_path',
             'camera_yaml', 'prune_level', 'max_entries', 'direction', 'goal', 'drive',
             'max_linear_speed', 'max_angular_speed', 'stamped_cmd_vel',

@@ -24,10 +24,12 @@ from visualization_msgs.msg import MarkerArray
 from ltmap_ros.bag.reader import BagReader
 from ltmap_ros.cli import main as ltmap
 from ltmap_ros.core.tree import LandmarkTree
+from ltmap_ros.params import parameter_specs
 from ltmap_ros.ros.conversions import gray_to_compressed, image_to_gray, parse_json_message
+from ltmap_ros.ros.parameters import descriptor
 from ltmap_ros.ros.qos import latched_qos
-from ltmap_ros.ros.teach_node import image_qos, teach_node_parameters, TeachNode
-from ltmap_ros.teach import teach_parameter_specs
+from ltmap_ros.ros.teach_node import image_qos, TeachNode
+from ltmap_ros.teach import TeachParameters
 from ros_support import (Collector, config_file, NodeProcess, RemoteParameters, ros_args,
                          RosTestContext, wait_for)
 
@@ -288,15 +290,16 @@ def test_compressed_images_are_taught(taught: dict[str, Any], ros: RosTestContex
 # ------------------------------------------------------------------ plain pieces
 
 def test_node_parameters_are_the_teach_table() -> None:
-    table = {spec.name: spec for spec in teach_parameter_specs()}
-    declared = {spec.name: spec for spec in teach_node_parameters()}
-    assert list(declared) == list(table)
-    for name, spec in declared.items():
-        assert spec.default == table[name].default
-        descriptor = spec.descriptor()
-        assert descriptor.description
-        if table[name].minimum is not None and isinstance(spec.default, int) and \
-                not isinstance(spec.default, bool):
-            assert descriptor.integer_range[0].from_value == table[name].minimum
-    assert declared['tree_max_angle_deg'].read_only and not table['tree_max_angle_deg'].read_only
+    table = {spec.name: spec for spec in parameter_specs(TeachParameters)}
+    declared = {name: descriptor(spec) for name, spec in table.items()}
+    for name, spec in table.items():
+        assert declared[name].description == spec.full_description()
+        assert declared[name].read_only == (spec.runtime == 'never')
+        if spec.minimum is not None and spec.kind is int:
+            assert declared[name].integer_range[0].from_value == spec.minimum
+    # the tree's gates define the map already built, the visual compass keeps its yaw: fixed
+    # while teaching (in the repeat node the compass settings restart route following)
+    assert declared['tree_max_angle_deg'].read_only and declared['compass_seed'].read_only
+    assert {name for name, spec in table.items() if spec.runtime == 'restart'} == {
+        name for name in table if name.startswith('orb_')}
     assert not declared['prune_level'].read_only and not declared['max_entries'].read_only

@@ -29,43 +29,19 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from ltmap_ros.pairing import CompassSample, StampPairing
-from ltmap_ros.params import from_mapping, parameter_specs
 from ltmap_ros.repeat import (controller_from_parameters, REPEAT_NODE_NAME, RepeatConfig,
                               RepeatController, RepeatParameters, VelocityCommand)
 from ltmap_ros.ros.conversions import (image_to_gray, imu_yaw, json_message, make_twist,
                                        odometry_yaw, time_ns)
 from ltmap_ros.ros.diagnostics import ErrorCounter
-from ltmap_ros.ros.parameters import NodeParameters, ParamSpec
+from ltmap_ros.ros.parameters import NodeParameters
 from ltmap_ros.ros.qos import command_qos, latched_qos, sensor_qos
 from ltmap_ros.ros.runner import run_node
 
-# Parameters a running controller takes over without starting the route again.
-_DRIVING = frozenset({'max_linear_speed', 'max_angular_speed', 'heading_gain',
-                      'turn_in_place_angle_deg', 'allow_backwards', 'approach_speed_fraction',
-                      'homing_smoothing', 'image_timeout'})
-# Parameters that only matter when the node starts.
-_STARTUP_ONLY = frozenset({'autostart'})
+# The ORB settings: a change (rule 'restart') also makes a new landmark extractor.
 _ORB = frozenset({'orb_n_features', 'orb_fast_threshold', 'orb_scale_factor', 'orb_n_levels',
                   'orb_edge_threshold', 'orb_patch_size', 'orb_border_margin',
                   'orb_score_harris'})
-
-
-def repeat_node_parameters() -> list[ParamSpec]:
-    """Return the repeat node's declared parameters: the rows of ``RepeatParameters``.
-
-    :returns: one :class:`ParamSpec` per row of the table, in its order.
-    """
-    return [ParamSpec(**spec.ros_kwargs()) for spec in parameter_specs(RepeatParameters)]
-
-
-def repeat_parameters_from(values: Mapping[str, Any]) -> RepeatParameters:
-    """Build the :class:`RepeatParameters` of the node's declared parameter values.
-
-    :param values: ``{parameter name: value}``.
-    :returns: the parameters.
-    :raises ConfigError: for a value outside its range, or values that do not fit together.
-    """
-    return from_mapping(RepeatParameters, values)
 
 
 def limited_command(command: VelocityCommand, config: RepeatConfig) -> VelocityCommand:
@@ -121,8 +97,7 @@ class RepeatNode(Node):
 
     def _setup(self) -> None:
         self._lock = threading.RLock()
-        self._params = NodeParameters(self, repeat_node_parameters(), repeat_parameters_from,
-                                      self._on_parameters)
+        self._params = NodeParameters(self, RepeatParameters, self._on_parameters)
         params = self._params.config
         self._tree = params.load_map()
         self._stats = self._tree.stats()
@@ -343,7 +318,7 @@ class RepeatNode(Node):
     def _on_parameters(self, old: RepeatParameters, new: RepeatParameters,
                        changed: frozenset[str]) -> None:
         with self._lock:
-            if changed <= _DRIVING | _STARTUP_ONLY:
+            if self._params.runtime(changed) == {'live'}:   # the running controller takes them
                 self._controller.config = new.repeat_config()
                 return
             if changed & _ORB:
@@ -427,5 +402,4 @@ def main(args: Sequence[str] | None = None) -> int:
     return run_node(RepeatNode, args, publish_on_shutdown=True)
 
 
-__all__ = ['RepeatNode', 'limited_command', 'main', 'repeat_node_parameters',
-           'repeat_parameters_from']
+__all__ = ['RepeatNode', 'limited_command', 'main']

@@ -3,6 +3,7 @@
 Timing follows the recorded log times divided by ``rate``; a background thread sleeps until
 each message is due (the constructor never blocks). Topic selection, remapping, start offset,
 loop, pause/resume services, an optional ``/clock`` and a latched JSON ``~/state``.
+Parameters: the table :class:`ltmap_ros.node_params.ReplayParameters` (``config/replay.yaml``).
 """
 
 from __future__ import annotations
@@ -23,151 +24,12 @@ from std_srvs.srv import Trigger
 
 from ltmap_ros.bag.reader import BagReader
 from ltmap_ros.core.errors import ConfigError
+from ltmap_ros.node_params import ReplayParameters, topic_key
 from ltmap_ros.ros.conversions import json_message, time_msg
 from ltmap_ros.ros.diagnostics import ErrorCounter
-from ltmap_ros.ros.parameters import NodeParameters, ParamSpec
+from ltmap_ros.ros.parameters import NodeParameters
 from ltmap_ros.ros.qos import latched_qos, reliability_policy
 from ltmap_ros.ros.runner import run_node
-
-_RELIABILITIES = ('reliable', 'best_effort')
-
-
-def replay_parameters() -> list[ParamSpec]:
-    """Return every parameter of the replay node (config/replay.yaml mirrors this table).
-
-    :returns: the parameter specs, in declaration order.
-    """
-    return [
-        ParamSpec('bag', '', 'Bag to play: a rosbag2 folder (metadata.yaml optional), a single '
-                  '.mcap file, or a .db3 file.', read_only=True),
-        ParamSpec('rate', 1.0, 'Playback speed factor: 2.0 plays twice as fast as recorded.',
-                  minimum=1e-3, maximum=1000.0),
-        ParamSpec('loop', False, 'Start again from start_offset after the last message.'),
-        ParamSpec('topics', [], 'Recorded topics to play; empty plays every topic.',
-                  read_only=True, array_type='string'),
-        ParamSpec('remap', [], "Topic renames, each 'recorded:=published'.", read_only=True,
-                  array_type='string'),
-        ParamSpec('start_offset', 0.0, 'Skip this much of the bag from its start [s].',
-                  minimum=0.0, read_only=True),
-        ParamSpec('publish_clock', False, 'Publish the bag time on /clock '
-                  '(rosgraph_msgs/Clock) while playing.', read_only=True),
-        ParamSpec('clock_frequency', 40.0, 'How often /clock is published [Hz].',
-                  minimum=1.0, maximum=1000.0, read_only=True),
-        ParamSpec('qos_reliability', 'reliable', 'Reliability of the played topics.',
-                  choices=_RELIABILITIES, read_only=True),
-        ParamSpec('qos_depth', 10, 'History depth of each played topic [messages]; 0 keeps '
-                  'all (no message is ever dropped, the publisher waits for slow readers).',
-                  minimum=0, maximum=10000, read_only=True),
-        ParamSpec('latched_topics', ['/tf_static'], 'Recorded topics published transient-local '
-                  '(late subscribers still get them).', read_only=True),
-        ParamSpec('wait_for_subscribers', 0, 'Wait until the played topics have at least this '
-                  'many subscriptions in total before playing [count]; 0 starts at once.',
-                  minimum=0, maximum=1000, read_only=True),
-        ParamSpec('start_paused', False, 'Start paused; call ~/resume to play.',
-                  read_only=True),
-        ParamSpec('state_period', 1.0, 'How often ~/state is refreshed while playing [s].',
-                  minimum=0.05, maximum=60.0, read_only=True),
-    ]
-
-
-def _topic_key(name: str) -> str:
-    """Return a topic name with a leading slash (rosbag2 may record ``AAA`` for ``/AAA``)."""
-    return name if name.startswith('/') else '/' + name
-
-
-def _check_topic_name(name: str, where: str) -> None:
-    if not name or name.strip() != name or any(ch in name for ch in ' #:\t'):
-        raise ConfigError(f'{where}: {name!r} is not a topic name')
-
-
-@dataclass(frozen=True)
-class ReplayConfig:
-    """What the replay node plays, how fast, and how.
-
-    :param bag: bag folder, ``.mcap`` or ``.db3`` file (non-empty).
-    :param rate: speed factor, > 0 (1.0: as recorded).
-    :param loop: start again after the last message.
-    :param topics: recorded topic names to play (empty: all).
-    :param remap: ``(recorded, published)`` topic pairs.
-    :param start_offset: skip this much of the bag [s], >= 0.
-    :param publish_clock: publish ``/clock`` with the bag time.
-    :param clock_frequency: ``/clock`` rate [Hz], > 0.
-    :param qos_reliability: ``'reliable'`` or ``'best_effort'``.
-    :param qos_depth: history depth [messages], 0 for keep-all.
-    :param latched_topics: recorded topics published transient-local.
-    :param wait_for_subscribers: total subscriptions to wait for before playing, >= 0.
-    :param start_paused: wait for ``~/resume`` before playing.
-    :param state_period: refresh period of ``~/state`` [s], > 0.
-    :raises ConfigError: for a value outside its range, saying which and what is allowed.
-    """
-
-    bag: str
-    rate: float = 1.0
-    loop: bool = False
-    topics: tuple[str, ...] = ()
-    remap: tuple[tuple[str, str], ...] = ()
-    start_offset: float = 0.0
-    publish_clock: bool = False
-    clock_frequency: float = 40.0
-    qos_reliability: str = 'reliable'
-    qos_depth: int = 10
-    latched_topics: tuple[str, ...] = ('/tf_static',)
-    wait_for_subscribers: int = 0
-    start_paused: bool = False
-    state_period: float = 1.0
-
-    def __post_init__(self) -> None:
-        if not self.bag:
-            raise ConfigError("parameter 'bag' is empty: give a bag folder, .mcap or .db3 file")
-        if not (math.isfinite(self.rate) and 0.0 < self.rate <= 1000.0):
-            raise ConfigError(f"parameter 'rate' is {self.rate}; allowed: (0, 1000]")
-        if not (math.isfinite(self.start_offset) and self.start_offset >= 0.0):
-            raise ConfigError(
-                f"parameter 'start_offset' is {self.start_offset} s; allowed: >= 0")
-        if not (math.isfinite(self.clock_frequency) and self.clock_frequency > 0.0):
-            raise ConfigError(
-                f"parameter 'clock_frequency' is {self.clock_frequency} Hz; allowed: > 0")
-        if self.qos_reliability not in _RELIABILITIES:
-            raise ConfigError(f"parameter 'qos_reliability' is {self.qos_reliability!r}; "
-                              f'allowed: {"|".join(_RELIABILITIES)}')
-        if self.qos_depth < 0:
-            raise ConfigError(f"parameter 'qos_depth' is {self.qos_depth}; allowed: >= 0")
-        if self.wait_for_subscribers < 0:
-            raise ConfigError(f"parameter 'wait_for_subscribers' is "
-                              f'{self.wait_for_subscribers}; allowed: >= 0')
-        if not (math.isfinite(self.state_period) and self.state_period > 0.0):
-            raise ConfigError(
-                f"parameter 'state_period' is {self.state_period} s; allowed: > 0")
-        for name in self.topics + self.latched_topics:
-            _check_topic_name(name, 'parameter topics/latched_topics')
-        sources = [source for source, _ in self.remap]
-        if len(set(map(_topic_key, sources))) != len(sources):
-            raise ConfigError(f"parameter 'remap' renames a topic twice: {sources}")
-
-    @classmethod
-    def from_parameters(cls, values: Mapping[str, Any]) -> ReplayConfig:
-        """Build the config from the node's parameters (``remap`` as ``'from:=to'`` strings).
-
-        :param values: ``{parameter name: value}``.
-        :returns: the config.
-        :raises ConfigError: for a malformed remap or any value out of range.
-        """
-        pairs = []
-        for rule in values.get('remap', ()):
-            source, sep, target = str(rule).partition(':=')
-            if not sep:
-                raise ConfigError(f"parameter 'remap': {rule!r} is not 'recorded:=published'")
-            _check_topic_name(source, "parameter 'remap'")
-            _check_topic_name(target, "parameter 'remap'")
-            pairs.append((source, target))
-        fields = {name: values[name] for name in (
-            'bag', 'rate', 'loop', 'start_offset', 'publish_clock', 'clock_frequency',
-            'qos_reliability', 'qos_depth', 'wait_for_subscribers', 'start_paused',
-            'state_period') if name in values}
-        for name in ('topics', 'latched_topics'):
-            if name in values:
-                fields[name] = tuple(str(v) for v in values[name])
-        return cls(remap=tuple(pairs), **fields)
 
 
 @dataclass(frozen=True)
@@ -219,7 +81,7 @@ def message_class(type_name: str) -> Any | None:
     return cls if isinstance(cls, type) else None
 
 
-def plan_topics(bag_topics: Mapping[str, Any], config: ReplayConfig,
+def plan_topics(bag_topics: Mapping[str, Any], config: ReplayParameters,
                 resolve: Callable[[str], Any | None] = message_class) -> ReplayPlan:
     """Decide what to publish: the selected topics of known type, renamed by ``remap``.
 
@@ -230,19 +92,19 @@ def plan_topics(bag_topics: Mapping[str, Any], config: ReplayConfig,
     :raises ConfigError: if a selected or remapped topic is not in the bag, or two topics
         would be published on one name.
     """
-    by_key = {_topic_key(name): name for name in bag_topics}
+    by_key = {topic_key(name): name for name in bag_topics}
     if config.topics:
-        missing = [t for t in config.topics if _topic_key(t) not in by_key]
+        missing = [t for t in config.topics if topic_key(t) not in by_key]
         if missing:
             raise ConfigError(f'topics {missing} are not in the bag; it has {sorted(bag_topics)}')
-        selected = [by_key[_topic_key(t)] for t in config.topics]
+        selected = [by_key[topic_key(t)] for t in config.topics]
     else:
         selected = sorted(bag_topics)
-    renames = {_topic_key(source): target for source, target in config.remap}
+    renames = {topic_key(source): target for source, target in config.remap_pairs()}
     unknown_sources = [s for s in renames if s not in by_key]
     if unknown_sources:
         raise ConfigError(f'remap names topics that are not in the bag: {unknown_sources}')
-    latched = {_topic_key(t) for t in config.latched_topics}
+    latched = {topic_key(t) for t in config.latched_topics}
     planned: dict[str, PlannedTopic] = {}
     skipped: dict[str, str] = {}
     published: dict[str, str] = {}
@@ -255,13 +117,13 @@ def plan_topics(bag_topics: Mapping[str, Any], config: ReplayConfig,
         if cls is None:
             skipped[name] = f'type {info.type} is not installed'
             continue
-        target = renames.get(_topic_key(name), name)
-        if _topic_key(target) in published:
-            raise ConfigError(f'topics {published[_topic_key(target)]!r} and {name!r} would '
+        target = renames.get(topic_key(name), name)
+        if topic_key(target) in published:
+            raise ConfigError(f'topics {published[topic_key(target)]!r} and {name!r} would '
                               f'both be published on {target!r}')
-        published[_topic_key(target)] = name
+        published[topic_key(target)] = name
         planned[name] = PlannedTopic(name, target, info.type, cls,
-                                     _topic_key(name) in latched)
+                                     topic_key(name) in latched)
     return ReplayPlan(planned, skipped)
 
 
@@ -339,8 +201,7 @@ class ReplayNode(Node):
             raise
 
     def _setup(self) -> None:
-        self._params = NodeParameters(self, replay_parameters(), ReplayConfig.from_parameters,
-                                      self._on_parameters)
+        self._params = NodeParameters(self, ReplayParameters, self._on_parameters)
         config = self._params.config
         path = Path(config.bag).expanduser()
         self._reader = BagReader(path)  # closed by __init__ if anything below fails
@@ -384,7 +245,7 @@ class ReplayNode(Node):
 
     # ---------------------------------------------------------------- parameters
 
-    def _on_parameters(self, old: ReplayConfig, new: ReplayConfig,
+    def _on_parameters(self, old: ReplayParameters, new: ReplayParameters,
                        changed: frozenset[str]) -> None:
         if 'rate' in changed:
             with self._lock:
@@ -573,5 +434,5 @@ def main(args: Sequence[str] | None = None) -> int:
     return run_node(ReplayNode, args)
 
 
-__all__ = ['PlaybackClock', 'PlannedTopic', 'ReplayConfig', 'ReplayNode', 'ReplayPlan', 'main',
-           'message_class', 'plan_topics', 'replay_parameters']
+__all__ = ['PlaybackClock', 'PlannedTopic', 'ReplayNode', 'ReplayPlan', 'main', 'message_class',
+           'plan_topics']

@@ -4,15 +4,14 @@ Subscribes ``/cmd_vel`` (Twist or TwistStamped), and at the camera rate publishe
 ``/camera/image_raw`` (sensor_msgs/Image mono8), ``/odom`` (ground truth) and ``/imu``
 (orientation, angular velocity), optionally ``/clock`` (the simulated time), and a latched JSON
 ``~/state``. The stepping lives in :class:`ltmap_ros.sim.closed_loop.ClosedLoopSimulator`.
+Parameters: the table :class:`ltmap_ros.node_params.SimulateParameters`
+(``config/simulate.yaml``).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-import math
-from pathlib import Path
 import threading
-from typing import Any, Mapping, Sequence
+from typing import Any, Sequence
 
 from geometry_msgs.msg import Twist as TwistMsg
 from geometry_msgs.msg import TwistStamped
@@ -22,163 +21,19 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, Imu
 from std_msgs.msg import String
 
-from ltmap_ros.core.errors import ConfigError
+from ltmap_ros.node_params import SimulateParameters
 from ltmap_ros.ros.conversions import array_to_image, json_message, time_msg, twist_components
 from ltmap_ros.ros.diagnostics import ErrorCounter
-from ltmap_ros.ros.parameters import NodeParameters, ParamSpec
+from ltmap_ros.ros.parameters import NodeParameters
 from ltmap_ros.ros.qos import command_qos, latched_qos, sensor_qos
 from ltmap_ros.ros.runner import run_node
-from ltmap_ros.sim.closed_loop import (ClosedLoopConfig, ClosedLoopSimulator, DRIVES, SimFrame,
-                                       START_MODES, start_pose)
+from ltmap_ros.sim.closed_loop import ClosedLoopSimulator, SimFrame, start_pose
 from ltmap_ros.sim.kinematics import Twist
 
-_RELIABILITIES = ('best_effort', 'reliable')
-_ROUTE_KINDS = ('random', 'straight', 's_curve')
 GRAVITY = 9.80665  # [m/s^2], what an IMU at rest measures along +z
 
 
-def simulate_parameters() -> list[ParamSpec]:
-    """Return every parameter of the simulate node (config/simulate.yaml mirrors this table).
-
-    :returns: the parameter specs, in declaration order.
-    """
-    return [
-        ParamSpec('seed', 0, 'World and route seed: the same seed as ltmap make-bag --seed '
-                  'gives the same world and route.', minimum=0, maximum=2 ** 31 - 1,
-                  read_only=True),
-        ParamSpec('route_kind', 'random', 'Route shape.', choices=_ROUTE_KINDS, read_only=True),
-        ParamSpec('route_length_m', 100.0, 'Route length [m].', minimum=1.0, maximum=10000.0,
-                  read_only=True),
-        ParamSpec('camera_yaml', '', "Camera model YAML; empty: the package's "
-                  'config/camera_catadioptric.yaml.', read_only=True),
-        ParamSpec('start', 'route_start', 'Where the robot starts: the route start or end '
-                  '(looking along the route as driven when taught), or start_x/start_y/'
-                  'start_yaw_deg.', choices=START_MODES, read_only=True),
-        ParamSpec('start_lateral_offset_m', 0.0, 'Start this far left of the route (right if '
-                  'negative) [m]; route_start/route_end only.', minimum=-100.0, maximum=100.0,
-                  read_only=True),
-        ParamSpec('start_yaw_offset_deg', 0.0, 'Added to the route direction at the start '
-                  '[deg]; route_start/route_end only.', minimum=-180.0, maximum=180.0,
-                  read_only=True),
-        ParamSpec('start_x', 0.0, 'Explicit start x in the world frame [m].', read_only=True),
-        ParamSpec('start_y', 0.0, 'Explicit start y in the world frame [m].', read_only=True),
-        ParamSpec('start_yaw_deg', 0.0, 'Explicit start heading [deg].', minimum=-180.0,
-                  maximum=180.0, read_only=True),
-        ParamSpec('rate', 10.0, 'Camera rate = simulation rate [Hz]; each frame advances the '
-                  'simulated time by 1/rate.', minimum=0.5, maximum=100.0, read_only=True),
-        ParamSpec('drive', 'differential', 'Kinematics: differential (linear.x, angular.z) or '
-                  'holonomic (full 3D twist).', choices=DRIVES, read_only=True),
-        ParamSpec('max_linear_speed', 1.0, 'Commands are clipped to this speed [m/s].',
-                  minimum=0.01, maximum=20.0),
-        ParamSpec('max_angular_speed', 1.5, 'Commands are clipped to this turn rate [rad/s].',
-                  minimum=0.01, maximum=20.0),
-        ParamSpec('command_timeout', 0.5, 'The robot stops when the last /cmd_vel is older '
-                  'than this, in simulated time [s].', minimum=0.01, maximum=60.0),
-        ParamSpec('stamped_cmd_vel', True, 'Subscribe geometry_msgs/TwistStamped (as Jazzy '
-                  'Nav2 publishes) instead of geometry_msgs/Twist.', read_only=True),
-        ParamSpec('image_reliability', 'best_effort', 'QoS reliability of the image topic: '
-                  'best_effort as a live camera, reliable when no frame may be lost.',
-                  choices=_RELIABILITIES, read_only=True),
-        ParamSpec('publish_clock', False, 'Publish the simulated time on /clock and stamp '
-                  'every message with it (nodes then need use_sim_time); else stamps are the '
-                  'node clock.', read_only=True),
-        ParamSpec('noise_std', 2.0, 'Additive Gaussian pixel noise [grey levels].',
-                  minimum=0.0, maximum=100.0, read_only=True),
-        ParamSpec('blur_sigma_px', 0.6, 'Gaussian blur of the optics [px]; 0: none.',
-                  minimum=0.0, maximum=20.0, read_only=True),
-        ParamSpec('brightness_gain', 1.0, 'Multiplies the scene grey levels (lighting '
-                  'change).', minimum=0.01, maximum=10.0, read_only=True),
-        ParamSpec('occluders', 0, 'Occluding sectors (people next to the robot) drawn at '
-                  'random azimuths in every frame [count].', minimum=0, maximum=16,
-                  read_only=True),
-        ParamSpec('odom_frame', 'odom', 'Frame of /odom poses.', read_only=True),
-        ParamSpec('base_frame', 'base_link', 'Robot frame (/odom child frame, /imu frame).',
-                  read_only=True),
-        ParamSpec('camera_frame', 'camera', 'Frame id of the images.', read_only=True),
-    ]
-
-
-@dataclass(frozen=True)
-class SimulateConfig:
-    """Everything the simulate node is configured with (see :func:`simulate_parameters`).
-
-    Angles in radians here; the parameters give them in degrees.
-
-    :raises ConfigError: for a value out of its range, naming it.
-    """
-
-    seed: int = 0
-    route_kind: str = 'random'
-    route_length_m: float = 100.0
-    camera_yaml: str = ''
-    start: str = 'route_start'
-    start_lateral_offset_m: float = 0.0
-    start_yaw_offset: float = 0.0
-    start_x: float = 0.0
-    start_y: float = 0.0
-    start_yaw: float = 0.0
-    motion: ClosedLoopConfig = ClosedLoopConfig()
-    stamped_cmd_vel: bool = True
-    image_reliability: str = 'best_effort'
-    publish_clock: bool = False
-    noise_std: float = 2.0
-    blur_sigma_px: float = 0.6
-    brightness_gain: float = 1.0
-    occluders: int = 0
-    odom_frame: str = 'odom'
-    base_frame: str = 'base_link'
-    camera_frame: str = 'camera'
-
-    def __post_init__(self) -> None:
-        if self.route_kind not in _ROUTE_KINDS:
-            raise ConfigError(f"parameter 'route_kind' is {self.route_kind!r}; allowed: "
-                              f'{"|".join(_ROUTE_KINDS)}')
-        if self.start not in START_MODES:
-            raise ConfigError(f"parameter 'start' is {self.start!r}; allowed: "
-                              f'{"|".join(START_MODES)}')
-        if self.image_reliability not in _RELIABILITIES:
-            raise ConfigError(f"parameter 'image_reliability' is {self.image_reliability!r}; "
-                              f'allowed: {"|".join(_RELIABILITIES)}')
-        if not (math.isfinite(self.route_length_m) and self.route_length_m > 0):
-            raise ConfigError(f"parameter 'route_length_m' is {self.route_length_m}; "
-                              'allowed: > 0')
-        for name in ('start_x', 'start_y', 'start_lateral_offset_m'):
-            if not math.isfinite(getattr(self, name)):
-                raise ConfigError(f'parameter {name!r} must be finite')
-        for name in ('odom_frame', 'base_frame', 'camera_frame'):
-            if not getattr(self, name):
-                raise ConfigError(f'parameter {name!r} must not be empty')
-
-    @classmethod
-    def from_parameters(cls, values: Mapping[str, Any]) -> SimulateConfig:
-        """Build the config from the node's parameters.
-
-        :param values: ``{parameter name: value}``.
-        :returns: the config.
-        :raises ConfigError: for a value out of its range.
-        """
-        motion = ClosedLoopConfig(
-            rate=values['rate'], drive=values['drive'],
-            max_linear_speed=values['max_linear_speed'],
-            max_angular_speed=values['max_angular_speed'],
-            command_timeout=values['command_timeout'])
-        plain = {name: values[name] for name in (
-            'seed', 'route_kind', 'route_length_m', 'camera_yaml', 'start',
-            'start_lateral_offset_m', 'start_x', 'start_y', 'stamped_cmd_vel',
-            'image_reliability', 'publish_clock', 'noise_std', 'blur_sigma_px',
-            'brightness_gain', 'occluders', 'odom_frame', 'base_frame', 'camera_frame')}
-        return cls(motion=motion, start_yaw_offset=math.radians(values['start_yaw_offset_deg']),
-                   start_yaw=math.radians(values['start_yaw_deg']), **plain)
-
-    def camera_path(self) -> Path:
-        """Return the camera YAML to load (the package default when none is given)."""
-        if self.camera_yaml:
-            return Path(self.camera_yaml).expanduser()
-        from ltmap_ros.teach import default_camera_yaml
-        return default_camera_yaml()
-
-
-def build_simulator(config: SimulateConfig) -> tuple[ClosedLoopSimulator, Any]:
+def build_simulator(config: SimulateParameters) -> tuple[ClosedLoopSimulator, Any]:
     """Make the world, camera, renderer and simulator a config describes.
 
     :param config: the node's config.
@@ -201,7 +56,7 @@ def build_simulator(config: SimulateConfig) -> tuple[ClosedLoopSimulator, Any]:
     pose = start_pose(world.route, config.start, config.start_lateral_offset_m,
                       config.start_yaw_offset, (config.start_x, config.start_y,
                                                 config.start_yaw))
-    return ClosedLoopSimulator(renderer, pose, config.motion), world
+    return ClosedLoopSimulator(renderer, pose, config.motion()), world
 
 
 class SimulateNode(Node):
@@ -222,8 +77,7 @@ class SimulateNode(Node):
             raise
 
     def _setup(self) -> None:
-        self._params = NodeParameters(self, simulate_parameters(),
-                                      SimulateConfig.from_parameters, self._on_parameters)
+        self._params = NodeParameters(self, SimulateParameters, self._on_parameters)
         config = self._params.config
         self._lock = threading.Lock()
         self._sim, self._world = build_simulator(config)
@@ -239,17 +93,17 @@ class SimulateNode(Node):
         command_type = TwistStamped if config.stamped_cmd_vel else TwistMsg
         self.create_subscription(command_type, '/cmd_vel', self._on_command, command_qos())
         self._last_frame: SimFrame | None = None
-        self.create_timer(config.motion.period, self._on_timer)
+        self.create_timer(config.motion().period, self._on_timer)
         self.get_logger().info(
             f'world seed {config.seed}: {len(self._world.boards)} boards, route '
             f'{self._world.route.length:.1f} m; start {self._sim.pose}')
 
     # --------------------------------------------------------------------- inputs
 
-    def _on_parameters(self, old: SimulateConfig, new: SimulateConfig,
+    def _on_parameters(self, old: SimulateParameters, new: SimulateParameters,
                        changed: frozenset[str]) -> None:
-        with self._lock:
-            self._sim.set_config(new.motion)
+        with self._lock:   # only the speed limits and the command timeout change ('live')
+            self._sim.set_config(new.motion())
 
     def _on_command(self, msg: TwistMsg | TwistStamped) -> None:
         try:
@@ -335,4 +189,4 @@ def main(args: Sequence[str] | None = None) -> int:
     return run_node(SimulateNode, args)
 
 
-__all__ = ['SimulateConfig', 'SimulateNode', 'build_simulator', 'main', 'simulate_parameters']
+__all__ = ['SimulateNode', 'build_simulator', 'main']

@@ -12,7 +12,7 @@ Parameters: the table :class:`ltmap_ros.teach.TeachParameters` (``config/teach.y
 from __future__ import annotations
 
 import threading
-from typing import Any, Mapping, Sequence
+from typing import Any, Sequence
 
 from geometry_msgs.msg import Point
 from nav_msgs.msg import Odometry
@@ -27,49 +27,12 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from ltmap_ros.core.errors import LtmapError
 from ltmap_ros.pairing import CompassSample, StampPairing
-from ltmap_ros.params import from_mapping
 from ltmap_ros.ros.conversions import image_to_gray, imu_yaw, json_message, odometry_yaw, time_ns
 from ltmap_ros.ros.diagnostics import ErrorCounter
-from ltmap_ros.ros.parameters import NodeParameters, ParamSpec
+from ltmap_ros.ros.parameters import NodeParameters
 from ltmap_ros.ros.qos import latched_qos, sensor_qos
 from ltmap_ros.ros.runner import run_node
-from ltmap_ros.teach import TEACH_NODE_NAME, teach_parameter_specs, TeachParameters, TeachSession
-
-# Parameters whose change the running node cannot apply: the tree's "same element" gates
-# define the map already built, and the compass keeps state (its yaw) built with its settings.
-FIXED_WHILE_RUNNING = frozenset({'tree_max_hamming', 'tree_max_angle_deg',
-                                 'compass_max_hamming', 'compass_min_matches',
-                                 'compass_inlier_angle_deg', 'compass_iterations',
-                                 'compass_seed'})
-_ORB_PARAMETERS = frozenset({'orb_n_features', 'orb_fast_threshold', 'orb_scale_factor',
-                             'orb_n_levels', 'orb_edge_threshold', 'orb_patch_size',
-                             'orb_border_margin', 'orb_score_harris'})
-
-
-def teach_node_parameters() -> list[ParamSpec]:
-    """Return the teach node's declared parameters: the rows of ``TeachParameters``.
-
-    Parameters in :data:`FIXED_WHILE_RUNNING` are declared read-only (see there).
-
-    :returns: one :class:`ParamSpec` per row of the table, in its order.
-    """
-    specs = []
-    for spec in teach_parameter_specs():
-        kwargs = spec.ros_kwargs()
-        if spec.name in FIXED_WHILE_RUNNING:
-            kwargs['read_only'] = True
-        specs.append(ParamSpec(**kwargs))
-    return specs
-
-
-def teach_parameters_from(values: Mapping[str, Any]) -> TeachParameters:
-    """Build the :class:`TeachParameters` of the node's declared parameter values.
-
-    :param values: ``{parameter name: value}``.
-    :returns: the parameters.
-    :raises ConfigError: for a value outside its range, naming it.
-    """
-    return from_mapping(TeachParameters, values)
+from ltmap_ros.teach import TEACH_NODE_NAME, TeachParameters, TeachSession
 
 
 def image_qos(reliability: str) -> QoSProfile:
@@ -110,8 +73,7 @@ class TeachNode(Node):
 
     def _setup(self) -> None:
         self._lock = threading.RLock()
-        self._params = NodeParameters(self, teach_node_parameters(), teach_parameters_from,
-                                      self._on_parameters)
+        self._params = NodeParameters(self, TeachParameters, self._on_parameters)
         params = self._params.config
         self._session = TeachSession.from_parameters(params)
         # reliable input: every image waits for its own compass reading, however late it comes
@@ -215,7 +177,7 @@ class TeachNode(Node):
     def _on_parameters(self, old: TeachParameters, new: TeachParameters,
                        changed: frozenset[str]) -> None:
         with self._lock:
-            if changed & _ORB_PARAMETERS:
+            if 'restart' in self._params.runtime(changed):   # the ORB settings
                 self._session.extractor = new.make_extractor()
             self._session.config = new.teach_config()
             if changed & {'max_entries', 'budget_strategy'} and new.max_entries:
@@ -348,5 +310,4 @@ def main(args: Sequence[str] | None = None) -> int:
     return run_node(TeachNode, args)
 
 
-__all__ = ['TeachNode', 'image_qos', 'main',
-           'teach_node_parameters', 'teach_parameters_from']
+__all__ = ['TeachNode', 'image_qos', 'main']
