@@ -108,7 +108,7 @@ class RepeatConfig:
     approach_speed_fraction: float = 0.5
     homing_smoothing: float = 0.0
     planar: bool = True
-    image_timeout: float = 1.0
+    image_timeout: float = 0.5
 
     def __post_init__(self) -> None:
         if self.drive not in DRIVES:

@@ -19,7 +19,9 @@ from ltmap_ros.core.viewframe import Viewframe
 TREE = TreeConfig(max_hamming=40, max_angle=math.radians(8.0), dimension=2)
 # Thresholds for these worlds (bearing noise 1 deg, 2 % outliers, viewframes 3 units apart).
 NAV = NavigatorConfig(max_hamming=40, arrival_threshold=0.0012, goal_threshold=0.0001,
-                      min_matches=8, max_weak_frames=4, lookahead=3)
+                      min_matches=8, max_weak_frames=4, lookahead=3, huber_b=0.05,
+                      arrival_min_match_fraction=0.0, advance_patience=3,
+                      goal_stall_needs_circling=False, recover_patience=0, skip_margin=1.0)
 SPACING = 3.0       # distance between taught viewframes [world units]
 STEP = 0.5          # robot step length [world units]
 # "Reached" [world units]: the goal's shared upper entries were measured up to a viewframe

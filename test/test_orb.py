@@ -17,6 +17,7 @@ from ltmap_ros.vision.compass import CompassConfig, VisualCompass
 from ltmap_ros.vision.orb import draw_landmarks, OrbConfig, OrbLandmarkExtractor, to_gray
 
 DEFAULT = Path(__file__).resolve().parents[1] / 'config' / 'camera_catadioptric.yaml'
+ORB_500 = OrbConfig(n_features=500)   # what these tests were measured with
 
 
 @pytest.fixture(scope='module')
@@ -95,7 +96,7 @@ def test_landmarks_only_inside_the_eroded_ring_with_base_frame_bearings(camera, 
 
 
 def test_detection_mask_is_the_camera_mask_eroded(camera):
-    extractor = OrbLandmarkExtractor(camera, OrbConfig(border_margin=6))
+    extractor = OrbLandmarkExtractor(camera, OrbConfig(n_features=500, border_margin=6))
     mask = extractor.detection_mask
     assert mask.shape == camera.valid_mask().shape
     assert np.all(camera.valid_mask()[mask > 0] > 0)
@@ -103,7 +104,7 @@ def test_detection_mask_is_the_camera_mask_eroded(camera):
     radius = np.hypot(cols - camera.center[0], rows - camera.center[1])
     assert radius.min() >= camera.inner_radius + 5.0
     assert radius.max() <= camera.outer_radius - 5.0
-    none = OrbLandmarkExtractor(camera, OrbConfig(border_margin=0)).detection_mask
+    none = OrbLandmarkExtractor(camera, OrbConfig(n_features=500, border_margin=0)).detection_mask
     np.testing.assert_array_equal(none, camera.valid_mask())
 
 
@@ -135,7 +136,7 @@ def test_keypoints_of_a_half_turned_image_land_exactly_on_the_originals(camera, 
 def test_uncorrected_opencv_positions_would_fail_that_test(camera, image):
     """Guard for the test above: OpenCV's raw upper-level positions are not half-turn exact."""
     orb = cv2.ORB_create(nfeatures=3000, fastThreshold=12)
-    mask = OrbLandmarkExtractor(camera).detection_mask
+    mask = OrbLandmarkExtractor(camera, ORB_500).detection_mask
     found = orb.detect(image, mask)
     turned = orb.detect(np.ascontiguousarray(image[::-1, ::-1]), mask)
     a = np.array([k.pt for k in found if k.octave == 5])
@@ -148,7 +149,7 @@ def test_uncorrected_opencv_positions_would_fail_that_test(camera, image):
 def test_equirectangular_camera_gives_bearings_of_its_own_convention():
     camera = EquirectangularCamera(720, 140, math.radians(-30), math.radians(40))
     image = textured((140, 720), seed=2, count=700)
-    viewframe, keypoints = OrbLandmarkExtractor(camera).extract_with_keypoints(image)
+    viewframe, keypoints = OrbLandmarkExtractor(camera, ORB_500).extract_with_keypoints(image)
     assert len(viewframe) > 100
     azimuth = np.arctan2(viewframe.bearings[:, 1], viewframe.bearings[:, 0])
     expected = math.pi - 2 * math.pi * (keypoints.uv[:, 0] + 0.5) / 720
@@ -156,7 +157,7 @@ def test_equirectangular_camera_gives_bearings_of_its_own_convention():
 
 
 def test_colour_and_grey_inputs_give_the_same_landmarks(camera, image):
-    extractor = OrbLandmarkExtractor(camera)
+    extractor = OrbLandmarkExtractor(camera, ORB_500)
     grey = extractor.extract(image)
     colour = extractor.extract(np.dstack([image, image, image]))
     single = extractor.extract(image[:, :, None])
@@ -166,7 +167,7 @@ def test_colour_and_grey_inputs_give_the_same_landmarks(camera, image):
 
 
 def test_bad_images_are_refused(camera):
-    extractor = OrbLandmarkExtractor(camera)
+    extractor = OrbLandmarkExtractor(camera, ORB_500)
     with pytest.raises(ImageError, match='640x640'):
         extractor.extract(np.zeros((480, 640), dtype=np.uint8))
     with pytest.raises(ImageError, match='uint8'):
@@ -176,7 +177,7 @@ def test_bad_images_are_refused(camera):
 
 
 def test_a_blank_image_gives_an_empty_viewframe(camera):
-    viewframe, keypoints = OrbLandmarkExtractor(camera).extract_with_keypoints(
+    viewframe, keypoints = OrbLandmarkExtractor(camera, ORB_500).extract_with_keypoints(
         np.full((640, 640), 90, dtype=np.uint8), stamp=1.0)
     assert len(viewframe) == 0 and len(keypoints) == 0
     assert viewframe.bearings.shape == (0, 3) and viewframe.descriptors.shape == (0, 32)
@@ -184,14 +185,14 @@ def test_a_blank_image_gives_an_empty_viewframe(camera):
 
 
 def test_extraction_is_deterministic(camera, image):
-    extractor = OrbLandmarkExtractor(camera)
+    extractor = OrbLandmarkExtractor(camera, ORB_500)
     a, b = extractor.extract(image), extractor.extract(image)
     np.testing.assert_array_equal(a.bearings, b.bearings)
     np.testing.assert_array_equal(a.descriptors, b.descriptors)
 
 
 def test_draw_landmarks_marks_keypoints_and_ring(camera, image):
-    _, keypoints = OrbLandmarkExtractor(camera).extract_with_keypoints(image)
+    _, keypoints = OrbLandmarkExtractor(camera, ORB_500).extract_with_keypoints(image)
     picture = draw_landmarks(image, keypoints, camera)
     assert picture.shape == (640, 640, 3) and picture.dtype == np.uint8
     green = (picture[:, :, 1] == 255) & (picture[:, :, 0] == 0) & (picture[:, :, 2] == 0)

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 import math
 
 import numpy as np
 import pytest
 
 from ltmap_ros.core.errors import ConfigError, ViewframeError
-from ltmap_ros.core.navigator import NavigatorConfig
-from ltmap_ros.core.tree import TreeConfig
 from ltmap_ros.sim import paper
 from ltmap_ros.sim.evaluate import PaperParameters
 
@@ -187,7 +186,8 @@ def _teach(dim: int = 2, seed: int = 11, noise: bool = True,
     world = paper.make_world(scenario, rng)
     sensor = paper.BearingSensor.for_scenario(world, scenario)
     learning = learning or paper.LearningConfig()
-    teaching = paper.learning_walk(world, sensor, TreeConfig(dimension=dim), learning, rng)
+    tree = replace(paper.PAPER_TREE, dimension=dim)
+    teaching = paper.learning_walk(world, sensor, tree, learning, rng)
     return scenario, world, sensor, teaching
 
 
@@ -230,7 +230,7 @@ def test_learning_walk_that_sees_nothing_fails_clearly() -> None:
     world = paper.make_world(_small(2), np.random.default_rng(12))
     sensor = paper.BearingSensor(world, 0.0, 0.0, max_range=1e-6)
     with pytest.raises(ViewframeError):
-        paper.learning_walk(world, sensor, TreeConfig(dimension=2), paper.LearningConfig(),
+        paper.learning_walk(world, sensor, paper.PAPER_TREE, paper.LearningConfig(),
                             np.random.default_rng(0))
 
 
@@ -258,7 +258,7 @@ def test_flat_map_stores_every_viewframe_whole() -> None:
 def test_navigation_repeats_the_route_to_the_goal(dim: int) -> None:
     scenario, world, sensor, teaching = _teach(dim, seed=13)
     run = paper.RunConfig()
-    result = paper.navigate(teaching.tree, NavigatorConfig(), sensor, run,
+    result = paper.navigate(teaching.tree, paper.PAPER_NAVIGATOR, sensor, run,
                             np.random.default_rng(14), world.start, teaching.goal,
                             teaching.path)
     np.testing.assert_array_equal(result.trajectory[0], world.start)
@@ -281,7 +281,7 @@ def test_a_run_that_never_arrives_stops_at_the_budget_and_fails() -> None:
     # Far away and without a step budget to come back: the run ends where it stopped.
     start = world.goal + np.array([40.0, 0.0, 0.0])
     run = paper.RunConfig(step_budget_factor=1e-6)
-    result = paper.navigate(teaching.tree, NavigatorConfig(), sensor, run,
+    result = paper.navigate(teaching.tree, paper.PAPER_NAVIGATOR, sensor, run,
                             np.random.default_rng(0), start, teaching.goal, teaching.path)
     assert result.steps == 1 and not result.success
     assert result.goal_error > run.success_radius

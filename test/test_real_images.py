@@ -212,7 +212,7 @@ def test_compass_recovers_the_turn_of_a_real_image_within_a_degree(catadioptric,
     The turned image is extracted afresh (not its keypoints turned).
     """
     camera = camera_of(family)
-    extractor = OrbLandmarkExtractor(camera)
+    extractor = OrbLandmarkExtractor(camera, OrbConfig(n_features=500))
     gray = load_gray(catadioptric, name)
     reference = extractor.extract(gray)
     errors = []
@@ -238,7 +238,7 @@ def test_compass_between_two_different_shots(catadioptric, compass, family, firs
     second shot by a adds a to the yaw.
     """
     camera = camera_of(family)
-    extractor = OrbLandmarkExtractor(camera)
+    extractor = OrbLandmarkExtractor(camera, OrbConfig(n_features=500))
     reference = extractor.extract(load_gray(catadioptric, first))
     other = load_gray(catadioptric, second)
     base = compass.estimate(reference, extractor.extract(other))
@@ -254,7 +254,7 @@ def test_compass_between_two_different_shots(catadioptric, compass, family, firs
 
 def test_compass_refuses_noise(catadioptric, compass):
     camera = camera_of('kaidan')
-    extractor = OrbLandmarkExtractor(camera)
+    extractor = OrbLandmarkExtractor(camera, OrbConfig(n_features=500))
     noise = np.random.default_rng(5).integers(0, 256, (camera.height, camera.width),
                                               dtype=np.uint8)
     result = compass.estimate(extractor.extract(load_gray(catadioptric, 'KaidanOmni1')),

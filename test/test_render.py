@@ -155,9 +155,9 @@ def test_any_camera_model_equirectangular(world: World) -> None:
 
 def test_orb_bearings_match_ground_truth_within_half_a_degree(world: World, camera) -> None:
     # the accuracy target, on the default catadioptric camera and default ORB
-    from ltmap_ros.vision.orb import OrbLandmarkExtractor
+    from ltmap_ros.vision.orb import OrbConfig, OrbLandmarkExtractor
     renderer = Renderer(world, camera)  # default options: noise and blur on
-    extractor = OrbLandmarkExtractor(camera)
+    extractor = OrbLandmarkExtractor(camera, OrbConfig(n_features=500))
     errors, keypoints, matched = [], 0, 0
     for pose in world.route.poses_along(20.0):
         result = renderer.render(pose)

@@ -147,7 +147,8 @@ def test_zero_before_start_after_stop_and_when_images_are_stale(world, route):
 
 
 def test_state_message_content(world, route):
-    controller = RepeatController(route, NAV, compass=CompassConfig(mode='odometry'))
+    controller = RepeatController(route, NAV, RepeatConfig(image_timeout=1.0),
+                                  compass=CompassConfig(mode='odometry'))
     controller.start()
     controller.add_viewframe(world.view(-2.0, 0.2, 0.0), 0.0, 0.0)
     state = controller.state
@@ -155,7 +156,8 @@ def test_state_message_content(world, route):
     assert state['state'] in STATES and state['goal'] == len(route) - 1
     assert 0 <= state['target'] < len(route) and state['matches'] > 0
     json.dumps(state, allow_nan=False)
-    lost = RepeatController(route, NAV, compass=CompassConfig(mode='odometry'))
+    lost = RepeatController(route, NAV, RepeatConfig(image_timeout=1.0),
+                            compass=CompassConfig(mode='odometry'))
     lost.start()
     json.dumps(lost.state, allow_nan=False)   # inf similarity is sent as a finite sentinel
 
@@ -164,7 +166,7 @@ def test_forward_and_reverse_reach_their_goals(world, route):
     goal_x = {False: 8.0, True: -8.0}
     for reverse, pose in ((False, np.array([-8.0, 0.6, 0.5])),
                           (True, np.array([8.0, -0.6, math.pi - 0.4]))):
-        controller = RepeatController(route, NAV, RepeatConfig(),
+        controller = RepeatController(route, NAV, RepeatConfig(image_timeout=1.0),
                                       compass=CompassConfig(mode='odometry'), reverse=reverse)
         controller.start()
         end, steps = drive(controller, world, pose)
@@ -182,7 +184,7 @@ def test_pruned_map_and_visual_compass_still_arrive(world, route):
     # Skip-ahead off: in this world 60 skyline landmarks 500 m away match from everywhere, and
     # the navigator's skip-ahead (similarity over matched landmarks only) would jump to the goal.
     no_skip = RepeatParameters(nav_lookahead=0).navigator_config()
-    controller = RepeatController(pruned, no_skip, RepeatConfig(),
+    controller = RepeatController(pruned, no_skip, RepeatConfig(image_timeout=1.0),
                                   compass=CompassConfig(mode='visual'))
     controller.start()
     # visual: map frame = teach heading 0; the robot starts turned by 0.3 rad, no odometry
@@ -192,7 +194,8 @@ def test_pruned_map_and_visual_compass_still_arrive(world, route):
 
 
 def test_unrelated_views_end_lost_with_zero_command(route):
-    controller = RepeatController(route, NAV, compass=CompassConfig(mode='odometry'))
+    controller = RepeatController(route, NAV, RepeatConfig(image_timeout=1.0),
+                                  compass=CompassConfig(mode='odometry'))
     controller.start()
     elsewhere = PointWorld(99)
     steps = [controller.add_viewframe(elsewhere.view(0.0, 0.0, 0.0), DT * k, 0.0)
@@ -211,7 +214,8 @@ def test_controller_from_parameters_and_bad_goal(route):
     with pytest.raises(NavigationError):
         bad.start()
     with pytest.raises(LtmapError, match='extractor'):
-        RepeatController(route, NAV).add_image(np.zeros((4, 4), np.uint8), 0.0, 0.0)
+        RepeatController(route, NAV, RepeatConfig(image_timeout=1.0)).add_image(
+            np.zeros((4, 4), np.uint8), 0.0, 0.0)
 
 
 def test_every_navigator_field_is_a_node_parameter():

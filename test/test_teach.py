@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 import sys
@@ -334,3 +335,28 @@ def test_teach_command_refuses_to_overwrite_and_bad_options(tiny_bag, tmp_path):
     assert main(['teach', str(tiny_bag), '--out', str(tmp_path / 'y.ltmap'), '--quiet',
                  '-p', 'image_topic:=/nope']) == 1
     assert not (tmp_path / 'x.ltmap').exists() and not (tmp_path / 'y.ltmap').exists()
+
+
+# ------------------------------------------------------------------ core defaults = parameters
+
+def _fields(config) -> dict:
+    return {item.name: getattr(config, item.name) for item in dataclasses.fields(config)}
+
+
+def test_core_config_defaults_are_the_parameter_defaults():
+    # a core config built with no arguments behaves as the nodes do with their default
+    # parameters (the paper simulation writes its own settings out: sim.paper.PAPER_*)
+    from ltmap_ros.core.navigator import NavigatorConfig
+    from ltmap_ros.repeat import RepeatConfig
+    from ltmap_ros.sim.closed_loop import ClosedLoopConfig
+    from ltmap_ros.vision.orb import OrbConfig
+
+    teach, repeat = TeachParameters(), RepeatParameters()
+    pairs = [(teach.tree_config(), TreeConfig()), (teach.orb_config(), OrbConfig()),
+             (teach.compass_config(), CompassConfig()), (teach.teach_config(), TeachConfig()),
+             (repeat.navigator_config(), NavigatorConfig()),
+             (repeat.repeat_config(), RepeatConfig()),
+             (SimulateParameters().motion(), ClosedLoopConfig())]
+    for from_parameters, default in pairs:
+        assert type(from_parameters) is type(default)
+        assert _fields(from_parameters) == _fields(default), type(default).__name__

@@ -418,7 +418,7 @@ def test_config_round_trip_and_defaults():
     assert type(config.max_hamming) is int and type(config.max_angle) is float
     assert TreeConfig.from_dict(config.to_dict()) == config
     assert TreeConfig().max_hamming == 50
-    assert TreeConfig().max_angle_deg == pytest.approx(5.0)
+    assert TreeConfig().max_angle_deg == pytest.approx(2.0)   # the teach node's defaults
     with pytest.raises(ConfigError, match='unknown'):
         TreeConfig.from_dict({'max_hamming': 3, 'gate': 1})
     with pytest.raises(ConfigError):

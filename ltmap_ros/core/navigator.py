@@ -122,24 +122,26 @@ class NavigatorConfig:
     :param localise_beam_width: most partial root-to-node paths kept per tree level; >= 1.
     """
 
-    max_hamming: int = 40
+    # defaults: the repeat node's nav_* parameters (the camera robot); the paper simulation
+    # writes its own settings out in full (ltmap_ros.sim.paper.PAPER_NAVIGATOR)
+    max_hamming: int = 50
     homing_max_angle: float | None = math.radians(30.0)
-    huber_b: float = 0.05
-    arrival_threshold: float = 0.01
-    goal_threshold: float = 0.002
-    arrival_min_match_fraction: float = 0.0
-    advance_patience: int = 3
+    huber_b: float = 0.1
+    arrival_threshold: float = 0.004
+    goal_threshold: float = 0.0005
+    arrival_min_match_fraction: float = 0.25
+    advance_patience: int = 20
     goal_patience: int = 5
-    goal_stall_needs_circling: bool = False
+    goal_stall_needs_circling: bool = True
     min_improvement: float = 0.02
     circling_resultant: float = 0.5
     goal_own_entries: bool = True
-    min_matches: int = 8
-    max_weak_frames: int = 10
+    min_matches: int = 12
+    max_weak_frames: int = 20
     lookahead: int = 3
-    recover_patience: int = 0
+    recover_patience: int = 30
     recover_window: int = 8
-    skip_margin: float = 1.0
+    skip_margin: float = 0.5
     localise_max_angle: float = math.radians(20.0)
     localise_min_fraction: float = 0.3
     localise_beam_width: int = 8

@@ -40,16 +40,17 @@ class TreeConfig:
         descriptors of the same element, in ``[0, 256]``. The default 50 is a common acceptance
         threshold for ORB matches; random 256-bit descriptors are about 128 bits apart.
     :param max_angle: largest angle [rad] between the bearings of the same element, in
-        ``(0, pi]``. Default 5 deg (0.0873 rad): about twice the paper's realistic bearing
-        noise (variance 5 deg^2, sigma 2.24 deg); the learning walk's acquisition threshold and
-        this gate together set how deep the tree grows.
+        ``(0, pi]``. Default 2 deg (0.0349 rad), the teach node's ``tree_max_angle_deg``;
+        the paper simulation uses 5 deg (about twice its realistic bearing noise, variance
+        5 deg^2, sigma 2.24 deg). The learning walk's acquisition threshold and this gate
+        together set how deep the tree grows.
     :param dimension: 2 for a planar world (bearings with z = 0), 3 otherwise. Informative
         only: stored in the map file's header, not used by the algorithm.
     :raises ConfigError: if a value is out of its range.
     """
 
     max_hamming: int = 50
-    max_angle: float = math.radians(5.0)
+    max_angle: float = math.radians(2.0)
     dimension: int = 3
 
     def __post_init__(self) -> None:

@@ -8,7 +8,7 @@ JSON layout of ``ltmap evaluate --json``.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 import math
 import os
 import sys
@@ -21,7 +21,8 @@ from ltmap_ros.core.errors import ConfigError
 from ltmap_ros.core.navigator import NavigatorConfig
 from ltmap_ros.core.tree import TreeConfig
 from ltmap_ros.sim.paper import (BearingSensor, flat_map, learning_walk, LearningConfig,
-                                 make_world, navigate, RunConfig, Scenario, Teaching, World)
+                                 make_world, navigate, PAPER_NAVIGATOR, PAPER_TREE, RunConfig,
+                                 Scenario, Teaching, World)
 
 # Stream identifiers for the per-seed random generators (world+teaching, navigation runs):
 # each run of a seed gets its own reproducible noise, whatever set of levels is evaluated.
@@ -50,8 +51,8 @@ class EvaluationConfig:
 
     scenario: Scenario = field(default_factory=Scenario)
     learning: LearningConfig = field(default_factory=LearningConfig)
-    tree: TreeConfig = field(default_factory=lambda: TreeConfig(dimension=2))
-    navigator: NavigatorConfig = field(default_factory=NavigatorConfig)
+    tree: TreeConfig = field(default_factory=lambda: PAPER_TREE)
+    navigator: NavigatorConfig = field(default_factory=lambda: PAPER_NAVIGATOR)
     run: RunConfig = field(default_factory=RunConfig)
     prune_levels: tuple[int | None, ...] = (None, 5, 3)
     seeds: int = 50
@@ -417,14 +418,15 @@ class PaperParameters:
         :raises ConfigError: if a value is out of its range.
         """
         gate = math.radians(self.homing_max_angle_deg)
-        tree = TreeConfig(max_hamming=self.max_hamming,
-                          max_angle=math.radians(self.tree_max_angle_deg), dimension=dim)
+        tree = replace(PAPER_TREE, max_hamming=self.max_hamming,
+                       max_angle=math.radians(self.tree_max_angle_deg), dimension=dim)
         threshold = self.acquisition_threshold_3d if dim == 3 else self.acquisition_threshold
         learning = LearningConfig(step=step, acquisition_threshold=threshold,
                                   huber_b=self.huber_b, max_hamming=self.max_hamming,
                                   max_angle=gate)
-        navigator = NavigatorConfig(
-            max_hamming=self.max_hamming, homing_max_angle=gate, huber_b=self.huber_b,
+        navigator = replace(
+            PAPER_NAVIGATOR, max_hamming=self.max_hamming, homing_max_angle=gate,
+            huber_b=self.huber_b,
             arrival_threshold=self.arrival_threshold, goal_threshold=self.goal_threshold,
             advance_patience=self.advance_patience, goal_patience=self.goal_patience,
             min_improvement=self.min_improvement, circling_resultant=self.circling_resultant,

@@ -25,6 +25,18 @@ from ltmap_ros.core.viewframe import DESCRIPTOR_BYTES, Viewframe
 # landmark is not seen (its bearing is undefined). A numerical guard, not a tuning parameter.
 _MIN_LANDMARK_DISTANCE = 1e-9
 
+# The tree and navigator settings of the paper's simulation, every field written out: the
+# core defaults are the camera robot's (the teach/repeat node parameters) and must never
+# change what ``ltmap evaluate`` computes. Dimension-specific values are set by the callers.
+PAPER_TREE = TreeConfig(max_hamming=50, max_angle=math.radians(5.0), dimension=2)
+PAPER_NAVIGATOR = NavigatorConfig(
+    max_hamming=40, homing_max_angle=math.radians(30.0), huber_b=0.05, arrival_threshold=0.01,
+    goal_threshold=0.002, arrival_min_match_fraction=0.0, advance_patience=3, goal_patience=5,
+    goal_stall_needs_circling=False, min_improvement=0.02, circling_resultant=0.5,
+    goal_own_entries=True, min_matches=8, max_weak_frames=10, lookahead=3, recover_patience=0,
+    recover_window=8, skip_margin=1.0, localise_max_angle=math.radians(20.0),
+    localise_min_fraction=0.3, localise_beam_width=8)
+
 
 def _check(condition: bool, message: str) -> None:
     if not condition:

@@ -760,7 +760,7 @@ def measure(seed: int = 3, camera_yaml: str | None = None, step_m: float = 2.0,
     import cv2
 
     from ltmap_ros.vision.camera import load_camera
-    from ltmap_ros.vision.orb import OrbLandmarkExtractor
+    from ltmap_ros.vision.orb import OrbConfig, OrbLandmarkExtractor
 
     if threads is not None:
         cv2.setNumThreads(threads)
@@ -770,7 +770,7 @@ def measure(seed: int = 3, camera_yaml: str | None = None, step_m: float = 2.0,
     camera = load_camera(camera_yaml)
     world = World.from_seed(seed)
     renderer = Renderer(world, camera)
-    extractor = OrbLandmarkExtractor(camera)
+    extractor = OrbLandmarkExtractor(camera, OrbConfig(n_features=500))
     render_s, extract_s, errors = [], [], []
     keypoints = matched = 0
     for pose in world.route.poses_along(step_m):

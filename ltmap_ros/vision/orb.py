@@ -56,7 +56,7 @@ class OrbConfig:
         where one side of the view is much richer than the rest).
     """
 
-    n_features: int = 500
+    n_features: int = 800   # the teach/repeat node parameter orb_n_features
     fast_threshold: int = 20
     scale_factor: float = 1.2
     n_levels: int = 8
