@@ -360,3 +360,19 @@ def test_core_config_defaults_are_the_parameter_defaults():
     for from_parameters, default in pairs:
         assert type(from_parameters) is type(default)
         assert _fields(from_parameters) == _fields(default), type(default).__name__
+
+
+def test_a_shared_row_can_take_another_run_time_rule_in_a_subclass_table():
+    from ltmap_ros.params import with_runtime
+    from ltmap_ros.teach import CameraInputParameters
+
+    teach = {spec.name: spec for spec in parameter_specs(TeachParameters)}
+    repeat = {spec.name: spec for spec in parameter_specs(RepeatParameters)}
+    assert list(teach)[:20] == list(repeat)[:20]   # the shared rows keep their place
+    for name in ('compass_seed', 'compass_inlier_angle_deg'):
+        assert (teach[name].runtime, repeat[name].runtime) == ('never', 'restart')
+        assert dataclasses.replace(teach[name], runtime='restart') == repeat[name]
+    with pytest.raises(ConfigError, match='no parameter'):
+        with_runtime(CameraInputParameters, 'nope', 'live')
+    with pytest.raises(ConfigError, match='run-time rule'):
+        with_runtime(CameraInputParameters, 'compass_seed', 'sometimes')
