@@ -20,10 +20,13 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, Imu
 from std_msgs.msg import String
 
+from ltmap_ros.bag.messages import image_from_message
 from ltmap_ros.core.errors import ConfigError
-from ltmap_ros.ros.common import (image_to_array, latched_qos, make_twist, odometry_yaw,
-                                  parse_json_message, sensor_qos, time_ns)
-from ltmap_ros.ros.simulate_node import build_simulator, SimulateConfig, SimulateNode
+from ltmap_ros.node_params import SimulateParameters
+from ltmap_ros.params import from_mapping, parameter_specs
+from ltmap_ros.ros.conversions import make_twist, odometry_yaw, parse_json_message, time_ns
+from ltmap_ros.ros.qos import latched_qos, sensor_qos
+from ltmap_ros.ros.simulate_node import build_simulator, SimulateNode
 from ltmap_ros.synth.closed_loop import ClosedLoopConfig, ClosedLoopSimulator, start_pose
 from ltmap_ros.synth.kinematics import Pose, Twist
 from ltmap_ros.synth.route import Route
@@ -152,14 +155,14 @@ def test_publishes_image_odom_imu_state_that_match_the_renderer(
     odom = next((o for o in odoms.messages if time_ns(o.header.stamp) == stamp), None)
     assert odom is not None, 'no /odom with the stamp of the image'
     assert (odom.header.frame_id, odom.child_frame_id) == ('odom', 'base_link')
-    config = SimulateConfig.from_parameters(_values(small_camera, noise_std=0.0,
-                                                    start_lateral_offset_m=0.5))
+    config = from_mapping(SimulateParameters, _values(small_camera, noise_std=0.0,
+                                                      start_lateral_offset_m=0.5))
     reference, world = build_simulator(config)
     start = reference.pose
     p = odom.pose.pose.position
     assert (p.x, p.y) == pytest.approx((start.x, start.y))  # no command: still at the start
     assert odometry_yaw(odom) == pytest.approx(start.yaw)
-    np.testing.assert_array_equal(image_to_array(image), reference.step().image)
+    np.testing.assert_array_equal(image_from_message(image), reference.step().image)
     imu = imus.last()
     assert imu.linear_acceleration.z == pytest.approx(9.80665)
     assert parse_json_message(state.last())['state'] == 'running'
@@ -167,8 +170,7 @@ def test_publishes_image_odom_imu_state_that_match_the_renderer(
 
 def _values(camera: Path, **values: Any) -> dict[str, Any]:
     """Return the node's effective parameter values for ``node_parameters(camera, **values)``."""
-    from ltmap_ros.ros.simulate_node import simulate_parameters
-    merged = {spec.name: spec.default for spec in simulate_parameters()}
+    merged = {spec.name: spec.default for spec in parameter_specs(SimulateParameters)}
     merged.update({p.name: p.value for p in node_parameters(camera, **values)})
     return merged
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 import sys
@@ -9,13 +10,15 @@ import sys
 import numpy as np
 import pytest
 
+from ltmap_ros.core.angles import wrap_angle
 from ltmap_ros.core.errors import ConfigError, LtmapError
 from ltmap_ros.core.tree import TreeConfig
+from ltmap_ros.node_params import ReplayParameters, SimulateParameters
 from ltmap_ros.params import (from_mapping, load_parameters, parameter_specs,
                               read_parameter_file, render_parameter_file)
 from ltmap_ros.repeat import RepeatParameters
 from ltmap_ros.teach import (CompassConfig, TEACH_NODE_NAME, TeachConfig, TeachParameters,
-                             TeachSession, wrap_angle)
+                             TeachSession)
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from teach_repeat_support import PointWorld  # noqa: E402
@@ -38,15 +41,21 @@ def teach_line(world: PointWorld, mode: str = 'odometry', frames: int = 81,
 # ------------------------------------------------------------------ parameter tables and files
 
 @pytest.mark.parametrize('cls, node, name', [(TeachParameters, 'teach', 'teach.yaml'),
-                                             (RepeatParameters, 'repeat', 'repeat.yaml')])
+                                             (RepeatParameters, 'repeat', 'repeat.yaml'),
+                                             (SimulateParameters, 'simulate', 'simulate.yaml'),
+                                             (ReplayParameters, 'replay', 'replay.yaml')])
 def test_config_file_holds_every_parameter_with_its_default(cls, node, name):
     path = REPO / 'config' / name
     values = read_parameter_file(path, node)
     names = [spec.name for spec in parameter_specs(cls)]
     assert sorted(values) == sorted(names)
     for spec in parameter_specs(cls):
-        assert values[spec.name] == spec.default, spec.name
-        assert type(values[spec.name]) is spec.kind, spec.name
+        value = values[spec.name]
+        if spec.kind is tuple:   # a YAML list
+            assert isinstance(value, list), spec.name
+            value = tuple(value)
+        assert value == spec.default, spec.name
+        assert type(value) is spec.kind, spec.name
     text = path.read_text()
     for spec in parameter_specs(cls):   # each parameter has a comment line right above it
         lines = text.splitlines()
@@ -63,12 +72,9 @@ def test_parameter_table_documents_units_and_ranges():
     assert specs['direction'].choices == ('forward', 'reverse')
     assert specs['compass'].choices == ('odometry', 'imu', 'visual', 'none')
     for spec in specs.values():
-        assert spec.description
-        kwargs = spec.ros_kwargs()
-        assert set(kwargs) == {'name', 'default', 'description', 'read_only', 'minimum',
-                               'maximum', 'choices'}
+        assert spec.description and spec.runtime in ('live', 'restart', 'never')
         if spec.unit:
-            assert f'[{spec.unit}]' in kwargs['description']
+            assert f'[{spec.unit}]' in spec.full_description()
     assert {'image_topic', 'compressed', 'image_reliability', 'compass', 'map_path',
             'camera_yaml', 'prune_level', 'max_entries', 'direction', 'goal', 'drive',
             'max_linear_speed', 'max_angular_speed', 'stamped_cmd_vel',
@@ -329,3 +335,44 @@ def test_teach_command_refuses_to_overwrite_and_bad_options(tiny_bag, tmp_path):
     assert main(['teach', str(tiny_bag), '--out', str(tmp_path / 'y.ltmap'), '--quiet',
                  '-p', 'image_topic:=/nope']) == 1
     assert not (tmp_path / 'x.ltmap').exists() and not (tmp_path / 'y.ltmap').exists()
+
+
+# ------------------------------------------------------------------ core defaults = parameters
+
+def _fields(config) -> dict:
+    return {item.name: getattr(config, item.name) for item in dataclasses.fields(config)}
+
+
+def test_core_config_defaults_are_the_parameter_defaults():
+    # a core config built with no arguments behaves as the nodes do with their default
+    # parameters (the paper simulation writes its own settings out: paper.simulation.PAPER_*)
+    from ltmap_ros.core.navigator import NavigatorConfig
+    from ltmap_ros.repeat import RepeatConfig
+    from ltmap_ros.synth.closed_loop import ClosedLoopConfig
+    from ltmap_ros.vision.orb import OrbConfig
+
+    teach, repeat = TeachParameters(), RepeatParameters()
+    pairs = [(teach.tree_config(), TreeConfig()), (teach.orb_config(), OrbConfig()),
+             (teach.compass_config(), CompassConfig()), (teach.teach_config(), TeachConfig()),
+             (repeat.navigator_config(), NavigatorConfig()),
+             (repeat.repeat_config(), RepeatConfig()),
+             (SimulateParameters().motion(), ClosedLoopConfig())]
+    for from_parameters, default in pairs:
+        assert type(from_parameters) is type(default)
+        assert _fields(from_parameters) == _fields(default), type(default).__name__
+
+
+def test_a_shared_row_can_take_another_run_time_rule_in_a_subclass_table():
+    from ltmap_ros.params import with_runtime
+    from ltmap_ros.teach import CameraInputParameters
+
+    teach = {spec.name: spec for spec in parameter_specs(TeachParameters)}
+    repeat = {spec.name: spec for spec in parameter_specs(RepeatParameters)}
+    assert list(teach)[:20] == list(repeat)[:20]   # the shared rows keep their place
+    for name in ('compass_seed', 'compass_inlier_angle_deg'):
+        assert (teach[name].runtime, repeat[name].runtime) == ('never', 'restart')
+        assert dataclasses.replace(teach[name], runtime='restart') == repeat[name]
+    with pytest.raises(ConfigError, match='no parameter'):
+        with_runtime(CameraInputParameters, 'nope', 'live')
+    with pytest.raises(ConfigError, match='run-time rule'):
+        with_runtime(CameraInputParameters, 'compass_seed', 'sometimes')
