@@ -18,7 +18,14 @@ bearing noise). The tree keeps its bearings rounded to float32 in memory as well
 round-trips exactly. The archive's zip comment holds ``ltmap-sha256:`` and the SHA-256 of every
 byte before it (the *seal*), so truncation at any byte and any flipped byte are detected before
 the archive is parsed; the header's per-array checksums then guard each array. Files are
-written to a temporary file in the target's folder, fsynced and renamed over the target.
+written to a temporary file in the target's folder (``.<name>.<pid>.<random>.tmp``), fsynced
+and renamed over the target; temporaries that killed saves leave are removed by the next save
+or load of the same map.
+
+Reading never trusts a claim before checking it against the file: the first bytes, then the
+end record and seal, then a chunked hash, then each member's ``.npy`` header against the bytes
+the member holds, all before an array is allocated; limits: :data:`MAX_FILE_BYTES`,
+:data:`MAX_MEMBERS`, :data:`MAX_HEADER_BYTES`, :data:`MAX_HEADER_DEPTH`.
 """
 
 from __future__ import annotations
@@ -26,11 +33,14 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import math
 import os
 from pathlib import Path
+import re
 import struct
 import tempfile
-from typing import Any, Mapping
+import time
+from typing import Any, BinaryIO, Mapping
 import zipfile
 import zlib
 
@@ -54,6 +64,17 @@ ARRAY_SPECS: dict[str, tuple[np.dtype, tuple[int, ...]]] = {
     'leaf_position': (np.dtype('<f8'), (3,)),
 }
 _EOCD = b'PK\x05\x06'
+# Limits checked before anything is allocated (a map of 13771 entries takes 607 KB)
+MAX_FILE_BYTES = 2**31 - 1  # [bytes] larger archives would need zip64, which ltmap never writes
+MAX_MEMBERS = 16  # archive members (a map has 7)
+MAX_HEADER_BYTES = 1 << 20  # [bytes] of JSON header (a map's is about 2 KB)
+MAX_HEADER_DEPTH = 32  # nesting of JSON arrays and objects in the header (a map's is 3)
+STALE_TEMPORARY_AGE_S = 3600.0  # [s] age beyond which any temporary file of a map is stale
+_CHUNK = 1 << 20  # [bytes] read at a time while hashing
+_TEMPORARY = re.compile(r'(?:(\d+)\.)?[A-Za-z0-9_]{8}')  # '<pid>.<mkstemp chars>' (no pid: old)
+_JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"')
+_OPENERS = np.frombuffer(b'[{', dtype=np.uint8)
+_CLOSERS = np.frombuffer(b']}', dtype=np.uint8)
 _ZIP_TIME = (1980, 1, 1, 0, 0, 0)  # fixed member times: the same tree gives the same bytes
 
 
@@ -143,18 +164,82 @@ def _file_mode(target: Path) -> int:
     return 0o666 & ~umask
 
 
+def _process_alive(pid: int) -> bool:
+    """Return whether a process ``pid`` exists on this machine (a zombie counts as alive)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError):
+        return True  # someone else's process (or an absurd pid): leave its file alone
+    return True
+
+
+def remove_stale_temporaries(path: str | Path, max_age_s: float = STALE_TEMPORARY_AGE_S,
+                             now: float | None = None) -> list[Path]:
+    """Remove the temporary files that killed saves of the map ``path`` left beside it.
+
+    :func:`write_atomic` names its temporary file ``.<map name>.<pid>.<8 random chars>.tmp``.
+    One is stale when the process ``pid`` no longer exists, or when it is older than
+    ``max_age_s`` (a pid that was reused, or a name without a pid from an older version); the
+    temporary file of a live writer (another process or thread saving the same map right now)
+    is kept. Files of other maps are never touched. Errors (a read-only folder, a file removed
+    meanwhile) are ignored.
+
+    :param path: the map file.
+    :param max_age_s: age [s] (by modification time) beyond which any temporary of this map is
+        stale.
+    :param now: the current time [s since the epoch]; default ``time.time()``.
+    :returns: the files removed.
+    """
+    target = Path(path)
+    folder = target.parent if str(target.parent) else Path('.')
+    prefix = f'.{target.name}.'
+    now = time.time() if now is None else now
+    removed: list[Path] = []
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return removed
+    for entry in entries:
+        name = entry.name
+        if not (name.startswith(prefix) and name.endswith('.tmp')):
+            continue
+        match = _TEMPORARY.fullmatch(name[len(prefix):-len('.tmp')])
+        if match is None:
+            continue  # another map's temporary (its name only starts like this one)
+        try:
+            if not entry.is_file(follow_symlinks=False):
+                continue
+            age = now - entry.stat(follow_symlinks=False).st_mtime
+        except OSError:
+            continue
+        pid = int(match.group(1)) if match.group(1) else None
+        dead = pid is not None and pid > 0 and not _process_alive(pid)
+        if dead or age > max_age_s:
+            try:
+                os.unlink(entry.path)
+            except OSError:
+                continue
+            removed.append(Path(entry.path))
+    return removed
+
+
 def write_atomic(path: str | Path, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically: temporary file in the same folder, fsync, rename.
 
     A failure at any point leaves an existing file at ``path`` unchanged and removes the
-    temporary file.
+    temporary file. A process killed before the rename leaves its temporary file behind, named
+    with its pid; the next save or load of the same map removes it
+    (:func:`remove_stale_temporaries`).
 
     :raises OSError: if the folder is missing or not writable, or the disk is full.
     """
     target = Path(path)
     folder = target.parent if str(target.parent) else Path('.')
     mode = _file_mode(target)
-    descriptor, temporary = tempfile.mkstemp(dir=folder, prefix=f'.{target.name}.',
+    remove_stale_temporaries(target)  # first: their space may be what this save needs
+    descriptor, temporary = tempfile.mkstemp(dir=folder, prefix=f'.{target.name}.{os.getpid()}.',
                                              suffix='.tmp')
     try:
         with os.fdopen(descriptor, 'wb') as stream:
@@ -195,38 +280,126 @@ def _fail(source: str, problem: str) -> MapFormatError:
     return MapFormatError(f'{source}: {problem}')
 
 
+def _stream_size(stream: BinaryIO) -> int:
+    stream.seek(0, os.SEEK_END)
+    size = stream.tell()
+    stream.seek(0)
+    return size
+
+
+def _check_sealed_stream(stream: BinaryIO, size: int, source: str) -> int:
+    """Check the seal of a map file open as ``stream`` (``size`` bytes); return its offset.
+
+    Reads the first 4 bytes and the last end-of-central-directory record and seal first, so a
+    file that is not a map is refused without reading it; only then is every byte before the
+    seal hashed, in chunks of :data:`_CHUNK` bytes.
+    """
+    if size == 0:
+        raise _fail(source, 'empty file, not an ltmap map')
+    if stream.read(4) != b'PK\x03\x04':
+        raise _fail(source, 'not an ltmap map (not a zip/npz archive of arrays)')
+    if size > MAX_FILE_BYTES:
+        raise _fail(source, f'{size} bytes, over the {MAX_FILE_BYTES} bytes an ltmap map file '
+                            f'may have')
+    seal_at = size - SEAL_LENGTH
+    eocd_at = seal_at - 22
+    tail = b''
+    if eocd_at >= 0:
+        stream.seek(eocd_at)
+        tail = stream.read(22 + SEAL_LENGTH)
+    if (len(tail) != 22 + SEAL_LENGTH or tail[:4] != _EOCD
+            or tail[20:22] != struct.pack('<H', SEAL_LENGTH)
+            or tail[22:22 + len(SEAL_PREFIX)] != SEAL_PREFIX):
+        raise _fail(source, 'truncated, or not written by ltmap_ros (no ltmap seal at the end '
+                            'of the archive)')
+    digest = hashlib.sha256()
+    stream.seek(0)
+    left = seal_at
+    while left > 0:
+        chunk = stream.read(min(_CHUNK, left))
+        if not chunk:
+            raise _fail(source, 'file shrank while it was read')
+        digest.update(chunk)
+        left -= len(chunk)
+    if tail[22 + len(SEAL_PREFIX):] != digest.hexdigest().encode('ascii'):
+        raise _fail(source, 'checksum mismatch: the file is corrupted')
+    disk, cd_disk, on_disk, total, cd_size, cd_offset = struct.unpack('<HHHHII', tail[4:20])
+    if disk or cd_disk or on_disk != total:
+        raise _fail(source, 'a multi-disk zip archive; ltmap maps are one file')
+    if total > MAX_MEMBERS:
+        raise _fail(source, f'the archive claims {total} members; an ltmap map has at most '
+                            f'{MAX_MEMBERS}')
+    if cd_offset + cd_size != eocd_at:
+        raise _fail(source, f'broken archive: central directory at {cd_offset} + {cd_size} '
+                            f'bytes does not end at the end record ({eocd_at})')
+    return seal_at
+
+
 def check_seal(data: bytes, source: str = '<bytes>') -> None:
     """Check the ltmap seal of a map file's bytes.
 
     :raises MapFormatError: if the bytes are not a zip archive, lack the seal (truncated, or
-        not written by ltmap_ros) or do not match it (corrupted).
+        not written by ltmap_ros), do not match it (corrupted), or the archive's end record
+        claims more members than a map has.
     """
-    if not data.startswith(b'PK\x03\x04'):
-        if not data:
-            raise _fail(source, 'empty file, not an ltmap map')
-        raise _fail(source, 'not an ltmap map (not a zip/npz archive of arrays)')
-    seal_at = len(data) - SEAL_LENGTH
-    eocd_at = seal_at - 22
-    if (eocd_at < 0 or data[eocd_at:eocd_at + 4] != _EOCD
-            or data[seal_at - 2:seal_at] != struct.pack('<H', SEAL_LENGTH)
-            or data[seal_at:seal_at + len(SEAL_PREFIX)] != SEAL_PREFIX):
-        raise _fail(source, 'truncated, or not written by ltmap_ros (no ltmap seal at the end '
-                            'of the archive)')
-    digest = hashlib.sha256(data[:seal_at]).hexdigest().encode('ascii')
-    if data[seal_at + len(SEAL_PREFIX):] != digest:
-        raise _fail(source, 'checksum mismatch: the file is corrupted')
+    _check_sealed_stream(io.BytesIO(data), len(data), source)
 
 
-def unpack_archive(data: bytes, source: str = '<bytes>') -> dict[str, np.ndarray]:
-    """Return the arrays of a sealed archive, read without pickle.
+def _read_member(archive: zipfile.ZipFile, info: zipfile.ZipInfo, seal_at: int,
+                 source: str, load: bool) -> np.ndarray | None:
+    """Return the array of one ``.npy`` member, its claims checked before anything is allocated.
 
-    :raises MapFormatError: on a broken seal, a compressed, duplicated or non-``.npy`` member,
-        or an array that cannot be read or holds Python objects.
+    The ``.npy`` header's dtype and shape must give exactly the bytes the member holds, the
+    member must lie inside the archive, and the ``header`` member may not exceed
+    :data:`MAX_HEADER_BYTES`. ``load=False`` checks without reading the data (returns None).
     """
-    check_seal(data, source)
+    name = info.filename[:-len('.npy')]
+    if info.compress_type != zipfile.ZIP_STORED:
+        raise _fail(source, f'member {info.filename!r} is compressed; ltmap files '
+                            f'store arrays uncompressed')
+    if info.file_size != info.compress_size or info.header_offset + info.file_size > seal_at:
+        raise _fail(source, f'member {info.filename!r} claims {info.file_size} bytes at offset '
+                            f'{info.header_offset}, beyond the archive ({seal_at} bytes)')
+    with archive.open(info) as member:
+        try:
+            version = np.lib.format.read_magic(member)
+            if version == (1, 0):
+                shape, fortran, dtype = np.lib.format.read_array_header_1_0(member)
+            elif version == (2, 0):
+                shape, fortran, dtype = np.lib.format.read_array_header_2_0(member)
+            else:
+                raise ValueError(f'.npy format version {version[0]}.{version[1]} is not read')
+        except (ValueError, SyntaxError, TypeError) as error:
+            raise _fail(source, f'array {name!r} cannot be read: {error}') from error
+        if dtype.hasobject:
+            raise _fail(source, f'array {name!r} holds Python objects (pickle); refused')
+        if any(extent < 0 for extent in shape):
+            raise _fail(source, f'array {name!r} claims the negative shape {shape}')
+        count = math.prod(shape)
+        nbytes = count * dtype.itemsize
+        held = info.file_size - member.tell()
+        if nbytes != held:
+            raise _fail(source, f'array {name!r} claims {dtype.str} {list(shape)} = {nbytes} '
+                                f'bytes but its member holds {held}')
+        if name == 'header' and nbytes > MAX_HEADER_BYTES:
+            raise _fail(source, f'header of {nbytes} bytes, over the limit of '
+                                f'{MAX_HEADER_BYTES}')
+        if not load:
+            return None
+        raw = member.read(nbytes)
+    if len(raw) != nbytes:
+        raise _fail(source, f'array {name!r}: {len(raw)} of {nbytes} bytes could be read')
+    flat = np.frombuffer(raw, dtype=dtype, count=count).copy()
+    return flat.reshape(shape, order='F' if fortran else 'C')
+
+
+def _unpack_stream(stream: BinaryIO, size: int, source: str,
+                   wanted: frozenset[str] | None = None) -> dict[str, np.ndarray]:
+    seal_at = _check_sealed_stream(stream, size, source)
     arrays: dict[str, np.ndarray] = {}
     try:
-        with zipfile.ZipFile(io.BytesIO(data)) as archive:
+        stream.seek(0)
+        with zipfile.ZipFile(stream) as archive:
             infos = archive.infolist()
             names = [info.filename for info in infos]
             if len(set(names)) != len(names):
@@ -234,19 +407,12 @@ def unpack_archive(data: bytes, source: str = '<bytes>') -> dict[str, np.ndarray
             for info in infos:
                 if not info.filename.endswith('.npy'):
                     raise _fail(source, f'unexpected archive member {info.filename!r}')
-                if info.compress_type != zipfile.ZIP_STORED:
-                    raise _fail(source, f'member {info.filename!r} is compressed; ltmap files '
-                                        f'store arrays uncompressed')
+            for info in infos:
                 name = info.filename[:-len('.npy')]
-                with archive.open(info) as member:
-                    raw = member.read()
-                try:
-                    arrays[name] = np.lib.format.read_array(io.BytesIO(raw), allow_pickle=False)
-                except ValueError as error:
-                    if 'allow_pickle' in str(error) or 'bject' in str(error):
-                        raise _fail(source, f'array {name!r} holds Python objects (pickle); '
-                                            f'refused') from error
-                    raise _fail(source, f'array {name!r} cannot be read: {error}') from error
+                load = wanted is None or name in wanted
+                array = _read_member(archive, info, seal_at, source, load)
+                if array is not None:
+                    arrays[name] = array
     except MapFormatError:
         raise
     except (zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, KeyError, EOFError, OSError,
@@ -255,15 +421,41 @@ def unpack_archive(data: bytes, source: str = '<bytes>') -> dict[str, np.ndarray
     return arrays
 
 
+def unpack_archive(data: bytes, source: str = '<bytes>') -> dict[str, np.ndarray]:
+    """Return the arrays of a sealed archive, read without pickle.
+
+    :raises MapFormatError: on a broken seal, a compressed, duplicated or non-``.npy`` member,
+        an array whose header claims more or fewer bytes than its member holds, or an array
+        that cannot be read or holds Python objects.
+    """
+    return _unpack_stream(io.BytesIO(data), len(data), source)
+
+
+def _nesting_depth(text: str) -> int:
+    """Return the deepest nesting of JSON arrays and objects in ``text`` (strings ignored)."""
+    bare = _JSON_STRING.sub('', text)
+    steps = np.frombuffer(bare.encode('utf-8'), dtype=np.uint8)
+    delta = (np.isin(steps, _OPENERS).astype(np.int64)
+             - np.isin(steps, _CLOSERS).astype(np.int64))
+    return int(np.cumsum(delta).max()) if delta.size else 0
+
+
 def _decode_header(arrays: Mapping[str, np.ndarray], source: str) -> dict[str, Any]:
     if 'header' not in arrays:
         raise _fail(source, "missing array 'header'")
     raw = arrays['header']
     if raw.dtype != np.uint8 or raw.ndim != 1:
         raise _fail(source, f'header must be a 1-D uint8 array, got {raw.dtype} {raw.shape}')
+    if raw.size > MAX_HEADER_BYTES:
+        raise _fail(source, f'header of {raw.size} bytes, over the limit of {MAX_HEADER_BYTES}')
     try:
-        header = json.loads(raw.tobytes().decode('utf-8'))
-    except (UnicodeDecodeError, ValueError) as error:
+        text = raw.tobytes().decode('utf-8')
+        depth = _nesting_depth(text)
+        if depth > MAX_HEADER_DEPTH:
+            raise _fail(source, f'header JSON is nested {depth} deep, over the limit of '
+                                f'{MAX_HEADER_DEPTH}')
+        header = json.loads(text)
+    except (UnicodeDecodeError, ValueError, RecursionError) as error:
         raise _fail(source, f'header is not UTF-8 JSON: {error}') from error
     if not isinstance(header, dict) or header.get('format') != FORMAT_NAME:
         raise _fail(source, "not an ltmap map (header format is not 'ltmap')")
@@ -373,22 +565,35 @@ def _check_values(arrays: Mapping[str, np.ndarray], source: str) -> None:
                             f'infinite')
 
 
+def _open_checked(path: str | Path, wanted: frozenset[str] | None = None,
+                  ) -> dict[str, np.ndarray]:
+    """Return the arrays of the map file ``path``, read as :func:`_unpack_stream` checks them."""
+    source = str(path)
+    remove_stale_temporaries(path)
+    try:
+        with open(path, 'rb') as stream:
+            return _unpack_stream(stream, os.fstat(stream.fileno()).st_size, source, wanted)
+    except OSError as error:
+        raise _fail(source, f'cannot read: {error.strerror or error}') from error
+
+
 def load_tree(path: str | Path) -> LandmarkTree:
     """Read a map file written by :func:`save_tree`, checking everything first.
 
+    Nothing is read whole before it is checked: the first bytes and the seal at the end come
+    first, then every byte is hashed in chunks, then each array's claimed dtype and shape are
+    checked against the bytes its member holds before the array is allocated. Stale temporary
+    files of killed saves of the same map are removed (:func:`remove_stale_temporaries`).
+
     :raises MapFormatError: naming the file and the problem: missing or unreadable file, not a
-        zip/npz, truncated, corrupted (seal or array checksum), an object (pickle) array, a
-        newer format version, missing/extra arrays, wrong dtypes or shapes, parent indices out
-        of range, a cycle, nodes out of pre-order, counts that disagree, NaN or non-unit
-        bearings, or an invalid configuration.
+        zip/npz, over :data:`MAX_FILE_BYTES`, truncated, corrupted (seal or array checksum), an
+        object (pickle) array, an array header that claims other sizes than its member holds,
+        a JSON header over :data:`MAX_HEADER_BYTES` or nested deeper than
+        :data:`MAX_HEADER_DEPTH`, a newer format version, missing/extra arrays, wrong dtypes
+        or shapes, parent indices out of range, a cycle, nodes out of pre-order, counts that
+        disagree, NaN or non-unit bearings, or an invalid configuration.
     """
-    source = str(path)
-    try:
-        with open(path, 'rb') as stream:
-            data = stream.read()
-    except OSError as error:
-        raise _fail(source, f'cannot read: {error.strerror or error}') from error
-    return decode_tree(data, source)
+    return _tree_from_arrays(_open_checked(path), str(path))
 
 
 def decode_tree(data: bytes, source: str = '<bytes>') -> LandmarkTree:
@@ -398,7 +603,10 @@ def decode_tree(data: bytes, source: str = '<bytes>') -> LandmarkTree:
     :param source: the name to put in error messages.
     :raises MapFormatError: as :func:`load_tree`.
     """
-    arrays = unpack_archive(data, source)
+    return _tree_from_arrays(unpack_archive(data, source), source)
+
+
+def _tree_from_arrays(arrays: Mapping[str, np.ndarray], source: str) -> LandmarkTree:
     header = _decode_header(arrays, source)
     _check_arrays(arrays, header, source)
     _check_structure(arrays, source)
@@ -419,12 +627,9 @@ def decode_tree(data: bytes, source: str = '<bytes>') -> LandmarkTree:
 def read_header(path: str | Path) -> dict[str, Any]:
     """Return the JSON header of a map file (after checking its seal and version).
 
+    Only the header's data is read; every member's claims are checked as :func:`load_tree`
+    does.
+
     :raises MapFormatError: as :func:`load_tree` does for the container and the header.
     """
-    source = str(path)
-    try:
-        with open(path, 'rb') as stream:
-            data = stream.read()
-    except OSError as error:
-        raise _fail(source, f'cannot read: {error.strerror or error}') from error
-    return _decode_header(unpack_archive(data, source), source)
+    return _decode_header(_open_checked(path, frozenset({'header'})), str(path))

@@ -1,0 +1,260 @@
+"""Map files that are allocation bombs, and temporary files left by killed saves (issue 12).
+
+Every refusal is a :class:`MapFormatError` naming the file and the reason, raised before the
+loader allocates what a file's headers claim, and without reading a large file whole to find
+that its first bytes are wrong.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+import tracemalloc
+import zipfile
+
+import numpy as np
+import pytest
+
+from ltmap_ros.core import LandmarkTree, MapFormatError, TreeConfig, Viewframe
+from ltmap_ros.core import mapfile
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def small_tree(seed: int = 3) -> LandmarkTree:
+    rng = np.random.default_rng(seed)
+    descriptors = rng.integers(0, 256, (12, 32), dtype=np.uint8)
+    bearings = rng.standard_normal((12, 3))
+    bearings[:, 2] = 0.0
+    bearings /= np.linalg.norm(bearings, axis=1, keepdims=True)
+    tree = LandmarkTree(TreeConfig(max_hamming=30, max_angle=0.05, dimension=2))
+    for k, ids in enumerate([range(6), range(8), range(3, 8), range(9, 12)]):
+        ids = list(ids)
+        tree.insert(Viewframe(bearings[ids], descriptors[ids], stamp=100.0 + k,
+                              position=[float(k), 0.5, 0.0]))
+    return tree
+
+
+def sealed(members: dict[str, bytes]) -> bytes:
+    """Return a sealed archive of raw member bytes (``.npy`` contents written by hand)."""
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, 'w', compression=zipfile.ZIP_STORED) as archive:
+        for name, raw in members.items():
+            archive.writestr(zipfile.ZipInfo(f'{name}.npy', date_time=(1980, 1, 1, 0, 0, 0)),
+                             raw)
+    return mapfile.seal(buffer.getvalue())
+
+
+def npy_claiming(shape: tuple[int, ...], descr: str, payload: bytes) -> bytes:
+    """Return ``.npy`` bytes whose header claims ``shape`` but which hold only ``payload``."""
+    buffer = io.BytesIO()
+    np.lib.format.write_array_header_1_0(
+        buffer, {'descr': descr, 'fortran_order': False, 'shape': shape})
+    return buffer.getvalue() + payload
+
+
+def members_of(tree: LandmarkTree) -> dict[str, bytes]:
+    arrays = tree.to_arrays()
+    members = {'header': mapfile.encode_header(mapfile.build_header(tree, arrays)), **arrays}
+    return {name: mapfile._npy_bytes(array) for name, array in members.items()}
+
+
+def refused(path: Path, match: str) -> MapFormatError:
+    with pytest.raises(MapFormatError, match=match) as info:
+        mapfile.load_tree(path)
+    assert str(path) in str(info.value)
+    return info.value
+
+
+# ----------------------------------------------------------------------------- allocation bombs
+
+@pytest.mark.parametrize('name, shape, descr', [
+    ('bearings', (10**13, 3), '<f4'),       # 120 TB claimed by a member of a few bytes
+    ('descriptors', (2**40, 32), '|u1'),
+    ('header', (10**12,), '|u1'),
+])
+def test_an_array_header_claiming_huge_arrays_is_refused_before_allocating(
+        tmp_path: Path, name: str, shape: tuple[int, ...], descr: str) -> None:
+    members = members_of(small_tree())
+    members[name] = npy_claiming(shape, descr, b'\0' * 96)
+    path = tmp_path / 'bomb.ltmap'
+    path.write_bytes(sealed(members))  # the seal is valid: only the claims are absurd
+    tracemalloc.start()
+    try:
+        error = refused(path, f'array {name!r} claims')
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert 'bytes but its member holds' in str(error)
+    assert peak < 4 << 20, f'{peak} bytes allocated to refuse a {path.stat().st_size} B file'
+
+
+def test_an_array_claiming_fewer_bytes_than_it_holds_is_refused(tmp_path: Path) -> None:
+    members = members_of(small_tree())
+    members['leaf_stamp'] = npy_claiming((2,), '<f8', b'\0' * 64)
+    path = tmp_path / 'short.ltmap'
+    path.write_bytes(sealed(members))
+    refused(path, "array 'leaf_stamp' claims <f8 \\[2\\] = 16 bytes but its member holds 64")
+
+
+def test_a_deeply_nested_json_header_is_refused_without_recursion_error(tmp_path: Path) -> None:
+    members = members_of(small_tree())
+    for depth in (100_000, 33):
+        text = '{"format": "ltmap", "version": 1, "x": ' + '[' * depth + ']' * depth + '}'
+        members['header'] = mapfile._npy_bytes(np.frombuffer(text.encode(), dtype=np.uint8))
+        path = tmp_path / f'nested{depth}.ltmap'
+        path.write_bytes(sealed(members))
+        error = refused(path, 'nested')
+        assert f'nested {depth + 1} deep' in str(error)
+    # brackets inside strings are no nesting: this header is refused for its content only
+    text = json.dumps({'format': 'ltmap', 'version': 1, 'note': '[' * 1000})
+    members['header'] = mapfile._npy_bytes(np.frombuffer(text.encode(), dtype=np.uint8))
+    path = tmp_path / 'brackets.ltmap'
+    path.write_bytes(sealed(members))
+    refused(path, 'checksums')
+
+
+def test_a_huge_json_header_is_refused_before_it_is_read(tmp_path: Path) -> None:
+    members = members_of(small_tree())
+    text = json.dumps({'format': 'ltmap', 'version': 1, 'pad': ' ' * (2 << 20)})
+    members['header'] = mapfile._npy_bytes(np.frombuffer(text.encode(), dtype=np.uint8))
+    path = tmp_path / 'fat.ltmap'
+    path.write_bytes(sealed(members))
+    refused(path, 'header of 20971.. bytes, over the limit of 1048576')
+
+
+def test_an_archive_claiming_many_members_is_refused(tmp_path: Path) -> None:
+    members = members_of(small_tree())
+    members.update({f'pad{k}': mapfile._npy_bytes(np.zeros(1)) for k in range(20)})
+    path = tmp_path / 'many.ltmap'
+    path.write_bytes(sealed(members))
+    refused(path, 'claims 27 members; an ltmap map has at most 16')
+
+
+@pytest.mark.parametrize('first', [b'\x7fELF', b'PK\x03\x04'])
+def test_a_large_file_is_refused_without_being_read_whole(tmp_path: Path, first: bytes) -> None:
+    """A 256 MiB (sparse) file that is no map: refused after reading a few bytes of it."""
+    path = tmp_path / 'large.ltmap'
+    with path.open('wb') as stream:
+        stream.write(first + b'\0' * 60)
+        stream.truncate(256 << 20)
+    tracemalloc.start()
+    started = time.perf_counter()
+    try:
+        refused(path, 'not a zip' if first != b'PK\x03\x04' else 'no ltmap seal')
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 4 << 20, f'{peak} bytes allocated to refuse it'
+    assert time.perf_counter() - started < 2.0
+
+
+def test_a_file_over_the_size_limit_is_refused_before_hashing(tmp_path: Path,
+                                                              monkeypatch) -> None:
+    path = tmp_path / 'map.ltmap'
+    small_tree().save(path)
+    size = path.stat().st_size
+    monkeypatch.setattr(mapfile, 'MAX_FILE_BYTES', size - 1)
+    monkeypatch.setattr(mapfile.hashlib, 'sha256', None)  # hashing would fail loudly
+    refused(path, f'{size} bytes, over the {size - 1} bytes')
+
+
+def test_read_header_reads_only_the_header(tmp_path: Path) -> None:
+    members = members_of(small_tree())
+    members['bearings'] = npy_claiming((10**13, 3), '<f4', b'\0' * 96)
+    path = tmp_path / 'bomb.ltmap'
+    path.write_bytes(sealed(members))
+    with pytest.raises(MapFormatError, match="array 'bearings' claims"):
+        mapfile.read_header(path)
+    path = tmp_path / 'map.ltmap'
+    small_tree().save(path)
+    assert mapfile.read_header(path)['counts']['entries'] == 13
+
+
+# ----------------------------------------------------------------------------- leftovers
+
+KILLED_SAVE = textwrap.dedent("""
+    import os, signal, sys
+    from ltmap_ros.core import mapfile
+    path = sys.argv[1]
+    def die(src, dst):  # the temporary file is complete and fsynced: killed before the rename
+        os.kill(os.getpid(), signal.SIGKILL)
+    os.replace = die
+    mapfile.write_atomic(path, b'new bytes that never arrive')
+""")
+
+
+def killed_save(path: Path) -> None:
+    """Run a save in a child process that is SIGKILLed just before its rename."""
+    process = subprocess.run([sys.executable, '-c', KILLED_SAVE, str(path)], cwd=REPO,
+                             timeout=60, capture_output=True)
+    assert process.returncode == -signal.SIGKILL, process.stderr.decode()
+
+
+def temporaries(folder: Path, name: str = 'map.ltmap') -> list[str]:
+    return sorted(p.name for p in folder.iterdir() if p.name.startswith(f'.{name}.'))
+
+
+@pytest.mark.parametrize('then', ['save', 'load'])
+def test_a_killed_save_leaves_a_temporary_that_the_next_save_or_load_removes(
+        tmp_path: Path, then: str) -> None:
+    path = tmp_path / 'map.ltmap'
+    small_tree(seed=5).save(path)
+    before = path.read_bytes()
+    killed_save(path)
+    first = temporaries(tmp_path)
+    assert len(first) == 1, first  # a complete temporary, named with the (dead) pid
+    killed_save(path)  # the next save removes it before it, too, is killed
+    second = temporaries(tmp_path)
+    assert len(second) == 1 and second != first, (first, second)
+    assert path.read_bytes() == before  # the map itself is the old one
+    if then == 'save':
+        small_tree(seed=6).save(path)
+    else:
+        mapfile.load_tree(path)
+    assert temporaries(tmp_path) == []
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['map.ltmap']
+
+
+def test_a_live_writers_temporary_and_other_maps_are_kept(tmp_path: Path) -> None:
+    path = tmp_path / 'map.ltmap'
+    small_tree().save(path)
+    sleeper = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(60)'])
+    try:
+        live = tmp_path / f'.map.ltmap.{sleeper.pid}.abcd1234.tmp'   # a concurrent saver
+        mine = tmp_path / f'.map.ltmap.{os.getpid()}.efgh5678.tmp'   # another thread of ours
+        other = tmp_path / '.map.ltmap.x.ltmap.999999.abcd1234.tmp'  # map 'map.ltmap.x.ltmap'
+        unrelated = tmp_path / '.map.ltmap.notes.txt'
+        for file in (live, mine, other, unrelated):
+            file.write_bytes(b'partial')
+        small_tree(seed=7).save(path)
+        mapfile.load_tree(path)
+        assert live.exists() and mine.exists() and other.exists() and unrelated.exists()
+        # once the concurrent saver is gone, its temporary is stale
+        sleeper.kill()
+        sleeper.wait(timeout=30)
+        assert mapfile.remove_stale_temporaries(path) == [live]
+    finally:
+        sleeper.kill()
+        sleeper.wait(timeout=30)
+    assert mine.exists()
+
+
+def test_old_temporaries_are_stale_whatever_their_pid(tmp_path: Path) -> None:
+    path = tmp_path / 'map.ltmap'
+    legacy = tmp_path / '.map.ltmap.k3j_x9qz.tmp'  # named by an older version: no pid
+    reused = tmp_path / f'.map.ltmap.{os.getpid()}.abcdefgh.tmp'
+    for file in (legacy, reused):
+        file.write_bytes(b'partial')
+    assert mapfile.remove_stale_temporaries(path) == []  # young: could be a live writer's
+    old = time.time() - mapfile.STALE_TEMPORARY_AGE_S - 60
+    for file in (legacy, reused):
+        os.utime(file, (old, old))
+    assert sorted(mapfile.remove_stale_temporaries(path)) == sorted([legacy, reused])
