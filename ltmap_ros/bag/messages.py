@@ -7,8 +7,12 @@ any source that has the ROS field names (rosbags, ``mcap_ros2``, rclpy), or a
 
 * :func:`image_from_message` -> ``(H, W)`` uint8 grayscale from ``sensor_msgs/Image``
   (mono8/16, rgb8, bgr8, rgba8, bgra8, 8UC1/3/4, 16UC1, bayer_*8, yuv422) or
-  ``sensor_msgs/CompressedImage`` (anything OpenCV decodes), raising :class:`BagError` when the
-  data does not match the size and encoding the message claims.
+  ``sensor_msgs/CompressedImage`` (PNG, JPEG, TIFF, WebP, BMP, PNM), raising
+  :class:`~ltmap_ros.core.errors.ImageMessageError` (an ``ImageError`` and a ``BagError``) when
+  the data does not match the size and encoding the message claims, when the image is not the
+  expected camera size or over :data:`MAX_IMAGE_PIXELS`. A compressed image's size is read
+  from its header (:func:`compressed_image_size`) and checked *before* it is decoded, so a
+  small file that would decode to hundreds of megapixels costs nothing.
 * :func:`pose_from_odometry`, :func:`orientation_from_imu` -> numpy arrays.
 
 Quaternions are ``(x, y, z, w)`` as in ``geometry_msgs/Quaternion``. Times are integer
@@ -18,16 +22,19 @@ nanoseconds; ``header.stamp`` is split into ``sec`` and ``nanosec``.
 from __future__ import annotations
 
 from functools import lru_cache
+import struct
 from typing import Any
 
 import numpy as np
 
-from ltmap_ros.core.errors import BagError
+from ltmap_ros.core.errors import BagError, ImageMessageError
 
 IMAGE = 'sensor_msgs/msg/Image'
 COMPRESSED_IMAGE = 'sensor_msgs/msg/CompressedImage'
 ODOMETRY = 'nav_msgs/msg/Odometry'
 IMU = 'sensor_msgs/msg/Imu'
+
+MAX_IMAGE_PIXELS = 1 << 26  # [px] hard limit on width x height of any image (67 Mpx)
 
 # bytes per pixel and channel layout of the raw encodings image_from_message understands
 _ENCODINGS: dict[str, tuple[int, str]] = {
@@ -259,53 +266,82 @@ def _byte_array(data: Any) -> np.ndarray:
     return np.frombuffer(data, dtype=np.uint8)
 
 
-def image_from_message(message: Any, msgtype: str | None = None) -> np.ndarray:
+def image_from_message(message: Any, msgtype: str | None = None, *,
+                       expected_size: tuple[int, int] | None = None,
+                       max_pixels: int = MAX_IMAGE_PIXELS) -> np.ndarray:
     """Return the ``(H, W)`` uint8 grayscale picture of an Image or CompressedImage message.
 
     Colour becomes luma (ITU-R BT.601 weights), 16-bit becomes its high byte, Bayer mosaics are
-    demosaiced, YUV 4:2:2 keeps its Y samples.
+    demosaiced, YUV 4:2:2 keeps its Y samples. The size is checked before any pixel is
+    converted or decoded: a raw image's ``width``, ``height`` and ``step`` against its data and
+    the limits, a compressed image's header (PNG IHDR, JPEG SOF, ...) against the limits.
 
     :param message: decoded message (rosbags, mcap_ros2 or rclpy), a ``RawMessage``, or CDR bytes
     :param msgtype: the message type, needed for raw bytes; otherwise guessed from the fields
+    :param expected_size: ``(width, height)`` [px] the camera gives; any other size is refused
+        (``None``: any size up to ``max_pixels``)
+    :param max_pixels: most ``width * height`` [px] accepted
     :returns: ``(H, W)`` uint8 image (a new array, writable)
-    :raises BagError: the message is no image, the data length does not match
-        ``step * height``, the step is too short for ``width`` and the encoding, the encoding is
-        not supported, or compressed data does not decode
+    :raises ImageMessageError: the data length does not match ``step * height``, the step is
+        too short for ``width`` and the encoding, the encoding is not supported, the size is
+        not ``expected_size`` or over ``max_pixels``, or compressed data has no readable header
+        or does not decode
+    :raises BagError: the message is no image, or its CDR bytes do not decode
     """
     try:
-        return _image_from_message(message, msgtype)
+        return _image_from_message(message, msgtype, expected_size, max_pixels)
     except BagError as error:
         if hasattr(message, 'log_time_ns') and hasattr(message, 'topic'):
-            raise BagError(f'message on {message.topic} at log time {message.log_time_ns} ns: '
-                           f'{error}') from error
+            raise type(error)(f'message on {message.topic} at log time {message.log_time_ns} '
+                              f'ns: {error}') from error
         raise
 
 
-def _image_from_message(message: Any, msgtype: str | None) -> np.ndarray:
+def _image_from_message(message: Any, msgtype: str | None, expected_size: tuple[int, int] | None,
+                        max_pixels: int) -> np.ndarray:
     decoded, name = _as_message(message, msgtype)
     if name == COMPRESSED_IMAGE or (name is None and hasattr(decoded, 'format')
                                     and not hasattr(decoded, 'encoding')):
-        return _compressed_to_gray(decoded)
+        return _compressed_to_gray(decoded, expected_size, max_pixels)
     if name not in (IMAGE, None) or not hasattr(decoded, 'encoding'):
         raise BagError(f'not an image message: {name or type(decoded).__name__}')
-    return _raw_to_gray(decoded)
+    return _raw_to_gray(decoded, expected_size, max_pixels)
 
 
-def _raw_to_gray(msg: Any) -> np.ndarray:
+def _check_image_size(what: str, width: int, height: int,
+                      expected_size: tuple[int, int] | None, max_pixels: int) -> None:
+    """Refuse a ``width`` x ``height`` image that is not the camera's or over the limit."""
+    if expected_size is not None and (width, height) != tuple(expected_size):
+        raise ImageMessageError(f'{what}: the image is {width}x{height} px but the camera is '
+                                f'{expected_size[0]}x{expected_size[1]} px')
+    if width * height > max_pixels:
+        raise ImageMessageError(f'{what}: {width}x{height} = {width * height} px is over the '
+                                f'limit of {max_pixels} px')
+
+
+def _raw_to_gray(msg: Any, expected_size: tuple[int, int] | None = None,
+                 max_pixels: int = MAX_IMAGE_PIXELS) -> np.ndarray:
     height, width, step = int(msg.height), int(msg.width), int(msg.step)
     encoding = str(msg.encoding)
     what = f'sensor_msgs/Image {width}x{height} {encoding!r} step {step}'
     if encoding not in _ENCODINGS:
-        raise BagError(f'{what}: unsupported encoding (supported: {", ".join(_ENCODINGS)})')
+        raise ImageMessageError(f'{what}: unsupported encoding (supported: '
+                                f'{", ".join(_ENCODINGS)})')
     if height <= 0 or width <= 0:
-        raise BagError(f'{what}: empty image')
+        raise ImageMessageError(f'{what}: empty image')
+    _check_image_size(what, width, height, expected_size, max_pixels)
     pixel_bytes, layout = _ENCODINGS[encoding]
     if step < width * pixel_bytes:
-        raise BagError(f'{what}: step is shorter than {width} px x {pixel_bytes} bytes')
+        raise ImageMessageError(f'{what}: step is shorter than {width} px x {pixel_bytes} '
+                                f'bytes')
+    held = len(msg.data)
+    if held != step * height:
+        raise ImageMessageError(f'{what}: needs step x height = {step * height} bytes but '
+                                f'holds {held}')
     data = _byte_array(msg.data)
     if data.size != step * height:
-        raise BagError(f'{what}: needs step x height = {step * height} bytes but holds '
-                       f'{data.size}')
+        raise ImageMessageError(f'{what}: needs step x height = {step * height} bytes but '
+                                f'holds {data.size}')
     rows = data.reshape(height, step)[:, :width * pixel_bytes]
     if layout == 'gray':
         return rows.copy()
@@ -329,19 +365,154 @@ def _raw_to_gray(msg: Any) -> np.ndarray:
     return pairs[..., 1].copy() if layout == 'uyvy' else pairs[..., 0].copy()
 
 
-def _compressed_to_gray(msg: Any) -> np.ndarray:
+_JPEG_SOF = frozenset({0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE,
+                       0xCF})
+
+
+def _jpeg_size(data: bytes) -> tuple[int, int] | None:
+    """Return ``(width, height)`` from the first SOF segment of a JPEG, or None."""
+    at = 2
+    while at + 4 <= len(data):
+        if data[at] != 0xFF:
+            return None  # not at a marker: a broken segment length
+        marker = data[at + 1]
+        if marker == 0xFF:  # fill byte
+            at += 1
+            continue
+        if marker == 0x01 or 0xD0 <= marker <= 0xD7:  # markers without a segment
+            at += 2
+            continue
+        if marker in (0xD9, 0xDA):  # end of image, or scan data before any frame header
+            return None
+        (length,) = struct.unpack_from('>H', data, at + 2)
+        if marker in _JPEG_SOF:
+            if at + 9 > len(data) or length < 7:
+                return None
+            height, width = struct.unpack_from('>HH', data, at + 5)
+            return (width, height) if height else None  # 0: height set later (DNL)
+        at += 2 + length
+    return None
+
+
+def _tiff_size(data: bytes) -> tuple[int, int] | None:
+    """Return ``(width, height)`` from the first IFD of a TIFF, or None."""
+    order = '<' if data[:2] == b'II' else '>'
+    if len(data) < 8:
+        return None
+    (ifd,) = struct.unpack_from(f'{order}I', data, 4)
+    if ifd + 2 > len(data):
+        return None
+    (entries,) = struct.unpack_from(f'{order}H', data, ifd)
+    size: dict[int, int] = {}
+    for k in range(entries):
+        at = ifd + 2 + 12 * k
+        if at + 12 > len(data):
+            return None
+        tag, kind = struct.unpack_from(f'{order}HH', data, at)
+        if tag in (256, 257):
+            if kind == 3:
+                (size[tag],) = struct.unpack_from(f'{order}H', data, at + 8)
+            elif kind == 4:
+                (size[tag],) = struct.unpack_from(f'{order}I', data, at + 8)
+            else:
+                return None
+    return (size[256], size[257]) if len(size) == 2 else None
+
+
+def _webp_size(data: bytes) -> tuple[int, int] | None:
+    """Return ``(width, height)`` of a WebP (lossy, lossless or extended), or None."""
+    chunk = data[12:16]
+    if chunk == b'VP8 ' and len(data) >= 30 and data[23:26] == b'\x9d\x01\x2a':
+        width, height = struct.unpack_from('<HH', data, 26)
+        return width & 0x3FFF, height & 0x3FFF
+    if chunk == b'VP8L' and len(data) >= 25 and data[20] == 0x2F:
+        (bits,) = struct.unpack_from('<I', data, 21)
+        return (bits & 0x3FFF) + 1, ((bits >> 14) & 0x3FFF) + 1
+    if chunk == b'VP8X' and len(data) >= 30:
+        return (int.from_bytes(data[24:27], 'little') + 1,
+                int.from_bytes(data[27:30], 'little') + 1)
+    return None
+
+
+def _pnm_size(data: bytes) -> tuple[int, int] | None:
+    """Return ``(width, height)`` from a binary PGM/PPM/PBM header, or None."""
+    tokens: list[bytes] = []
+    for line in data[:1024].split(b'\n'):
+        tokens.extend(line.split(b'#', 1)[0].split())
+        if len(tokens) >= 3:
+            break
+    if len(tokens) < 3 or not (tokens[1].isdigit() and tokens[2].isdigit()):
+        return None
+    return int(tokens[1]), int(tokens[2])
+
+
+def compressed_image_size(data: bytes) -> tuple[str, int, int] | None:
+    """Return ``(format, width, height)`` read from a compressed image's header, or None.
+
+    Reads only the first bytes (PNG IHDR, JPEG SOF segment, TIFF first IFD, WebP frame
+    header, BMP info header, PNM header); nothing is decoded.
+
+    :param data: the compressed bytes
+    :returns: ``('png' | 'jpeg' | 'tiff' | 'webp' | 'bmp' | 'pnm', width [px], height [px])``,
+        or None for another format or a header that is cut or broken
+    """
+    try:
+        if data[:8] == b'\x89PNG\r\n\x1a\n' and data[12:16] == b'IHDR' and len(data) >= 24:
+            width, height = struct.unpack_from('>II', data, 16)
+            return 'png', width, height
+        if data[:2] == b'\xff\xd8':
+            size = _jpeg_size(data)
+            return None if size is None else ('jpeg', *size)
+        if data[:4] in (b'II*\x00', b'MM\x00*'):
+            size = _tiff_size(data)
+            return None if size is None else ('tiff', *size)
+        if data[:4] == b'RIFF' and data[8:12] == b'WEBP':
+            size = _webp_size(data)
+            return None if size is None else ('webp', *size)
+        if data[:2] == b'BM' and len(data) >= 26:
+            (info,) = struct.unpack_from('<I', data, 14)
+            if info == 12:
+                width, height = struct.unpack_from('<HH', data, 18)
+            else:
+                width, height = struct.unpack_from('<ii', data, 18)
+            return 'bmp', abs(width), abs(height)
+        if data[:1] == b'P' and data[1:2] in (b'4', b'5', b'6'):
+            size = _pnm_size(data)
+            return None if size is None else ('pnm', *size)
+    except struct.error:
+        return None
+    return None
+
+
+def _compressed_to_gray(msg: Any, expected_size: tuple[int, int] | None = None,
+                        max_pixels: int = MAX_IMAGE_PIXELS) -> np.ndarray:
     import cv2
     fmt = str(getattr(msg, 'format', ''))
+    what = f'sensor_msgs/CompressedImage format {fmt!r}'
     if 'compressedDepth' in fmt:
-        raise BagError(f'sensor_msgs/CompressedImage format {fmt!r}: depth images are not '
-                       'supported')
+        raise ImageMessageError(f'{what}: depth images are not supported')
     data = _byte_array(msg.data)
     if data.size == 0:
-        raise BagError(f'sensor_msgs/CompressedImage format {fmt!r}: no data')
-    image = cv2.imdecode(np.ascontiguousarray(data), cv2.IMREAD_GRAYSCALE)
+        raise ImageMessageError(f'{what}: no data')
+    size = compressed_image_size(data[:65536].tobytes())
+    if size is None:
+        raise ImageMessageError(f'{what}: {data.size} bytes without a readable PNG, JPEG, TIFF, '
+                                'WebP, BMP or PNM header (the size must be known before '
+                                'decoding)')
+    kind, width, height = size
+    if width <= 0 or height <= 0:
+        raise ImageMessageError(f'{what}: the {kind} header says {width}x{height} px')
+    _check_image_size(f'{what} ({kind} header)', width, height, expected_size, max_pixels)
+    try:
+        image = cv2.imdecode(np.ascontiguousarray(data), cv2.IMREAD_GRAYSCALE)
+    except cv2.error as error:
+        raise ImageMessageError(f'{what}: {data.size} bytes do not decode: '
+                                f'{str(error).strip().splitlines()[-1]}') from error
     if image is None or image.size == 0:
-        raise BagError(f'sensor_msgs/CompressedImage format {fmt!r}: {data.size} bytes do not '
-                       'decode as an image')
+        raise ImageMessageError(f'{what}: {data.size} bytes do not decode as an image')
+    if image.shape != (height, width):
+        raise ImageMessageError(f'{what}: the {kind} header says {width}x{height} px but it '
+                                f'decodes to {image.shape[1]}x{image.shape[0]}')
     return image
 
 

@@ -39,5 +39,12 @@ class ImageError(LtmapError, ValueError):
     """An image has the wrong size, type or channel count for the camera that should see it."""
 
 
+class ImageMessageError(ImageError, BagError):
+    """An image message is refused: wrong size, over the pixel limit, or it does not decode.
+
+    A :class:`BagError` too, so the readers of bags that catch those catch it.
+    """
+
+
 class DemoError(LtmapError):
     """The end-to-end demo cannot go on: a node died, or a stage missed its deadline."""
