@@ -82,20 +82,26 @@ def yaw_from_quaternion(xyzw: np.ndarray) -> float:
 
 
 def bag_frames(bag: Any, image_topic: str, compass: str, odom_topic: str,
-               imu_topic: str) -> Iterator[tuple[np.ndarray, float, float | None,
-                                                 np.ndarray | None]]:
+               imu_topic: str, *, expected_size: tuple[int, int] | None = None,
+               skip_bad: bool = False) -> Iterator[tuple[np.ndarray, float, float | None,
+                                                         np.ndarray | None]]:
     """Yield ``(gray image, stamp [s], compass yaw [rad] or None, position (3,) or None)``.
 
     Messages are read in log-time order; each image is paired with the latest odometry and IMU
     message logged at or before its log time (messages logged at the same time count as
     before it, whatever their order in the file). Images before the first compass message are
     skipped. The stamp is the image's log time (the teach node uses its receive time the same
-    way). Images that do not decode raise :class:`BagError`.
+    way). Images that do not decode raise :class:`BagError`, unless ``skip_bad``.
 
     :param bag: an open :class:`ltmap_ros.bag.reader.BagReader`.
+    :param expected_size: ``(width, height)`` [px] of the camera: other images are refused
+        before they are decoded.
+    :param skip_bad: skip messages that do not decode and images that are refused, counting
+        them in ``bag.last_read`` (see :meth:`~ltmap_ros.bag.reader.BagReader.damage`).
     """
     from ltmap_ros.bag.messages import (image_from_message, orientation_from_imu,
                                         pose_from_odometry)
+    from ltmap_ros.core.errors import ImageMessageError
 
     if image_topic not in bag.topics:
         raise BagError(f'bag {bag.path if hasattr(bag, "path") else ""} has no topic '
@@ -120,10 +126,16 @@ def bag_frames(bag: Any, image_topic: str, compass: str, odom_topic: str,
         yaw = {'odometry': odom_yaw, 'imu': imu_yaw}.get(compass)
         if compass in ('odometry', 'imu') and yaw is None:
             return   # no compass yet: the frame cannot be aligned
-        yield image_from_message(msg), msg.log_time_ns * 1e-9, yaw, \
-            None if position is None else position.copy()
+        try:
+            image = image_from_message(msg, expected_size=expected_size)
+        except ImageMessageError as error:
+            if not skip_bad:
+                raise
+            bag.last_read.reject(msg.topic, str(error))
+            return
+        yield image, msg.log_time_ns * 1e-9, yaw, None if position is None else position.copy()
 
-    for msg in bag.messages(topics=wanted):
+    for msg in bag.messages(topics=wanted, skip_bad=skip_bad):
         if pending is not None and msg.log_time_ns > pending.log_time_ns:
             yield from emit(pending)
             pending = None
@@ -162,16 +174,27 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f'{out} exists; pass --force to overwrite it')
     session = TeachSession.from_parameters(params, beside=args.bag)
     progress = not args.quiet and sys.stderr.isatty()
+    camera = getattr(session.extractor, 'camera', None)
+    size = None if camera is None else (int(camera.width), int(camera.height))
     with BagReader(args.bag) as bag:
         total = bag.topics[params.image_topic].count if params.image_topic in bag.topics else 0
         for image, stamp, yaw, position in bag_frames(bag, params.image_topic, params.compass,
-                                                      params.odom_topic, params.imu_topic):
+                                                      params.odom_topic, params.imu_topic,
+                                                      expected_size=size, skip_bad=True):
             result = session.add_image(image, stamp, yaw, position)
             if progress and (result.frame % 20 == 0 or result.acquired):
                 print(f'\rteach: frame {result.frame + 1}/{total}  viewframes '
                       f'{session.tree.stats().viewframes}', end='', file=sys.stderr)
+        damage = bag.damage()
+        skipped = dict(bag.last_read.skipped)
+    if progress and damage:
+        print('', file=sys.stderr)
+    for line in damage:
+        print(f'ltmap teach: warning: {line}', file=sys.stderr)
     if session.frames == 0:
-        raise BagError(f'no image of {params.image_topic!r} could be used from {args.bag}')
+        reason = f': {damage[0]}' if damage else ''
+        raise BagError(f'no image of {params.image_topic!r} could be used from '
+                       f'{args.bag}{reason}')
     session.finish()
     if params.prune_level:
         session.prune(params.prune_level)
@@ -179,6 +202,7 @@ def run(args: argparse.Namespace) -> int:
     session.save(out)
     summary = session.summary()
     summary['map'] = str(out)
+    summary['skipped'] = skipped
     if progress:
         print('', file=sys.stderr)
     print(f'teach: {summary["frames"]} frames -> {summary["viewframes"]} viewframes, '

@@ -128,10 +128,10 @@ def test_the_header_gives_the_size_that_opencv_decodes(extension, kind) -> None:
 
 
 @pytest.mark.parametrize('data, match', [
-    (b'GIF89a' + b'\0' * 40, 'without a readable'),
-    (b'\x89PNG\r\n\x1a\n\0\0', 'without a readable'),  # header cut
-    (b'\xff\xd8\xff\xe0\0\x10JFIF', 'without a readable'),  # JPEG without a frame header
-    (bytes(range(256)) * 4, 'without a readable'),
+    (b'GIF89a' + b'\0' * 40, 'no readable'),
+    (b'\x89PNG\r\n\x1a\n\0\0', 'no readable'),  # header cut
+    (b'\xff\xd8\xff\xe0\0\x10JFIF', 'no readable'),  # JPEG without a frame header
+    (bytes(range(256)) * 4, 'no readable'),
 ])
 def test_data_without_a_readable_header_is_refused(decodes, data, match) -> None:
     refused(compressed(data), match)

@@ -496,9 +496,9 @@ def _compressed_to_gray(msg: Any, expected_size: tuple[int, int] | None = None,
         raise ImageMessageError(f'{what}: no data')
     size = compressed_image_size(data[:65536].tobytes())
     if size is None:
-        raise ImageMessageError(f'{what}: {data.size} bytes without a readable PNG, JPEG, TIFF, '
-                                'WebP, BMP or PNM header (the size must be known before '
-                                'decoding)')
+        raise ImageMessageError(f'{what}: {data.size} bytes do not decode: no readable PNG, '
+                                'JPEG, TIFF, WebP, BMP or PNM header (the size must be known '
+                                'before decoding)')
     kind, width, height = size
     if width <= 0 or height <= 0:
         raise ImageMessageError(f'{what}: the {kind} header says {width}x{height} px')

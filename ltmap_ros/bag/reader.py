@@ -17,6 +17,18 @@ Public API (stable; the replay node and the offline tools use it)::
 order). ``topics=None`` means every topic; an empty list means none. ``start_ns`` is inclusive,
 ``end_ns`` exclusive, both bag (log) times in nanoseconds.
 
+Damage is read past and accounted for, never silent::
+
+    for msg in bag.messages(topics, skip_bad=True, stats=stats):  # stats: a ReadStats, or
+        ...                                                       # bag.last_read afterwards
+    bag.expected               # {topic: count} that metadata.yaml (else the MCAP summary) lists
+    bag.damage(stats)          # one line per topic that lost messages: expected, read, skipped
+
+``skip_bad=True`` decodes every message and skips (and counts per topic) those whose CDR bytes
+do not decode; a chunk of an indexed MCAP file that cannot be read is skipped and reported, and
+the iteration goes on with the next chunk. A ``metadata.yaml`` that lists a file twice is
+refused.
+
 Counts: from an MCAP file's summary statistics where it has them, otherwise by reading every
 message record once when the bag is opened (e.g. files with a summary but no statistics, or no
 summary at all because the recorder was killed). A file cut short is read up to the last whole
@@ -29,6 +41,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 import heapq
 import io
+import os
 from pathlib import Path
 import re
 from types import TracebackType
@@ -37,10 +50,12 @@ from typing import Any, BinaryIO, Iterable, Iterator
 from ltmap_ros.core.errors import BagError
 
 try:  # pragma: no cover - exercised only where the dependency is missing
+    from mcap.data_stream import ReadDataStream
     from mcap.exceptions import McapError
+    from mcap.opcode import Opcode
     from mcap.reader import make_reader
-    from mcap.records import Channel, Message, Schema
-    from mcap.stream_reader import StreamReader
+    from mcap.records import Channel, Chunk, ChunkIndex, Message, Schema
+    from mcap.stream_reader import get_chunk_data_stream, StreamReader
 except ImportError as _error:  # pragma: no cover
     raise ImportError(f'ltmap_ros.bag.reader needs the mcap package: {_error}') from _error
 
@@ -77,6 +92,48 @@ class RawMessage:
     data: bytes = field(repr=False)
 
 
+MAX_PROBLEMS = 20  # reasons kept per iteration (counts are always complete)
+
+
+@dataclass
+class ReadStats:
+    """What one :meth:`BagReader.messages` iteration read, skipped and could not read.
+
+    :param read: messages yielded, per topic
+    :param skipped: messages skipped because their CDR bytes do not decode, per topic
+    :param lost_chunks: chunks of indexed MCAP files that could not be read (their messages are
+        missing from ``read``)
+    :param problems: the first :data:`MAX_PROBLEMS` reasons, one line each
+    :param finished: the iteration reached the end of the bag
+    :param topics: the topics the iteration was asked for (``None``: every topic)
+    """
+
+    read: dict[str, int] = field(default_factory=dict)
+    skipped: dict[str, int] = field(default_factory=dict)
+    lost_chunks: int = 0
+    problems: list[str] = field(default_factory=list)
+    finished: bool = False
+    topics: frozenset[str] | None = None
+
+    def problem(self, text: str) -> None:
+        """Keep the reason ``text`` if fewer than :data:`MAX_PROBLEMS` are kept."""
+        if len(self.problems) < MAX_PROBLEMS:
+            self.problems.append(text)
+
+    def skip(self, topic: str, reason: str) -> None:
+        """Count a message of ``topic`` skipped for ``reason``."""
+        self.skipped[topic] = self.skipped.get(topic, 0) + 1
+        self.problem(reason)
+
+    def reject(self, topic: str, reason: str) -> None:
+        """Count a message of ``topic`` that was read but then found bad as skipped instead.
+
+        For a reader of the messages that finds one unusable (an image that does not decode).
+        """
+        self.read[topic] = self.read.get(topic, 0) - 1
+        self.skip(topic, reason)
+
+
 @dataclass(frozen=True)
 class _Definition:
     """The message definition a bag carries for one topic's type (empty when it has none)."""
@@ -94,9 +151,16 @@ class _McapFile:
     counts: dict[int, int]  # channel id -> messages
     start_ns: int | None
     end_ns: int | None
-    indexed: bool  # summary with chunk indexes: read chunks through mcap's seeking reader
+    indexed: bool  # summary with chunk indexes: read chunk by chunk
     ordered: bool  # (linear reading only) log times never decrease in file order
     truncated: str | None = None
+    summary: Any = None  # the mcap Summary of an indexed file
+
+
+def _brief(error: BaseException, limit: int = 160) -> str:
+    """Return ``Type: message`` of an exception on one line, at most ``limit`` characters."""
+    text = ' '.join(f'{type(error).__name__}: {error}'.split())
+    return text if len(text) <= limit else text[:limit - 3] + '...'
 
 
 def _natural_key(path: Path) -> list[Any]:
@@ -138,6 +202,8 @@ class BagReader:
         self._db3: list[Any] = []  # open rosbags readers
         self._definitions: dict[tuple[str, str], _Definition] = {}
         self._typestores: dict[tuple[str, _Definition], Any] = {}
+        self._metadata_counts: dict[str, int] = {}
+        self.last_read: ReadStats = ReadStats()
         if not self.path.exists():
             raise BagError(f'{self.path}: no such bag file or folder')
         self.storage, self.files = self._resolve()
@@ -159,6 +225,15 @@ class BagReader:
         self.topics: dict[str, TopicInfo] = topics
         self.start_ns: int = min(starts) if starts else 0
         self.end_ns: int = max(ends) if ends else 0
+        self.expected: dict[str, int] = self._expected_counts()
+        for topic, count in sorted(self.expected.items()):
+            held = topics[topic].count if topic in topics else 0
+            if held < count:
+                self.warnings.append(f'{self.path}: {topic}: {count} messages expected, the '
+                                     f'files hold {held} ({count - held} missing)')
+            elif held > count:
+                self.warnings.append(f'{self.path}: {topic}: {count} messages expected, the '
+                                     f'files hold {held} (more than expected)')
 
     # ------------------------------------------------------------------ properties and dunder
 
@@ -171,6 +246,61 @@ class BagReader:
     def message_count(self) -> int:
         """Number of messages over every topic and file."""
         return sum(info.count for info in self.topics.values())
+
+    def _expected_counts(self) -> dict[str, int]:
+        """Return the message counts per topic the bag's own records promise.
+
+        From ``metadata.yaml`` where it lists the topic; otherwise from the summary statistics
+        of the MCAP files that have them (a file cut short has none: its topics are counted
+        from what is there, and only a warning says it was cut).
+        """
+        expected = dict(self._metadata_counts)
+        if self.storage != 'mcap':
+            return expected
+        from_summaries: dict[str, int] = {}
+        for info in self._mcap:
+            if info.summary is None:
+                continue
+            for channel_id, (topic, _, _) in info.channels.items():
+                from_summaries[topic] = (from_summaries.get(topic, 0)
+                                         + info.counts.get(channel_id, 0))
+        for topic, count in from_summaries.items():
+            expected.setdefault(topic, count)
+        return expected
+
+    def damage(self, stats: ReadStats | None = None,
+               topics: Iterable[str] | None = None) -> list[str]:
+        """Return one line per topic that lost messages, and the lost chunks; empty if none.
+
+        :param stats: a finished iteration's :class:`ReadStats` (default :attr:`last_read`)
+        :param topics: the topics to report (default: those the iteration read)
+        :returns: lines like ``/odom: 551 expected, 300 read, 2 skipped as bad, 249 missing``,
+            then where a file was cut and the first reasons
+        """
+        stats = self.last_read if stats is None else stats
+        if topics is None:
+            topics = self.topics if stats.topics is None else stats.topics
+        names = sorted(set(topics) | set(stats.skipped))
+        lines = []
+        for topic in names:
+            read = stats.read.get(topic, 0)
+            skipped = stats.skipped.get(topic, 0)
+            expected = self.expected.get(topic)
+            missing = 0 if expected is None or not stats.finished else expected - read - skipped
+            if skipped or missing > 0:
+                parts = [f'{expected} expected' if expected is not None else 'count unknown',
+                         f'{read} read']
+                if skipped:
+                    parts.append(f'{skipped} skipped as bad')
+                if missing > 0:
+                    parts.append(f'{missing} missing')
+                lines.append(f'{topic}: ' + ', '.join(parts))
+        if stats.lost_chunks:
+            lines.append(f'{stats.lost_chunks} unreadable chunk(s) skipped')
+        if lines:
+            lines.extend(info.truncated for info in self._mcap if info.truncated)
+            lines.extend(stats.problems)
+        return lines
 
     def __enter__(self) -> BagReader:
         return self
@@ -228,19 +358,36 @@ class BagReader:
             info = document['rosbag2_bagfile_information']
             storage = str(info.get('storage_identifier', 'mcap'))
             names = list(info.get('relative_file_paths') or [])
-        except (yaml.YAMLError, TypeError, KeyError, AttributeError) as error:
-            raise BagError(f'{metadata}: not a rosbag2 metadata file: {error!r}') from error
+            listed = info.get('topics_with_message_count') or []
+        except (yaml.YAMLError, TypeError, KeyError, AttributeError, UnicodeDecodeError,
+                RecursionError) as error:
+            raise BagError(f'{metadata}: not a rosbag2 metadata file: {_brief(error)}') from error
+        except OSError as error:
+            raise BagError(f'{metadata}: cannot read: {error.strerror or error}') from error
+        for entry in listed if isinstance(listed, list) else []:
+            try:
+                name = str(entry['topic_metadata']['name'])
+                count = int(entry['message_count'])
+            except (TypeError, KeyError, ValueError):
+                continue
+            self._metadata_counts[name] = self._metadata_counts.get(name, 0) + count
         if storage not in ('mcap', 'sqlite3'):
             raise BagError(f'{metadata}: unsupported storage_identifier {storage!r} '
                            "(this reader knows 'mcap' and 'sqlite3')")
         files = []
+        seen: dict[str, str] = {}
         for name in names:
-            candidate = metadata.parent / name
+            candidate = metadata.parent / str(name)
             if not candidate.is_file():
                 # rosbag2 before metadata version 4 stored paths including the bag folder name
-                candidate = metadata.parent / Path(name).name
+                candidate = metadata.parent / Path(str(name)).name
             if not candidate.is_file():
                 raise BagError(f'{metadata}: lists {name!r}, which is not in {metadata.parent}')
+            real = os.path.realpath(candidate)
+            if real in seen:
+                raise BagError(f'{metadata}: lists the file {name!r} twice (also as '
+                               f'{seen[real]!r}); every message would be read twice')
+            seen[real] = str(name)
             files.append(candidate)
         if not files:
             raise BagError(f'{metadata}: lists no bag files (relative_file_paths is empty)')
@@ -272,7 +419,7 @@ class BagReader:
             try:
                 summary = reader.get_summary()
             except Exception as error:  # noqa: BLE001 - a damaged footer: fall back to a scan
-                self.warnings.append(f'{path}: unreadable summary ({error!r}); scanning')
+                self.warnings.append(f'{path}: unreadable summary ({_brief(error)}); scanning')
                 summary = None
             if summary is not None:
                 self._remember_definitions(summary.channels.values(), summary.schemas)
@@ -286,11 +433,13 @@ class BagReader:
                     path=path, channels=channels, counts=dict(stats.channel_message_counts),
                     start_ns=stats.message_start_time if has_messages else None,
                     end_ns=stats.message_end_time if has_messages else None,
-                    indexed=True, ordered=True)
+                    indexed=True, ordered=True, summary=summary)
             handle.seek(0)
             info = self._scan_mcap(path, handle)
             info.indexed = bool(summary is not None and summary.chunk_indexes
                                 and info.truncated is None)
+            if info.indexed:
+                info.summary = summary
             return info
 
     @staticmethod
@@ -337,7 +486,7 @@ class BagReader:
                 elif isinstance(record, Channel):
                     channel_records[record.id] = record
         except Exception as error:  # noqa: BLE001 - a file cut short: keep what was read
-            truncated = f'{path}: file ends inside a record ({error!r}); read ' \
+            truncated = f'{path}: file ends inside a record ({_brief(error)}); read ' \
                         f'{sum(counts.values())} messages before that point'
             self.warnings.append(truncated)
         unknown = set(counts) - set(channel_records)
@@ -383,53 +532,140 @@ class BagReader:
     # ------------------------------------------------------------------ messages
 
     def messages(self, topics: Iterable[str] | None = None, start_ns: int | None = None,
-                 end_ns: int | None = None) -> Iterator[RawMessage]:
+                 end_ns: int | None = None, *, skip_bad: bool = False,
+                 stats: ReadStats | None = None) -> Iterator[RawMessage]:
         """Yield the bag's messages in log-time order across all its files.
 
         :param topics: topic names to yield; ``None`` for all (an empty iterable yields nothing)
         :param start_ns: first log time to yield [ns], inclusive; ``None`` for the beginning
         :param end_ns: log time to stop before [ns], exclusive; ``None`` for the end
+        :param skip_bad: decode every message (as :meth:`decode`) and skip, counting them per
+            topic, those whose bytes do not decode; otherwise yield the bytes unchecked
+        :param stats: where to count what was read and skipped (default: a new
+            :class:`ReadStats`, kept as :attr:`last_read`)
         :returns: iterator of :class:`RawMessage`
-        :raises BagError: a file cannot be read while iterating
+        :raises BagError: a file cannot be read while iterating (an unreadable chunk of an
+            indexed MCAP file is skipped and counted in ``stats`` instead)
         """
         wanted = None if topics is None else frozenset(topics)
+        stats = ReadStats() if stats is None else stats
+        stats.topics = wanted
+        self.last_read = stats
         if self.storage == 'mcap':
-            streams = [self._iter_mcap(info, wanted, start_ns, end_ns) for info in self._mcap
+            streams = [self._iter_mcap(info, wanted, start_ns, end_ns, stats)
+                       for info in self._mcap
                        if wanted is None or any(ch[0] in wanted for ch in info.channels.values())]
         else:
             streams = [self._iter_db3(reader, wanted, start_ns, end_ns) for reader in self._db3]
-        if len(streams) == 1:
-            yield from streams[0]
-        else:
-            yield from heapq.merge(*streams, key=lambda message: message.log_time_ns)
+        merged = streams[0] if len(streams) == 1 else heapq.merge(
+            *streams, key=lambda message: message.log_time_ns)
+        read = stats.read
+        for message in merged:
+            if skip_bad:
+                try:
+                    self.decode(message)
+                except BagError as error:
+                    stats.skip(message.topic, str(error))
+                    continue
+            read[message.topic] = read.get(message.topic, 0) + 1
+            yield message
+        stats.finished = True
 
     def _iter_mcap(self, info: _McapFile, wanted: frozenset[str] | None, start_ns: int | None,
-                   end_ns: int | None) -> Iterator[RawMessage]:
+                   end_ns: int | None, stats: ReadStats) -> Iterator[RawMessage]:
         """Messages of one MCAP file, in log-time order."""
-        channels = info.channels
         try:
             handle = _open_maybe_compressed(info.path)
         except OSError as error:
             raise BagError(f'{info.path}: cannot open: {error}') from error
         with handle:
             if info.indexed:
-                reader = make_reader(handle)
-                try:
-                    for _, channel, message in reader.iter_messages(
-                            topics=None if wanted is None else list(wanted),
-                            starting_at=start_ns, ending_before=end_ns,
-                            log_time_order=True):
-                        _, msgtype, _ = channels.get(channel.id, (channel.topic, '', ''))
-                        yield RawMessage(channel.topic, msgtype, message.log_time,
-                                         bytes(message.data))
-                except (McapError, OSError, ValueError) as error:
-                    raise BagError(f'{info.path}: cannot read messages: {error}') from error
+                yield from self._indexed_mcap(info, handle, wanted, start_ns, end_ns, stats)
                 return
             selected = self._linear_mcap(info, handle, wanted, start_ns, end_ns)
             if info.ordered:
                 yield from selected
             else:
                 yield from sorted(selected, key=lambda message: message.log_time_ns)
+
+    @staticmethod
+    def _chunk_records(path: Path, handle: BinaryIO, index: ChunkIndex,
+                       stats: ReadStats) -> list[Any]:
+        """Return the records of one chunk; those after a damaged record are lost (counted)."""
+        handle.seek(index.chunk_start_offset + 1 + 8)
+        chunk = Chunk.read(ReadDataStream(handle))
+        stream, length = get_chunk_data_stream(chunk)
+        records: list[Any] = []
+        try:
+            while stream.count < length:
+                opcode = stream.read1()
+                size = stream.read8()
+                if opcode == Opcode.MESSAGE:
+                    records.append(Message.read(stream, size))
+                elif opcode == Opcode.CHANNEL:
+                    records.append(Channel.read(stream))
+                elif opcode == Opcode.SCHEMA:
+                    records.append(Schema.read(stream))
+                else:
+                    stream.read(size)
+        except Exception as error:  # noqa: BLE001 - mcap raises several kinds
+            stats.lost_chunks += 1
+            stats.problem(f'{path}: chunk at byte {index.chunk_start_offset} damaged after '
+                          f'{len(records)} records ({_brief(error)}); the rest of it is lost')
+        return records
+
+    def _indexed_mcap(self, info: _McapFile, handle: BinaryIO, wanted: frozenset[str] | None,
+                      start_ns: int | None, end_ns: int | None,
+                      stats: ReadStats) -> Iterator[RawMessage]:
+        """Messages of an MCAP file with chunk indexes, chunk by chunk, in log-time order.
+
+        Chunks are opened only when the next message could come from them (as mcap's seeking
+        reader does); ties keep file order. A chunk that cannot be read is skipped and counted.
+        """
+        summary = info.summary
+        channels = info.channels
+        # entries: (time, 0 = chunk / 1 = message, file offset, index in chunk, payload)
+        queue: list[tuple[int, int, int, int, Any]] = []
+        for index in summary.chunk_indexes:
+            if start_ns is not None and index.message_end_time < start_ns:
+                continue
+            if end_ns is not None and index.message_start_time >= end_ns:
+                continue
+            if wanted is not None and index.message_index_offsets and not any(
+                    channels.get(cid, ('',))[0] in wanted
+                    for cid in index.message_index_offsets):
+                continue
+            queue.append((index.message_start_time, 0, index.chunk_start_offset, 0, index))
+        heapq.heapify(queue)
+        while queue:
+            _, kind, offset, _, item = heapq.heappop(queue)
+            if kind == 1:
+                yield item
+                continue
+            try:
+                records = self._chunk_records(info.path, handle, item, stats)
+            except Exception as error:  # noqa: BLE001 - mcap raises several kinds
+                stats.lost_chunks += 1
+                stats.problem(f'{info.path}: chunk at byte {offset} unreadable '
+                              f'({_brief(error)}); its messages are lost')
+                continue
+            for number, record in enumerate(records):
+                if not isinstance(record, Message):
+                    continue
+                channel = channels.get(record.channel_id)
+                if channel is None:
+                    stats.skip('?', f'{info.path}: message on unknown channel id '
+                                    f'{record.channel_id} in the chunk at byte {offset}')
+                    continue
+                topic, msgtype, _ = channel
+                if wanted is not None and topic not in wanted:
+                    continue
+                if start_ns is not None and record.log_time < start_ns:
+                    continue
+                if end_ns is not None and record.log_time >= end_ns:
+                    continue
+                heapq.heappush(queue, (record.log_time, 1, offset, number, RawMessage(
+                    topic, msgtype, record.log_time, bytes(record.data))))
 
     @staticmethod
     def _linear_mcap(info: _McapFile, handle: BinaryIO, wanted: frozenset[str] | None,
@@ -450,7 +686,7 @@ class BagReader:
                 yield RawMessage(topic, msgtype, record.log_time, bytes(record.data))
         except Exception as error:  # noqa: BLE001
             if info.truncated is None:
-                raise BagError(f'{info.path}: cannot read messages: {error!r}') from error
+                raise BagError(f'{info.path}: cannot read messages: {_brief(error)}') from error
             # the cut was found (and reported in warnings) when the bag was opened
 
     @staticmethod
@@ -465,7 +701,7 @@ class BagReader:
                                                            start=start_ns, stop=end_ns):
                 yield RawMessage(connection.topic, connection.msgtype, int(stamp), bytes(data))
         except Exception as error:  # noqa: BLE001 - rosbags raises several kinds
-            raise BagError(f'{reader.path}: cannot read messages: {error!r}') from error
+            raise BagError(f'{reader.path}: cannot read messages: {_brief(error)}') from error
 
     # ------------------------------------------------------------------ decoding
 
@@ -484,7 +720,8 @@ class BagReader:
             return store.deserialize_cdr(msg.data, msg.type)
         except Exception as error:  # noqa: BLE001 - rosbags raises several kinds
             raise BagError(f'{self.path}: bad message on {msg.topic} ({msg.type}) at log time '
-                           f'{msg.log_time_ns} ns, {len(msg.data)} bytes: {error!r}') from error
+                           f'{msg.log_time_ns} ns, {len(msg.data)} bytes: '
+                           f'{_brief(error)}') from error
 
     def _typestore(self, msgtype: str, definition: _Definition) -> Any:
         """Return a rosbags typestore that knows ``msgtype`` as ``definition`` gives it."""
@@ -511,7 +748,7 @@ class BagReader:
                 store = get_typestore(Stores.ROS2_JAZZY)
         except Exception as error:  # noqa: BLE001 - rosbags' parser raises several kinds
             raise BagError(f'{self.path}: cannot parse the definition of {msgtype}: '
-                           f'{error!r}') from error
+                           f'{_brief(error)}') from error
         if msgtype not in store.fielddefs:
             raise BagError(f'{self.path}: no definition of {msgtype} in the bag, and rosbags '
                            'does not know it')
