@@ -32,9 +32,22 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """An argument parser whose refusals are one line on stderr (no usage block), exit 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        """Print ``PROG: error: MESSAGE (see PROG --help)`` and exit with status 2."""
+        self.exit(2, f'{self.prog}: error: {one_line(message)} (see {self.prog} --help)\n')
+
+
+def one_line(text: str) -> str:
+    """Return ``text`` with every run of white space (newlines too) made one space."""
+    return ' '.join(str(text).split())
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Return the parser of ``ltmap`` with every subcommand registered."""
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog='ltmap', description='Landmark-Tree Map: teach, prune, repeat and evaluate.')
     subparsers = parser.add_subparsers(dest='command', metavar='COMMAND', required=True)
     for name, (module_name, summary) in COMMANDS.items():
@@ -60,7 +73,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(module.run(args) or 0)
     except LtmapError as error:
-        print(f'ltmap {args.command}: error: {error}', file=sys.stderr)
+        print(f'ltmap {args.command}: error: {one_line(error)}', file=sys.stderr)
+        return 1
+    except OSError as error:  # a file the command reads or writes: name it, no traceback
+        where = ' -> '.join(str(name) for name in (error.filename, error.filename2) if name)
+        reason = error.strerror or one_line(error)
+        print(f'ltmap {args.command}: error: {where + ": " if where else ""}{reason}',
+              file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print(f'ltmap {args.command}: interrupted', file=sys.stderr)

@@ -172,6 +172,11 @@ def run(args: argparse.Namespace) -> int:
     out = args.out or Path(params.map_path)
     if out.exists() and not args.force:
         raise ConfigError(f'{out} exists; pass --force to overwrite it')
+    try:  # before teaching, not after: a folder that cannot be made would lose the map
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise ConfigError(f'{out}: cannot make its folder {out.parent}: '
+                          f'{error.strerror or error}') from error
     session = TeachSession.from_parameters(params, beside=args.bag)
     progress = not args.quiet and sys.stderr.isatty()
     camera = getattr(session.extractor, 'camera', None)
@@ -198,7 +203,6 @@ def run(args: argparse.Namespace) -> int:
     session.finish()
     if params.prune_level:
         session.prune(params.prune_level)
-    out.parent.mkdir(parents=True, exist_ok=True)
     session.save(out)
     summary = session.summary()
     summary['map'] = str(out)

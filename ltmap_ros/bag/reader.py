@@ -471,8 +471,10 @@ class BagReader:
         last = -1
         ordered = True
         truncated = None
+        records = 0
         try:
             for record in StreamReader(handle).records:
+                records += 1
                 if isinstance(record, Message):
                     counts[record.channel_id] = counts.get(record.channel_id, 0) + 1
                     stamp = record.log_time
@@ -486,6 +488,9 @@ class BagReader:
                 elif isinstance(record, Channel):
                     channel_records[record.id] = record
         except Exception as error:  # noqa: BLE001 - a file cut short: keep what was read
+            if records == 0:
+                raise BagError(f'{path}: not a readable MCAP file: not even its header record '
+                               f'can be read ({_brief(error)})') from error
             truncated = f'{path}: file ends inside a record ({_brief(error)}); read ' \
                         f'{sum(counts.values())} messages before that point'
             self.warnings.append(truncated)
