@@ -64,7 +64,8 @@ def files(tmp_path_factory) -> dict[str, Path]:
     paths['list_yaml'] = root / 'list.yaml'
     paths['list_yaml'].write_text('- 1\n- 2\n')
     paths['bad_value_yaml'] = root / 'value.yaml'
-    paths['bad_value_yaml'].write_text('teach:\n  ros__parameters:\n    tree_max_angle_deg: -3.0\n')
+    paths['bad_value_yaml'].write_text(
+        'teach:\n  ros__parameters:\n    tree_max_angle_deg: -3.0\n')
     paths['bad_camera'] = root / 'bad_camera.yaml'
     paths['bad_camera'].write_text('model: unified\nwidth: -5\n')
     paths['route_file'] = root / 'route.txt'
@@ -74,7 +75,7 @@ def files(tmp_path_factory) -> dict[str, Path]:
 
 @pytest.fixture(scope='module')
 def bag(tmp_path_factory) -> Path:
-    """Return a small good bag (a few 160 x 160 px images) to give bad parameters with."""
+    """Return a small good recording: a few 160 x 160 px images, to give bad parameters."""
     folder = tmp_path_factory.mktemp('bag') / 'bag'
     done = ltmap('make-bag', '--out', str(folder), '--seed', '3', '--route', 'straight',
                  '--length-m', '2', '--rate', '2', '--scale', '0.25', '--quiet')
