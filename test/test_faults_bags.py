@@ -262,3 +262,24 @@ def test_teach_skips_and_counts_bad_messages_and_makes_a_map(bad_bag: Path, good
     assert report['skipped'] == {'/camera/image_raw': skipped_images, '/odom': len(BAD_ODOMETRY)}
     from ltmap_ros.core.tree import LandmarkTree
     assert LandmarkTree.load(out).stats().viewframes >= 2
+
+
+def test_bag_info_says_what_is_missing_and_count_finds_bad_messages(
+        bad_bag: Path, chunked_bag: Path, tmp_path: Path) -> None:
+    with BagReader(bad_bag) as bag:
+        odometry = bag.topics['/odom'].count
+    with BagReader(chunked_bag) as bag:
+        images = bag.topics['/camera/image_raw'].count
+    done = ltmap('bag-info', str(bad_bag), '--count')
+    assert done.returncode == 1
+    assert (f'/odom: {odometry} expected, {odometry - len(BAD_ODOMETRY)} read, '
+            f'{len(BAD_ODOMETRY)} skipped as bad') in done.stderr
+    assert 'counted messages differ from the stored counts on /camera/image_raw, /odom' \
+        in done.stderr
+    bag = copy_bag(chunked_bag, tmp_path / 'cut')
+    mcap = the_mcap(bag)
+    os.truncate(mcap, mcap.stat().st_size * 2 // 3)
+    done = ltmap('bag-info', str(bag))
+    assert done.returncode == 0
+    assert 'ltmap bag-info: warning: ' in done.stderr
+    assert f'/camera/image_raw: {images} messages expected, the files hold' in done.stderr

@@ -28,7 +28,8 @@ def bag_info(path: str | Path, count: bool = False) -> dict[str, Any]:
     """Return the bag-info document of a bag.
 
     :param path: bag folder or file
-    :param count: also count by iterating and add ``"counted"`` per topic
+    :param count: also count by iterating and add ``"counted"`` per topic (messages whose
+        bytes do not decode are not counted; what was skipped or missing joins the warnings)
     :returns: ``{"messages", "duration_s", "topics": {name: {"type", "count"}}}`` plus
         ``"storage"``, ``"files"``, ``"start_ns"``, ``"end_ns"`` and ``"warnings"``
     :raises BagError: not a readable bag
@@ -38,10 +39,12 @@ def bag_info(path: str | Path, count: bool = False) -> dict[str, Any]:
     with BagReader(path) as reader:
         topics = {name: {'type': info.type, 'count': info.count}
                   for name, info in sorted(reader.topics.items())}
+        damage: list[str] = []
         if count:
             counted = dict.fromkeys(topics, 0)
-            for message in reader.messages():
+            for message in reader.messages(skip_bad=True):  # malformed ones are not counted
                 counted[message.topic] = counted.get(message.topic, 0) + 1
+            damage = reader.damage()
             for name, value in counted.items():
                 topics.setdefault(name, {'type': '', 'count': 0})['counted'] = value
         return {
@@ -52,7 +55,7 @@ def bag_info(path: str | Path, count: bool = False) -> dict[str, Any]:
             'files': [str(f) for f in reader.files],
             'start_ns': reader.start_ns,
             'end_ns': reader.end_ns,
-            'warnings': list(reader.warnings),
+            'warnings': list(reader.warnings) + damage,
         }
 
 
