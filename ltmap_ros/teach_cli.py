@@ -192,14 +192,15 @@ def run(args: argparse.Namespace) -> int:
                       f'{session.tree.stats().viewframes}', end='', file=sys.stderr)
         damage = bag.damage()
         skipped = dict(bag.last_read.skipped)
+        problems = list(bag.last_read.problems)
+    if session.frames == 0:
+        why = f' ({damage[0]}; the first: {problems[0]})' if damage and problems else ''
+        raise BagError(f'no image of {params.image_topic!r} could be used from '
+                       f'{args.bag}{why}')
     if progress and damage:
         print('', file=sys.stderr)
     for line in damage:
         print(f'ltmap teach: warning: {line}', file=sys.stderr)
-    if session.frames == 0:
-        reason = f': {damage[0]}' if damage else ''
-        raise BagError(f'no image of {params.image_topic!r} could be used from '
-                       f'{args.bag}{reason}')
     session.finish()
     if params.prune_level:
         session.prune(params.prune_level)

@@ -126,6 +126,10 @@ CASES = [
      ['/nope']),
     ('teach-camera', ['teach', '{bag}', '--out', '{root}/t11.ltmap', '--camera',
                       '{bad_camera}'], ['{bad_camera}']),
+    ('teach-camera-size', ['teach', '{bag}', '--out', '{root}/t12.ltmap', '--camera',
+                           '{package_camera}'],
+     ["no image of '/camera/image_raw' could be used from {bag}",
+      'is 160x160 px but the camera is 640x640 px']),
     ('teach-exists', ['teach', '{bag}', '--out', '{good_map}'], ['{good_map}', 'exists']),
     ('teach-out-folder', ['teach', '{bag}', '--out', '{text_bag}/x.ltmap', '--force'],
      ['{text_bag}']),
@@ -177,6 +181,7 @@ def test_a_refusal_is_one_line_naming_the_input_and_the_reason(
         needles: list[str]) -> None:
     values = {key: str(value) for key, value in files.items()}
     values['bag'] = str(bag)
+    values['package_camera'] = str(REPO / 'config' / 'camera_catadioptric.yaml')
     done = ltmap(*[arg.format(**values) for arg in args])
     lines = [line for line in done.stderr.splitlines() if line.strip()]
     assert 'Traceback' not in done.stderr, done.stderr
