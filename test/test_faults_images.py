@@ -127,6 +127,17 @@ def test_the_header_gives_the_size_that_opencv_decodes(extension, kind) -> None:
         assert M.compressed_image_size(lossless.tobytes()) == ('webp', 37, 23)
 
 
+def test_a_jpeg_frame_header_after_large_metadata_segments_is_found(decodes) -> None:
+    ok, encoded = cv2.imencode('.jpg', np.full((48, 64), 90, np.uint8))
+    data = encoded.tobytes()
+    app = b''.join(b'\xff\xe2' + struct.pack('>H', 65535) + b'\0' * 65533 for _ in range(3))
+    data = data[:2] + app + data[2:]  # three 64 KB APP2 segments (an ICC profile, say)
+    assert M.compressed_image_size(data) == ('jpeg', 64, 48)
+    refused(compressed(data, 'jpeg'), 'is 64x48 px but the camera is 32x32',
+            expected_size=(32, 32))
+    assert M.image_from_message(compressed(data, 'jpeg')).shape == (48, 64)
+
+
 @pytest.mark.parametrize('data, match', [
     (b'GIF89a' + b'\0' * 40, 'no readable'),
     (b'\x89PNG\r\n\x1a\n\0\0', 'no readable'),  # header cut

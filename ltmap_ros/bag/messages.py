@@ -494,7 +494,7 @@ def _compressed_to_gray(msg: Any, expected_size: tuple[int, int] | None = None,
     data = _byte_array(msg.data)
     if data.size == 0:
         raise ImageMessageError(f'{what}: no data')
-    size = compressed_image_size(data[:65536].tobytes())
+    size = compressed_image_size(data.tobytes())  # a JPEG's frame header may come late
     if size is None:
         raise ImageMessageError(f'{what}: {data.size} bytes do not decode: no readable PNG, '
                                 'JPEG, TIFF, WebP, BMP or PNM header (the size must be known '
