@@ -12,12 +12,14 @@ import json
 import os
 from pathlib import Path
 import signal
+import struct
 import subprocess
 import sys
 import textwrap
 import time
 import tracemalloc
 import zipfile
+import zlib
 
 import numpy as np
 import pytest
@@ -136,6 +138,56 @@ def test_an_archive_claiming_many_members_is_refused(tmp_path: Path) -> None:
     path = tmp_path / 'many.ltmap'
     path.write_bytes(sealed(members))
     refused(path, 'claims 27 members; an ltmap map has at most 16')
+
+
+def overlapping_archive(inner: dict[str, bytes], outer: int) -> bytes:
+    """Return a sealed zip whose first ``outer`` members each hold all the members after them.
+
+    Each of those members is a ``.npy`` uint8 array whose header claims exactly the bytes that
+    follow it, so every claim matches its own member, yet the members overlap: reading them
+    all reads the inner members ``outer + 1`` times.
+    """
+    entries: list[tuple[str, int, bytes]] = []  # (name, offset of its local header, data)
+    blob = b''
+    for name, raw in inner.items():
+        entries.append((name, len(blob), raw))
+        blob += _local_header(f'{name}.npy', raw) + raw
+    for k in reversed(range(outer)):
+        npy = io.BytesIO()
+        np.lib.format.write_array_header_1_0(
+            npy, {'descr': '|u1', 'fortran_order': False, 'shape': (len(blob),)})
+        raw = npy.getvalue() + blob
+        local = _local_header(f'pad{k}.npy', raw)
+        shift = len(local) + len(npy.getvalue())
+        entries = [(f'pad{k}', 0, raw)] + [(n, o + shift, d) for n, o, d in entries]
+        blob = local + raw
+    directory = b''.join(_central_entry(f'{name}.npy', data, offset)
+                         for name, offset, data in entries)
+    end = struct.pack('<4sHHHHIIH', b'PK\x05\x06', 0, 0, len(entries), len(entries),
+                      len(directory), len(blob), 0)
+    return mapfile.seal(blob + directory + end)
+
+
+def _local_header(name: str, data: bytes) -> bytes:
+    return struct.pack('<4sHHHHHIIIHH', b'PK\x03\x04', 20, 0, 0, 0, 0x21,
+                       zlib.crc32(data), len(data), len(data), len(name), 0) + name.encode()
+
+
+def _central_entry(name: str, data: bytes, offset: int) -> bytes:
+    return struct.pack('<4sHHHHHHIIIHHHHHII', b'PK\x01\x02', 20, 20, 0, 0, 0, 0x21,
+                       zlib.crc32(data), len(data), len(data), len(name), 0, 0, 0, 0,
+                       0o644 << 16, offset) + name.encode()
+
+
+def test_members_that_overlap_are_refused_before_they_are_read(tmp_path: Path) -> None:
+    inner = members_of(small_tree())
+    data = overlapping_archive(inner, outer=6)
+    path = tmp_path / 'overlap.ltmap'
+    path.write_bytes(data)
+    with zipfile.ZipFile(path) as archive:  # a valid zip: every member reads, CRC and all
+        sizes = [len(archive.read(info)) for info in archive.infolist()]
+    assert sum(sizes) > 6 * len(data) // 2
+    refused(path, 'the members claim .* bytes together, more than the archive holds')
 
 
 @pytest.mark.parametrize('first', [b'\x7fELF', b'PK\x03\x04'])

@@ -407,6 +407,10 @@ def _unpack_stream(stream: BinaryIO, size: int, source: str,
             for info in infos:
                 if not info.filename.endswith('.npy'):
                     raise _fail(source, f'unexpected archive member {info.filename!r}')
+            claimed = sum(info.file_size for info in infos)
+            if claimed > seal_at:  # members that overlap: each byte would be read many times
+                raise _fail(source, f'the members claim {claimed} bytes together, more than '
+                                    f'the archive holds ({seal_at})')
             for info in infos:
                 name = info.filename[:-len('.npy')]
                 load = wanted is None or name in wanted
