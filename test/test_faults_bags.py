@@ -283,3 +283,21 @@ def test_bag_info_says_what_is_missing_and_count_finds_bad_messages(
     assert done.returncode == 0
     assert 'ltmap bag-info: warning: ' in done.stderr
     assert f'/camera/image_raw: {images} messages expected, the files hold' in done.stderr
+
+
+def test_messages_of_a_type_nobody_defines_pass_unchecked(tmp_path: Path) -> None:
+    """A type rosbags does not know and the bag does not define may still be installed."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import get_typestore, Stores
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    bag = tmp_path / 'custom'
+    with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        connection = writer.add_connection('/custom', 'my_msgs/msg/Thing', typestore=store,
+                                           msgdef='', rihs01='RIHS01_' + '0' * 64)
+        for k in range(3):
+            writer.write(connection, 1000 + k, bytes([0, 1, 0, 0, k]))
+    with BagReader(bag) as reader:
+        stats = ReadStats()
+        assert [m.data[-1] for m in reader.messages(skip_bad=True, stats=stats)] == [0, 1, 2]
+        assert stats.skipped == {}

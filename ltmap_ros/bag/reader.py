@@ -545,7 +545,9 @@ class BagReader:
         :param start_ns: first log time to yield [ns], inclusive; ``None`` for the beginning
         :param end_ns: log time to stop before [ns], exclusive; ``None`` for the end
         :param skip_bad: decode every message (as :meth:`decode`) and skip, counting them per
-            topic, those whose bytes do not decode; otherwise yield the bytes unchecked
+            topic, those whose bytes do not decode (messages of a type that neither the bag
+            nor rosbags defines cannot be checked and are yielded); otherwise yield the bytes
+            unchecked
         :param stats: where to count what was read and skipped (default: a new
             :class:`ReadStats`, kept as :attr:`last_read`)
         :returns: iterator of :class:`RawMessage`
@@ -567,14 +569,30 @@ class BagReader:
         read = stats.read
         for message in merged:
             if skip_bad:
-                try:
-                    self.decode(message)
-                except BagError as error:
-                    stats.skip(message.topic, str(error))
+                reason = self._malformed(message)
+                if reason is not None:
+                    stats.skip(message.topic, reason)
                     continue
             read[message.topic] = read.get(message.topic, 0) + 1
             yield message
         stats.finished = True
+
+    def _malformed(self, msg: RawMessage) -> str | None:
+        """Return why ``msg``'s bytes do not decode as its type, or None.
+
+        None too for a type that neither the bag nor rosbags defines: its messages cannot be
+        checked here (a node with the type installed may still read them), so they pass.
+        """
+        definition = self._definitions.get((msg.topic, msg.type), _Definition('', ''))
+        try:
+            self._typestore(msg.type, definition)
+        except BagError:
+            return None
+        try:
+            self.decode(msg)
+        except BagError as error:
+            return str(error)
+        return None
 
     def _iter_mcap(self, info: _McapFile, wanted: frozenset[str] | None, start_ns: int | None,
                    end_ns: int | None, stats: ReadStats) -> Iterator[RawMessage]:
