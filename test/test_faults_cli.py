@@ -47,6 +47,11 @@ def files(tmp_path_factory) -> dict[str, Path]:
     paths['corrupt_map'].write_bytes(bytes(data))
     paths['cut_map'] = root / 'cut.ltmap'
     paths['cut_map'].write_bytes(bytes(data[:100]))
+    from test_faults_mapfile import members_of, npy_claiming, sealed
+    bomb = members_of(tree)
+    bomb['bearings'] = npy_claiming((10**13, 3), '<f4', b'\0' * 96)
+    paths['bomb_map'] = root / 'bomb.ltmap'
+    paths['bomb_map'].write_bytes(sealed(bomb))
     paths['text_map'] = root / 'notes.ltmap'
     paths['text_map'].write_text('not a map\n')
     paths['missing'] = root / 'missing.ltmap'
@@ -140,6 +145,7 @@ CASES = [
     ('info-text', ['info', '{text_map}'], ['{text_map}', 'not an ltmap map']),
     ('info-levels', ['info', '{good_map}', '--levels', 'a,b'], ["'a'"]),
     ('info-plot', ['info', '{good_map}', '--plot', '{text_bag}/tree.png'], ['{text_bag}']),
+    ('info-bomb', ['info', '{bomb_map}'], ['{bomb_map}', "array 'bearings' claims"]),
     # prune
     ('prune-missing', ['prune', '{missing}', '--level', '2', '--out', '{root}/p1.ltmap'],
      ['{missing}']),
@@ -162,13 +168,19 @@ CASES = [
     ('repeat-sim-value', ['repeat-sim', '--map', '{good_map}', '-p', 'max_linear_speed:=-1',
                           '--quiet'], ['max_linear_speed']),
     ('repeat-sim-seeds', ['repeat-sim', '--seeds', '9-x', '--quiet'], ['9-x']),
+    ('repeat-sim-workdir', ['repeat-sim', '--seeds', '0', '--workdir', '{text_bag}/w',
+                            '--quiet'], ['{text_bag}/w', 'Not a directory']),
     # evaluate
     ('evaluate-seeds', ['evaluate', '--seeds', '0'], ['seeds']),
     ('evaluate-levels', ['evaluate', '--prune-levels', 'x', '--seeds', '1'], ['x']),
     ('evaluate-noise', ['evaluate', '--noise-var-deg2', '-1', '--seeds', '1'], ['noise']),
+    ('evaluate-out', ['evaluate', '--seeds', '1', '--out', '{text_bag}/e', '--quiet'],
+     ['{text_bag}/e', 'Not a directory']),
     # demo
     ('demo-fraction', ['demo', '--budget-fraction', '2', '--out', '{root}/d1'], ['fraction']),
     ('demo-scale', ['demo', '--scale', '-1', '--out', '{root}/d2'], ['scale']),
+    ('demo-out', ['demo', '--out', '{text_bag}/d', '--quick'],
+     ['{text_bag}/d', 'Not a directory']),
     # bench
     ('bench-frames', ['bench', '--frames', '0'], ['frames']),
     ('bench-camera', ['bench', '--camera', '{missing}', '--frames', '2'], ['{missing}']),
