@@ -310,3 +310,62 @@ def test_old_temporaries_are_stale_whatever_their_pid(tmp_path: Path) -> None:
     for file in (legacy, reused):
         os.utime(file, (old, old))
     assert sorted(mapfile.remove_stale_temporaries(path)) == sorted([legacy, reused])
+
+
+SAVE_LOOP = """
+import sys
+from pathlib import Path
+from ltmap_ros.core import mapfile
+path, versions = sys.argv[1], [Path(name).read_bytes() for name in sys.argv[2:]]
+print('ready', flush=True)
+while True:
+    for data in versions:
+        mapfile.write_atomic(path, data)
+"""
+
+
+def test_saves_killed_at_random_moments_leave_the_old_or_the_new_map(tmp_path: Path) -> None:
+    """60 SIGKILLs at random moments of a process that saves a 0.2 MB map over and over."""
+    trees = [small_tree(seed=seed) for seed in (11, 12)]
+    rng = np.random.default_rng(2024)
+    for tree in trees:  # more entries, so that each save takes a while
+        for k in range(4):
+            bearings = rng.standard_normal((1500, 3))
+            bearings[:, 2] = 0.0
+            bearings /= np.linalg.norm(bearings, axis=1, keepdims=True)
+            tree.insert(Viewframe(bearings, rng.integers(0, 256, (1500, 32), dtype=np.uint8),
+                                  stamp=float(k), position=[float(k), 1.0, 0.0]))
+    versions = [mapfile.encode_tree(tree) for tree in trees]
+    assert versions[0] != versions[1] and len(versions[0]) > 200_000
+    sources = []
+    for k, data in enumerate(versions):
+        sources.append(tmp_path / f'version{k}.bin')
+        sources[-1].write_bytes(data)
+    folder = tmp_path / 'maps'
+    folder.mkdir()
+    path = folder / 'map.ltmap'
+    mapfile.write_atomic(path, versions[0])
+    seen = {0: 0, 1: 0}
+    leftovers = 0
+    for _ in range(60):
+        child = subprocess.Popen([sys.executable, '-c', SAVE_LOOP, str(path),
+                                  *map(str, sources)], cwd=REPO, stdout=subprocess.PIPE)
+        try:
+            assert child.stdout.readline() == b'ready\n'
+            time.sleep(float(rng.uniform(0.0, 0.03)))  # the moment to kill at, not a wait
+        finally:
+            child.send_signal(signal.SIGKILL)
+            assert child.wait(timeout=30) == -signal.SIGKILL
+            child.stdout.close()
+        data = path.read_bytes()
+        assert data in versions, 'the map is neither the old nor the new one'
+        seen[versions.index(data)] += 1
+        left = temporaries(folder)
+        assert len(left) <= 1, left
+        leftovers += len(left)
+        loaded = mapfile.load_tree(path)  # loads, and removes the dead saver's temporary
+        assert loaded.stats().entries == trees[versions.index(data)].stats().entries
+        assert temporaries(folder) == []
+    assert sorted(p.name for p in folder.iterdir()) == ['map.ltmap']
+    print(f'60 kills: map was version 0 {seen[0]} times, version 1 {seen[1]} times; '
+          f'{leftovers} kills left a temporary file, each removed by the next load')
