@@ -301,3 +301,34 @@ def test_messages_of_a_type_nobody_defines_pass_unchecked(tmp_path: Path) -> Non
         stats = ReadStats()
         assert [m.data[-1] for m in reader.messages(skip_bad=True, stats=stats)] == [0, 1, 2]
         assert stats.skipped == {}
+
+
+def test_a_zstd_bag_file_that_inflates_too_far_is_refused_as_it_inflates(
+        good_bag: Path, tmp_path: Path, monkeypatch) -> None:
+    import tracemalloc
+
+    import zstandard
+
+    from ltmap_ros.bag import reader as reader_module
+
+    packed = tmp_path / 'bomb.mcap.zstd'
+    with packed.open('wb') as stream, zstandard.ZstdCompressor().stream_writer(stream) as out:
+        out.write(the_mcap(good_bag).read_bytes()[:8])  # the MCAP magic, then 256 MB of zeros
+        for _ in range(256):
+            out.write(bytes(1 << 20))
+    assert packed.stat().st_size < 100_000
+    monkeypatch.setattr(reader_module, 'MAX_INFLATED_BYTES', 32 << 20)
+    tracemalloc.start()
+    try:
+        with pytest.raises(BagError, match='inflates to more than 33554432 bytes; refused'):
+            BagReader(packed)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 48 << 20, f'{peak} bytes held while inflating'
+    # a real one still reads, through a temporary file beyond SPOOL_BYTES
+    monkeypatch.setattr(reader_module, 'SPOOL_BYTES', 1 << 16)
+    good = tmp_path / 'good.mcap.zstd'
+    good.write_bytes(zstandard.ZstdCompressor().compress(the_mcap(good_bag).read_bytes()))
+    with BagReader(good_bag) as plain, BagReader(good) as inflated:
+        assert [m.data for m in inflated.messages()] == [m.data for m in plain.messages()]

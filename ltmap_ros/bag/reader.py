@@ -40,10 +40,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 import heapq
-import io
 import os
 from pathlib import Path
 import re
+import tempfile
 from types import TracebackType
 from typing import Any, BinaryIO, Iterable, Iterator
 
@@ -93,6 +93,8 @@ class RawMessage:
 
 
 MAX_PROBLEMS = 20  # reasons kept per iteration (counts are always complete)
+MAX_INFLATED_BYTES = 16 << 30  # [bytes] most a .zstd bag file may inflate to
+SPOOL_BYTES = 256 << 20  # [bytes] of an inflated file kept in memory (beyond: a temporary file)
 
 
 @dataclass
@@ -169,19 +171,40 @@ def _natural_key(path: Path) -> list[Any]:
 
 
 def _open_maybe_compressed(path: Path) -> BinaryIO:
-    """Open ``path`` for reading; a ``.zstd`` file (rosbag2 file compression) is inflated."""
+    """Open ``path`` for reading; a ``.zstd`` file (rosbag2 file compression) is inflated.
+
+    Inflated data is kept in memory up to :data:`SPOOL_BYTES`, in a temporary file beyond;
+    a file that inflates to more than :data:`MAX_INFLATED_BYTES` is refused as it inflates
+    (a small file can claim terabytes).
+    """
     if path.suffix == '.zstd':
         try:
             import zstandard
         except ImportError as error:
             raise BagError(f'{path}: zstd-compressed bag file, but zstandard is missing') \
                 from error
-        with path.open('rb') as handle:
-            try:
-                data = zstandard.ZstdDecompressor().stream_reader(handle).read()
-            except zstandard.ZstdError as error:
-                raise BagError(f'{path}: cannot decompress: {error}') from error
-        return io.BytesIO(data)
+        spool = tempfile.SpooledTemporaryFile(max_size=SPOOL_BYTES)
+        inflated = 0
+        try:
+            with path.open('rb') as handle:
+                stream = zstandard.ZstdDecompressor().stream_reader(handle)
+                while True:
+                    chunk = stream.read(1 << 20)
+                    if not chunk:
+                        break
+                    inflated += len(chunk)
+                    if inflated > MAX_INFLATED_BYTES:
+                        raise BagError(f'{path}: inflates to more than {MAX_INFLATED_BYTES} '
+                                       'bytes; refused')
+                    spool.write(chunk)
+        except zstandard.ZstdError as error:
+            spool.close()
+            raise BagError(f'{path}: cannot decompress: {_brief(error)}') from error
+        except BaseException:
+            spool.close()
+            raise
+        spool.seek(0)
+        return spool  # type: ignore[return-value]
     return path.open('rb')
 
 
