@@ -332,3 +332,29 @@ def test_a_zstd_bag_file_that_inflates_too_far_is_refused_as_it_inflates(
     good.write_bytes(zstandard.ZstdCompressor().compress(the_mcap(good_bag).read_bytes()))
     with BagReader(good_bag) as plain, BagReader(good) as inflated:
         assert [m.data for m in inflated.messages()] == [m.data for m in plain.messages()]
+
+
+def test_a_compressed_chunk_that_inflates_too_far_is_skipped_not_allocated(
+        tmp_path: Path, monkeypatch) -> None:
+    from mcap.writer import CompressionType, Writer
+
+    from ltmap_ros.bag import reader as reader_module
+
+    path = tmp_path / 'zstd_chunks.mcap'
+    text = M.typestore().types['std_msgs/msg/String']
+    with path.open('wb') as stream:
+        writer = Writer(stream, compression=CompressionType.ZSTD, chunk_size=1)  # 1 per chunk
+        writer.start()
+        schema = writer.register_schema('std_msgs/msg/String', 'ros2msg', b'string data')
+        channel = writer.register_channel('/text', 'cdr', schema)
+        for k, size in enumerate([10, 3 << 20, 10, 10]):  # the second chunk inflates to 3 MB
+            data = M.serialize(text(data='x' * size), 'std_msgs/msg/String')
+            writer.add_message(channel, 1000 + k, data, 1000 + k)
+        writer.finish()
+    monkeypatch.setattr(reader_module, 'MAX_CHUNK_BYTES', 1 << 20)
+    with BagReader(path) as bag:
+        stats = ReadStats()
+        read = [m.log_time_ns for m in bag.messages(stats=stats)]
+        assert stats.lost_chunks == 1 and 1001 not in read and read[-1] == 1003
+        assert any('claims 31' in line and 'over the limit of 1048576' in line
+                   for line in bag.damage(stats))

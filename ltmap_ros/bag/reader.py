@@ -95,6 +95,7 @@ class RawMessage:
 MAX_PROBLEMS = 20  # reasons kept per iteration (counts are always complete)
 MAX_INFLATED_BYTES = 16 << 30  # [bytes] most a .zstd bag file may inflate to
 SPOOL_BYTES = 256 << 20  # [bytes] of an inflated file kept in memory (beyond: a temporary file)
+MAX_CHUNK_BYTES = 1 << 30  # [bytes] most an MCAP chunk may inflate to (rosbag2 writes ~1 MB)
 
 
 @dataclass
@@ -640,6 +641,13 @@ class BagReader:
         """Return the records of one chunk; those after a damaged record are lost (counted)."""
         handle.seek(index.chunk_start_offset + 1 + 8)
         chunk = Chunk.read(ReadDataStream(handle))
+        claimed = chunk.uncompressed_size
+        if chunk.compression == 'zstd':  # the frame's own claim is what zstd allocates
+            import zstandard
+            claimed = max(claimed, zstandard.frame_content_size(chunk.data[:18]))
+        if claimed > MAX_CHUNK_BYTES:
+            raise BagError(f'the chunk claims {claimed} bytes inflated, over the limit of '
+                           f'{MAX_CHUNK_BYTES}')
         stream, length = get_chunk_data_stream(chunk)
         records: list[Any] = []
         try:
