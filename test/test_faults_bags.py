@@ -127,6 +127,9 @@ def test_a_made_bag_reads_without_damage(good_bag: Path) -> None:
         assert bag.expected['/camera/image_raw'] == bag.topics['/camera/image_raw'].count > 10
         assert sum(1 for _ in bag.messages(skip_bad=True)) == bag.message_count
         assert bag.damage() == []
+        later = list(bag.messages(start_ns=bag.start_ns + 2_000_000_000))  # a replay offset
+        assert 0 < len(later) < bag.message_count
+        assert bag.damage() == []  # a part of the bag is not a loss
 
 
 # ----------------------------------------------------------------------------- cut bags

@@ -109,6 +109,8 @@ class ReadStats:
     :param problems: the first :data:`MAX_PROBLEMS` reasons, one line each
     :param finished: the iteration reached the end of the bag
     :param topics: the topics the iteration was asked for (``None``: every topic)
+    :param whole: the iteration covered the whole bag (no start or end time), so what it did
+        not read of the expected counts is missing
     """
 
     read: dict[str, int] = field(default_factory=dict)
@@ -117,6 +119,7 @@ class ReadStats:
     problems: list[str] = field(default_factory=list)
     finished: bool = False
     topics: frozenset[str] | None = None
+    whole: bool = True
 
     def problem(self, text: str) -> None:
         """Keep the reason ``text`` if fewer than :data:`MAX_PROBLEMS` are kept."""
@@ -310,7 +313,8 @@ class BagReader:
             read = stats.read.get(topic, 0)
             skipped = stats.skipped.get(topic, 0)
             expected = self.expected.get(topic)
-            missing = 0 if expected is None or not stats.finished else expected - read - skipped
+            known = expected is not None and stats.finished and stats.whole
+            missing = expected - read - skipped if known else 0
             if skipped or missing > 0:
                 parts = [f'{expected} expected' if expected is not None else 'count unknown',
                          f'{read} read']
@@ -581,6 +585,7 @@ class BagReader:
         wanted = None if topics is None else frozenset(topics)
         stats = ReadStats() if stats is None else stats
         stats.topics = wanted
+        stats.whole = start_ns is None and end_ns is None
         self.last_read = stats
         if self.storage == 'mcap':
             streams = [self._iter_mcap(info, wanted, start_ns, end_ns, stats)
