@@ -25,7 +25,7 @@ from ltmap_ros.core.errors import BagError
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_BAGS = [REPO.parent / 'shared' / 'data' / 'bags',
-               REPO.parents[2] / 'shared' / 'data' / 'bags']  # from a worktree in wt/<branch>
+               REPO.parents[1] / 'shared' / 'data' / 'bags']  # from a worktree in wt/<branch>
 SMALL_ORB = ['-p', 'orb_n_features:=200', '-p', 'orb_edge_threshold:=9',
              '-p', 'orb_patch_size:=9']
 BAD_IMAGES = (3, 7)        # image messages whose CDR is cut short
