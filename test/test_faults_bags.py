@@ -361,3 +361,26 @@ def test_a_compressed_chunk_that_inflates_too_far_is_skipped_not_allocated(
         assert stats.lost_chunks == 1 and 1001 not in read and read[-1] == 1003
         assert any('claims 31' in line and 'over the limit of 1048576' in line
                    for line in bag.damage(stats))
+
+
+def test_a_huge_or_absurdly_nested_metadata_file_is_refused(tmp_path: Path) -> None:
+    import tracemalloc
+
+    bag = tmp_path / 'huge'
+    bag.mkdir()
+    with (bag / 'metadata.yaml').open('wb') as stream:
+        stream.write(b'rosbag2_bagfile_information:\n')
+        stream.truncate(256 << 20)  # sparse
+    tracemalloc.start()
+    try:
+        with pytest.raises(BagError, match='268435456 bytes, over the 16777216'):
+            BagReader(bag)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 4 << 20
+    nested = tmp_path / 'nested'
+    nested.mkdir()
+    (nested / 'metadata.yaml').write_text('rosbag2_bagfile_information: ' + '[' * 100_000)
+    with pytest.raises(BagError, match='not a rosbag2 metadata file'):
+        BagReader(nested)

@@ -95,6 +95,7 @@ class RawMessage:
 MAX_PROBLEMS = 20  # reasons kept per iteration (counts are always complete)
 MAX_INFLATED_BYTES = 16 << 30  # [bytes] most a .zstd bag file may inflate to
 SPOOL_BYTES = 256 << 20  # [bytes] of an inflated file kept in memory (beyond: a temporary file)
+MAX_METADATA_BYTES = 16 << 20  # [bytes] of metadata.yaml (rosbag2 writes a few KB)
 MAX_CHUNK_BYTES = 1 << 30  # [bytes] most an MCAP chunk may inflate to (rosbag2 writes ~1 MB)
 
 
@@ -382,6 +383,10 @@ class BagReader:
         """Return storage and files listed in a rosbag2 ``metadata.yaml``."""
         import yaml
         try:
+            size = metadata.stat().st_size
+            if size > MAX_METADATA_BYTES:
+                raise BagError(f'{metadata}: {size} bytes, over the {MAX_METADATA_BYTES} a '
+                               'rosbag2 metadata file may have; refused')
             document = yaml.safe_load(metadata.read_text())
             info = document['rosbag2_bagfile_information']
             storage = str(info.get('storage_identifier', 'mcap'))
