@@ -81,6 +81,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'ltmap {args.command}: error: {where + ": " if where else ""}{reason}',
               file=sys.stderr)
         return 1
+    except RecursionError:  # a loader that does not guard against absurdly nested input
+        print(f'ltmap {args.command}: error: an input file is nested too deeply to be read '
+              '(RecursionError)', file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f'ltmap {args.command}: interrupted', file=sys.stderr)
         return 130

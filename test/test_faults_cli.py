@@ -73,6 +73,8 @@ def files(tmp_path_factory) -> dict[str, Path]:
         'teach:\n  ros__parameters:\n    tree_max_angle_deg: -3.0\n')
     paths['bad_camera'] = root / 'bad_camera.yaml'
     paths['bad_camera'].write_text('model: unified\nwidth: -5\n')
+    paths['nested_yaml'] = root / 'nested.yaml'
+    paths['nested_yaml'].write_text('teach: ' + '[' * 100_000)
     paths['route_file'] = root / 'route.txt'
     paths['route_file'].write_text('0 0\n1 nope\n')
     return paths
@@ -87,6 +89,10 @@ def bag(tmp_path_factory) -> Path:
     assert done.returncode == 0, done.stderr
     return folder
 
+
+NESTED = pytest.mark.xfail(strict=True, reason='the parameter, camera and route loaders '
+                           '(params.py, vision/camera.py, the route file) let RecursionError '
+                           'out: cli.main makes it one line, but without the file name')
 
 # (name, arguments with {placeholders} for files, what the one line must contain)
 CASES = [
@@ -135,6 +141,14 @@ CASES = [
                            '{package_camera}'],
      ["no image of '/camera/image_raw' could be used from {bag}",
       'is 160x160 px but the camera is 640x640 px']),
+    pytest.param('teach-params-nested', ['teach', '{bag}', '--out', '{root}/t13.ltmap',
+                                         '--params', '{nested_yaml}'], ['{nested_yaml}'],
+                 marks=NESTED),
+    pytest.param('teach-camera-nested', ['teach', '{bag}', '--out', '{root}/t14.ltmap',
+                                         '--camera', '{nested_yaml}'], ['{nested_yaml}'],
+                 marks=NESTED),
+    pytest.param('make-bag-route-nested', ['make-bag', '--out', '{root}/new7', '--route',
+                                           '{nested_yaml}'], ['{nested_yaml}'], marks=NESTED),
     ('teach-exists', ['teach', '{bag}', '--out', '{good_map}'], ['{good_map}', 'exists']),
     ('teach-out-folder', ['teach', '{bag}', '--out', '{text_bag}/x.ltmap', '--force'],
      ['{text_bag}']),
@@ -187,7 +201,8 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize('name, args, needles', CASES, ids=[case[0] for case in CASES])
+@pytest.mark.parametrize('name, args, needles', CASES,
+                         ids=[getattr(case, 'values', case)[0] for case in CASES])
 def test_a_refusal_is_one_line_naming_the_input_and_the_reason(
         files: dict[str, Path], bag: Path, name: str, args: list[str],
         needles: list[str]) -> None:
