@@ -44,7 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Teach a map from a bag; return the exit code."""
-    from ltmap_ros.bag.frames import teach_from_bag
+    from ltmap_ros.bag.frames import BagDamage, teach_from_bag
     from ltmap_ros.param_files import default_params_file, parse_overrides
     from ltmap_ros.params import load_parameters
     from ltmap_ros.teach import TEACH_NODE_NAME, TeachParameters
@@ -63,6 +63,11 @@ def run(args: argparse.Namespace) -> int:
     out = args.out or Path(params.map_path)
     if out.exists() and not args.force:
         raise ConfigError(f'{out} exists; pass --force to overwrite it')
+    try:  # before teaching, not after: a folder that cannot be made would lose the map
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise ConfigError(f'{out}: cannot make its folder {out.parent}: '
+                          f'{error.strerror or error}') from error
     progress = not args.quiet and sys.stderr.isatty()
 
     def report(result: Any, total: int, session: Any) -> None:
@@ -70,13 +75,16 @@ def run(args: argparse.Namespace) -> int:
             print(f'\rteach: frame {result.frame + 1}/{total}  viewframes '
                   f'{session.tree.stats().viewframes}', end='', file=sys.stderr)
 
-    session = teach_from_bag(args.bag, params, report)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    damage = BagDamage()
+    session = teach_from_bag(args.bag, params, report, damage)
+    if progress:
+        print('', file=sys.stderr)
+    for line in damage.lines:
+        print(f'ltmap teach: warning: {line}', file=sys.stderr)
     session.save(out)
     summary = session.summary()
     summary['map'] = str(out)
-    if progress:
-        print('', file=sys.stderr)
+    summary['skipped'] = dict(damage.skipped)
     print(f'teach: {summary["frames"]} frames -> {summary["viewframes"]} viewframes, '
           f'{summary["entries"]} entries, depth {summary["depth"]}, {summary["bytes"]} bytes '
           f'-> {out}')
