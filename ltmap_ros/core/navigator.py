@@ -14,7 +14,8 @@ import numpy as np
 
 from ltmap_ros.core.errors import ConfigError, NavigationError
 from ltmap_ros.core.homing import pseudo_huber, secant_homing
-from ltmap_ros.core.matching import hamming_distances, match_viewframes, mutual_nearest
+from ltmap_ros.core.matching import (gated_pairs, LandmarkIndex, match_indexed,
+                                     mutual_nearest_pairs)
 from ltmap_ros.core.tree import LandmarkTree, TreeNode
 from ltmap_ros.core.viewframe import DESCRIPTOR_BYTES, Viewframe
 
@@ -252,12 +253,31 @@ class _Window:
     :param bearings: (U, 3) bearings of all the distinct nodes' entries.
     :param descriptors: (U, 32) their descriptors.
     :param columns: for each index, the (N_i,) rows of its rebuilt viewframe, in order.
+    :param index: the entries prepared for gated matching.
+    :param positions: for each index, the (U,) position of each row in its viewframe (-1 for a
+        row not on its path).
     """
 
     key: tuple[int, ...]
     bearings: np.ndarray
     descriptors: np.ndarray
     columns: dict[int, np.ndarray]
+    index: LandmarkIndex
+    positions: dict[int, np.ndarray]
+
+
+@dataclass(frozen=True, eq=False)
+class _Pairs:
+    """Candidate pairs of the current view with a node's entries (within the gate and distance).
+
+    :param query: (P,) indices into the current view.
+    :param reference: (P,) indices into the node's entries.
+    :param distance: (P,) Hamming distances [bits], at most ``max_hamming``.
+    """
+
+    query: np.ndarray
+    reference: np.ndarray
+    distance: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -341,6 +361,8 @@ class Navigator:
         self._directions: list[np.ndarray] = []
         self._goal_recent: Viewframe | bool | None = None
         self._windows: dict[tuple[int, ...], _Window] = {}
+        self._current: tuple[Viewframe, LandmarkIndex] | None = None
+        self._goal_index: LandmarkIndex | None = None
         self._localised_nodes = 0
         self._last_similarity = math.inf
         self._leaf_of = {id(leaf): i for i, leaf in enumerate(tree.leaves())}
@@ -386,25 +408,30 @@ class Navigator:
 
     # ----------------------------------------------------------------- localisation
 
-    def _node_distances(self, current: Viewframe, node: TreeNode,
-                        memo: dict[int, np.ndarray]) -> np.ndarray:
-        """Return the (N, k) Hamming distances of the view to a node's entries, gated.
+    def _current_index(self, current: Viewframe) -> LandmarkIndex:
+        """Return the current view prepared for gated matching (once per view)."""
+        if self._current is None or self._current[0] is not current:
+            self._current = (current, LandmarkIndex.of(current))
+        return self._current[1]
 
-        Pairs farther apart than ``localise_max_angle`` get the largest int32 (never match).
-        Memoised per localisation in ``memo``, so complete paths reuse their nodes' matrices.
+    def _node_pairs(self, current: Viewframe, node: TreeNode,
+                    memo: dict[int, _Pairs]) -> _Pairs:
+        """Return the candidate pairs of the view with a node's entries.
+
+        Pairs within ``localise_max_angle`` and ``max_hamming`` (the only ones that can
+        match). Memoised per localisation in ``memo``, so complete paths reuse their nodes'.
         """
-        distances = memo.get(id(node))
-        if distances is None:
-            distances = hamming_distances(current.descriptors, node.descriptors)
-            if distances.size:        # a fresh array: gate it in place
-                cosines = current.bearings @ node.bearings.T
-                distances[cosines < math.cos(self._config.localise_max_angle)] = \
-                    np.iinfo(np.int32).max
-            memo[id(node)] = distances
-        return distances
+        pairs = memo.get(id(node))
+        if pairs is None:
+            config = self._config
+            pairs = _Pairs(*gated_pairs(self._current_index(current),
+                                        LandmarkIndex(node.bearings, node.descriptors),
+                                        config.max_hamming, config.localise_max_angle))
+            memo[id(node)] = pairs
+        return pairs
 
     def _candidate_leaves(self, current: Viewframe,
-                          memo: dict[int, np.ndarray]) -> list[int]:
+                          memo: dict[int, _Pairs]) -> list[int]:
         """Return the leaf indices reached by the beam search from the root (top-down)."""
         config = self._config
         frontier = [_Partial(self._tree.root, 0, 0)]
@@ -416,8 +443,9 @@ class Navigator:
                     size = len(child)
                     matched = 0
                     if size:
-                        matched = len(mutual_nearest(self._node_distances(current, child, memo),
-                                                     config.max_hamming))
+                        pairs = self._node_pairs(current, child, memo)
+                        matched = len(mutual_nearest_pairs(pairs.query, pairs.reference,
+                                                           pairs.distance, config.max_hamming))
                     extended = _Partial(child, partial.matched + matched, partial.entries + size)
                     # Too few entries to judge a fraction on (one landmark, one outlier): keep.
                     if extended.entries >= config.min_matches and \
@@ -440,7 +468,7 @@ class Navigator:
         return leaves
 
     def _path_score(self, current: Viewframe, index: int,
-                    memo: dict[int, np.ndarray]) -> tuple[float, float, int]:
+                    memo: dict[int, _Pairs]) -> tuple[float, float, int]:
         """Return (truncated score, similarity, matches) of the current view on a full path.
 
         The score is the mean over *all* the path's landmarks of the Pseudo-Huber cost of the
@@ -452,9 +480,12 @@ class Navigator:
         if len(reference) == 0:
             return math.inf, math.inf, 0
         path = self._tree.path(index)[1:]          # the root holds nothing
-        distances = np.concatenate([self._node_distances(current, node, memo)
-                                    for node in path], axis=1)
-        matches = mutual_nearest(distances, self._config.max_hamming)
+        parts = [self._node_pairs(current, node, memo) for node in path]
+        offsets = np.cumsum([0] + [len(node) for node in path[:-1]])
+        matches = mutual_nearest_pairs(
+            np.concatenate([part.query for part in parts]),
+            np.concatenate([part.reference + offset for part, offset in zip(parts, offsets)]),
+            np.concatenate([part.distance for part in parts]), self._config.max_hamming)
         gate_chord = 2.0 * math.sin(self._config.localise_max_angle / 2.0)
         ceiling = float(pseudo_huber(np.array(gate_chord), self._config.huber_b))
         if len(matches) == 0:
@@ -489,7 +520,7 @@ class Navigator:
         if self._tree.revision != self._revision:
             raise NavigationError('the map changed while navigating: make a new Navigator')
         best: tuple[float, int, float] | None = None
-        memo: dict[int, np.ndarray] = {}
+        memo: dict[int, _Pairs] = {}
         for index in self._candidate_leaves(current, memo):
             score, value, matched = self._path_score(current, index, memo)
             if matched < self._config.min_matches:
@@ -527,8 +558,15 @@ class Navigator:
                     total += len(node)
                 parts.append(np.arange(start, start + len(node), dtype=np.intp))
             columns[index] = np.concatenate(parts)
-        window = _Window(key, np.concatenate([node.bearings for node in nodes]),
-                         np.concatenate([node.descriptors for node in nodes]), columns)
+        bearings = np.concatenate([node.bearings for node in nodes])
+        descriptors = np.concatenate([node.descriptors for node in nodes])
+        positions = {}
+        for index, rows in columns.items():
+            position = np.full(total, -1, dtype=np.intp)
+            position[rows] = np.arange(rows.size)
+            positions[index] = position
+        window = _Window(key, bearings, descriptors, columns,
+                         LandmarkIndex(bearings, descriptors), positions)
         if len(self._windows) >= 4:      # the window moves slowly: keep a few
             self._windows.pop(next(iter(self._windows)))
         self._windows[key] = window
@@ -537,22 +575,23 @@ class Navigator:
     def _evaluate_many(self, current: Viewframe, indices: list[int]) -> list[_Evaluation]:
         """Return the current view against each viewframe in ``indices``.
 
-        Neighbouring viewframes share most of their path, so the descriptor distances are
-        computed once over the distinct nodes of all the paths, then each viewframe is matched
-        (mutual nearest within ``max_hamming``, gated by ``homing_max_angle``, exactly as
+        Neighbouring viewframes share most of their path, so the candidate pairs (within
+        ``homing_max_angle`` and ``max_hamming``) are found once over the distinct nodes of all
+        the paths, then each viewframe is matched (mutual nearest, exactly as
         :func:`~ltmap_ros.core.matching.match_viewframes` on the rebuilt viewframe would) on
-        its own columns.
+        the pairs of its own columns.
         """
         config = self._config
         window = self._window_columns(indices)
-        distances = hamming_distances(current.descriptors, window.descriptors)
-        if config.homing_max_angle is not None and distances.size:   # fresh: gate in place
-            cosines = current.bearings @ window.bearings.T
-            distances[cosines < math.cos(config.homing_max_angle)] = np.iinfo(np.int32).max
+        query, rows, distance = gated_pairs(self._current_index(current), window.index,
+                                            config.max_hamming, config.homing_max_angle)
         results = []
         for index in indices:
             columns = window.columns[index]
-            matches = mutual_nearest(distances[:, columns], config.max_hamming)
+            position = window.positions[index][rows]
+            on_path = position >= 0
+            matches = mutual_nearest_pairs(query[on_path], position[on_path],
+                                           distance[on_path], config.max_hamming)
             results.append(self._assess(index, window.bearings[columns[matches.reference]],
                                         current.bearings[matches.query], columns.size))
         return results
@@ -711,8 +750,10 @@ class Navigator:
         reference = self._goal_reference()
         if reference is None:
             return evaluation
-        matches = match_viewframes(current, reference, self._config.max_hamming,
-                                   self._config.homing_max_angle)
+        if self._goal_index is None:
+            self._goal_index = LandmarkIndex.of(reference)
+        matches = match_indexed(self._current_index(current), self._goal_index,
+                                self._config.max_hamming, self._config.homing_max_angle)
         if len(matches) < self._config.min_matches:
             return evaluation
         return self._assess(evaluation.index, reference.bearings[matches.reference],
