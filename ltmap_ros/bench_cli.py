@@ -5,11 +5,19 @@ the baseline (OpenCV's ``ORB.detectAndCompute`` on the camera image inside the m
 the same ORB settings), so the numbers mean the same on a fast and a slow machine::
 
     ltmap bench [--seed S] [--frames N] [--repeats R] [--json FILE]
+                [--frame-route-m M] [--frame-spacing-m D] [--scaling-viewframes V]
 
 Stages: rendering the synthetic world (the simulator must be cheaper than what it feeds), ORB
 landmark extraction with bearings, one teach step (match against the last viewframe, acquire,
 insert), one repeat step (navigator + command), localisation top-down in the tree against a
 linear scan over every viewframe, and saving / loading the map.
+
+Whole frames (``frame_ratios``): on the rendered frames of a ``--frame-route-m`` route, a whole
+teach frame (image in, extraction, compass, match, acquire/insert) and a whole repeat frame
+(image in, extraction, compass, navigator, command) from poses beside the taught ones, starting
+by localising; median and p95 over the frames, each frame timed right after bare ORB on the same
+image. Costs against the route length (``scaling``) and memory (``memory``) on synthetic
+corridor routes: see :mod:`ltmap_ros.benchmarks`.
 """
 
 from __future__ import annotations
@@ -35,6 +43,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--camera', type=Path, default=None,
                         help="camera YAML (default: the package's catadioptric camera)")
     parser.add_argument('--json', type=Path, default=None, help='write the figures as JSON')
+    parser.add_argument('--frame-route-m', type=float, default=100.0,
+                        help='route length of the whole-frame figures [m] (default 100)')
+    parser.add_argument('--frame-spacing-m', type=float, default=0.5,
+                        help='distance between the frames of the whole-frame figures [m] '
+                             '(default 0.5)')
+    parser.add_argument('--scaling-viewframes', type=int, default=10000,
+                        help='viewframes of the long synthetic route of the scaling figures '
+                             '(default 10000; 0: no scaling and memory figures)')
+    parser.add_argument('--localise-trials', type=int, default=20,
+                        help='localisations in the long route (default 20)')
 
 
 def _median_per_call(function: Callable[[Any], Any], inputs: list[Any], repeats: int) -> float:
@@ -146,6 +164,7 @@ def run(args: argparse.Namespace) -> int:
         figures['map_load'] = _median_per_call(lambda _: LandmarkTree.load(path), [None],
                                                args.repeats)
     stats = tree.stats()
+    report_extra = _whole_frame_figures(args, teach_params, repeat_params, camera, orb, mask)
     baseline = figures['bare_orb']
     rows = [
         ('bare_orb', 'bare ORB detectAndCompute (baseline)'),
@@ -164,6 +183,7 @@ def run(args: argparse.Namespace) -> int:
     for key, label in rows:
         print(f'{label:52s} {figures[key] / baseline:10.3f}')
     print(f'(baseline measured here: {baseline * 1e3:.1f} ms per frame; ratios are the figures)')
+    _print_extra(report_extra)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         report = {
@@ -174,6 +194,104 @@ def run(args: argparse.Namespace) -> int:
                     'depth': stats.depth, 'nbytes': stats.nbytes},
             'ratios': {key: figures[key] / baseline for key, _ in rows},
             'seconds': figures,
+            **report_extra,
         }
         args.json.write_text(json.dumps(report, indent=2) + '\n')
     return 0
+
+
+def _whole_frame_figures(args: argparse.Namespace, teach_params: Any, repeat_params: Any,
+                         camera: Any, orb: Any, mask: Any) -> dict[str, Any]:
+    """Return ``frame_ratios`` and, unless switched off, ``scaling`` and ``memory``."""
+    import math
+
+    import numpy as np
+
+    from ltmap_ros import benchmarks
+    from ltmap_ros.repeat import RepeatController
+    from ltmap_ros.sim.kinematics import Pose
+    from ltmap_ros.sim.render import Renderer
+    from ltmap_ros.sim.route import RouteConfig
+    from ltmap_ros.sim.world import World
+    from ltmap_ros.teach import TeachSession
+
+    def say(text: str) -> None:
+        print(f'ltmap bench: {text}', file=sys.stderr)
+
+    world = World.from_seed(args.seed, route_config=RouteConfig(length_m=args.frame_route_m))
+    renderer = Renderer(world, camera)
+    route = world.route
+    teach_poses = route.poses_along(args.frame_spacing_m)
+    repeat_poses = []
+    for s in np.arange(0.5 * args.frame_spacing_m, route.length, args.frame_spacing_m):
+        heading = route.heading_at(float(s))
+        x, y = route.xy_at(float(s)) + 0.15 * np.array([-math.sin(heading), math.cos(heading)])
+        repeat_poses.append(Pose.planar(float(x), float(y), heading + 0.05))
+    say(f'whole frames: {len(teach_poses)} teach and {len(repeat_poses)} repeat frames along '
+        f'a {route.length:.0f} m route')
+    teach_images = [renderer.render(pose).image for pose in teach_poses]
+    repeat_images = [renderer.render(pose).image for pose in repeat_poses]
+    extractor = teach_params.make_extractor()
+
+    def make_teach() -> TeachSession:
+        return TeachSession(extractor, teach_params.tree_config(), teach_params.teach_config(),
+                            teach_params.compass_config())
+
+    def make_repeat(tree: Any) -> RepeatController:
+        controller = RepeatController(tree, repeat_params.navigator_config(),
+                                      repeat_params.repeat_config(), extractor,
+                                      repeat_params.compass_config(), start=None)
+        controller.start()
+        return controller
+
+    frames, taught = benchmarks.frame_costs(
+        teach_images, [pose.yaw for pose in teach_poses], repeat_images,
+        [pose.yaw for pose in repeat_poses], lambda image: orb.detectAndCompute(image, mask),
+        make_teach, make_repeat, args.repeats)
+    stats = taught.stats()
+    frames['map'] = {'viewframes': stats.viewframes, 'entries': stats.entries}
+    extra: dict[str, Any] = {'frame_ratios': frames}
+    if args.scaling_viewframes > 0:
+        scaling = benchmarks.scaling(teach_params.tree_config(),
+                                     repeat_params.navigator_config(),
+                                     sizes=(100, args.scaling_viewframes),
+                                     trials=args.localise_trials, progress=say)
+        load, size, memory = benchmarks.km_figures(teach_params.tree_config(), progress=say)
+        scaling['map_load_s_1km'] = load
+        scaling['km_map'] = size
+        extra['scaling'] = scaling
+        extra['memory'] = memory
+    return extra
+
+
+def _print_extra(extra: dict[str, Any]) -> None:
+    """Print the whole-frame, scaling and memory figures."""
+    frames = extra['frame_ratios']
+    ms = frames['ms']
+    print(f'whole frames on a {frames["map"]["viewframes"]}-viewframe map '
+          f'({frames["teach_frames"]} teach, {frames["repeat_frames"]} repeat frames):')
+    print(f'{"teach frame (image in: ORB, compass, match, insert)":52s} '
+          f'{frames["teach_frame"]:10.3f}  ({ms["teach_frame"]:.1f} ms, bare ORB '
+          f'{ms["bare_orb_teach"]:.1f} ms)')
+    print(f'{"repeat frame (image in: ORB, compass, navigator)":52s} '
+          f'{frames["repeat_frame"]:10.3f}  ({ms["repeat_frame"]:.1f} ms, bare ORB '
+          f'{ms["bare_orb_repeat"]:.1f} ms)')
+    print(f'{"repeat frame p95":52s} {frames["repeat_frame_p95"]:10.3f}  '
+          f'({ms["repeat_frame_p95"]:.1f} ms; max {ms["repeat_frame_max"]:.1f} ms)')
+    if 'scaling' in extra:
+        scaling, memory = extra['scaling'], extra['memory']
+        print(f'scaling (synthetic routes, {scaling["synthetic_map"]["viewframes"]} viewframes):')
+        print(f'  insert at {scaling["synthetic_map"]["viewframes"]} / at 100 viewframes: '
+              f'{scaling["insert_ratio_10000_vs_100"]:.2f}  ({scaling["insert_ms"]})')
+        print(f'  localise: top-down {scaling["localise_ms"]["top_down"]:.0f} ms, linear scan '
+              f'{scaling["localise_ms"]["linear_scan"]:.0f} ms: '
+              f'{scaling["localise_speedup_10000"]:.1f}x faster, same top-1 in '
+              f'{100 * scaling["localise_top1_agreement"]:.0f} % of '
+              f'{scaling["localise_trials"]} trials')
+        print(f'  load a 1 km map ({scaling["km_map"]["viewframes"]} viewframes, '
+              f'{scaling["km_map"]["entries"]} entries): {scaling["map_load_s_1km"]:.2f} s')
+        print(f'memory: repeat controller with the 1 km map '
+              f'{memory["repeat_controller_rss_bytes"] / 2 ** 20:.0f} MiB resident (map '
+              f'{memory["map_resident_bytes"] / 2 ** 20:.0f} MiB); bytes per entry '
+              f'{memory["bytes_per_entry_memory"]:.0f} in memory, '
+              f'{memory["bytes_per_entry_disk"]:.0f} on disk')

@@ -19,6 +19,12 @@ from ltmap_ros.core.matching import (gated_pairs, LandmarkIndex, match_indexed,
 from ltmap_ros.core.tree import LandmarkTree, TreeNode
 from ltmap_ros.core.viewframe import DESCRIPTOR_BYTES, Viewframe
 
+#: Besides the leaves the beam reaches, localisation scores the viewframes whose most local
+#: entries the view matches best: up to this many entries per viewframe, from its leaf up...
+_LOCALISE_SAMPLE = 16
+#: ... and this many of the best of them.
+_LOCALISE_CANDIDATES = 32
+
 IDLE = 'idle'
 LOCALISING = 'localising'
 FOLLOWING = 'following'
@@ -363,6 +369,7 @@ class Navigator:
         self._windows: dict[tuple[int, ...], _Window] = {}
         self._current: tuple[Viewframe, LandmarkIndex] | None = None
         self._goal_index: LandmarkIndex | None = None
+        self._sample: tuple[LandmarkIndex, np.ndarray] | None = None
         self._localised_nodes = 0
         self._last_similarity = math.inf
         self._leaf_of = {id(leaf): i for i, leaf in enumerate(tree.leaves())}
@@ -467,6 +474,41 @@ class Navigator:
                     frontier.append(partial)
         return leaves
 
+    def _sampled_entries(self) -> tuple[LandmarkIndex, np.ndarray]:
+        """Return the most local entries of every viewframe, and the viewframe of each.
+
+        Up to ``_LOCALISE_SAMPLE`` entries per viewframe, taken from its leaf up (the first
+        entries of each node: the strongest features of the view that measured them).
+        """
+        if self._sample is None:
+            bearings, descriptors, owners = [], [], []
+            for index, leaf in enumerate(self._tree.leaves()):
+                need, node = _LOCALISE_SAMPLE, leaf
+                while node is not None and need > 0:
+                    take = min(len(node), need)
+                    if take:
+                        bearings.append(node.bearings[:take])
+                        descriptors.append(node.descriptors[:take])
+                        owners.append(np.full(take, index, dtype=np.intp))
+                        need -= take
+                    node = node.parent
+            self._sample = (LandmarkIndex(np.concatenate(bearings), np.concatenate(descriptors)),
+                            np.concatenate(owners))
+        return self._sample
+
+    def _sampled_leaves(self, current: Viewframe) -> list[int]:
+        """Return the viewframes with the most sampled entries the view can match.
+
+        An entry counts when some landmark of the view lies within ``max_hamming`` and the
+        localisation gate of it (no mutual test: a cheap vote, over every viewframe at once).
+        """
+        index, owners = self._sampled_entries()
+        _, rows, _ = gated_pairs(self._current_index(current), index,
+                                 self._config.max_hamming, self._config.localise_max_angle)
+        votes = np.bincount(owners[np.unique(rows)], minlength=self._count)
+        best = np.argsort(-votes, kind='stable')[:_LOCALISE_CANDIDATES]
+        return [int(i) for i in best if votes[i] > 0]
+
     def _path_score(self, current: Viewframe, index: int,
                     memo: dict[int, _Pairs]) -> tuple[float, float, int]:
         """Return (truncated score, similarity, matches) of the current view on a full path.
@@ -505,11 +547,14 @@ class Navigator:
         ``localise_min_fraction`` of the landmarks on the path so far match within
         ``localise_max_angle`` (empty nodes and paths of fewer than ``min_matches`` landmarks
         pass), keeping the ``localise_beam_width`` best partial paths per level (ranked by
-        that fraction, shrunk towards the threshold for short paths). Every leaf reached is then
-        scored on its complete root-to-leaf path by the truncated similarity of
-        :meth:`_path_score`; the best one wins. Subtrees whose upper landmarks do not match
-        are never visited, and each node is compared once however many paths share it
-        (:attr:`localised_nodes` counts them).
+        that fraction, shrunk towards the threshold for short paths). Where the upper nodes say
+        little (a few far landmarks each, as with ORB on long routes) the beam can miss the
+        right subtree, so the viewframes whose most local entries the view matches best (a
+        vote over a sample of every viewframe's deepest entries, one gated match) are added.
+        Every leaf reached is then scored on its complete root-to-leaf path by the truncated
+        similarity of :meth:`_path_score`; the best one wins (the first reached, on a tie).
+        Each node is compared once however many paths share it (:attr:`localised_nodes`
+        counts them).
 
         :param current: the view, rotated into the map frame.
         :returns: ``(index, similarity)`` of the best viewframe (similarity over its matched
@@ -521,7 +566,10 @@ class Navigator:
             raise NavigationError('the map changed while navigating: make a new Navigator')
         best: tuple[float, int, float] | None = None
         memo: dict[int, _Pairs] = {}
-        for index in self._candidate_leaves(current, memo):
+        candidates = self._candidate_leaves(current, memo)
+        reached = set(candidates)
+        candidates += [i for i in self._sampled_leaves(current) if i not in reached]
+        for index in candidates:
             score, value, matched = self._path_score(current, index, memo)
             if matched < self._config.min_matches:
                 continue
@@ -531,6 +579,22 @@ class Navigator:
         if best is None:
             return None, math.inf
         return best[1], best[2]
+
+    def localise_exhaustive(self, current: Viewframe) -> tuple[int | None, float]:
+        """Return :meth:`localise`'s pick had the search pruned nothing: every leaf scored.
+
+        The same score and tie rule as :meth:`localise` (a linear scan over every viewframe
+        picks the same; each node is compared once here). For measuring the search.
+        """
+        if self._tree.revision != self._revision:
+            raise NavigationError('the map changed while navigating: make a new Navigator')
+        memo: dict[int, _Pairs] = {}
+        best: tuple[float, int, float] | None = None
+        for index in range(self._count):
+            score, value, matched = self._path_score(current, index, memo)
+            if matched >= self._config.min_matches and (best is None or score < best[0]):
+                best = (score, index, value)
+        return (None, math.inf) if best is None else (best[1], best[2])
 
     # ----------------------------------------------------------------- following
 
