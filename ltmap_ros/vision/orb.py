@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
+from typing import cast
 
 import cv2
 import numpy as np
@@ -181,7 +182,7 @@ class OrbLandmarkExtractor:
         :returns: viewframe with (N, 3) ``base_link`` bearings and (N, 32) uint8 descriptors.
         :raises ImageError: if the image has the wrong type or size.
         """
-        return self.extract_with_keypoints(image, stamp, position)[0]
+        return self._extract(image, stamp, position, False)[0]
 
     def extract_with_keypoints(self, image: np.ndarray, stamp: float | None = None,
                                position: np.ndarray | None = None,
@@ -194,19 +195,26 @@ class OrbLandmarkExtractor:
         :returns: ``(viewframe, keypoints)``.
         :raises ImageError: if the image has the wrong type or size.
         """
+        viewframe, keypoints = self._extract(image, stamp, position, True)
+        return viewframe, cast(Keypoints, keypoints)
+
+    def _extract(self, image: np.ndarray, stamp: float | None, position: np.ndarray | None,
+                 record: bool) -> tuple[Viewframe, Keypoints | None]:
+        """Return the viewframe and, if ``record``, its keypoints (see the public methods)."""
         gray = to_gray(image, self.camera.width, self.camera.height)
         found, descriptors = self._orb.detectAndCompute(gray, self._mask)
         n = len(found)
         if n == 0 or descriptors is None:
             return self._empty(stamp, position)
-        pt = np.array([k.pt for k in found], dtype=np.float64).reshape(n, 2)
-        octave = np.array([k.octave & 0xFF for k in found], dtype=np.int32)
+        # the keypoints' float32 positions, exactly (faster than reading k.pt one by one)
+        pt = cv2.KeyPoint_convert(found).astype(np.float64).reshape(n, 2)
+        octave = np.fromiter((k.octave for k in found), dtype=np.int32, count=n) & 0xFF
         uv = self._full_resolution(pt, octave, gray.shape[1], gray.shape[0])
         bearings = self.camera.pixel_to_bearing(uv)
         keep = np.isfinite(bearings).all(axis=1) & self._in_mask(uv)
         if not np.any(keep):
             return self._empty(stamp, position)
-        response = np.array([k.response for k in found], dtype=np.float64)
+        response = np.fromiter((k.response for k in found), dtype=np.float64, count=n)
         base = np.full_like(bearings, np.nan)
         base[keep] = normalize_bearings(bearings[keep]
                                         @ np.asarray(self.camera.base_from_camera).T)
@@ -221,6 +229,8 @@ class OrbLandmarkExtractor:
         viewframe = Viewframe(base[keep],
                               np.ascontiguousarray(descriptors[keep], dtype=np.uint8),
                               stamp, position)
+        if not record:
+            return viewframe, None
         keypoints = Keypoints(
             uv=uv[keep], octave=octave[keep],
             size=np.array([k.size for k in found], dtype=np.float64)[keep],
