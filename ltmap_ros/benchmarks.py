@@ -381,9 +381,10 @@ def memory_probe(path: str) -> dict[str, int]:
     tree = LandmarkTree.load(path)
     loaded = _resident_bytes()
     controller = RepeatController(tree, params.navigator_config(), params.repeat_config(),
-                                  None, params.compass_config(), start=0)
+                                  None, params.compass_config(), start=None)
     controller.start()
-    for index in range(0, min(len(tree), 40), 2):      # follow a stretch: caches fill up
+    # Localise (the first frame), then follow a stretch: every cache fills up.
+    for index in range(0, min(len(tree), 40), 2):
         controller.add_viewframe(tree.viewframe(index), float(index), 0.0)
     return {'before_load': before, 'loaded': loaded, 'following': _resident_bytes(),
             'entries': tree.stats().entries}
