@@ -277,7 +277,8 @@ def _print_extra(extra: dict[str, Any]) -> None:
           f'{frames["repeat_frame"]:10.3f}  ({ms["repeat_frame"]:.1f} ms, bare ORB '
           f'{ms["bare_orb_repeat"]:.1f} ms)')
     print(f'{"repeat frame p95":52s} {frames["repeat_frame_p95"]:10.3f}  '
-          f'({ms["repeat_frame_p95"]:.1f} ms; max {ms["repeat_frame_max"]:.1f} ms)')
+          f'({ms["repeat_frame_p95"]:.1f} ms; max {ms["repeat_frame_max"]:.1f} ms, first '
+          f'frame, localising, {ms["repeat_first_frame"]:.1f} ms)')
     if 'scaling' in extra:
         scaling, memory = extra['scaling'], extra['memory']
         print(f'scaling (synthetic routes, {scaling["synthetic_map"]["viewframes"]} viewframes):')

@@ -72,6 +72,8 @@ def frame_costs(images: list[np.ndarray], yaws: list[float], repeat_images: list
 
     :param images: teach images along the route, in order; ``yaws`` their compass yaws [rad].
     :param repeat_images: images of a repeat run beside the route; ``repeat_yaws`` likewise.
+        The controller starts by localising (the first frame's time, ``repeat_first_frame``,
+        is in the median and p95 like every other).
     :param bare_orb: ``image -> anything``, the baseline.
     :param make_teach: returns a fresh ``TeachSession`` with an extractor.
     :param make_repeat: ``tree -> RepeatController`` (started, with an extractor).
@@ -96,27 +98,27 @@ def frame_costs(images: list[np.ndarray], yaws: list[float], repeat_images: list
     for _ in range(passes):
         controller = make_repeat(tree)
         costs = FrameCosts([], [])
-        localising = 0
         for i, (image, yaw) in enumerate(zip(repeat_images, repeat_yaws)):
             start = time.perf_counter()
             bare_orb(image)
             middle = time.perf_counter()
-            step = controller.add_image(image, float(i), yaw)
+            controller.add_image(image, float(i), yaw)
             costs.orb.append(middle - start)
             costs.frame.append(time.perf_counter() - middle)
-            localising += step.state == 'localising'
         repeat_passes.append(costs)
-        states.append((str(controller.state['state']), localising))
-    teach, repeat = _fastest(teach_passes).summary(), _fastest(repeat_passes).summary()
+        states.append(str(controller.state['state']))
+    fastest = _fastest(repeat_passes)
+    teach, repeat = _fastest(teach_passes).summary(), fastest.summary()
     figures = {
         'teach_frame': teach['ratio'], 'repeat_frame': repeat['ratio'],
         'repeat_frame_p95': repeat['p95_ratio'],
         'ms': {'bare_orb_teach': teach['orb_ms'], 'teach_frame': teach['median_ms'],
                'teach_frame_p95': teach['p95_ms'], 'bare_orb_repeat': repeat['orb_ms'],
                'repeat_frame': repeat['median_ms'], 'repeat_frame_p95': repeat['p95_ms'],
-               'repeat_frame_max': repeat['max_ms']},
+               'repeat_frame_max': repeat['max_ms'],
+               'repeat_first_frame': 1e3 * fastest.frame[0]},
         'teach_frames': len(images), 'repeat_frames': len(repeat_images),
-        'repeat_final_state': states[0][0], 'repeat_localising_frames': states[0][1],
+        'repeat_final_state': states[0],
     }
     return figures, tree
 

@@ -1,0 +1,64 @@
+"""``ltmap bench`` writes every figure the issue asks for, and the synthetic routes behave."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ltmap_ros import bench_cli
+from ltmap_ros.benchmarks import _fastest, CorridorConfig, CorridorWorld, FrameCosts
+from ltmap_ros.core.tree import TreeConfig
+
+
+def test_bench_json_holds_frame_ratios_scaling_and_memory(tmp_path: Path) -> None:
+    parser = argparse.ArgumentParser()
+    bench_cli.add_arguments(parser)
+    out = tmp_path / 'bench.json'
+    args = parser.parse_args(['--frames', '4', '--repeats', '1', '--length-m', '6',
+                              '--frame-route-m', '6', '--frame-spacing-m', '1.0',
+                              '--scaling-viewframes', '300', '--localise-trials', '3',
+                              '--json', str(out)])
+    assert bench_cli.run(args) == 0
+    report = json.loads(out.read_text())
+    frames = report['frame_ratios']
+    for key in ('teach_frame', 'repeat_frame', 'repeat_frame_p95'):
+        assert math.isfinite(frames[key]) and frames[key] > 0.0
+    assert frames['repeat_frame_p95'] >= frames['repeat_frame']
+    assert frames['ms']['repeat_frame_max'] >= frames['ms']['repeat_frame_p95']
+    scaling = report['scaling']
+    assert scaling['insert_ratio_10000_vs_100'] > 0.0
+    assert scaling['localise_speedup_10000'] > 1.0
+    assert 0.0 <= scaling['localise_top1_agreement'] <= 1.0
+    assert scaling['synthetic_map']['viewframes'] == 300
+    assert 0.0 < scaling['map_load_s_1km'] < 60.0
+    assert scaling['km_map']['viewframes'] == round(1000.0 / 0.7)
+    memory = report['memory']
+    # 44 bytes per entry in the file's arrays, plus the header and the zip container
+    assert 44.0 <= memory['bytes_per_entry_disk'] < 50.0
+    assert memory['bytes_per_entry_memory'] > 0.0
+    assert memory['repeat_controller_rss_bytes'] > memory['map_resident_bytes'] > 0
+
+
+def test_frame_costs_keep_the_fastest_pass_per_frame() -> None:
+    costs = _fastest([FrameCosts([1.0, 2.0], [3.0, 9.0]),
+                      FrameCosts([2.0, 1.0], [4.0, 5.0])])
+    assert costs.orb == [1.0, 1.0] and costs.frame == [3.0, 5.0]
+    summary = costs.summary()
+    assert summary['ratio'] == 4.0 and summary['max_ms'] == 5000.0
+
+
+def test_corridor_views_see_near_and_far_landmarks_and_share_far_ones() -> None:
+    world = CorridorWorld(200, CorridorConfig(dropout=0.0, flipped_bits=0), seed=1)
+    rng = np.random.default_rng(0)
+    first, second = world.view(50.0, rng), world.view(50.7, rng)
+    assert 150 < len(first) < 400
+    np.testing.assert_allclose(np.linalg.norm(first.bearings, axis=1), 1.0, atol=1e-12)
+    tree = world.taught(TreeConfig(max_hamming=50, max_angle=math.radians(2.0)))
+    assert len(tree) == 200
+    # Far landmarks stay within the tree's gate between viewframes: shared, stored once.
+    assert tree.stats().entries < 0.95 * sum(len(view) for view in tree.viewframes())
+    assert len(second) > 0
