@@ -14,9 +14,16 @@ import numpy as np
 
 from ltmap_ros.core.errors import ConfigError, NavigationError
 from ltmap_ros.core.homing import pseudo_huber, secant_homing
-from ltmap_ros.core.matching import hamming_distances, match_viewframes, mutual_nearest
+from ltmap_ros.core.matching import (gated_pairs, LandmarkIndex, match_indexed,
+                                     mutual_nearest_pairs)
 from ltmap_ros.core.tree import LandmarkTree, TreeNode
 from ltmap_ros.core.viewframe import DESCRIPTOR_BYTES, Viewframe
+
+#: Besides the leaves the beam reaches, localisation scores the viewframes whose most local
+#: entries the view matches best: up to this many entries per viewframe, from its leaf up...
+_LOCALISE_SAMPLE = 16
+#: ... and this many of the best of them.
+_LOCALISE_CANDIDATES = 32
 
 IDLE = 'idle'
 LOCALISING = 'localising'
@@ -254,12 +261,31 @@ class _Window:
     :param bearings: (U, 3) bearings of all the distinct nodes' entries.
     :param descriptors: (U, 32) their descriptors.
     :param columns: for each index, the (N_i,) rows of its rebuilt viewframe, in order.
+    :param index: the entries prepared for gated matching.
+    :param positions: for each index, the (U,) position of each row in its viewframe (-1 for a
+        row not on its path).
     """
 
     key: tuple[int, ...]
     bearings: np.ndarray
     descriptors: np.ndarray
     columns: dict[int, np.ndarray]
+    index: LandmarkIndex
+    positions: dict[int, np.ndarray]
+
+
+@dataclass(frozen=True, eq=False)
+class _Pairs:
+    """Candidate pairs of the current view with a node's entries (within the gate and distance).
+
+    :param query: (P,) indices into the current view.
+    :param reference: (P,) indices into the node's entries.
+    :param distance: (P,) Hamming distances [bits], at most ``max_hamming``.
+    """
+
+    query: np.ndarray
+    reference: np.ndarray
+    distance: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -343,6 +369,9 @@ class Navigator:
         self._directions: list[np.ndarray] = []
         self._goal_recent: Viewframe | bool | None = None
         self._windows: dict[tuple[int, ...], _Window] = {}
+        self._current: tuple[Viewframe, LandmarkIndex] | None = None
+        self._goal_index: LandmarkIndex | None = None
+        self._sample: tuple[LandmarkIndex, np.ndarray] | None = None
         self._localised_nodes = 0
         self._last_similarity = math.inf
         self._leaf_of = {id(leaf): i for i, leaf in enumerate(tree.leaves())}
@@ -388,25 +417,30 @@ class Navigator:
 
     # ----------------------------------------------------------------- localisation
 
-    def _node_distances(self, current: Viewframe, node: TreeNode,
-                        memo: dict[int, np.ndarray]) -> np.ndarray:
-        """Return the (N, k) Hamming distances of the view to a node's entries, gated.
+    def _current_index(self, current: Viewframe) -> LandmarkIndex:
+        """Return the current view prepared for gated matching (once per view)."""
+        if self._current is None or self._current[0] is not current:
+            self._current = (current, LandmarkIndex.of(current))
+        return self._current[1]
 
-        Pairs farther apart than ``localise_max_angle`` get the largest int32 (never match).
-        Memoised per localisation in ``memo``, so complete paths reuse their nodes' matrices.
+    def _node_pairs(self, current: Viewframe, node: TreeNode,
+                    memo: dict[int, _Pairs]) -> _Pairs:
+        """Return the candidate pairs of the view with a node's entries.
+
+        Pairs within ``localise_max_angle`` and ``max_hamming`` (the only ones that can
+        match). Memoised per localisation in ``memo``, so complete paths reuse their nodes'.
         """
-        distances = memo.get(id(node))
-        if distances is None:
-            distances = hamming_distances(current.descriptors, node.descriptors)
-            if distances.size:        # a fresh array: gate it in place
-                cosines = current.bearings @ node.bearings.T
-                distances[cosines < math.cos(self._config.localise_max_angle)] = \
-                    np.iinfo(np.int32).max
-            memo[id(node)] = distances
-        return distances
+        pairs = memo.get(id(node))
+        if pairs is None:
+            config = self._config
+            pairs = _Pairs(*gated_pairs(self._current_index(current),
+                                        LandmarkIndex(node.bearings, node.descriptors),
+                                        config.max_hamming, config.localise_max_angle))
+            memo[id(node)] = pairs
+        return pairs
 
     def _candidate_leaves(self, current: Viewframe,
-                          memo: dict[int, np.ndarray]) -> list[int]:
+                          memo: dict[int, _Pairs]) -> list[int]:
         """Return the leaf indices reached by the beam search from the root (top-down)."""
         config = self._config
         frontier = [_Partial(self._tree.root, 0, 0)]
@@ -418,8 +452,9 @@ class Navigator:
                     size = len(child)
                     matched = 0
                     if size:
-                        matched = len(mutual_nearest(self._node_distances(current, child, memo),
-                                                     config.max_hamming))
+                        pairs = self._node_pairs(current, child, memo)
+                        matched = len(mutual_nearest_pairs(pairs.query, pairs.reference,
+                                                           pairs.distance, config.max_hamming))
                     extended = _Partial(child, partial.matched + matched, partial.entries + size)
                     # Too few entries to judge a fraction on (one landmark, one outlier): keep.
                     if extended.entries >= config.min_matches and \
@@ -441,8 +476,43 @@ class Navigator:
                     frontier.append(partial)
         return leaves
 
+    def _sampled_entries(self) -> tuple[LandmarkIndex, np.ndarray]:
+        """Return the most local entries of every viewframe, and the viewframe of each.
+
+        Up to ``_LOCALISE_SAMPLE`` entries per viewframe, taken from its leaf up (the first
+        entries of each node: the strongest features of the view that measured them).
+        """
+        if self._sample is None:
+            bearings, descriptors, owners = [], [], []
+            for index, leaf in enumerate(self._tree.leaves()):
+                need, node = _LOCALISE_SAMPLE, leaf
+                while node is not None and need > 0:
+                    take = min(len(node), need)
+                    if take:
+                        bearings.append(node.bearings[:take])
+                        descriptors.append(node.descriptors[:take])
+                        owners.append(np.full(take, index, dtype=np.intp))
+                        need -= take
+                    node = node.parent
+            self._sample = (LandmarkIndex(np.concatenate(bearings), np.concatenate(descriptors)),
+                            np.concatenate(owners))
+        return self._sample
+
+    def _sampled_leaves(self, current: Viewframe) -> list[int]:
+        """Return the viewframes with the most sampled entries the view can match.
+
+        An entry counts when some landmark of the view lies within ``max_hamming`` and the
+        localisation gate of it (no mutual test: a cheap vote, over every viewframe at once).
+        """
+        index, owners = self._sampled_entries()
+        _, rows, _ = gated_pairs(self._current_index(current), index,
+                                 self._config.max_hamming, self._config.localise_max_angle)
+        votes = np.bincount(owners[np.unique(rows)], minlength=self._count)
+        best = np.argsort(-votes, kind='stable')[:_LOCALISE_CANDIDATES]
+        return [int(i) for i in best if votes[i] > 0]
+
     def _path_score(self, current: Viewframe, index: int,
-                    memo: dict[int, np.ndarray]) -> tuple[float, float, int]:
+                    memo: dict[int, _Pairs]) -> tuple[float, float, int]:
         """Return (truncated score, similarity, matches) of the current view on a full path.
 
         The score is the mean over *all* the path's landmarks of the Pseudo-Huber cost of the
@@ -454,9 +524,12 @@ class Navigator:
         if len(reference) == 0:
             return math.inf, math.inf, 0
         path = self._tree.path(index)[1:]          # the root holds nothing
-        distances = np.concatenate([self._node_distances(current, node, memo)
-                                    for node in path], axis=1)
-        matches = mutual_nearest(distances, self._config.max_hamming)
+        parts = [self._node_pairs(current, node, memo) for node in path]
+        offsets = np.cumsum([0] + [len(node) for node in path[:-1]])
+        matches = mutual_nearest_pairs(
+            np.concatenate([part.query for part in parts]),
+            np.concatenate([part.reference + offset for part, offset in zip(parts, offsets)]),
+            np.concatenate([part.distance for part in parts]), self._config.max_hamming)
         gate_chord = 2.0 * math.sin(self._config.localise_max_angle / 2.0)
         ceiling = float(pseudo_huber(np.array(gate_chord), self._config.huber_b))
         if len(matches) == 0:
@@ -476,11 +549,14 @@ class Navigator:
         ``localise_min_fraction`` of the landmarks on the path so far match within
         ``localise_max_angle`` (empty nodes and paths of fewer than ``min_matches`` landmarks
         pass), keeping the ``localise_beam_width`` best partial paths per level (ranked by
-        that fraction, shrunk towards the threshold for short paths). Every leaf reached is then
-        scored on its complete root-to-leaf path by the truncated similarity of
-        :meth:`_path_score`; the best one wins. Subtrees whose upper landmarks do not match
-        are never visited, and each node is compared once however many paths share it
-        (:attr:`localised_nodes` counts them).
+        that fraction, shrunk towards the threshold for short paths). Where the upper nodes say
+        little (a few far landmarks each, as with ORB on long routes) the beam can miss the
+        right subtree, so the viewframes whose most local entries the view matches best (a
+        vote over a sample of every viewframe's deepest entries, one gated match) are added.
+        Every leaf reached is then scored on its complete root-to-leaf path by the truncated
+        similarity of :meth:`_path_score`; the best one wins (the first reached, on a tie).
+        Each node is compared once however many paths share it (:attr:`localised_nodes`
+        counts them).
 
         :param current: the view, rotated into the map frame.
         :returns: ``(index, similarity)`` of the best viewframe (similarity over its matched
@@ -491,8 +567,11 @@ class Navigator:
         if self._tree.revision != self._revision:
             raise NavigationError('the map changed while navigating: make a new Navigator')
         best: tuple[float, int, float] | None = None
-        memo: dict[int, np.ndarray] = {}
-        for index in self._candidate_leaves(current, memo):
+        memo: dict[int, _Pairs] = {}
+        candidates = self._candidate_leaves(current, memo)
+        reached = set(candidates)
+        candidates += [i for i in self._sampled_leaves(current) if i not in reached]
+        for index in candidates:
             score, value, matched = self._path_score(current, index, memo)
             if matched < self._config.min_matches:
                 continue
@@ -502,6 +581,22 @@ class Navigator:
         if best is None:
             return None, math.inf
         return best[1], best[2]
+
+    def localise_exhaustive(self, current: Viewframe) -> tuple[int | None, float]:
+        """Return :meth:`localise`'s pick had the search pruned nothing: every leaf scored.
+
+        The same score and tie rule as :meth:`localise` (a linear scan over every viewframe
+        picks the same; each node is compared once here). For measuring the search.
+        """
+        if self._tree.revision != self._revision:
+            raise NavigationError('the map changed while navigating: make a new Navigator')
+        memo: dict[int, _Pairs] = {}
+        best: tuple[float, int, float] | None = None
+        for index in range(self._count):
+            score, value, matched = self._path_score(current, index, memo)
+            if matched >= self._config.min_matches and (best is None or score < best[0]):
+                best = (score, index, value)
+        return (None, math.inf) if best is None else (best[1], best[2])
 
     # ----------------------------------------------------------------- following
 
@@ -529,8 +624,15 @@ class Navigator:
                     total += len(node)
                 parts.append(np.arange(start, start + len(node), dtype=np.intp))
             columns[index] = np.concatenate(parts)
-        window = _Window(key, np.concatenate([node.bearings for node in nodes]),
-                         np.concatenate([node.descriptors for node in nodes]), columns)
+        bearings = np.concatenate([node.bearings for node in nodes])
+        descriptors = np.concatenate([node.descriptors for node in nodes])
+        positions = {}
+        for index, rows in columns.items():
+            position = np.full(total, -1, dtype=np.intp)
+            position[rows] = np.arange(rows.size)
+            positions[index] = position
+        window = _Window(key, bearings, descriptors, columns,
+                         LandmarkIndex(bearings, descriptors), positions)
         if len(self._windows) >= 4:      # the window moves slowly: keep a few
             self._windows.pop(next(iter(self._windows)))
         self._windows[key] = window
@@ -539,22 +641,23 @@ class Navigator:
     def _evaluate_many(self, current: Viewframe, indices: list[int]) -> list[_Evaluation]:
         """Return the current view against each viewframe in ``indices``.
 
-        Neighbouring viewframes share most of their path, so the descriptor distances are
-        computed once over the distinct nodes of all the paths, then each viewframe is matched
-        (mutual nearest within ``max_hamming``, gated by ``homing_max_angle``, exactly as
+        Neighbouring viewframes share most of their path, so the candidate pairs (within
+        ``homing_max_angle`` and ``max_hamming``) are found once over the distinct nodes of all
+        the paths, then each viewframe is matched (mutual nearest, exactly as
         :func:`~ltmap_ros.core.matching.match_viewframes` on the rebuilt viewframe would) on
-        its own columns.
+        the pairs of its own columns.
         """
         config = self._config
         window = self._window_columns(indices)
-        distances = hamming_distances(current.descriptors, window.descriptors)
-        if config.homing_max_angle is not None and distances.size:   # fresh: gate in place
-            cosines = current.bearings @ window.bearings.T
-            distances[cosines < math.cos(config.homing_max_angle)] = np.iinfo(np.int32).max
+        query, rows, distance = gated_pairs(self._current_index(current), window.index,
+                                            config.max_hamming, config.homing_max_angle)
         results = []
         for index in indices:
             columns = window.columns[index]
-            matches = mutual_nearest(distances[:, columns], config.max_hamming)
+            position = window.positions[index][rows]
+            on_path = position >= 0
+            matches = mutual_nearest_pairs(query[on_path], position[on_path],
+                                           distance[on_path], config.max_hamming)
             results.append(self._assess(index, window.bearings[columns[matches.reference]],
                                         current.bearings[matches.query], columns.size))
         return results
@@ -714,8 +817,10 @@ class Navigator:
         reference = self._goal_reference()
         if reference is None:
             return evaluation
-        matches = match_viewframes(current, reference, self._config.max_hamming,
-                                   self._config.homing_max_angle)
+        if self._goal_index is None:
+            self._goal_index = LandmarkIndex.of(reference)
+        matches = match_indexed(self._current_index(current), self._goal_index,
+                                self._config.max_hamming, self._config.homing_max_angle)
         if len(matches) < self._config.min_matches:
             return evaluation
         return self._assess(evaluation.index, reference.bearings[matches.reference],
