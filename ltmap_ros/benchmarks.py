@@ -212,8 +212,8 @@ class CorridorWorld:
         count = descriptors.shape[0]
         for _ in range(config.flipped_bits):
             flip = rng.random(count) < 0.5
-            byte = rng.integers(0, DESCRIPTOR_BYTES, count)
-            bit = (1 << rng.integers(0, 8, count)).astype(np.uint8)
+            byte = np.asarray(rng.integers(0, DESCRIPTOR_BYTES, count))
+            bit = np.asarray(1 << rng.integers(0, 8, count)).astype(np.uint8)
             descriptors[np.flatnonzero(flip), byte[flip]] ^= bit[flip]
         return Viewframe(vectors, descriptors, stamp=s / config.spacing_m,
                          position=here)

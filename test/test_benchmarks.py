@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ltmap_ros.cli import bench as bench_cli
 from ltmap_ros.benchmarks import _fastest, CorridorConfig, CorridorWorld, FrameCosts
+from ltmap_ros.cli import bench as bench_cli
 from ltmap_ros.core.tree import TreeConfig
 
 

@@ -100,7 +100,8 @@ def hamming_distances(query: np.ndarray, reference: np.ndarray) -> np.ndarray:
         return result
     if query.shape[1] % 8:
         xor = np.bitwise_xor(query[:, None, :], reference[None, :, :])
-        return np.bitwise_count(xor).sum(axis=2, dtype=np.int32)
+        counted: np.ndarray = np.bitwise_count(xor).sum(axis=2, dtype=np.int32)
+        return counted
     query_words = np.ascontiguousarray(
         np.ascontiguousarray(query).view(np.uint64).T)
     reference_words = np.ascontiguousarray(
@@ -304,7 +305,8 @@ def _row_dots(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     Summed as ``(x x' + y y') + z z'`` with every product and sum rounded on its own, the same
     as :func:`match_landmarks_dense` does it for the whole matrix, so both gates agree to the bit.
     """
-    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
+    dots: np.ndarray = a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
+    return dots
 
 
 def _cos_gate(max_angle: float) -> float:
@@ -358,6 +360,7 @@ def gated_pairs(query: LandmarkIndex, reference: LandmarkIndex, max_hamming: int
     else:
         rows, columns, distances = _blocked_candidates(query, reference, half_width,
                                                        max_hamming)
+    assert max_angle is not None   # no gate: answered above (gate = pi)
     return _gate_pairs(query, reference, rows, columns, distances, max_angle)
 
 

@@ -484,6 +484,7 @@ class Navigator:
         """
         if self._sample is None:
             bearings, descriptors, owners = [], [], []
+            node: TreeNode | None
             for index, leaf in enumerate(self._tree.leaves()):
                 need, node = _LOCALISE_SAMPLE, leaf
                 while node is not None and need > 0:

@@ -207,7 +207,7 @@ class OrbLandmarkExtractor:
         if n == 0 or descriptors is None:
             return self._empty(stamp, position)
         # the keypoints' float32 positions, exactly (faster than reading k.pt one by one)
-        pt = cv2.KeyPoint_convert(found).astype(np.float64).reshape(n, 2)
+        pt = np.asarray(cv2.KeyPoint.convert(found), dtype=np.float64).reshape(n, 2)
         octave = np.fromiter((k.octave for k in found), dtype=np.int32, count=n) & 0xFF
         uv = self._full_resolution(pt, octave, gray.shape[1], gray.shape[0])
         bearings = self.camera.pixel_to_bearing(uv)
