@@ -80,6 +80,24 @@ teach:
     # Tree: largest bearing change of the same landmark ('same element' gate: landmarks that move
     # less are shared by consecutive viewframes) [deg]. (float, [0.01, 180.0])
     tree_max_angle_deg: 2.0
+    # Tree: a latest child sharing fewer landmarks than this fraction of the view's remaining ones
+    # counts as sharing nothing (a new sibling, keeps the tree wide). 0: the paper (one shared
+    # landmark splits the child). (float, [0.0, 1.0])
+    tree_min_shared_view_fraction: 0.0
+    # Tree: a latest inner child of which at least this fraction is shared is not split; its
+    # unshared landmarks move down into its children and the view goes on into it. 1: the paper
+    # (only a contained child is descended into). (float, [0.01, 1.0])
+    tree_push_down_fraction: 1.0
+    # Track landmarks through every frame: largest bearing change of one landmark between
+    # consecutive frames (a tracked landmark keeps the descriptor of its first sighting). 0: no
+    # tracking [deg]. (float, [0.0, 180.0])
+    track_max_angle_deg: 0.0
+    # Largest descriptor distance between consecutive sightings of a tracked landmark [bits]. (int,
+    # [0, 256])
+    track_max_hamming: 50
+    # Store only landmarks tracked through at least this many frames (needs track_max_angle_deg >
+    # 0; frames are decided that many frames late). 1: all. (int, [1, 1000])
+    min_track_frames: 1
     # Acquire a new viewframe when the similarity (Pseudo-Huber cost) to the last one exceeds this.
     # (float, [1e-09, 100.0])
     acquire_threshold: 0.004

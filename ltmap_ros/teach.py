@@ -25,6 +25,7 @@ Compass (how a view is rotated into the map frame before it is compared or store
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 import math
 from pathlib import Path
@@ -319,6 +320,17 @@ class TeachConfig:
     :param budget_strategy: how the budget is kept: ``'viewframes'`` (forget whole viewframes
         evenly along the route), ``'levels'`` (cut the deepest tree levels, the paper) or
         ``'landmarks'`` (forget landmarks of every leaf).
+    :param track_max_angle: landmark tracking through every frame: largest bearing change
+        [rad] of the same landmark between two consecutive frames (0: no tracking). A
+        tracked landmark keeps the descriptor of its first sighting, so the tree sees one
+        identity while its bearing drifts (the paper: a landmark's id "can most simply be its
+        descriptor").
+    :param track_max_hamming: largest descriptor distance [bits] between two consecutive
+        sightings of a tracked landmark.
+    :param min_track_frames: landmarks seen in fewer frames than this (counted over the whole
+        track, up to ``min_track_frames - 1`` frames after the one taught) are not stored:
+        they are not repeatable. 1 keeps all. Frames are decided that many frames late
+        (:meth:`TeachSession.finish` decides the last ones).
     """
 
     acquire_threshold: float = 0.004
@@ -329,8 +341,20 @@ class TeachConfig:
     min_match_fraction: float = 0.3
     max_entries: int = 0
     budget_strategy: str = 'mixed'
+    track_max_angle: float = 0.0
+    track_max_hamming: int = 50
+    min_track_frames: int = 1
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.track_max_angle) and 0.0 <= self.track_max_angle <= math.pi):
+            raise ConfigError(f'track_max_angle is {self.track_max_angle}; allowed [0, pi] rad')
+        if not 0 <= self.track_max_hamming <= 256:
+            raise ConfigError(f'track_max_hamming is {self.track_max_hamming}; allowed '
+                              '[0, 256] bits')
+        if self.min_track_frames < 1:
+            raise ConfigError(f'min_track_frames is {self.min_track_frames}; allowed >= 1')
+        if self.min_track_frames > 1 and self.track_max_angle <= 0.0:
+            raise ConfigError('min_track_frames > 1 needs tracking (track_max_angle > 0)')
         if not (math.isfinite(self.acquire_threshold) and self.acquire_threshold > 0.0):
             raise ConfigError(f'acquire_threshold is {self.acquire_threshold}; allowed > 0')
         if not (math.isfinite(self.huber_b) and self.huber_b > 0.0):
@@ -380,6 +404,26 @@ class TeachParameters(CameraInputParameters):
         2.0, "Tree: largest bearing change of the same landmark ('same element' gate: "
         'landmarks that move less are shared by consecutive viewframes).', unit='deg',
         low=0.01, high=180.0)
+    tree_min_shared_view_fraction: float = parameter(
+        0.0, "Tree: a latest child sharing fewer landmarks than this fraction of the view's "
+        'remaining ones counts as sharing nothing (a new sibling, keeps the tree wide). 0: '
+        'the paper (one shared landmark splits the child).', low=0.0, high=1.0)
+    tree_push_down_fraction: float = parameter(
+        1.0, 'Tree: a latest inner child of which at least this fraction is shared is not '
+        'split; its unshared landmarks move down into its children and the view goes on '
+        'into it. 1: the paper (only a contained child is descended into).', low=0.01,
+        high=1.0)
+    track_max_angle_deg: float = parameter(
+        0.0, 'Track landmarks through every frame: largest bearing change of one landmark '
+        'between consecutive frames (a tracked landmark keeps the descriptor of its first '
+        'sighting). 0: no tracking.', unit='deg', low=0.0, high=180.0)
+    track_max_hamming: int = parameter(
+        50, 'Largest descriptor distance between consecutive sightings of a tracked '
+        'landmark.', unit='bits', low=0, high=256)
+    min_track_frames: int = parameter(
+        1, 'Store only landmarks tracked through at least this many frames (needs '
+        'track_max_angle_deg > 0; frames are decided that many frames late). 1: all.',
+        low=1, high=1000)
     acquire_threshold: float = parameter(
         0.004, 'Acquire a new viewframe when the similarity (Pseudo-Huber cost) to the last '
         'one exceeds this.', low=1e-9, high=100.0)
@@ -407,14 +451,19 @@ class TeachParameters(CameraInputParameters):
                            min_matches=self.acquire_min_matches,
                            min_match_fraction=self.acquire_min_match_fraction,
                            max_entries=self.max_entries,
-                           budget_strategy=self.budget_strategy)
+                           budget_strategy=self.budget_strategy,
+                           track_max_angle=math.radians(self.track_max_angle_deg),
+                           track_max_hamming=self.track_max_hamming,
+                           min_track_frames=self.min_track_frames)
 
     def tree_config(self) -> Any:
         """Return the ``TreeConfig`` these parameters describe."""
         from ltmap_ros.core.tree import TreeConfig
 
         return TreeConfig(max_hamming=self.tree_max_hamming,
-                          max_angle=math.radians(self.tree_max_angle_deg))
+                          max_angle=math.radians(self.tree_max_angle_deg),
+                          min_shared_view_fraction=self.tree_min_shared_view_fraction,
+                          push_down_fraction=self.tree_push_down_fraction)
 
 
 TEACH_NODE_NAME = 'teach'
@@ -467,6 +516,15 @@ class TeachSession:
         self.compass = Compass(compass or CompassConfig())
         self.tree = LandmarkTree(tree_config)
         self._frames = 0
+        self._tracker: Any = None
+        if self.config.track_max_angle > 0.0:
+            from ltmap_ros.vision.tracking import LandmarkTracker
+
+            self._tracker = LandmarkTracker(self.config.track_max_angle,
+                                            self.config.track_max_hamming)
+        # tracked frames waiting min_track_frames - 1 frames for their track counts:
+        # (aligned view with track descriptors, track ids, frame, yaw, landmarks)
+        self._delayed: deque[tuple[Viewframe, np.ndarray, int, float, int]] = deque()
         self._last_acquired: Viewframe | None = None
         # the last frame not acquired: (aligned view, yaw, similarity, matches, landmarks, frame)
         self._pending: tuple[Viewframe, float, float, int, int, int] | None = None
@@ -507,8 +565,38 @@ class TeachSession:
         aligned = aligned.with_pose(stamp, position)
         frame = self._frames
         self._frames += 1
+        if self._tracker is None:
+            return self._decide(aligned, frame, used_yaw, len(view))
+        tracked, ids = self._tracker.add(aligned)
+        self._delayed.append((tracked, ids, frame, used_yaw, len(view)))
+        result = None
+        while len(self._delayed) >= self.config.min_track_frames:
+            result = self._decide_delayed()
+        if result is None:  # waiting for the track counts of the first frames
+            return TeachFrame(frame, float(stamp), False, None, math.inf, 0, len(view),
+                              used_yaw)
+        return result
+
+    def _decide_delayed(self) -> TeachFrame:
+        """Decide the oldest delayed frame, keeping its landmarks of long enough tracks."""
+        tracked, ids, frame, used_yaw, landmarks = self._delayed.popleft()
+        keep = self._tracker.seen(ids) >= self.config.min_track_frames
+        if not np.all(keep):
+            tracked = tracked.subset(np.flatnonzero(keep))
+        waiting = set()
+        for _, other, *_ in self._delayed:
+            waiting.update(other.tolist())
+        self._tracker.forget(ids, waiting)
+        return self._decide(tracked, frame, used_yaw, landmarks)
+
+    def _decide(self, aligned: Viewframe, frame: int, used_yaw: float,
+                landmarks: int) -> TeachFrame:
+        """Acquire ``aligned`` as a viewframe or not (the rules of :class:`TeachConfig`)."""
+        stamp = float(aligned.stamp or 0.0)
+        if len(aligned) == 0:  # nothing repeatable to store (the tree takes no empty view)
+            return TeachFrame(frame, stamp, False, None, math.inf, 0, landmarks, used_yaw)
         if self._last_acquired is None:
-            return self._acquire(aligned, frame, used_yaw, math.inf, 0, len(view), 'first')
+            return self._acquire(aligned, frame, used_yaw, math.inf, 0, landmarks, 'first')
         last = self._last_acquired
         matches = match_viewframes(aligned, last, self.config.max_hamming, self.config.max_angle)
         n = len(matches)
@@ -526,9 +614,9 @@ class TeachSession:
         elif similarity > self.config.acquire_threshold:
             reason = 'similarity'
         if reason:
-            return self._acquire(aligned, frame, used_yaw, similarity, n, len(view), reason)
-        self._pending = (aligned, used_yaw, similarity, n, len(view), frame)
-        return TeachFrame(frame, float(stamp), False, None, similarity, n, len(view), used_yaw)
+            return self._acquire(aligned, frame, used_yaw, similarity, n, landmarks, reason)
+        self._pending = (aligned, used_yaw, similarity, n, landmarks, frame)
+        return TeachFrame(frame, stamp, False, None, similarity, n, landmarks, used_yaw)
 
     def _compass_references(self) -> list[Viewframe]:
         """Visual compass reference: the last acquired viewframe (already in the map frame).
@@ -559,8 +647,13 @@ class TeachSession:
     def finish(self) -> TeachFrame | None:
         """Acquire the last processed frame if it was not acquired (the route's goal).
 
+        Frames still waiting for their track counts are decided first (their tracks end
+        here).
+
         :returns: what was acquired, or None if the last frame already was a viewframe.
         """
+        while self._delayed:
+            self._decide_delayed()
         if self._pending is None:
             return None
         aligned, yaw, similarity, matches, landmarks, frame = self._pending

@@ -399,6 +399,76 @@ def test_empty_tree():
     assert tree.pruned(1).stats() == stats
 
 
+# ----------------------------------------------------------------------------- wide-tree rules
+
+SKYLINE = list(range(8))  # never moving (features at infinity), each view misses one
+
+
+def skyline_route(count: int) -> list[list[int]]:
+    """Views of the skyline but one of its landmarks, and 3 near landmarks of their own."""
+    views = []
+    for k in range(count):
+        views.append([i for i in SKYLINE if i != k % len(SKYLINE)]
+                     + list(range(8 + 3 * k, 11 + 3 * k)))
+    return views
+
+
+def build_with(config: TreeConfig, views) -> LandmarkTree:
+    tree = LandmarkTree(config)
+    for k, ids in enumerate(views):
+        assert tree.insert(view(ids, stamp=float(k))) == k
+    return tree
+
+
+def test_a_skyline_shared_by_every_view_nests_the_paper_tree_into_a_chain():
+    views = skyline_route(10)
+    tree = build_with(CONFIG, views)
+    assert_viewframes(tree, *views)
+    # every split of the skyline node adds a level above the older subtree: the oldest
+    # viewframes deepest
+    assert tree.stats().depth == 7
+    depths = [node.depth for node in tree.leaves()]
+    assert depths[:2] == [7, 7] and depths[-1] == 2
+
+
+@pytest.mark.parametrize('fraction, depth, root_children', [(0.5, 3, 4), (0.7, 1, 10)])
+def test_min_shared_view_fraction_starts_a_sibling_when_the_shared_part_is_small(
+        fraction, depth, root_children):
+    views = skyline_route(10)
+    config = TreeConfig(max_hamming=40, max_angle=GATE, dimension=2,
+                        min_shared_view_fraction=fraction)
+    tree = build_with(config, views)
+    assert_viewframes(tree, *views)
+    assert tree.stats().depth == depth
+    assert len(tree.root.children) == root_children
+    if fraction == 0.5:  # wide, and here even fewer entries than the paper's chain
+        assert tree.stats().entries <= build_with(CONFIG, views).stats().entries
+        assert max(node.depth for node in tree.leaves()) - min(
+            node.depth for node in tree.leaves()) <= 2
+    else:  # above what any two views share: a flat list of the viewframes
+        assert tree.stats().entries == sum(len(ids) for ids in views)
+
+
+def test_push_down_keeps_the_level_and_copies_unshared_entries_into_every_child():
+    # An inner node {0..3} with two leaves; the new view sees 3 of its 4 landmarks.
+    tree = build_with(TreeConfig(max_hamming=40, max_angle=GATE, dimension=2,
+                                 push_down_fraction=0.75),
+                      [[0, 1, 2, 3, 10], [0, 1, 2, 3, 11], [0, 1, 2, 12]])
+    assert_viewframes(tree, [0, 1, 2, 3, 10], [0, 1, 2, 3, 11], [0, 1, 2, 12])
+    assert shape(tree.root) == ((), [((0, 1, 2), [((3, 10), []), ((3, 11), []), ((12,), [])])])
+    # the paper splits instead: a new level above the older subtree
+    paper = build([0, 1, 2, 3, 10], [0, 1, 2, 3, 11], [0, 1, 2, 12])
+    assert shape(paper.root) == ((), [((0, 1, 2), [((3,), [((10,), []), ((11,), [])]),
+                                                   ((12,), [])])])
+
+
+def test_push_down_below_its_fraction_splits_as_the_paper():
+    views = [[0, 1, 2, 3, 10], [0, 1, 2, 3, 11], [0, 1, 12]]
+    pushed = build_with(TreeConfig(max_hamming=40, max_angle=GATE, dimension=2,
+                                   push_down_fraction=0.75), views)
+    assert shape(pushed.root) == shape(build(*views).root)
+
+
 # ----------------------------------------------------------------------------- config
 
 @pytest.mark.parametrize('values, message', [
@@ -407,6 +477,10 @@ def test_empty_tree():
     ({'max_angle': 0.0}, 'max_angle'), ({'max_angle': 4.0}, 'max_angle'),
     ({'max_angle': float('nan')}, 'max_angle'), ({'max_angle': '0.1'}, 'max_angle'),
     ({'dimension': 4}, 'dimension'), ({'dimension': 2.0}, 'dimension'),
+    ({'min_shared_view_fraction': -0.1}, 'min_shared_view_fraction'),
+    ({'min_shared_view_fraction': 1.5}, 'min_shared_view_fraction'),
+    ({'push_down_fraction': 0.0}, 'push_down_fraction'),
+    ({'push_down_fraction': 1.01}, 'push_down_fraction'),
 ])
 def test_config_validation(values, message):
     with pytest.raises(ConfigError, match=message):
@@ -419,6 +493,12 @@ def test_config_round_trip_and_defaults():
     assert TreeConfig.from_dict(config.to_dict()) == config
     assert TreeConfig().max_hamming == 50
     assert TreeConfig().max_angle_deg == pytest.approx(5.0)
+    # the paper's Algorithm 1 unless asked; maps written before these options load as that
+    assert TreeConfig().min_shared_view_fraction == 0.0
+    assert TreeConfig().push_down_fraction == 1.0
+    assert TreeConfig.from_dict({'max_hamming': 30}) == TreeConfig(max_hamming=30)
+    wide = TreeConfig(min_shared_view_fraction=0.1, push_down_fraction=0.5)
+    assert TreeConfig.from_dict(wide.to_dict()) == wide
     with pytest.raises(ConfigError, match='unknown'):
         TreeConfig.from_dict({'max_hamming': 3, 'gate': 1})
     with pytest.raises(ConfigError):

@@ -84,10 +84,11 @@ def scenarios(draw):
     return seed, dimension, views
 
 
-def teach(seed: int, dimension: int, views) -> tuple[World, LandmarkTree, list[Viewframe]]:
+def teach(seed: int, dimension: int, views, **rules: float
+          ) -> tuple[World, LandmarkTree, list[Viewframe]]:
     world = World(seed, dimension)
     tree = LandmarkTree(TreeConfig(max_hamming=MAX_HAMMING, max_angle=GATE,
-                                   dimension=dimension))
+                                   dimension=dimension, **rules))
     inserted = []
     for k, (ids, moves) in enumerate(views):
         viewframe = world.view(ids, moves, stamp=float(k))
@@ -352,3 +353,65 @@ def test_mixed_budget_thins_to_one_and_a_half_times_then_trims(scenario, budget)
         np.testing.assert_array_equal(mixed.to_arrays()[name], array)
     stamps = [leaf.stamp for leaf in mixed.leaves()]
     assert stamps[0] == 0.0 and stamps[-1] == float(len(tree) - 1)  # start and goal kept
+
+
+# ----------------------------------------------------------------- the wide-tree rules
+
+#: TreeConfig.min_shared_view_fraction and push_down_fraction, drawn (0 and 1: the paper)
+wide_rules = st.fixed_dictionaries({
+    'min_shared_view_fraction': st.sampled_from([0.0, 0.05, 0.1, 0.3, 0.5, 1.0]),
+    'push_down_fraction': st.sampled_from([0.01, 0.3, 0.5, 0.7, 0.9, 1.0])})
+
+
+@SETTINGS
+@given(scenarios(), wide_rules)
+def test_wide_tree_rules_keep_every_viewframe_in_insertion_order(scenario, rules):
+    world, tree, inserted = teach(*scenario, **rules)
+    assert_comes_back(world, tree, inserted)
+    assert [leaf.stamp for leaf in tree.leaves()] == [float(k) for k in range(len(inserted))]
+    assert_stats_recount(tree)
+    # pruning still keeps prefixes of every path
+    for level in range(1, tree.stats().depth + 1):
+        pruned, mapping = tree.pruned_with_mapping(level)
+        assert_stats_recount(pruned)
+        assert mapping == sorted(mapping) and set(mapping) == set(range(len(pruned)))
+        for original, new in enumerate(mapping):
+            old_ids = sorted(world.identify(np.concatenate(
+                [n.descriptors for n in tree.path(original)[:level + 1]])).tolist())
+            new_ids = sorted(world.identify(pruned.viewframe(new).descriptors).tolist())
+            assert new_ids == old_ids
+
+
+@SETTINGS
+@given(scenario=scenarios(), rules=wide_rules)
+def test_wide_tree_rules_survive_a_file_round_trip(tmp_path_factory, scenario, rules):
+    _, tree, _ = teach(*scenario, **rules)
+    path = tmp_path_factory.mktemp('wide') / 'map.ltmap'
+    tree.save(path)
+    loaded = LandmarkTree.load(path)
+    assert loaded.config == tree.config
+    assert loaded.stats() == tree.stats()
+    for k in range(len(tree)):
+        np.testing.assert_array_equal(loaded.viewframe(k).descriptors,
+                                      tree.viewframe(k).descriptors)
+
+
+@SETTINGS
+@given(scenarios())
+def test_push_down_never_adds_a_level_above_an_older_subtree(scenario):
+    """With any overlap pushed down, only the previous leaf can move down (a leaf split)."""
+    seed, dimension, views = scenario
+    world = World(seed, dimension)
+    tree = LandmarkTree(TreeConfig(max_hamming=MAX_HAMMING, max_angle=GATE,
+                                   dimension=dimension, push_down_fraction=0.01))
+    inserted = []
+    for k, (ids, moves) in enumerate(views):
+        before = [leaf.depth for leaf in tree.leaves()]
+        viewframe = world.view(ids, moves, stamp=float(k))
+        tree.insert(viewframe)
+        inserted.append(viewframe)
+        after = [leaf.depth for leaf in tree.leaves()][:len(before)]
+        assert after[:-1] == before[:-1]
+        if before:
+            assert after[-1] - before[-1] in (0, 1)
+    assert_comes_back(world, tree, inserted)

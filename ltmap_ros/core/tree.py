@@ -45,12 +45,29 @@ class TreeConfig:
         this gate together set how deep the tree grows.
     :param dimension: 2 for a planar world (bearings with z = 0), 3 otherwise. Informative
         only: stored in the map file's header, not used by the algorithm.
+    :param min_shared_view_fraction: a latest child that shares fewer landmarks than this
+        fraction of the viewframe's remaining landmarks counts as sharing nothing (they become
+        a new sibling), in ``[0, 1]``. Default 0: the paper (one shared element is enough to
+        split the child). On camera images a few features at infinity (a skyline, about 2 %
+        of a view) are shared by every view; with 0 they keep the root's latest child alive
+        for the whole route and Algorithm 1 nests the route into one chain (every node: the
+        older subtree and the newest leaf). With 0.1 a node stays the parent of new
+        viewframes only while it holds a tenth of what they see.
+    :param push_down_fraction: a latest child *with children* of which at least this fraction
+        of its entries (but not all) are shared is not split: its unshared entries are copied
+        down into each of its children and the insertion continues into it, as if it were
+        contained, in ``(0, 1]``. Default 1: the paper (only a contained child is descended
+        into; any other overlap splits it, adding a level above its whole subtree). Each
+        push-down costs ``(children - 1) * unshared`` duplicated entries, and lets the new
+        viewframe reach the nodes of its predecessor, with which it shares most.
     :raises ConfigError: if a value is out of its range.
     """
 
     max_hamming: int = 50
     max_angle: float = math.radians(5.0)
     dimension: int = 3
+    min_shared_view_fraction: float = 0.0
+    push_down_fraction: float = 1.0
 
     def __post_init__(self) -> None:
         if not _is_integer(self.max_hamming) or not 0 <= self.max_hamming <= 8 * DESCRIPTOR_BYTES:
@@ -62,9 +79,20 @@ class TreeConfig:
                 f'TreeConfig.max_angle must be an angle in (0, pi] rad, got {self.max_angle!r}')
         if not _is_integer(self.dimension) or self.dimension not in (2, 3):
             raise ConfigError(f'TreeConfig.dimension must be 2 or 3, got {self.dimension!r}')
+        if not _is_real(self.min_shared_view_fraction) or \
+                not 0.0 <= float(self.min_shared_view_fraction) <= 1.0:
+            raise ConfigError(f'TreeConfig.min_shared_view_fraction must be in [0, 1], got '
+                              f'{self.min_shared_view_fraction!r}')
+        if not _is_real(self.push_down_fraction) or \
+                not 0.0 < float(self.push_down_fraction) <= 1.0:
+            raise ConfigError(f'TreeConfig.push_down_fraction must be in (0, 1], got '
+                              f'{self.push_down_fraction!r}')
         object.__setattr__(self, 'max_hamming', int(self.max_hamming))
         object.__setattr__(self, 'max_angle', float(self.max_angle))
         object.__setattr__(self, 'dimension', int(self.dimension))
+        object.__setattr__(self, 'min_shared_view_fraction',
+                           float(self.min_shared_view_fraction))
+        object.__setattr__(self, 'push_down_fraction', float(self.push_down_fraction))
 
     @property
     def max_angle_deg(self) -> float:
@@ -74,17 +102,22 @@ class TreeConfig:
     def to_dict(self) -> dict[str, Any]:
         """Return the configuration as a JSON-ready dict (angles in radians)."""
         return {'max_hamming': self.max_hamming, 'max_angle': self.max_angle,
-                'dimension': self.dimension}
+                'dimension': self.dimension,
+                'min_shared_view_fraction': self.min_shared_view_fraction,
+                'push_down_fraction': self.push_down_fraction}
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> TreeConfig:
         """Return the configuration written by :meth:`to_dict`.
 
-        :param values: keys ``max_hamming``, ``max_angle`` [rad], ``dimension``; missing keys
-            take their defaults.
+        :param values: keys ``max_hamming``, ``max_angle`` [rad], ``dimension``,
+            ``min_shared_view_fraction``, ``push_down_fraction``; missing keys take their
+            defaults (maps written before these options existed were built as the paper, the
+            defaults).
         :raises ConfigError: on an unknown key or a value out of range.
         """
-        known = {'max_hamming', 'max_angle', 'dimension'}
+        known = {'max_hamming', 'max_angle', 'dimension', 'min_shared_view_fraction',
+                 'push_down_fraction'}
         unknown = sorted(set(values) - known)
         if unknown:
             raise ConfigError(f'unknown TreeConfig keys {unknown}; known: {sorted(known)}')
@@ -573,7 +606,10 @@ class LandmarkTree:
             matches = match_landmarks(bearings, descriptors, latest._bearings,
                                       latest._descriptors, config.max_hamming,
                                       config.max_angle)
-            if len(matches) == 0:  # no shared elements: a new child with the rest
+            if len(matches) == 0 or \
+                    len(matches) < config.min_shared_view_fraction * len(bearings):
+                # no shared elements (or too small a part of the view, the rule of
+                # TreeConfig.min_shared_view_fraction): a new child with the rest
                 leaf = current._append(TreeNode(bearings, descriptors))
                 break
             rest = np.ones(len(bearings), dtype=bool)
@@ -592,10 +628,20 @@ class LandmarkTree:
                 earlier._take_pose_from(latest)
                 leaf = latest._append(TreeNode(bearings, descriptors))
                 break
-            # Partial overlap: split the latest child (an empty new child when the view is a
-            # strict subset of it).
             shared = np.zeros(len(latest), dtype=bool)
             shared[matches.reference] = True
+            if latest._children and len(matches) >= config.push_down_fraction * len(latest):
+                # Mostly shared (TreeConfig.push_down_fraction): the unshared entries move down
+                # into every child (each path keeps its landmarks) and the view goes on into
+                # the latest child, as if it were contained.
+                self._push_down(latest, shared)
+                if len(bearings) == 0:
+                    leaf = latest._append(TreeNode._empty())
+                    break
+                current = latest
+                continue
+            # Partial overlap: split the latest child (an empty new child when the view is a
+            # strict subset of it).
             temporary = TreeNode(latest._bearings[~shared], latest._descriptors[~shared])
             for child in latest._children:
                 temporary._append(child)
@@ -613,6 +659,17 @@ class LandmarkTree:
         self._leaf_count += 1
         self._changed()
         return self._leaf_count - 1
+
+    @staticmethod
+    def _push_down(node: TreeNode, shared: np.ndarray) -> None:
+        """Keep ``node``'s ``shared`` entries, prepend the others to each of its children."""
+        bearings, descriptors = node._bearings[~shared], node._descriptors[~shared]
+        for child in node._children:
+            child._bearings = _stored_bearings(np.concatenate([bearings, child._bearings]))
+            child._descriptors = _stored_descriptors(np.concatenate([descriptors,
+                                                                     child._descriptors]))
+        node._bearings = _stored_bearings(node._bearings[shared])
+        node._descriptors = _stored_descriptors(node._descriptors[shared])
 
     # ----------------------------------------------------------------- pruning
 

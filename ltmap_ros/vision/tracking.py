@@ -1,0 +1,80 @@
+"""Landmark tracking through every frame of a teach run: one identity while the bearing drifts.
+
+Between two viewframes 0.5-1 m apart descriptor matching alone pairs few landmarks; between two
+frames 0.05-0.2 m apart most landmarks move little and match again. :class:`LandmarkTracker`
+carries each landmark's identity from frame to frame (mutual-nearest descriptors within a
+bearing gate, as the tree matches) and gives every sighting the descriptor of the track's first
+sighting, so that a landmark the tree stored once matches itself exactly later on (the paper:
+"each landmark is identified by a unique id, which can most simply be its descriptor"). It
+also counts how many frames each track was seen in: a landmark seen once or twice is not worth
+storing. Pure numpy (no OpenCV): it works on viewframes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ltmap_ros.core.matching import match_landmarks
+from ltmap_ros.core.viewframe import Viewframe
+
+
+class LandmarkTracker:
+    """Carries landmark identities from one frame to the next.
+
+    :param max_angle: largest bearing change [rad] of a landmark between consecutive frames
+        (the frames must be in one common, compass-aligned frame).
+    :param max_hamming: largest descriptor distance [bits] between consecutive sightings.
+    """
+
+    def __init__(self, max_angle: float, max_hamming: int) -> None:
+        self.max_angle = float(max_angle)
+        self.max_hamming = int(max_hamming)
+        # last frame: bearings, descriptors as seen, track ids, the tracks' first descriptors
+        self._previous: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._next_id = 0
+        self._counts: dict[int, int] = {}
+
+    def add(self, view: Viewframe) -> tuple[Viewframe, np.ndarray]:
+        """Track the landmarks of the next frame.
+
+        :param view: the frame's landmarks, aligned to the previous frames.
+        :returns: the view with each landmark's descriptor replaced by its track's first one
+            (same bearings, stamp and position), and the (N,) int64 track ids.
+        """
+        count = len(view)
+        ids = np.full(count, -1, dtype=np.int64)
+        canonical = np.array(view.descriptors, copy=True)
+        if self._previous is not None and count:
+            bearings, descriptors, previous_ids, previous_canonical = self._previous
+            matches = match_landmarks(view.bearings, view.descriptors, bearings, descriptors,
+                                      self.max_hamming, self.max_angle)
+            ids[matches.query] = previous_ids[matches.reference]
+            canonical[matches.query] = previous_canonical[matches.reference]
+        new = ids < 0
+        ids[new] = np.arange(self._next_id, self._next_id + int(new.sum()))
+        self._next_id += int(new.sum())
+        for track in ids.tolist():
+            self._counts[track] = self._counts.get(track, 0) + 1
+        self._previous = (view.bearings, view.descriptors, ids, canonical)
+        return Viewframe(view.bearings, canonical, view.stamp, view.position), ids
+
+    def seen(self, ids: np.ndarray) -> np.ndarray:
+        """Return in how many frames each track in ``ids`` was seen so far ((N,) int64)."""
+        return np.fromiter((self._counts.get(int(i), 0) for i in ids), dtype=np.int64,
+                           count=len(ids))
+
+    def forget(self, ids: np.ndarray, keep: set[int]) -> None:
+        """Drop the counts of the tracks in ``ids`` that are not alive and not in ``keep``.
+
+        A track is alive while the last frame saw it; callers keep the ids of frames they still
+        need to count.
+        """
+        alive = set() if self._previous is None else set(self._previous[2].tolist())
+        for track in ids.tolist():
+            if track not in alive and track not in keep:
+                self._counts.pop(track, None)
+
+    @property
+    def tracks(self) -> int:
+        """Return how many tracks were started."""
+        return self._next_id
