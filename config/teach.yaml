@@ -88,6 +88,10 @@ teach:
     # unshared landmarks move down into its children and the view goes on into it. 1: the paper
     # (only a contained child is descended into). (float, [0.01, 1.0])
     tree_push_down_fraction: 1.0
+    # Tree: pruning by level (prune_level, budget_strategy: levels) keeps the whole first and last
+    # viewframe (start and goal). Stored in the map, so repeat honours it too. False: the paper.
+    # (bool)
+    tree_prune_keeps_ends: false
     # Track landmarks through every frame: largest bearing change of one landmark between
     # consecutive frames (a tracked landmark keeps the descriptor of its first sighting). 0: no
     # tracking [deg]. (float, [0.0, 180.0])

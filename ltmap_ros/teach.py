@@ -413,6 +413,10 @@ class TeachParameters(CameraInputParameters):
         'split; its unshared landmarks move down into its children and the view goes on '
         'into it. 1: the paper (only a contained child is descended into).', low=0.01,
         high=1.0)
+    tree_prune_keeps_ends: bool = parameter(
+        False, 'Tree: pruning by level (prune_level, budget_strategy: levels) keeps the whole '
+        'first and last viewframe (start and goal). Stored in the map, so repeat honours it '
+        'too. False: the paper.')
     track_max_angle_deg: float = parameter(
         0.0, 'Track landmarks through every frame: largest bearing change of one landmark '
         'between consecutive frames (a tracked landmark keeps the descriptor of its first '
@@ -463,7 +467,8 @@ class TeachParameters(CameraInputParameters):
         return TreeConfig(max_hamming=self.tree_max_hamming,
                           max_angle=math.radians(self.tree_max_angle_deg),
                           min_shared_view_fraction=self.tree_min_shared_view_fraction,
-                          push_down_fraction=self.tree_push_down_fraction)
+                          push_down_fraction=self.tree_push_down_fraction,
+                          prune_keeps_ends=self.tree_prune_keeps_ends)
 
 
 TEACH_NODE_NAME = 'teach'

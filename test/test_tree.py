@@ -481,6 +481,7 @@ def test_push_down_below_its_fraction_splits_as_the_paper():
     ({'min_shared_view_fraction': 1.5}, 'min_shared_view_fraction'),
     ({'push_down_fraction': 0.0}, 'push_down_fraction'),
     ({'push_down_fraction': 1.01}, 'push_down_fraction'),
+    ({'prune_keeps_ends': 1}, 'prune_keeps_ends'),
 ])
 def test_config_validation(values, message):
     with pytest.raises(ConfigError, match=message):

@@ -415,3 +415,32 @@ def test_push_down_never_adds_a_level_above_an_older_subtree(scenario):
         if before:
             assert after[-1] - before[-1] in (0, 1)
     assert_comes_back(world, tree, inserted)
+
+
+@SETTINGS
+@given(scenarios(), wide_rules)
+def test_pruning_that_keeps_the_ends_keeps_start_and_goal_whole(scenario, rules):
+    world, tree, inserted = teach(*scenario, prune_keeps_ends=True, **rules)
+    plain = LandmarkTree(TreeConfig(**{**tree.config.to_dict(), 'prune_keeps_ends': False}))
+    for viewframe in inserted:
+        plain.insert(viewframe)
+    depth = tree.stats().depth
+    for level in range(1, depth + 2):
+        pruned, mapping = tree.pruned_with_mapping(level)
+        assert_stats_recount(pruned)
+        assert mapping == sorted(mapping) and set(mapping) == set(range(len(pruned)))
+        assert mapping[0] == 0 and mapping[-1] == len(pruned) - 1
+        for end in (0, -1):  # start and goal: every landmark of their paths
+            assert sorted(world.identify(pruned.viewframe(end).descriptors).tolist()) == \
+                sorted(world.identify(tree.viewframe(end).descriptors).tolist())
+            assert pruned.viewframe(end).stamp == inserted[end].stamp
+        for original, new in enumerate(mapping):  # every other: a prefix of a taught path
+            kept = world.identify(pruned.viewframe(new).descriptors).tolist()
+            assert set(kept) <= set(world.identify(tree.viewframe(original).descriptors))
+        cut = plain.pruned(level).stats()
+        assert cut.entries <= pruned.stats().entries <= tree.stats().entries
+        if level <= depth:
+            assert tree.level_stats()[level - 1] == pruned.stats()
+        in_place = tree.copy()
+        assert in_place.prune(level) == mapping
+        assert in_place.stats() == pruned.stats()

@@ -60,6 +60,13 @@ class TreeConfig:
         into; any other overlap splits it, adding a level above its whole subtree). Each
         push-down costs ``(children - 1) * unshared`` duplicated entries, and lets the new
         viewframe reach the nodes of its predecessor, with which it shares most.
+    :param prune_keeps_ends: pruning by level (:meth:`LandmarkTree.prune`) keeps the whole
+        paths of the first and the last viewframe (the route's start and goal, both goals of
+        a repeat: forward and home). Default False: the paper (every node deeper than the
+        level goes). Beyond the level, an end path's node keeps its child on that path; its
+        other children are cut as by the level and stand as one empty leaf (that node's own
+        viewframe, as the plain pruning would give). Costs the end paths' entries below the
+        level.
     :raises ConfigError: if a value is out of its range.
     """
 
@@ -68,6 +75,7 @@ class TreeConfig:
     dimension: int = 3
     min_shared_view_fraction: float = 0.0
     push_down_fraction: float = 1.0
+    prune_keeps_ends: bool = False
 
     def __post_init__(self) -> None:
         if not _is_integer(self.max_hamming) or not 0 <= self.max_hamming <= 8 * DESCRIPTOR_BYTES:
@@ -93,6 +101,10 @@ class TreeConfig:
         object.__setattr__(self, 'min_shared_view_fraction',
                            float(self.min_shared_view_fraction))
         object.__setattr__(self, 'push_down_fraction', float(self.push_down_fraction))
+        if not isinstance(self.prune_keeps_ends, (bool, np.bool_)):
+            raise ConfigError(f'TreeConfig.prune_keeps_ends must be a bool, got '
+                              f'{self.prune_keeps_ends!r}')
+        object.__setattr__(self, 'prune_keeps_ends', bool(self.prune_keeps_ends))
 
     @property
     def max_angle_deg(self) -> float:
@@ -104,20 +116,22 @@ class TreeConfig:
         return {'max_hamming': self.max_hamming, 'max_angle': self.max_angle,
                 'dimension': self.dimension,
                 'min_shared_view_fraction': self.min_shared_view_fraction,
-                'push_down_fraction': self.push_down_fraction}
+                'push_down_fraction': self.push_down_fraction,
+                'prune_keeps_ends': self.prune_keeps_ends}
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> TreeConfig:
         """Return the configuration written by :meth:`to_dict`.
 
         :param values: keys ``max_hamming``, ``max_angle`` [rad], ``dimension``,
-            ``min_shared_view_fraction``, ``push_down_fraction``; missing keys take their
+            ``min_shared_view_fraction``, ``push_down_fraction``, ``prune_keeps_ends``;
+            missing keys take their
             defaults (maps written before these options existed were built as the paper, the
             defaults).
         :raises ConfigError: on an unknown key or a value out of range.
         """
         known = {'max_hamming', 'max_angle', 'dimension', 'min_shared_view_fraction',
-                 'push_down_fraction'}
+                 'push_down_fraction', 'prune_keeps_ends'}
         unknown = sorted(set(values) - known)
         if unknown:
             raise ConfigError(f'unknown TreeConfig keys {unknown}; known: {sorted(known)}')
@@ -222,6 +236,13 @@ def _spread(bearings: np.ndarray, count: int) -> np.ndarray:
 
 _EMPTY_BEARINGS = _stored_bearings(np.zeros((0, 3)))
 _EMPTY_DESCRIPTORS = _stored_descriptors(np.zeros((0, DESCRIPTOR_BYTES), dtype=np.uint8))
+
+
+def _copied(node: TreeNode) -> TreeNode:
+    """Return a new node sharing ``node``'s (read-only) entry arrays, without children."""
+    copy = TreeNode(_EMPTY_BEARINGS, _EMPTY_DESCRIPTORS)
+    copy._bearings, copy._descriptors = node._bearings, node._descriptors
+    return copy
 
 
 class TreeNode:
@@ -542,6 +563,8 @@ class LandmarkTree:
         :returns: element ``k - 1`` is ``self.pruned(k).stats()`` for ``k = 1 .. depth`` (the
             last one is the full tree); empty for an empty tree.
         """
+        if self._config.prune_keeps_ends:
+            return [self.pruned(level).stats() for level in range(1, self.stats().depth + 1)]
         index = self._index
         full = self.stats()
         nodes_by_depth = np.bincount(index.depths, minlength=full.depth + 1)
@@ -705,6 +728,12 @@ class LandmarkTree:
         :raises ConfigError: if ``level`` is not an integer >= 1.
         """
         level = self._check_level(level)
+        if self._config.prune_keeps_ends:
+            pruned, mapping = self._copy_keeping_ends(level)
+            if pruned.stats() != self.stats():
+                self._root = pruned._root
+                self._recount()
+            return mapping
         mapping = self._mapping(level)
         index = self._index
         changed = False
@@ -745,12 +774,76 @@ class LandmarkTree:
 
     def pruned(self, level: int) -> LandmarkTree:
         """Return a copy pruned at ``level`` (see :meth:`prune`); this tree is unchanged."""
-        return self._copy(self._check_level(level))
+        level = self._check_level(level)
+        if self._config.prune_keeps_ends:
+            return self._copy_keeping_ends(level)[0]
+        return self._copy(level)
 
     def pruned_with_mapping(self, level: int) -> tuple[LandmarkTree, list[int]]:
         """Return :meth:`pruned` and, for each viewframe index here, its index in the copy."""
         level = self._check_level(level)
+        if self._config.prune_keeps_ends:
+            return self._copy_keeping_ends(level)
         return self._copy(level), self._mapping(level)
+
+    def _copy_keeping_ends(self, level: int) -> tuple[LandmarkTree, list[int]]:
+        """Return the copy pruned at ``level`` keeping the end paths, and the mapping.
+
+        See :attr:`TreeConfig.prune_keeps_ends`.
+        """
+        index = self._index
+        tree = LandmarkTree(self._config)
+        leaves = index.leaves
+        if not leaves:
+            return tree, []
+        on_path: set[int] = set()
+        for end in (leaves[0], leaves[-1]):
+            node: TreeNode | None = end
+            while node is not None:
+                on_path.add(id(node))
+                node = node._parent
+        represented: list[int] = []  # first old leaf index of each new leaf, in order
+
+        def pose_from(target: TreeNode, source: TreeNode) -> None:
+            target._stamp, target._position = source._stamp, source._position
+            target._sequence = source._sequence
+
+        def cut_leaf(parent: TreeNode, source: TreeNode, empty: bool) -> None:
+            """Append a leaf standing for ``source``'s subtree (its entries unless empty)."""
+            leaf = parent._append(TreeNode._empty())
+            if not empty:
+                leaf._bearings, leaf._descriptors = source._bearings, source._descriptors
+            pose_from(leaf, source._first_leaf())
+            represented.append(int(index.leaf_start[index.position[id(source)]]))
+
+        def copy(source: TreeNode, target: TreeNode, depth: int) -> None:
+            if not source._children:
+                pose_from(target, source)
+                represented.append(index.leaf_index[id(source)])
+                return
+            if depth >= level:
+                # an end path's node beyond the level: its path child goes on, each run of
+                # other children becomes one empty leaf (this node's own viewframe)
+                in_run = False
+                for child in source._children:
+                    if id(child) in on_path:
+                        copy(child, target._append(_copied(child)), depth + 1)
+                        in_run = False
+                    elif not in_run:
+                        cut_leaf(target, child, empty=True)
+                        in_run = True
+                return
+            for child in source._children:
+                if depth + 1 == level and child._children and id(child) not in on_path:
+                    cut_leaf(target, child, empty=False)
+                else:
+                    copy(child, target._append(_copied(child)), depth + 1)
+
+        copy(self._root, tree._root, 0)
+        tree._recount()
+        mapping = np.searchsorted(np.asarray(represented), np.arange(len(leaves)),
+                                  side='right') - 1
+        return tree, [int(v) for v in mapping]
 
     def budget_level(self, max_entries: int) -> int | None:
         """Return the deepest prune level whose tree holds <= ``max_entries`` entries.
