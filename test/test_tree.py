@@ -405,7 +405,7 @@ SKYLINE = list(range(8))  # never moving (features at infinity), each view misse
 
 
 def skyline_route(count: int) -> list[list[int]]:
-    """Views of the skyline but one of its landmarks, and 3 near landmarks of their own."""
+    """Return views of the skyline but one of its landmarks, and 3 near ones of their own."""
     views = []
     for k in range(count):
         views.append([i for i in SKYLINE if i != k % len(SKYLINE)]
