@@ -329,3 +329,81 @@ def test_teach_command_refuses_to_overwrite_and_bad_options(tiny_bag, tmp_path):
     assert main(['teach', str(tiny_bag), '--out', str(tmp_path / 'y.ltmap'), '--quiet',
                  '-p', 'image_topic:=/nope']) == 1
     assert not (tmp_path / 'x.ltmap').exists() and not (tmp_path / 'y.ltmap').exists()
+
+
+# ------------------------------------------------------------------ landmark tracking
+
+def _tracked_views(count: int, seed: int = 3):
+    """Return views of 30 landmarks drifting 0.5 deg a frame, descriptors changing slowly.
+
+    Landmarks 0-19 are seen in every frame; 20-29 flicker (each seen in one frame only);
+    every frame flips 2 new bits of each persistent descriptor (after 20 frames the first and
+    the last sighting are 40 bits apart: far for one match, near for consecutive frames).
+    """
+    from ltmap_ros.core.viewframe import Viewframe
+
+    rng = np.random.default_rng(seed)
+    base = rng.integers(0, 256, (20, 32), dtype=np.uint8)
+    angles = np.arange(20) * 0.3
+    views = []
+    for k in range(count):
+        descriptors = base.copy()
+        for bit in range(2 * k):  # the same bits stay flipped: a slow drift
+            descriptors[:, (bit * 7) % 32] ^= np.uint8(1 << (bit % 8))
+        turned = angles + math.radians(0.5) * k
+        flicker = rng.uniform(0, 2 * math.pi, 1)
+        azimuths = np.concatenate([turned, flicker])
+        bearings = np.stack([np.cos(azimuths), np.sin(azimuths), np.zeros(len(azimuths))], 1)
+        views.append(Viewframe(bearings, np.concatenate(
+            [descriptors, rng.integers(0, 256, (1, 32), dtype=np.uint8)])))
+    return views, base
+
+
+def _teach_views(views, **config) -> tuple[TeachSession, list]:
+    session = TeachSession(None, TREE, TeachConfig(min_matches=0, min_match_fraction=0.0,
+                                                   acquire_threshold=100.0, **config),
+                           CompassConfig(mode='none'))
+    results = [session.add_viewframe(view, 0.1 * k) for k, view in enumerate(views)]
+    results.append(session.finish())
+    return session, results
+
+
+def test_a_tracked_landmark_keeps_the_descriptor_of_its_first_sighting():
+    views, base = _tracked_views(12)
+    session, _ = _teach_views(views, track_max_angle=math.radians(2.0))
+    last = session.tree.viewframe(-1)  # the final frame, acquired by finish()
+    kept = {bytes(d) for d in last.descriptors}
+    assert all(bytes(d) in kept for d in base)  # 12 frames later: still the first sighting's
+    untracked, _ = _teach_views(views)
+    assert not any(bytes(d) in {bytes(x) for x in untracked.tree.viewframe(-1).descriptors}
+                   for d in base)
+
+
+def test_landmarks_seen_in_too_few_frames_are_not_stored_and_frames_are_decided_late():
+    views, _ = _tracked_views(8)
+    session, results = _teach_views(views, track_max_angle=math.radians(2.0),
+                                    min_track_frames=3)
+    # the first two frames wait for their tracks' counts; the first is acquired on the third
+    assert [r.acquired for r in results[:2]] == [False, False]
+    assert results[2].acquired and results[2].frame == 0 and results[2].reason == 'first'
+    final = results[-1]
+    assert final is not None and final.acquired and final.frame == 7
+    for k in range(len(session.tree)):
+        assert len(session.tree.viewframe(k)) == 20  # the flickering landmark is dropped
+    everything, _ = _teach_views(views, track_max_angle=math.radians(2.0))
+    assert len(everything.tree.viewframe(0)) == 21
+
+
+def test_tracking_configuration_is_checked():
+    with pytest.raises(ConfigError, match='min_track_frames'):
+        TeachConfig(min_track_frames=3)  # needs tracking
+    with pytest.raises(ConfigError, match='track_max_angle'):
+        TeachConfig(track_max_angle=-0.1)
+    params = TeachParameters(track_max_angle_deg=8.0, min_track_frames=3,
+                             tree_min_shared_view_fraction=0.1, tree_push_down_fraction=0.7,
+                             tree_prune_keeps_ends=True)
+    assert params.teach_config().track_max_angle == pytest.approx(math.radians(8.0))
+    assert params.teach_config().min_track_frames == 3
+    tree = params.tree_config()
+    assert (tree.min_shared_view_fraction, tree.push_down_fraction, tree.prune_keeps_ends) == \
+        (0.1, 0.7, True)
