@@ -50,12 +50,37 @@ class TreeConfig:
         together set how deep the tree grows.
     :param dimension: 2 for a planar world (bearings with z = 0), 3 otherwise. Informative
         only: stored in the map file's header, not used by the algorithm.
+    :param min_shared_view_fraction: a latest child that shares fewer landmarks than this
+        fraction of the viewframe's remaining landmarks counts as sharing nothing (they become
+        a new sibling), in ``[0, 1]``. Default 0: the paper (one shared element is enough to
+        split the child). On camera images a few features at infinity (a skyline, about 2 %
+        of a view) are shared by every view; with 0 they keep the root's latest child alive
+        for the whole route and Algorithm 1 nests the route into one chain (every node: the
+        older subtree and the newest leaf). With 0.1 a node stays the parent of new
+        viewframes only while it holds a tenth of what they see.
+    :param push_down_fraction: a latest child *with children* of which at least this fraction
+        of its entries (but not all) are shared is not split: its unshared entries are copied
+        down into each of its children and the insertion continues into it, as if it were
+        contained, in ``(0, 1]``. Default 1: the paper (only a contained child is descended
+        into; any other overlap splits it, adding a level above its whole subtree). Each
+        push-down costs ``(children - 1) * unshared`` duplicated entries, and lets the new
+        viewframe reach the nodes of its predecessor, with which it shares most.
+    :param prune_keeps_ends: pruning by level (:meth:`LandmarkTree.prune`) keeps the whole
+        paths of the first and the last viewframe (the route's start and goal, both goals of
+        a repeat: forward and home). Default False: the paper (every node deeper than the
+        level goes). Beyond the level, an end path's node keeps its child on that path; its
+        other children are cut as by the level and stand as one empty leaf (that node's own
+        viewframe, as the plain pruning would give). Costs the end paths' entries below the
+        level.
     :raises ConfigError: if a value is out of its range.
     """
 
     max_hamming: int = 50
     max_angle: float = math.radians(2.0)
     dimension: int = 3
+    min_shared_view_fraction: float = 0.0
+    push_down_fraction: float = 1.0
+    prune_keeps_ends: bool = False
 
     def __post_init__(self) -> None:
         if not _is_integer(self.max_hamming) or not 0 <= self.max_hamming <= 8 * DESCRIPTOR_BYTES:
@@ -67,9 +92,24 @@ class TreeConfig:
                 f'TreeConfig.max_angle must be an angle in (0, pi] rad, got {self.max_angle!r}')
         if not _is_integer(self.dimension) or self.dimension not in (2, 3):
             raise ConfigError(f'TreeConfig.dimension must be 2 or 3, got {self.dimension!r}')
+        if not _is_real(self.min_shared_view_fraction) or \
+                not 0.0 <= float(self.min_shared_view_fraction) <= 1.0:
+            raise ConfigError(f'TreeConfig.min_shared_view_fraction must be in [0, 1], got '
+                              f'{self.min_shared_view_fraction!r}')
+        if not _is_real(self.push_down_fraction) or \
+                not 0.0 < float(self.push_down_fraction) <= 1.0:
+            raise ConfigError(f'TreeConfig.push_down_fraction must be in (0, 1], got '
+                              f'{self.push_down_fraction!r}')
         object.__setattr__(self, 'max_hamming', int(self.max_hamming))
         object.__setattr__(self, 'max_angle', float(self.max_angle))
         object.__setattr__(self, 'dimension', int(self.dimension))
+        object.__setattr__(self, 'min_shared_view_fraction',
+                           float(self.min_shared_view_fraction))
+        object.__setattr__(self, 'push_down_fraction', float(self.push_down_fraction))
+        if not isinstance(self.prune_keeps_ends, (bool, np.bool_)):
+            raise ConfigError(f'TreeConfig.prune_keeps_ends must be a bool, got '
+                              f'{self.prune_keeps_ends!r}')
+        object.__setattr__(self, 'prune_keeps_ends', bool(self.prune_keeps_ends))
 
     @property
     def max_angle_deg(self) -> float:
@@ -79,17 +119,24 @@ class TreeConfig:
     def to_dict(self) -> dict[str, Any]:
         """Return the configuration as a JSON-ready dict (angles in radians)."""
         return {'max_hamming': self.max_hamming, 'max_angle': self.max_angle,
-                'dimension': self.dimension}
+                'dimension': self.dimension,
+                'min_shared_view_fraction': self.min_shared_view_fraction,
+                'push_down_fraction': self.push_down_fraction,
+                'prune_keeps_ends': self.prune_keeps_ends}
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> TreeConfig:
         """Return the configuration written by :meth:`to_dict`.
 
-        :param values: keys ``max_hamming``, ``max_angle`` [rad], ``dimension``; missing keys
-            take their defaults.
+        :param values: keys ``max_hamming``, ``max_angle`` [rad], ``dimension``,
+            ``min_shared_view_fraction``, ``push_down_fraction``, ``prune_keeps_ends``;
+            missing keys take their
+            defaults (maps written before these options existed were built as the paper, the
+            defaults).
         :raises ConfigError: on an unknown key or a value out of range.
         """
-        known = {'max_hamming', 'max_angle', 'dimension'}
+        known = {'max_hamming', 'max_angle', 'dimension', 'min_shared_view_fraction',
+                 'push_down_fraction', 'prune_keeps_ends'}
         unknown = sorted(set(values) - known)
         if unknown:
             raise ConfigError(f'unknown TreeConfig keys {unknown}; known: {sorted(known)}')
@@ -165,6 +212,13 @@ def _stored_position(position: np.ndarray | None) -> np.ndarray | None:
 
 _EMPTY_BEARINGS = _stored_bearings(np.zeros((0, 3)))
 _EMPTY_DESCRIPTORS = _stored_descriptors(np.zeros((0, DESCRIPTOR_BYTES), dtype=np.uint8))
+
+
+def _copied(node: TreeNode) -> TreeNode:
+    """Return a new node sharing ``node``'s (read-only) entry arrays, without children."""
+    copy = TreeNode(_EMPTY_BEARINGS, _EMPTY_DESCRIPTORS)
+    copy._bearings, copy._descriptors = node._bearings, node._descriptors
+    return copy
 
 
 class TreeNode:
@@ -490,6 +544,8 @@ class LandmarkTree:
         :returns: element ``k - 1`` is ``self.pruned(k).stats()`` for ``k = 1 .. depth`` (the
             last one is the full tree); empty for an empty tree.
         """
+        if self._config.prune_keeps_ends:
+            return [self.pruned(level).stats() for level in range(1, self.stats().depth + 1)]
         index = self._index
         full = self.stats()
         nodes_by_depth = np.bincount(index.depths, minlength=full.depth + 1)
@@ -554,7 +610,10 @@ class LandmarkTree:
             matches = match_landmarks(bearings, descriptors, latest._bearings,
                                       latest._descriptors, config.max_hamming,
                                       config.max_angle)
-            if len(matches) == 0:  # no shared elements: a new child with the rest
+            if len(matches) == 0 or \
+                    len(matches) < config.min_shared_view_fraction * len(bearings):
+                # no shared elements (or too small a part of the view, the rule of
+                # TreeConfig.min_shared_view_fraction): a new child with the rest
                 leaf = current._append(TreeNode(bearings, descriptors))
                 break
             rest = np.ones(len(bearings), dtype=bool)
@@ -573,10 +632,20 @@ class LandmarkTree:
                 earlier._take_pose_from(latest)
                 leaf = latest._append(TreeNode(bearings, descriptors))
                 break
-            # Partial overlap: split the latest child (an empty new child when the view is a
-            # strict subset of it).
             shared = np.zeros(len(latest), dtype=bool)
             shared[matches.reference] = True
+            if latest._children and len(matches) >= config.push_down_fraction * len(latest):
+                # Mostly shared (TreeConfig.push_down_fraction): the unshared entries move down
+                # into every child (each path keeps its landmarks) and the view goes on into
+                # the latest child, as if it were contained.
+                self._push_down(latest, shared)
+                if len(bearings) == 0:
+                    leaf = latest._append(TreeNode._empty())
+                    break
+                current = latest
+                continue
+            # Partial overlap: split the latest child (an empty new child when the view is a
+            # strict subset of it).
             temporary = TreeNode(latest._bearings[~shared], latest._descriptors[~shared])
             for child in latest._children:
                 temporary._append(child)
@@ -594,6 +663,17 @@ class LandmarkTree:
         self._leaf_count += 1
         self._changed()
         return self._leaf_count - 1
+
+    @staticmethod
+    def _push_down(node: TreeNode, shared: np.ndarray) -> None:
+        """Keep ``node``'s ``shared`` entries, prepend the others to each of its children."""
+        bearings, descriptors = node._bearings[~shared], node._descriptors[~shared]
+        for child in node._children:
+            child._bearings = _stored_bearings(np.concatenate([bearings, child._bearings]))
+            child._descriptors = _stored_descriptors(np.concatenate([descriptors,
+                                                                     child._descriptors]))
+        node._bearings = _stored_bearings(node._bearings[shared])
+        node._descriptors = _stored_descriptors(node._descriptors[shared])
 
     # ----------------------------------------------------------------- pruning
 
@@ -629,6 +709,12 @@ class LandmarkTree:
         :raises ConfigError: if ``level`` is not an integer >= 1.
         """
         level = self._check_level(level)
+        if self._config.prune_keeps_ends:
+            pruned, mapping = self._copy_keeping_ends(level)
+            if pruned.stats() != self.stats():
+                self._root = pruned._root
+                self._recount()
+            return mapping
         mapping = self._mapping(level)
         index = self._index
         changed = False
@@ -669,12 +755,76 @@ class LandmarkTree:
 
     def pruned(self, level: int) -> LandmarkTree:
         """Return a copy pruned at ``level`` (see :meth:`prune`); this tree is unchanged."""
-        return self._copy(self._check_level(level))
+        level = self._check_level(level)
+        if self._config.prune_keeps_ends:
+            return self._copy_keeping_ends(level)[0]
+        return self._copy(level)
 
     def pruned_with_mapping(self, level: int) -> tuple[LandmarkTree, list[int]]:
         """Return :meth:`pruned` and, for each viewframe index here, its index in the copy."""
         level = self._check_level(level)
+        if self._config.prune_keeps_ends:
+            return self._copy_keeping_ends(level)
         return self._copy(level), self._mapping(level)
+
+    def _copy_keeping_ends(self, level: int) -> tuple[LandmarkTree, list[int]]:
+        """Return the copy pruned at ``level`` keeping the end paths, and the mapping.
+
+        See :attr:`TreeConfig.prune_keeps_ends`.
+        """
+        index = self._index
+        tree = LandmarkTree(self._config)
+        leaves = index.leaves
+        if not leaves:
+            return tree, []
+        on_path: set[int] = set()
+        for end in (leaves[0], leaves[-1]):
+            node: TreeNode | None = end
+            while node is not None:
+                on_path.add(id(node))
+                node = node._parent
+        represented: list[int] = []  # first old leaf index of each new leaf, in order
+
+        def pose_from(target: TreeNode, source: TreeNode) -> None:
+            target._stamp, target._position = source._stamp, source._position
+            target._sequence = source._sequence
+
+        def cut_leaf(parent: TreeNode, source: TreeNode, empty: bool) -> None:
+            """Append a leaf standing for ``source``'s subtree (its entries unless empty)."""
+            leaf = parent._append(TreeNode._empty())
+            if not empty:
+                leaf._bearings, leaf._descriptors = source._bearings, source._descriptors
+            pose_from(leaf, source._first_leaf())
+            represented.append(int(index.leaf_start[index.position[id(source)]]))
+
+        def copy(source: TreeNode, target: TreeNode, depth: int) -> None:
+            if not source._children:
+                pose_from(target, source)
+                represented.append(index.leaf_index[id(source)])
+                return
+            if depth >= level:
+                # an end path's node beyond the level: its path child goes on, each run of
+                # other children becomes one empty leaf (this node's own viewframe)
+                in_run = False
+                for child in source._children:
+                    if id(child) in on_path:
+                        copy(child, target._append(_copied(child)), depth + 1)
+                        in_run = False
+                    elif not in_run:
+                        cut_leaf(target, child, empty=True)
+                        in_run = True
+                return
+            for child in source._children:
+                if depth + 1 == level and child._children and id(child) not in on_path:
+                    cut_leaf(target, child, empty=False)
+                else:
+                    copy(child, target._append(_copied(child)), depth + 1)
+
+        copy(self._root, tree._root, 0)
+        tree._recount()
+        mapping = np.searchsorted(np.asarray(represented), np.arange(len(leaves)),
+                                  side='right') - 1
+        return tree, [int(v) for v in mapping]
 
     # ----------------------------------------------------------------- budgets
     # The policies live in ltmap_ros.core.budget; these methods are the stable API.
