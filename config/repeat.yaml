@@ -25,6 +25,16 @@ repeat:
     # sensor_msgs/Imu topic whose orientation yaw is the compass (compass: imu). (string,
     # read-only)
     imu_topic: /imu
+    # Largest step between two stamps of one input (images; compass messages) that is not a jump. A
+    # compass stamp that repeats, goes back or jumps further is counted (~/state stamp_faults,
+    # /diagnostics) and held until the next message confirms it; a confirmed step back resets the
+    # image/compass pairing [s]. (float, [0.001, 1000000.0], read-only)
+    stamp_jump_s: 2.0
+    # Largest distance of an image stamp from the newest compass stamp that is not another clock;
+    # an image farther away is counted (clock_mismatch) and paired with no compass reading. Above
+    # the lag of the compass queue behind the images (a bag replayed fast into teach) [s]. (float,
+    # [0.001, 1000000000.0], read-only)
+    clock_offset_s: 300.0
     # Camera model YAML (see config/camera_catadioptric.yaml). Empty: the camera.yaml beside the
     # bag (ltmap teach), else the package's config/camera_catadioptric.yaml. (string, read-only)
     camera_yaml: ''

@@ -45,6 +45,10 @@
     # Wait until the played topics have at least this many subscriptions in total before playing; 0
     # starts at once [count]. (int, [0, 1000], read-only)
     wait_for_subscribers: 0
+    # Before the first message, wait at most this long for discovery to match the subscribers that
+    # are already running (until every played topic has one and no more come for a moment), so none
+    # of them misses the first messages; 0 starts at once [s]. (float, [0.0, 600.0], read-only)
+    discovery_timeout: 3.0
     # Start paused; call ~/resume to play. (bool, read-only)
     start_paused: false
     # How often ~/state is refreshed while playing; it is also published on every change of state

@@ -67,6 +67,17 @@ class CameraInputParameters:
     imu_topic: str = parameter(
         '/imu', 'sensor_msgs/Imu topic whose orientation yaw is the compass (compass: imu).',
         runtime='never')
+    stamp_jump_s: float = parameter(
+        2.0, 'Largest step between two stamps of one input (images; compass messages) that '
+        'is not a jump. A compass stamp that repeats, goes back or jumps further is counted '
+        '(~/state stamp_faults, /diagnostics) and held until the next message confirms it; '
+        'a confirmed step back resets the image/compass pairing.', unit='s', low=0.001,
+        high=1e6, runtime='never')
+    clock_offset_s: float = parameter(
+        300.0, 'Largest distance of an image stamp from the newest compass stamp that is not '
+        'another clock; an image farther away is counted (clock_mismatch) and paired with no '
+        'compass reading. Above the lag of the compass queue behind the images (a bag '
+        'replayed fast into teach).', unit='s', low=0.001, high=1e9, runtime='never')
     camera_yaml: str = parameter(
         '', 'Camera model YAML (see config/camera_catadioptric.yaml). Empty: the camera.yaml '
         "beside the bag (ltmap teach), else the package's config/camera_catadioptric.yaml.",

@@ -22,6 +22,7 @@ from rclpy.parameter import Parameter
 
 from ltmap_ros.core.errors import ConfigError
 from ltmap_ros.params import from_mapping, parameter_specs, ParameterSpec
+from ltmap_ros.ros.checks import warn_unknown_parameters
 
 C = TypeVar('C')
 
@@ -124,6 +125,9 @@ class NodeParameters(Generic[C]):
     :param table: the node parameter dataclass (every parameter of the node, in one place).
     :param on_change: ``on_change(old, new, changed_names)`` after a successful set.
     :raises ConfigError: if the initial values do not make a valid instance.
+
+    Parameters given to the node (parameter file, ``-p``) that the table does not declare are
+    warned about one by one and listed in :attr:`unknown`.
     """
 
     def __init__(self, node: Node, table: type[C],
@@ -133,6 +137,8 @@ class NodeParameters(Generic[C]):
         self.specs = {spec.name: spec for spec in parameter_specs(table)}
         self._on_change = on_change
         self.values = declare_parameters(node, tuple(self.specs.values()))
+        # a typo in a parameter file: warned about, one line per name (the value is ignored)
+        self.unknown = sorted(warn_unknown_parameters(node, self.specs))
         self.config: C = self._build(self.values)
         node.add_on_set_parameters_callback(self._validate)
         node.add_post_set_parameters_callback(self._apply)

@@ -28,12 +28,14 @@ from sensor_msgs.msg import CompressedImage, Image, Imu
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from ltmap_ros.core.errors import LtmapError
 from ltmap_ros.pairing import CompassSample, StampPairing
 from ltmap_ros.repeat import (controller_from_parameters, REPEAT_NODE_NAME, RepeatConfig,
                               RepeatController, RepeatParameters, VelocityCommand)
+from ltmap_ros.ros.checks import checked_topic
 from ltmap_ros.ros.conversions import (image_to_gray, imu_yaw, json_message, make_twist,
                                        odometry_yaw, time_ns)
-from ltmap_ros.ros.diagnostics import ErrorCounter
+from ltmap_ros.ros.diagnostics import ErrorCounter, flat_values
 from ltmap_ros.ros.parameters import NodeParameters
 from ltmap_ros.ros.qos import command_qos, latched_qos, sensor_qos
 from ltmap_ros.ros.runner import run_node
@@ -99,6 +101,8 @@ class RepeatNode(Node):
         self._lock = threading.RLock()
         self._params = NodeParameters(self, RepeatParameters, self._on_parameters)
         params = self._params.config
+        for name in ('image_topic', 'odom_topic', 'imu_topic', 'cmd_vel_topic'):
+            checked_topic(self, name, getattr(params, name))
         self._tree = params.load_map()
         self._stats = self._tree.stats()
         self._extractor = params.make_extractor()
@@ -106,11 +110,16 @@ class RepeatNode(Node):
         self._bad_images = ErrorCounter(self.get_logger(), 'reading an image')
         self._bad_compass = ErrorCounter(self.get_logger(), 'reading a compass message')
         self._errors = ErrorCounter(self.get_logger(), 'following the route')
+        self._stamp_faults = ErrorCounter(self.get_logger(), 'checking stamps')
         self._images = 0
         self._commands = 0
         # an image waits for the compass reading of its own stamp, at most until the next
         # image (a yaw from another instant, while turning, is a heading error)
-        self._pairing: StampPairing[tuple[Any, float]] = StampPairing(max_wait=0.0)
+        # (image), stamps that jump, repeat or come from another clock are counted and
+        # recovered from (StampPairing)
+        self._pairing: StampPairing[tuple[Any, float]] = StampPairing(
+            max_wait=0.0, max_jump=params.stamp_jump_s, clock_offset=params.clock_offset_s,
+            on_event=self._on_stamp_fault)
         self._stale = True
         self._was_running = False
         self._diagnosed = -math.inf
@@ -153,6 +162,9 @@ class RepeatNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     # ------------------------------------------------------------------------- inputs
+
+    def _on_stamp_fault(self, kind: str, text: str) -> None:
+        self._stamp_faults.record(LtmapError(f'{kind}: {text}'))
 
     def _on_odometry(self, msg: Odometry) -> None:
         try:
@@ -343,6 +355,8 @@ class RepeatNode(Node):
                 'stale': self._stale, 'last_image_time': self._last_image_time,
                 'images': self._images, 'commands': self._commands,
                 'bad_images': self._bad_images.count, 'bad_compass': self._bad_compass.count,
+                'stamp_faults': dict(self._pairing.events),
+                'unknown_parameters': list(self._params.unknown),
                 'errors': self._errors.count, 'viewframes': int(self._stats.viewframes),
                 'entries': int(self._stats.entries), 'depth': int(self._stats.depth),
                 'bytes': int(self._stats.nbytes), 'prune_level': params.prune_level,
@@ -373,8 +387,7 @@ class RepeatNode(Node):
             status.level = DiagnosticStatus.OK
         status.message = state['state'] + (' (no images)' if state['running'] and
                                            state['stale'] else '')
-        status.values = [KeyValue(key=key, value=_text(value))
-                         for key, value in sorted(state.items())]
+        status.values = [KeyValue(key=key, value=value) for key, value in flat_values(state)]
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()
         return msg
@@ -383,14 +396,6 @@ class RepeatNode(Node):
     def controller(self) -> RepeatController:
         """The plain controller this node wraps (for tests in the same process)."""
         return self._controller
-
-
-def _text(value: Any) -> str:
-    if isinstance(value, float):
-        return f'{value:.6g}' if math.isfinite(value) else str(value)
-    if isinstance(value, bool):
-        return 'true' if value else 'false'
-    return str(value)
 
 
 def main(args: Sequence[str] | None = None) -> int:

@@ -16,6 +16,7 @@ import threading
 import time
 from typing import Any, Callable, Mapping, Sequence
 
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile
 from rosgraph_msgs.msg import Clock
@@ -25,6 +26,7 @@ from std_srvs.srv import Trigger
 from ltmap_ros.bag.reader import BagReader
 from ltmap_ros.core.errors import ConfigError
 from ltmap_ros.node_params import ReplayParameters, topic_key
+from ltmap_ros.ros.checks import checked_topic
 from ltmap_ros.ros.conversions import json_message, time_msg
 from ltmap_ros.ros.diagnostics import ErrorCounter
 from ltmap_ros.ros.parameters import NodeParameters
@@ -213,6 +215,8 @@ class ReplayNode(Node):
         reliability = reliability_policy(config.qos_reliability)
         self._outputs: dict[str, Any] = {}
         for name, topic in self._plan.topics.items():
+            checked_topic(self, 'remap' if topic.published != name else 'topics',
+                          topic.published)
             qos = QoSProfile(
                 history=HistoryPolicy.KEEP_ALL if config.qos_depth == 0
                 else HistoryPolicy.KEEP_LAST,
@@ -234,6 +238,8 @@ class ReplayNode(Node):
         self._state = 'waiting' if config.wait_for_subscribers else (
             'paused' if config.start_paused else 'playing')
         self._counts = dict.fromkeys(self._plan.topics, 0)
+        self._acknowledged = dict.fromkeys(self._plan.topics, 0)
+        self._matched = dict.fromkeys(self._plan.topics, 0)
         self._published = 0
         self._loops = 0
         self._position_ns = 0
@@ -289,9 +295,14 @@ class ReplayNode(Node):
         """Return what ``~/state`` publishes (a JSON object).
 
         :returns: ``{"state": waiting|playing|paused|finished|stopped, "bag": str,
-            "published": int, "topics": {resolved topic name: count}, "skipped": {recorded
+            "published": int, "topics": {resolved topic name: count}, "acknowledged":
+            {resolved topic name: messages every matched subscriber acknowledged},
+            "subscribers": {resolved topic name: matched subscriptions}, "skipped": {recorded
             name: reason}, "loops": int, "position_s": float, "duration_s": float,
-            "rate": float, "errors": int}``.
+            "rate": float, "errors": int}``. ``acknowledged`` is a lower bound, checked after
+            every message and at the end (for a reliable topic, at most ``discovery_timeout``
+            for the last acknowledgements); best-effort subscribers acknowledge nothing, so
+            for them it counts what was sent.
         """
         with self._lock:
             return {
@@ -299,6 +310,10 @@ class ReplayNode(Node):
                 'published': self._published,
                 'topics': {self._outputs[name].topic_name: count
                            for name, count in self._counts.items()},
+                'acknowledged': {self._outputs[name].topic_name: count
+                                 for name, count in self._acknowledged.items()},
+                'subscribers': {self._outputs[name].topic_name: count
+                                for name, count in self._matched.items()},
                 'skipped': dict(self._plan.skipped), 'loops': self._loops,
                 'position_s': self._position_ns * 1e-9,
                 'duration_s': self._reader.duration_s, 'rate': self._playback.rate,
@@ -346,12 +361,79 @@ class ReplayNode(Node):
             with self._lock:
                 self._lock.wait(0.05)
 
+    # how long the matched subscriptions must stay the same for discovery to count as done [s]
+    DISCOVERY_SETTLE_S = 0.3
+
+    def _wait_for_discovery(self, timeout_s: float) -> bool:
+        """Wait until discovery has matched the subscribers already running, at most ``timeout_s``.
+
+        DDS says nothing when discovery is complete: done here means every played topic has a
+        matched subscription, as many as the ROS graph knows of, and none came for
+        :attr:`DISCOVERY_SETTLE_S`. A topic nobody subscribes to waits the whole timeout.
+
+        :returns: False if the node is stopping.
+        """
+        start = last_change = time.monotonic()
+        seen: tuple[int, ...] | None = None
+        while True:
+            with self._lock:
+                if self._stop:
+                    return False
+            now = time.monotonic()
+            matched = tuple(pub.get_subscription_count() for pub in self._outputs.values())
+            known = tuple(self.count_subscribers(pub.topic_name)
+                          for pub in self._outputs.values())
+            if matched != seen:
+                seen, last_change = matched, now
+                with self._lock:
+                    self._matched = dict(zip(self._outputs, matched))
+            complete = all(m >= max(1, k) for m, k in zip(matched, known))
+            if (complete and now - last_change >= self.DISCOVERY_SETTLE_S) or \
+                    now - start >= timeout_s:
+                return True
+            with self._lock:
+                self._lock.wait(0.02)
+
+    def _update_acknowledged(self, name: str) -> None:
+        """Record that every message so far of ``name`` was acknowledged, if it was."""
+        publisher = self._outputs[name]
+        with self._lock:
+            sent = self._counts[name]
+        if publisher.wait_for_all_acked(Duration(seconds=0)):
+            with self._lock:
+                self._acknowledged[name] = max(self._acknowledged[name], sent)
+                self._matched[name] = publisher.get_subscription_count()
+
+    # Longest wait for the last acknowledgements once the bag is played [s]: a subscriber in
+    # another process acknowledges on the writer's next heartbeat, every 3 s by default in
+    # Fast DDS (as RepeatNode.STOP_DELIVERY_S).
+    ACK_WAIT_S = 3.5
+
+    def _await_acknowledgements(self, timeout_s: float) -> None:
+        """At the end: wait at most ``timeout_s`` [s] for the last acknowledgements."""
+        deadline = time.monotonic() + timeout_s
+        pending = dict(self._outputs)
+        while pending and time.monotonic() < deadline:
+            for name in list(pending):
+                with self._lock:
+                    if self._stop:
+                        return
+                    sent = self._counts[name]
+                if pending[name].wait_for_all_acked(Duration(seconds=0.05)):
+                    with self._lock:
+                        self._acknowledged[name] = max(self._acknowledged[name], sent)
+                    del pending[name]
+
     def _play(self) -> None:
         config = self._params.config
         try:
             if config.wait_for_subscribers:
                 if not self._wait_for_subscribers(config.wait_for_subscribers):
                     return
+            if config.discovery_timeout > 0.0 and self._outputs:
+                if not self._wait_for_discovery(config.discovery_timeout):
+                    return
+            if config.wait_for_subscribers:
                 with self._lock:
                     paused = self._playback.paused
                 self._set_state('paused' if paused else 'playing')
@@ -367,7 +449,10 @@ class ReplayNode(Node):
                 if not again:
                     break
             self._set_state('finished')
-            self.get_logger().info(f'finished: {self._published} messages published')
+            self._await_acknowledgements(self.ACK_WAIT_S)
+            self._publish_state()
+            self.get_logger().info(f'finished: {self._published} messages published; '
+                                   f'acknowledged {self.state()["acknowledged"]}')
         except Exception as error:  # noqa: BLE001 - the thread must end cleanly
             if self.context.ok() and not self._stop:
                 self.get_logger().error(f'playback failed: {error!r}')
@@ -411,6 +496,7 @@ class ReplayNode(Node):
                 self._counts[msg.topic] += 1
                 self._published += 1
                 self._position_ns = msg.log_time_ns - self._reader.start_ns
+            self._update_acknowledged(msg.topic)
         return True
 
     # ----------------------------------------------------------------- shutdown

@@ -7,16 +7,24 @@ from __future__ import annotations
 
 import os
 import signal
+import sys
 import threading
 from typing import Any, Callable, Sequence
 
 import rclpy
+from rclpy.exceptions import (InvalidNamespaceException, InvalidNodeNameException,
+                              InvalidServiceNameException, InvalidTopicNameException)
 from rclpy.executors import ExternalShutdownException
 import rclpy.logging
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from ltmap_ros.core.errors import LtmapError
+from ltmap_ros.ros.checks import one_line
+
+# rclpy's refusals of a name given on the command line or in a parameter: one line, no traceback
+_INPUT_ERRORS = (InvalidNamespaceException, InvalidNodeNameException, InvalidServiceNameException,
+                 InvalidTopicNameException)
 
 
 class ShutdownSignals:
@@ -110,6 +118,28 @@ class ShutdownSignals:
         raise KeyboardInterrupt
 
 
+def params_file_problem(args: Sequence[str]) -> str | None:
+    """Return why a ``--params-file`` of the command line cannot be read, or None.
+
+    rcl would refuse it too, with a traceback and a line of its own; this names the file.
+
+    :param args: the command line.
+    :returns: ``'--params-file PATH: reason'``, or None if every one is a readable file.
+    """
+    for flag, value in zip(args, args[1:]):
+        if flag != '--params-file':
+            continue
+        if not os.path.isfile(value):
+            what = 'is not a file' if os.path.exists(value) else 'does not exist'
+            return f'--params-file {value}: {what}'
+        try:
+            with open(value, 'rb') as stream:
+                stream.read(1)
+        except OSError as error:
+            return f'--params-file {value}: cannot be read ({error.strerror or error})'
+    return None
+
+
 def run_node(make_node: Callable[[], Node], args: Sequence[str] | None = None, *,
              publish_on_shutdown: bool = False) -> int:
     """Run a node the Jazzy way and return the process exit code.
@@ -125,11 +155,22 @@ def run_node(make_node: Callable[[], Node], args: Sequence[str] | None = None, *
     :param make_node: builds the node (after ``rclpy.init``).
     :param args: command line (default: ``sys.argv``), including ``--ros-args ...``.
     :param publish_on_shutdown: keep the context valid until the node is destroyed.
-    :returns: 0 on a clean shutdown, 1 if the node could not be built from its parameters.
+    :returns: 0 on a clean shutdown, 1 if the node could not be built from its parameters
+        (one line ``cannot start: <input>: <reason>``, no traceback).
     """
     signals = ShutdownSignals() if publish_on_shutdown else None
-    rclpy.init(args=None if args is None else list(args),
-               signal_handler_options=None if signals is None else SignalHandlerOptions.NO)
+    command_line = list(sys.argv if args is None else args)
+    problem = params_file_problem(command_line)
+    if problem is not None:
+        print(f'cannot start: {problem}', file=sys.stderr)
+        return 1
+    try:
+        rclpy.init(args=command_line,
+                   signal_handler_options=None if signals is None else SignalHandlerOptions.NO)
+    except Exception as error:  # noqa: BLE001 - rcl refuses the command line: say so, once
+        print(f'cannot start: the command line {" ".join(command_line[1:])!r}: '
+              f'{one_line(str(error))}', file=sys.stderr)
+        return 1
     node: Node | None = None
     code = 0
     try:
@@ -141,9 +182,9 @@ def run_node(make_node: Callable[[], Node], args: Sequence[str] | None = None, *
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except LtmapError as error:
+    except (LtmapError, *_INPUT_ERRORS) as error:
         if rclpy.ok():
-            rclpy.logging.get_logger('ltmap_ros').fatal(f'cannot start: {error}')
+            rclpy.logging.get_logger('ltmap_ros').fatal(f'cannot start: {one_line(str(error))}')
             code = 1
     except Exception:
         if rclpy.ok():  # a real failure, not a signal that arrived while the node was built

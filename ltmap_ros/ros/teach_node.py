@@ -11,8 +11,14 @@ Parameters: the table :class:`ltmap_ros.teach.TeachParameters` (``config/teach.y
 
 from __future__ import annotations
 
+from datetime import datetime
+import os
+from pathlib import Path
+import tempfile
 import threading
 from typing import Any, Sequence
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
 from geometry_msgs.msg import Point
 from nav_msgs.msg import Odometry
@@ -25,10 +31,11 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
-from ltmap_ros.core.errors import LtmapError
+from ltmap_ros.core.errors import LtmapError, MapFormatError
 from ltmap_ros.pairing import CompassSample, StampPairing
+from ltmap_ros.ros.checks import check_writable_folder, checked_topic
 from ltmap_ros.ros.conversions import image_to_gray, imu_yaw, json_message, odometry_yaw, time_ns
-from ltmap_ros.ros.diagnostics import ErrorCounter
+from ltmap_ros.ros.diagnostics import ErrorCounter, flat_values
 from ltmap_ros.ros.parameters import NodeParameters
 from ltmap_ros.ros.qos import latched_qos, sensor_qos
 from ltmap_ros.ros.runner import run_node
@@ -71,17 +78,30 @@ class TeachNode(Node):
             Node.destroy_node(self)
             raise
 
+    # how often ~/state and /diagnostics are refreshed when nothing else publishes them [s]
+    STATE_PERIOD_S = 1.0
+
     def _setup(self) -> None:
         self._lock = threading.RLock()
         self._params = NodeParameters(self, TeachParameters, self._on_parameters)
         params = self._params.config
+        # what can only fail later is checked now: one line and exit 1, not a lost map
+        check_writable_folder('map_path', params.map_path)
+        for name in ('image_topic', 'odom_topic', 'imu_topic'):
+            checked_topic(self, name, getattr(params, name))
         self._session = TeachSession.from_parameters(params)
+        self._stamp_faults = ErrorCounter(self.get_logger(), 'checking stamps')
         # reliable input: every image waits for its own compass reading, however late it comes
         # (nothing is dropped); a live camera (best effort) waits at most the default time
-        self._pairing: StampPairing[tuple[Any, int]] = (
-            StampPairing(max_wait=None) if params.image_reliability == 'reliable'
-            else StampPairing())
-        self._odometry: StampPairing[None] = StampPairing()   # positions only (other compasses)
+        self._pairing: StampPairing[tuple[Any, int]] = StampPairing(
+            max_wait=None if params.image_reliability == 'reliable' else 0.5,
+            max_jump=params.stamp_jump_s, clock_offset=params.clock_offset_s,
+            on_event=self._on_stamp_fault)
+        # positions only (other compasses); with the odometry compass its faults are the
+        # pairing's own, counted once
+        self._odometry: StampPairing[None] = StampPairing(
+            max_jump=params.stamp_jump_s,
+            on_event=None if params.compass == 'odometry' else self._on_stamp_fault)
         self._bad_images = ErrorCounter(self.get_logger(), 'reading an image')
         self._bad_compass = ErrorCounter(self.get_logger(), 'reading a compass message')
         self._errors = ErrorCounter(self.get_logger(), 'teaching a frame')
@@ -89,8 +109,10 @@ class TeachNode(Node):
         self._images = 0
         self._no_compass = 0
         self._saved: str | None = None
+        self._save_error: str | None = None
         self._destroyed = False
         self._state_pub = self.create_publisher(String, '~/state', latched_qos())
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._marker_pub = self.create_publisher(MarkerArray, '~/viewframes', latched_qos())
         qos = image_qos(params.image_reliability)
         # odometry: the compass (compass odometry) and the viewframe positions (any compass)
@@ -100,6 +122,7 @@ class TeachNode(Node):
         image_type = CompressedImage if params.compressed else Image
         self.create_subscription(image_type, params.image_topic, self._on_image, qos)
         self.create_service(Trigger, '~/save_map', self._on_save_map)
+        self.create_timer(self.STATE_PERIOD_S, self._publish_state)
         self.get_logger().info(
             f'teaching from {params.image_topic} ({image_type.__name__}, '
             f'{params.image_reliability}), compass {params.compass}; map -> {params.map_path}')
@@ -148,6 +171,19 @@ class TeachNode(Node):
             return
         with self._lock:
             self._teach(self._pairing.add_compass(sample))
+
+    def _on_stamp_fault(self, kind: str, text: str) -> None:
+        self._stamp_faults.record(LtmapError(f'{kind}: {text}'))
+
+    def stamp_faults(self) -> dict[str, int]:
+        """Return the stamp faults counted so far, by kind (:data:`STAMP_EVENTS`)."""
+        with self._lock:
+            counts = dict(self._pairing.events)
+            if self._params.config.compass != 'odometry':
+                for kind, count in self._odometry.events.items():
+                    if kind.startswith('compass_'):
+                        counts['odometry_' + kind[len('compass_'):]] = count
+            return counts
 
     def _compass_topic(self) -> str:
         params = self._params.config
@@ -198,9 +234,15 @@ class TeachNode(Node):
             response.success = False
             response.message = f'saving the map failed: {error}'
             return response
-        response.success = path is not None
-        response.message = f'saved {self._summary_text()} to {path}' if path else \
-            'nothing to save: no viewframe taught yet'
+        response.success = path is not None and path == self._params.config.map_path
+        if path is None:
+            response.message = 'nothing to save: no viewframe taught yet'
+        elif response.success:
+            response.message = f'saved {self._summary_text()} to {path}'
+        else:
+            response.message = (f'saving to {self._params.config.map_path} failed '
+                                f'({self._save_error}); saved {self._summary_text()} to {path} '
+                                'instead')
         return response
 
     def save_map(self) -> str | None:
@@ -209,8 +251,12 @@ class TeachNode(Node):
         Images still waiting for their compass reading are taught first; ``prune_level`` is
         applied as ``ltmap teach`` applies it. Teaching can go on afterwards.
 
-        :returns: the path written, or None when the map holds no viewframe.
-        :raises MapFormatError: if the file cannot be written.
+        If ``map_path`` cannot be written (its folder was removed, the disk is full...), the
+        map is saved to a fallback path (:meth:`fallback_paths`) and an error names both.
+
+        :returns: the path written (``map_path``, or the fallback), or None when the map holds
+            no viewframe.
+        :raises MapFormatError: if neither ``map_path`` nor any fallback can be written.
         """
         with self._lock:
             params = self._params.config
@@ -220,13 +266,43 @@ class TeachNode(Node):
                 return None
             if params.prune_level:
                 self._session.prune(params.prune_level)
-            self._session.save(params.map_path)
-            self._saved = params.map_path
-            self._shutdown_safe_logger().info(
-                f'saved {self._summary_text()} to {params.map_path}')
+            logger = self._shutdown_safe_logger()
+            path = params.map_path
+            try:
+                self._session.save(path)
+                self._save_error = None
+            except (OSError, MapFormatError) as error:
+                self._save_error = f'{type(error).__name__}: {error}'
+                path = self._save_fallback(error)
+                logger.error(f'saving the map to {params.map_path} failed '
+                             f'({self._save_error}); saved it to {path} instead')
+            else:
+                logger.info(f'saved {self._summary_text()} to {path}')
+            self._saved = path
             self._publish_markers()
             self._publish_state()
-            return params.map_path
+            return path
+
+    def fallback_paths(self) -> list[Path]:
+        """Return where the map goes when ``map_path`` cannot be written, in order.
+
+        ``<stem>.rescued-<date-time>-<pid>.ltmap`` in the working folder, then in the system's
+        temporary folder.
+        """
+        stem = Path(self._params.config.map_path).stem or 'route'
+        name = f'{stem}.rescued-{datetime.now():%Y%m%d-%H%M%S}-{os.getpid()}.ltmap'
+        return [Path.cwd() / name, Path(tempfile.gettempdir()) / name]
+
+    def _save_fallback(self, first: BaseException) -> str:
+        errors = [f'{self._params.config.map_path}: {first}']
+        for candidate in self.fallback_paths():
+            try:
+                self._session.save(str(candidate))
+            except (OSError, MapFormatError) as error:
+                errors.append(f'{candidate}: {error}')
+                continue
+            return str(candidate)
+        raise MapFormatError('the map could not be saved anywhere: ' + '; '.join(errors))
 
     def destroy_node(self) -> None:
         """Save the map (shutdown by SIGINT/SIGTERM ends here) and destroy the node."""
@@ -260,8 +336,10 @@ class TeachNode(Node):
                           'waiting': self._pairing.waiting,
                           'bad_images': self._bad_images.count,
                           'bad_compass': self._bad_compass.count,
+                          'stamp_faults': self.stamp_faults(),
                           'errors': self._errors.count, 'map_path': self._params.config.map_path,
-                          'saved': self._saved,
+                          'saved': self._saved, 'save_error': self._save_error,
+                          'unknown_parameters': list(self._params.unknown),
                           'prune_level': self._params.config.prune_level,
                           'max_entries': self._params.config.max_entries})
             return state
@@ -272,8 +350,28 @@ class TeachNode(Node):
                 f'{s["bytes"]} bytes')
 
     def _publish_state(self) -> None:
-        if self.context.ok():
-            self._state_pub.publish(json_message(self.summary()))
+        if not self.context.ok():
+            return
+        state = self.summary()
+        self._state_pub.publish(json_message(state))
+        self._diagnostics_pub.publish(self._diagnostics(state))
+
+    def _diagnostics(self, state: dict[str, Any]) -> DiagnosticArray:
+        """Return ``state`` as /diagnostics: WARN while images wait for a missing compass."""
+        status = DiagnosticStatus()
+        status.name = f'{self.get_name()}: teaching'
+        status.hardware_id = str(state['map_path'])
+        held = not self._pairing.readings and self._pairing.waiting > 1
+        status.level = DiagnosticStatus.WARN if held or state['save_error'] else \
+            DiagnosticStatus.OK
+        status.message = (f'{state["viewframes"]} viewframes'
+                          + (', images held: no compass message yet' if held else '')
+                          + (f', save failed: {state["save_error"]}' if state['save_error']
+                             else ''))
+        status.values = [KeyValue(key=key, value=value) for key, value in flat_values(state)]
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        return msg
 
     def _publish_markers(self) -> None:
         """Publish the viewframe positions (where odometry gave them) as markers."""
