@@ -286,17 +286,19 @@ class TeachNode(Node):
     def fallback_paths(self) -> list[Path]:
         """Return where the map goes when ``map_path`` cannot be written, in order.
 
-        ``<stem>.rescued-<date-time>-<pid>.ltmap`` in the working folder, then in the system's
-        temporary folder.
+        ``<stem>.rescued-<date-time>-<pid>.ltmap`` in ``$ROS_HOME`` (default ``~/.ros``, where
+        ROS keeps its logs), then in the system's temporary folder (``$TMPDIR``).
         """
         stem = Path(self._params.config.map_path).stem or 'route'
         name = f'{stem}.rescued-{datetime.now():%Y%m%d-%H%M%S}-{os.getpid()}.ltmap'
-        return [Path.cwd() / name, Path(tempfile.gettempdir()) / name]
+        ros_home = Path(os.environ.get('ROS_HOME') or Path.home() / '.ros').expanduser()
+        return [ros_home / name, Path(tempfile.gettempdir()) / name]
 
     def _save_fallback(self, first: BaseException) -> str:
         errors = [f'{self._params.config.map_path}: {first}']
         for candidate in self.fallback_paths():
             try:
+                candidate.parent.mkdir(parents=True, exist_ok=True)
                 self._session.save(str(candidate))
             except (OSError, MapFormatError) as error:
                 errors.append(f'{candidate}: {error}')
