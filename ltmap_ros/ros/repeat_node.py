@@ -72,7 +72,7 @@ def limited_command(command: VelocityCommand, config: RepeatConfig) -> VelocityC
 class RepeatNode(Node):
     """The repeat controller as a node; see the module docstring.
 
-    ``/diagnostics`` is published on every change of state and at least every
+    ``~/state`` and ``/diagnostics`` are published on every change of state and at least every
     :attr:`DIAGNOSTICS_PERIOD_S` (the diagnostic_updater convention of 1 Hz).
 
     :param node_name: node name (``repeat``: the section of ``config/repeat.yaml``).
@@ -255,7 +255,7 @@ class RepeatNode(Node):
                         f'no image for {self._controller.config.image_timeout} s: stopping')
                 self._publish_state()
             elif now - self._diagnosed >= self.DIAGNOSTICS_PERIOD_S or now < self._diagnosed:
-                self._publish_diagnostics()
+                self._publish_state()      # ~/state stays fresh too, not only /diagnostics
 
     def _publish_command(self, command: VelocityCommand) -> None:
         if not self.context.ok():
