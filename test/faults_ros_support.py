@@ -305,13 +305,15 @@ class KillResult:
     viewframes_seen: list[int]
     failures: list[str]
     in_write: int = 0       # kills that left a temporary file: they landed inside a write
+    undelivered: list[str] = field(default_factory=list)  # attempts whose images never came
 
 
 def kill_teach_while_saving(folder: Path, bag: Path, kills: int, seed: int = 0,
                             window_s: float = 0.3) -> KillResult:
     """SIGKILL teach processes at random moments while they save, ``kills`` times.
 
-    Each process teaches a different number of the bag's first images (compass none), then
+    Each process teaches a different number of the bag's first images (compass none; an
+    attempt whose images never arrive is not a kill, see ``undelivered``), then
     is asked to save on ``~/save_map`` again and again and is killed a random time (within
     ``window_s``) after its first save; after each kill the map at ``map_path`` must load and
     hold the viewframes of the map saved before (the old one) or of this process (the new).
@@ -326,45 +328,33 @@ def kill_teach_while_saving(folder: Path, bag: Path, kills: int, seed: int = 0,
     rng = random.Random(seed)
     messages = [deserialize_message(raw.data, Image) for raw in _images_of(bag)]
     path = folder / 'killed.ltmap'
-    args = ros_args(parameters={'map_path': str(path), 'compass': 'none',
-                                'camera_yaml': str(bag / 'camera.yaml'),
-                                'image_reliability': 'reliable', **SMALL})
     result = KillResult(0, [], [], [])
     old: int | None = None
     with RosTestContext() as ros:
         helper = ros.node('kill_probe')
-        publisher = helper.create_publisher(Image, IMAGES, image_qos('reliable'))
         save = helper.create_client(Trigger, '/teach/save_map')
-        for k in range(kills):
+        attempt = 0
+        while result.kills < kills and attempt < 2 * kills:
+            attempt += 1
+            k = result.kills
             count = rng.randint(2, min(8, len(messages)))
+            # a topic of its own: a killed subscriber stays matched until its lease expires
+            topic = f'/kill_{attempt}/image'
+            args = ros_args(parameters={'map_path': str(path), 'compass': 'none',
+                                        'camera_yaml': str(bag / 'camera.yaml'),
+                                        'image_topic': topic, 'image_reliability': 'reliable',
+                                        **SMALL})
+            publisher = helper.create_publisher(Image, topic, image_qos('reliable'))
             states = Collector(helper, String, '/teach/state', latched_qos())
-            with NodeProcess('teach', args, folder, log_name=f'teach_{k % 3}') as teach:
-                if not wait_for(lambda: publisher.get_subscription_count() > 0, 60.0):
-                    result.failures.append(f'kill {k}: teach never subscribed: {teach.tail()}')
-                    continue
-                for msg in messages[:count]:
-                    publisher.publish(msg)
-                if states.wait_until(lambda m: parse_json_message(m)['frames'] == count,
-                                     60.0) is None:
-                    result.failures.append(f'kill {k}: teach never taught: {teach.tail()}')
-                    continue
-                assert save.wait_for_service(timeout_sec=60.0)
-                first = save.call_async(Trigger.Request())
-                if not ros.wait_for_future(first, 60.0) or not first.result().success:
-                    result.failures.append(f'kill {k}: the first save failed: {teach.tail()}')
-                    continue
-                new = parse_json_message(states.wait_until(
-                    lambda m: parse_json_message(m)['saved'] is not None, 10.0))['viewframes']
-                # saves back to back, killed at a random moment among them
-                calls, until = 0, time.monotonic() + rng.uniform(0.0, window_s)
-                while time.monotonic() < until:
-                    save.call_async(Trigger.Request())
-                    calls += 1
-                    time.sleep(0.002)
-                teach.process.kill()
-                teach.process.wait(timeout=30.0)
-                result.kills += 1
-                result.saves_before_kill.append(calls)
+            try:
+                new = _teach_save_and_kill(ros, helper, save, publisher, states, args, folder,
+                                           messages[:count], rng.uniform(0.0, window_s),
+                                           f'teach_{k % 3}', result, attempt)
+            finally:
+                helper.destroy_subscription(states.subscription)
+                helper.destroy_publisher(publisher)
+            if new is None:
+                continue
             leftovers = [f for f in folder.glob(f'.{path.name}.*') if f.is_file()]
             result.in_write += bool(leftovers)
             for leftover in leftovers:
@@ -379,8 +369,59 @@ def kill_teach_while_saving(folder: Path, bag: Path, kills: int, seed: int = 0,
                 result.failures.append(f'kill {k}: {seen} viewframes: neither old ({old}) nor '
                                        f'new ({new})')
             old = seen
-            helper.destroy_subscription(states.subscription)
     return result
+
+
+def _teach_save_and_kill(ros: RosTestContext, helper: Any, save: Any, publisher: Any,
+                         states: Collector, args: list[str], folder: Path, messages: list[Any],
+                         delay_s: float, log_name: str, result: KillResult,
+                         attempt: int) -> int | None:
+    """Start teach, teach ``messages``, save, save again and again, SIGKILL it.
+
+    :returns: the viewframes of its map (the new one), or None if it was killed before its
+        first save (nothing to check: the images never came, or the first save failed).
+    """
+    with NodeProcess('teach', args, folder, log_name=log_name) as teach:
+        try:
+            if not wait_for(lambda: publisher.get_subscription_count() > 0, 60.0):
+                result.failures.append(f'attempt {attempt}: teach never subscribed: '
+                                       f'{teach.tail()}')
+                return None
+            for msg in messages:
+                publisher.publish(msg)
+            if states.wait_until(lambda m: parse_json_message(m)['frames'] == len(messages),
+                                 20.0) is None:
+                # the images never arrived (seen 3 times in 50 under load): not a kill
+                last = states.last()
+                result.undelivered.append(f'attempt {attempt}: {len(states)} states, last '
+                                          f'{None if last is None else last.data}')
+                return None
+            assert save.wait_for_service(timeout_sec=60.0)
+            first = save.call_async(Trigger.Request())
+            if not ros.wait_for_future(first, 60.0) or not first.result().success:
+                result.failures.append(f'attempt {attempt}: the first save failed: '
+                                       f'{teach.tail()}')
+                return None
+            saved = states.wait_until(lambda m: parse_json_message(m)['saved'] is not None,
+                                      10.0)
+            if saved is None:
+                result.failures.append(f'attempt {attempt}: no state after the first save')
+                return None
+            # saves back to back, killed at a random moment among them
+            calls, until = 0, time.monotonic() + delay_s
+            while time.monotonic() < until:
+                save.call_async(Trigger.Request())
+                calls += 1
+                time.sleep(0.002)
+            teach.process.kill()
+            teach.process.wait(timeout=30.0)
+            result.kills += 1
+            result.saves_before_kill.append(calls)
+            return int(parse_json_message(saved)['viewframes'])
+        finally:
+            if teach.running():      # never a SIGINT: its shutdown save would change the map
+                teach.process.kill()
+                teach.process.wait(timeout=30.0)
 
 
 # ------------------------------------------------------------------------------ the CLI
@@ -402,6 +443,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == 'kill':
             killed = kill_teach_while_saving(folder, clean, args.kills, args.seed)
             print(json.dumps({'kills': killed.kills, 'in_write': killed.in_write,
+                              'undelivered': len(killed.undelivered),
                               'failures': killed.failures,
                               'viewframes_seen': sorted(set(killed.viewframes_seen))}))
             return 1 if killed.failures or killed.kills < args.kills else 0
