@@ -48,7 +48,7 @@
     # Before the first message, wait at most this long for discovery to match the subscribers that
     # are already running (until every played topic has one and no more come for a moment), so none
     # of them misses the first messages; 0 starts at once [s]. (float, [0.0, 600.0], read-only)
-    discovery_timeout: 3.0
+    discovery_timeout: 5.0
     # Start paused; call ~/resume to play. (bool, read-only)
     start_paused: false
     # How often ~/state is refreshed while playing; it is also published on every change of state

@@ -195,7 +195,7 @@ class ReplayParameters:
         0, 'Wait until the played topics have at least this many subscriptions in total '
         'before playing; 0 starts at once.', unit='count', low=0, high=1000, runtime='never')
     discovery_timeout: float = parameter(
-        3.0, 'Before the first message, wait at most this long for discovery to match the '
+        5.0, 'Before the first message, wait at most this long for discovery to match the '
         'subscribers that are already running (until every played topic has one and no more '
         'come for a moment), so none of them misses the first messages; 0 starts at once.',
         unit='s', low=0.0, high=600.0, runtime='never')

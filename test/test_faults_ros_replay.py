@@ -38,7 +38,8 @@ def test_a_running_subscriber_gets_the_first_messages_and_state_says_acknowledge
                 and parse_json_message(m)['acknowledged'] == {'/first': 10, '/second': 5},
                 DEADLINE_S)
             assert done is not None, (states.last(), replay.output())
-            assert first.wait(10, DEADLINE_S) and second.wait(5, DEADLINE_S)
+            assert first.wait(10, DEADLINE_S) and second.wait(5, DEADLINE_S), (
+                done.data, len(first), len(second), replay.output())
             assert replay.stop() == 0, replay.output()
         took = time.monotonic() - started
     assert [m.data for m in first.messages] == [f'/first {i}' for i in range(10)]
@@ -46,6 +47,7 @@ def test_a_running_subscriber_gets_the_first_messages_and_state_says_acknowledge
     state = parse_json_message(done)
     assert state['acknowledged'] == {'/first': 10, '/second': 5}
     assert state['subscribers'] == {'/first': 1, '/second': 1}
+    assert state['unmatched'] == {'/first': 0, '/second': 0}
     assert took < DEADLINE_S
 
 
@@ -61,5 +63,6 @@ def test_the_wait_for_discovery_is_bounded(tmp_path: Path) -> None:
             assert playing is not None, (states.last(), replay.output())
             state = parse_json_message(playing)
             assert replay.stop() == 0
-    assert state['acknowledged'] == {'/lonely': 3}      # nobody to wait for: all "acked"
+    assert state['acknowledged'] == {'/lonely': 0}      # nobody there to acknowledge
     assert state['subscribers'] == {'/lonely': 0}
+    assert state['unmatched'] == {'/lonely': 3}

@@ -240,6 +240,7 @@ class ReplayNode(Node):
         self._counts = dict.fromkeys(self._plan.topics, 0)
         self._acknowledged = dict.fromkeys(self._plan.topics, 0)
         self._matched = dict.fromkeys(self._plan.topics, 0)
+        self._unmatched = dict.fromkeys(self._plan.topics, 0)   # sent with nobody matched
         self._published = 0
         self._loops = 0
         self._position_ns = 0
@@ -297,12 +298,13 @@ class ReplayNode(Node):
         :returns: ``{"state": waiting|playing|paused|finished|stopped, "bag": str,
             "published": int, "topics": {resolved topic name: count}, "acknowledged":
             {resolved topic name: messages every matched subscriber acknowledged},
-            "subscribers": {resolved topic name: matched subscriptions}, "skipped": {recorded
-            name: reason}, "loops": int, "position_s": float, "duration_s": float,
-            "rate": float, "errors": int}``. ``acknowledged`` is a lower bound, checked after
-            every message and at the end (for a reliable topic, at most ``discovery_timeout``
-            for the last acknowledgements); best-effort subscribers acknowledge nothing, so
-            for them it counts what was sent.
+            "subscribers": {resolved topic name: matched subscriptions}, "unmatched":
+            {resolved topic name: messages sent while no subscriber was matched},
+            "skipped": {recorded name: reason}, "loops": int, "position_s": float,
+            "duration_s": float, "rate": float, "errors": int}``. ``acknowledged`` is a lower
+            bound of the messages sent while a subscriber was matched, checked after every
+            message and at the end (at most :attr:`ACK_WAIT_S` for the last ones);
+            best-effort subscribers acknowledge nothing, so for them it counts what was sent.
         """
         with self._lock:
             return {
@@ -314,6 +316,8 @@ class ReplayNode(Node):
                                  for name, count in self._acknowledged.items()},
                 'subscribers': {self._outputs[name].topic_name: count
                                 for name, count in self._matched.items()},
+                'unmatched': {self._outputs[name].topic_name: count
+                              for name, count in self._unmatched.items()},
                 'skipped': dict(self._plan.skipped), 'loops': self._loops,
                 'position_s': self._position_ns * 1e-9,
                 'duration_s': self._reader.duration_s, 'rate': self._playback.rate,
@@ -398,11 +402,14 @@ class ReplayNode(Node):
         """Record that every message so far of ``name`` was acknowledged, if it was."""
         publisher = self._outputs[name]
         with self._lock:
-            sent = self._counts[name]
-        if publisher.wait_for_all_acked(Duration(seconds=0)):
+            sent = self._counts[name] - self._unmatched[name]
+        matched = publisher.get_subscription_count()
+        # with no subscriber matched, "all acknowledged" is true of nobody: not counted
+        if matched and publisher.wait_for_all_acked(Duration(seconds=0)):
             with self._lock:
                 self._acknowledged[name] = max(self._acknowledged[name], sent)
-                self._matched[name] = publisher.get_subscription_count()
+        with self._lock:
+            self._matched[name] = matched
 
     # Longest wait for the last acknowledgements once the bag is played [s]: a subscriber in
     # another process acknowledges on the writer's next heartbeat, every 3 s by default in
@@ -418,7 +425,10 @@ class ReplayNode(Node):
                 with self._lock:
                     if self._stop:
                         return
-                    sent = self._counts[name]
+                    sent = self._counts[name] - self._unmatched[name]
+                if not pending[name].get_subscription_count():
+                    del pending[name]
+                    continue
                 if pending[name].wait_for_all_acked(Duration(seconds=0.05)):
                     with self._lock:
                         self._acknowledged[name] = max(self._acknowledged[name], sent)
@@ -486,6 +496,7 @@ class ReplayNode(Node):
                 if not self._sleep_until(wake_ns):
                     return False
             try:
+                matched = self._outputs[msg.topic].get_subscription_count()
                 self._outputs[msg.topic].publish(msg.data)
             except Exception as error:  # noqa: BLE001 - count it and carry on
                 if not self.context.ok():
@@ -494,6 +505,7 @@ class ReplayNode(Node):
                 continue
             with self._lock:
                 self._counts[msg.topic] += 1
+                self._unmatched[msg.topic] += not matched
                 self._published += 1
                 self._position_ns = msg.log_time_ns - self._reader.start_ns
             self._update_acknowledged(msg.topic)
