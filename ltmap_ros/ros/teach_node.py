@@ -4,8 +4,12 @@ A thin shell over :class:`ltmap_ros.teach.TeachSession`, the class ``ltmap teach
 subscribes the images (``sensor_msgs/Image``, or ``CompressedImage`` with ``compressed``) and
 ``/odom`` or ``/imu`` as compass, pairs every image with the compass message of its stamp, and
 feeds the session. Service ``~/save_map`` (std_srvs/Trigger); the map is also saved atomically
-on shutdown (SIGINT, SIGTERM). Publishes ``~/state`` (std_msgs/String JSON, transient-local)
-and, where positions are known (odometry), ``~/viewframes`` (visualization_msgs/MarkerArray).
+on shutdown (SIGINT, SIGTERM), to a fallback path if ``map_path`` cannot be written. Publishes
+``~/state`` (std_msgs/String JSON, transient-local) and ``/diagnostics`` on every frame and
+every second, and, where positions are known (odometry), ``~/viewframes``
+(visualization_msgs/MarkerArray). Bad messages and stamps are counted there (see
+:class:`ltmap_ros.pairing.StampPairing`); what can be checked at start-up (``map_path``'s
+folder, topic names) is.
 Parameters: the table :class:`ltmap_ros.teach.TeachParameters` (``config/teach.yaml``).
 """
 
@@ -19,7 +23,6 @@ import threading
 from typing import Any, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-
 from geometry_msgs.msg import Point
 from nav_msgs.msg import Odometry
 import numpy as np
