@@ -217,6 +217,7 @@ class SoakResult:
     repeat_state_age_s: float
     teach_map: Path
     outputs: dict[str, str]
+    images_per_pass: int = 0
 
 
 def soak(folder: Path, bag: Path, reference: Path, seconds: float, rate: float = 2.0,
@@ -286,7 +287,8 @@ def soak(folder: Path, bag: Path, reference: Path, seconds: float, rate: float =
         teach=diagnostic_values(diagnostics, 'teach: teaching') or {},
         repeat=diagnostic_values(diagnostics, 'repeat: route following') or {},
         teach_alive=teach_alive, repeat_alive=repeat_alive, teach_state_age_s=teach_age,
-        repeat_state_age_s=repeat_age, teach_map=taught, outputs=outputs)
+        repeat_state_age_s=repeat_age, teach_map=taught, outputs=outputs,
+        images_per_pass=per_pass)
 
 
 def _images_of(bag: Path) -> Iterator[Any]:
@@ -485,14 +487,31 @@ def soak_problems(result: SoakResult, injected: Injected) -> list[str]:
     checks = [('teach', 'bad_images', int(teach['bad_images']), injected.bad_images * loops),
               ('teach', 'bad_compass', int(teach['bad_compass']), injected.bad_compass * loops),
               ('teach', 'no_compass', int(teach['no_compass']), injected.unpaired * loops),
-              ('teach', 'stamp_faults', stamp_counts(teach), expected),
-              ('repeat', 'bad_images', int(repeat['bad_images']), injected.bad_images * loops),
-              ('repeat', 'stamp_faults', stamp_counts(repeat), expected)]
+              ('teach', 'stamp_faults', stamp_counts(teach), expected)]
+    # repeat takes the freshest image only (best effort, depth 1) and odometry best effort:
+    # on a loaded machine it may never see some messages, bad ones included. Its counts must
+    # be exact when it saw every image; else nothing it counts may exceed what was injected
+    # (a dropped or reordered odometry message is then counted as out of order).
+    faults = stamp_counts(repeat)
+    seen = int(repeat.get('images', 0)) + int(repeat.get('bad_images', 0)) + \
+        faults.get('image_repeated', 0)
+    if seen >= result.images_per_pass * loops:
+        checks += [('repeat', 'bad_images', int(repeat['bad_images']),
+                    injected.bad_images * loops),
+                   ('repeat', 'stamp_faults', faults, expected)]
+    else:
+        over = {kind: count for kind, count in faults.items()
+                if kind != 'compass_out_of_order' and count > expected.get(kind, 0)}
+        if over or int(repeat['bad_images']) > injected.bad_images * loops or not faults:
+            problems.append(f'repeat (saw {seen} of {result.images_per_pass * loops} images) '
+                            f'counted {faults}, bad_images {repeat["bad_images"]}; injected '
+                            f'{expected}, bad_images {injected.bad_images * loops}')
     for node, key, got, wanted in checks:
         if got != wanted:
             problems.append(f'{node} {key}: {got}, injected {wanted}')
     # repeat also counts the image from another clock as one without a compass reading
-    if int(repeat['bad_compass']) < (injected.bad_compass + injected.unpaired) * loops:
+    if seen >= result.images_per_pass * loops and \
+            int(repeat['bad_compass']) < (injected.bad_compass + injected.unpaired) * loops:
         problems.append(f'repeat bad_compass: {repeat["bad_compass"]}, injected '
                         f'{(injected.bad_compass + injected.unpaired) * loops}')
     return problems

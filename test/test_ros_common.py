@@ -176,6 +176,30 @@ def test_broken_images_raise_message_error() -> None:
         conversions.array_to_image(np.zeros((2, 2, 3), np.uint8), encoding='mono8')
 
 
+def test_nodes_refuse_an_image_that_does_not_fit_the_camera_before_decoding() -> None:
+    # the teach and repeat nodes pass their camera's size: a compressed image claiming
+    # another size (a decompression bomb, or the wrong camera) is refused from its header
+    gray = np.zeros((48, 64), dtype=np.uint8)
+    png = conversions.gray_to_compressed(gray, image_format='png')
+    np.testing.assert_array_equal(conversions.image_to_gray(png, (64, 48)), gray)
+    with pytest.raises(MessageError, match='64x48|64 x 48|expected'):
+        conversions.image_to_gray(png, (640, 640))
+    with pytest.raises(MessageError):
+        conversions.image_to_gray(conversions.array_to_image(gray), (640, 640))
+
+    @dataclass
+    class Camera:
+        width: int
+        height: int
+
+    @dataclass
+    class Extractor:
+        camera: Camera
+
+    assert conversions.camera_size(Extractor(Camera(640, 480))) == (640, 480)
+    assert conversions.camera_size(None) is None
+
+
 def test_gray_from_colour_and_compressed(rng: np.random.Generator) -> None:
     gray = rng.integers(0, 256, size=(16, 24), dtype=np.uint8)
     back = conversions.image_to_gray(conversions.array_to_image(gray))

@@ -29,7 +29,20 @@ IMAGE_ENCODINGS: dict[str, tuple[int, str]] = {
 }
 
 
-def image_to_gray(msg: Image | CompressedImage) -> np.ndarray:
+def camera_size(extractor: Any) -> tuple[int, int] | None:
+    """Return ``(width, height)`` [px] of a landmark extractor's camera, or None if unknown.
+
+    :param extractor: an ``OrbLandmarkExtractor`` (or anything with a ``camera``), or None.
+    :returns: the image size the camera model expects.
+    """
+    camera = getattr(extractor, 'camera', None)
+    if camera is None:
+        return None
+    return int(camera.width), int(camera.height)
+
+
+def image_to_gray(msg: Image | CompressedImage,
+                  expected_size: tuple[int, int] | None = None) -> np.ndarray:
     """Return an Image or CompressedImage message as (H, W) uint8 grey levels.
 
     The conversion is :func:`ltmap_ros.bag.messages.image_from_message`, the one ``ltmap
@@ -37,6 +50,8 @@ def image_to_gray(msg: Image | CompressedImage) -> np.ndarray:
     the node exactly the pixels the offline tools see.
 
     :param msg: the image message (any encoding that function supports).
+    :param expected_size: ``(width, height)`` [px] of the camera: an image of another size is
+        refused from its header, before anything is decoded (no decompression bombs).
     :returns: (H, W) uint8 array.
     :raises MessageError: if the data does not match the size and encoding the message
         claims, the encoding is unsupported, or compressed bytes do not decode.
@@ -46,7 +61,7 @@ def image_to_gray(msg: Image | CompressedImage) -> np.ndarray:
 
     msgtype = COMPRESSED_IMAGE if isinstance(msg, CompressedImage) else IMAGE
     try:
-        return image_from_message(msg, msgtype)
+        return image_from_message(msg, msgtype, expected_size=expected_size)
     except BagError as error:
         raise MessageError(str(error)) from error
 

@@ -33,8 +33,8 @@ from ltmap_ros.pairing import CompassSample, StampPairing
 from ltmap_ros.repeat import (controller_from_parameters, REPEAT_NODE_NAME, RepeatConfig,
                               RepeatController, RepeatParameters, VelocityCommand)
 from ltmap_ros.ros.checks import checked_topic
-from ltmap_ros.ros.conversions import (image_to_gray, imu_yaw, json_message, make_twist,
-                                       odometry_yaw, time_ns)
+from ltmap_ros.ros.conversions import (camera_size, image_to_gray, imu_yaw, json_message,
+                                       make_twist, odometry_yaw, time_ns)
 from ltmap_ros.ros.diagnostics import ErrorCounter, flat_values
 from ltmap_ros.ros.parameters import NodeParameters
 from ltmap_ros.ros.qos import command_qos, latched_qos, sensor_qos
@@ -186,7 +186,7 @@ class RepeatNode(Node):
 
     def _on_image(self, msg: Image | CompressedImage) -> None:
         try:
-            gray = image_to_gray(msg)
+            gray = image_to_gray(msg, camera_size(self._extractor))
         except Exception as error:  # noqa: BLE001
             self._bad_images.record(error)
             return

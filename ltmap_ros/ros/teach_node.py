@@ -37,7 +37,8 @@ from visualization_msgs.msg import Marker, MarkerArray
 from ltmap_ros.core.errors import LtmapError, MapFormatError
 from ltmap_ros.pairing import CompassSample, StampPairing
 from ltmap_ros.ros.checks import check_writable_folder, checked_topic
-from ltmap_ros.ros.conversions import image_to_gray, imu_yaw, json_message, odometry_yaw, time_ns
+from ltmap_ros.ros.conversions import (camera_size, image_to_gray, imu_yaw, json_message,
+                                       odometry_yaw, time_ns)
 from ltmap_ros.ros.diagnostics import ErrorCounter, flat_values
 from ltmap_ros.ros.parameters import NodeParameters
 from ltmap_ros.ros.qos import latched_qos, sensor_qos
@@ -135,7 +136,7 @@ class TeachNode(Node):
 
     def _on_image(self, msg: Image | CompressedImage) -> None:
         try:
-            gray = image_to_gray(msg)
+            gray = image_to_gray(msg, camera_size(self._session.extractor))
         except Exception as error:  # noqa: BLE001 - a bad message must not kill the node
             self._bad_images.record(error)
             return
