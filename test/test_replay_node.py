@@ -132,6 +132,31 @@ def test_replays_recorded_bytes_unchanged_with_renames(ros: RosTestContext,
     assert [m.data for m in renamed.messages] == [f'b {i}' for i in range(20)]
 
 
+def test_malformed_messages_are_skipped_and_counted_not_republished(ros: RosTestContext,
+                                                                   tmp_path: Path) -> None:
+    from ltmap_ros.bag.messages import typestore
+    from ltmap_ros.bag.writer import BagWriter
+
+    string = typestore().types['std_msgs/msg/String']
+    bag = tmp_path / 'bag'
+    broken = {3, 7}   # CDR whose string length claims far more bytes than there are
+    with BagWriter(bag) as writer:
+        writer.add_topic('/a', 'std_msgs/msg/String')
+        for i in range(10):
+            data = (b'\x00\x01\x00\x00\xff\xff\x00\x00ab' if i in broken
+                    else string(data=f'/a {i}'))
+            writer.write('/a', 1_000_000_000 + i * 10_000_000, data)
+    probe = ros.node('probe')
+    received = Collector(probe, String, '/a', KEEP_ALL)
+    state = states(ros)
+    start_replay(ros, bag=str(bag), rate=20.0, qos_depth=0, wait_for_subscribers=1)
+    final = wait_state(state, 'finished')
+    assert final['malformed'] == {'/a': 2} and final['published'] == 8
+    assert received.wait(8, DEADLINE_S)
+    assert [m.data for m in received.messages] == [f'/a {i}' for i in range(10)
+                                                   if i not in broken]
+
+
 def test_replays_full_size_images_and_compressed_images_intact(
         ros: RosTestContext, tmp_path: Path, rng: np.random.Generator) -> None:
     from ltmap_ros.bag.messages import compressed_image_message, image_message

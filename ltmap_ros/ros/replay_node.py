@@ -23,7 +23,7 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from ltmap_ros.bag.reader import BagReader
+from ltmap_ros.bag.reader import BagReader, ReadStats
 from ltmap_ros.core.errors import ConfigError
 from ltmap_ros.node_params import ReplayParameters, topic_key
 from ltmap_ros.ros.checks import checked_topic
@@ -231,6 +231,7 @@ class ReplayNode(Node):
         self.create_service(Trigger, '~/pause', self._on_pause)
         self.create_service(Trigger, '~/resume', self._on_resume)
         self._errors = ErrorCounter(self.get_logger(), 'publishing')
+        self._read_stats = ReadStats()   # of the pass being played: malformed messages
         self._lock = threading.Condition()
         self._playback = PlaybackClock(config.rate)
         self._playback.paused = config.start_paused
@@ -300,7 +301,9 @@ class ReplayNode(Node):
             {resolved topic name: messages every matched subscriber acknowledged},
             "subscribers": {resolved topic name: matched subscriptions}, "unmatched":
             {resolved topic name: messages sent while no subscriber was matched},
-            "skipped": {recorded name: reason}, "loops": int, "position_s": float,
+            "skipped": {recorded name: reason}, "malformed": {recorded name: messages of
+            this pass whose CDR bytes do not decode, not published}, "loops": int,
+            "position_s": float,
             "duration_s": float, "rate": float, "errors": int}``. ``acknowledged`` is a lower
             bound of the messages sent while a subscriber was matched, checked after every
             message and at the end (at most :attr:`ACK_WAIT_S` for the last ones);
@@ -318,7 +321,8 @@ class ReplayNode(Node):
                                 for name, count in self._matched.items()},
                 'unmatched': {self._outputs[name].topic_name: count
                               for name, count in self._unmatched.items()},
-                'skipped': dict(self._plan.skipped), 'loops': self._loops,
+                'skipped': dict(self._plan.skipped),
+                'malformed': dict(self._read_stats.skipped), 'loops': self._loops,
                 'position_s': self._position_ns * 1e-9,
                 'duration_s': self._reader.duration_s, 'rate': self._playback.rate,
                 'errors': self._errors.count,
@@ -479,8 +483,11 @@ class ReplayNode(Node):
         next_clock_ns = float(time.monotonic_ns())
         if not self._outputs:
             return True
-        for msg in self._reader.messages(topics=list(self._outputs),
-                                         start_ns=self._start_ns):
+        stats = ReadStats()
+        with self._lock:
+            self._read_stats = stats
+        for msg in self._reader.messages(topics=list(self._outputs), start_ns=self._start_ns,
+                                         skip_bad=True, stats=stats):
             while True:
                 now = time.monotonic_ns()
                 with self._lock:
@@ -509,6 +516,8 @@ class ReplayNode(Node):
                 self._published += 1
                 self._position_ns = msg.log_time_ns - self._reader.start_ns
             self._update_acknowledged(msg.topic)
+        for line in self._reader.damage(stats=stats):
+            self.get_logger().warning(f'bag damage: {line}')
         return True
 
     # ----------------------------------------------------------------- shutdown
