@@ -153,8 +153,8 @@ def test_malformed_messages_are_skipped_and_counted_not_republished(ros: RosTest
     final = wait_state(state, 'finished')
     assert final['malformed'] == {'/a': 2} and final['published'] == 8
     assert received.wait(8, DEADLINE_S)
-    assert [m.data for m in received.messages] == [f'/a {i}' for i in range(10)
-                                                   if i not in broken]
+    expected = [f'/a {i}' for i in range(10) if i not in broken]
+    assert [m.data for m in received.messages] == expected
 
 
 def test_replays_full_size_images_and_compressed_images_intact(
