@@ -132,8 +132,8 @@ def test_replays_recorded_bytes_unchanged_with_renames(ros: RosTestContext,
     assert [m.data for m in renamed.messages] == [f'b {i}' for i in range(20)]
 
 
-def test_malformed_messages_are_skipped_and_counted_not_republished(ros: RosTestContext,
-                                                                   tmp_path: Path) -> None:
+def test_malformed_messages_are_skipped_and_counted_not_republished(
+        ros: RosTestContext, tmp_path: Path) -> None:
     from ltmap_ros.bag.messages import typestore
     from ltmap_ros.bag.writer import BagWriter
 
