@@ -105,6 +105,18 @@ repeat:
     # Weight of the previous homing direction in an exponential filter of the direction (0: no
     # filter). (float, [0.0, 0.99], live)
     homing_smoothing: 0.0
+    # Steer by the translation direction of the epipolar constraint of the matched bearings
+    # (independent of the landmark distances) instead of the secant homing vector, whose direction
+    # leans towards near landmarks (the robot keeps a sideways offset from the taught path). (bool,
+    # live)
+    epipolar_homing: true
+    # Use the epipolar direction while its conditioning (smallest / largest eigenvalue of the
+    # constraint) is at most this; above (too close to the viewframe for the bearings to have
+    # moved), the secant vector. (float, [0.001, 1.0], live)
+    epipolar_max_conditioning: 0.1
+    # Weight of the direction to the viewframe after the target: the robot aims between the two,
+    # along the taught path (0: at the target alone). (float, [0.0, 0.95], live)
+    path_blend: 0.0
     # Publish geometry_msgs/TwistStamped (as Jazzy Nav2 does) instead of geometry_msgs/Twist.
     # (bool, read-only)
     stamped_cmd_vel: true

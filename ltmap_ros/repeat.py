@@ -97,6 +97,15 @@ class RepeatConfig:
         filter of the direction, [0, 1) (0: no filter).
     :param planar: holonomic: keep the command in the horizontal plane (z = 0).
     :param image_timeout: an image older than this stops the robot [s], > 0.
+    :param epipolar_homing: steer by the translation direction of the epipolar constraint
+        of the matched bearings (independent of the landmark distances) rather than by the
+        secant vector, whose direction is biased towards near landmarks (see
+        :func:`steering_direction`).
+    :param epipolar_max_conditioning: the epipolar direction is used while its conditioning
+        (smallest / largest eigenvalue) is at most this, in (0, 1]; above, the secant vector.
+    :param path_blend: weight of the direction to the viewframe after the target in the
+        steering direction, in [0, 1): the robot aims between the two, along the taught path,
+        instead of at the target alone (0).
     """
 
     drive: str = 'differential'
@@ -109,6 +118,9 @@ class RepeatConfig:
     homing_smoothing: float = 0.0
     planar: bool = True
     image_timeout: float = 0.5
+    epipolar_homing: bool = True
+    epipolar_max_conditioning: float = 0.1
+    path_blend: float = 0.0
 
     def __post_init__(self) -> None:
         if self.drive not in DRIVES:
@@ -125,6 +137,12 @@ class RepeatConfig:
                               'allowed (0, 1]')
         if not 0.0 <= self.homing_smoothing < 1.0:
             raise ConfigError(f'homing_smoothing is {self.homing_smoothing}; allowed [0, 1)')
+        if not 0.0 < self.epipolar_max_conditioning <= 1.0:
+            raise ConfigError(f'epipolar_max_conditioning is {self.epipolar_max_conditioning};'
+                              ' allowed (0, 1]')
+        if not 0.0 <= self.path_blend < 1.0:
+            raise ConfigError(f'path_blend is {self.path_blend}; allowed [0, 1)')
+
 
 
 def velocity_command(homing_base: np.ndarray, config: RepeatConfig,
@@ -164,6 +182,34 @@ def velocity_command(homing_base: np.ndarray, config: RepeatConfig,
                            angular=np.array([0.0, 0.0, omega]))
 
 
+def steering_direction(homing: np.ndarray, pairs: tuple[np.ndarray, np.ndarray] | None,
+                       config: RepeatConfig) -> np.ndarray:
+    """Return the (3,) unit direction (map frame) towards a viewframe, from its matched pairs.
+
+    ``epipolar_homing``: the translation direction of the epipolar constraint
+    (:func:`~ltmap_ros.core.homing.translation_homing`), unless it is ill-conditioned
+    (above ``epipolar_max_conditioning``: the robot is too close to the viewframe for the
+    bearings to have moved); otherwise, and without pairs, the secant homing vector's
+    direction. Zeros when neither is defined.
+
+    :param homing: (3,) secant homing vector (map frame).
+    :param pairs: matched ``(stored, seen)`` bearings, two (M, 3) arrays, or None.
+    :param config: ``epipolar_homing``, ``epipolar_max_conditioning``, ``drive`` and
+        ``planar`` (a 3D holonomic robot solves for a 3D direction).
+    """
+    from ltmap_ros.core.homing import translation_homing
+
+    vector = np.asarray(homing, dtype=np.float64).reshape(3)
+    if config.epipolar_homing and pairs is not None:
+        planar = config.drive == 'differential' or config.planar
+        translation = translation_homing(pairs[0], pairs[1], planar=planar)
+        if translation.conditioning <= config.epipolar_max_conditioning:
+            vector = translation.direction
+    norm = float(np.linalg.norm(vector))
+    if not math.isfinite(norm) or norm <= 1e-12:
+        return np.zeros(3)
+    return vector / norm
+
 @dataclass(frozen=True)
 class RepeatStep:
     """What the controller did with one image.
@@ -178,6 +224,8 @@ class RepeatStep:
     :param command: the velocity command for this image.
     :param yaw: yaw used to align the view into the map frame [rad].
     :param landmarks: landmarks extracted from the image.
+    :param steer_map: (3,) unit direction the command followed (map frame; zeros when the
+        command is zero), see :func:`steering_direction`.
     """
 
     state: str
@@ -190,6 +238,7 @@ class RepeatStep:
     command: VelocityCommand
     yaw: float
     landmarks: int
+    steer_map: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
 class RepeatController:
@@ -305,6 +354,9 @@ class RepeatController:
         homing_map = np.asarray(step.homing, dtype=np.float64).reshape(3)
         if not np.all(np.isfinite(homing_map)):
             homing_map = zero3
+        steer_map = np.zeros(3)
+        if self._state == 'following' and np.any(homing_map):
+            steer_map = self._steer(homing_map, step)
         homing_base = yaw_rotation(used_yaw).T @ homing_map
         if self._state in ('arrived', 'lost'):
             self._running = False
@@ -312,12 +364,12 @@ class RepeatController:
         elif self._state != 'following':
             self._command = VelocityCommand.zero()
         else:
-            direction = self._smooth(homing_base)
+            direction = self._smooth(yaw_rotation(used_yaw).T @ steer_map)
             scale = self.config.approach_speed_fraction if self._target == self._goal else 1.0
             self._command = velocity_command(direction, self.config, scale)
         return RepeatStep(self._state, self._target, self._goal, self._similarity,
                           self._matches, homing_map, homing_base, self._command, used_yaw,
-                          len(view))
+                          len(view), steer_map)
 
     def command_at(self, now: float) -> VelocityCommand:
         """Return the command to publish at time ``now`` [s] (the node's timer calls this).
@@ -335,6 +387,21 @@ class RepeatController:
         return self._last_image is None or now - self._last_image > self.config.image_timeout
 
     # -- helpers ------------------------------------------------------------------------------
+    def _steer(self, homing_map: np.ndarray, step: Any) -> np.ndarray:
+        """Return the unit steering direction (map frame): target, blended with the next one."""
+        direction = steering_direction(homing_map, getattr(step, 'pairs', None), self.config)
+        following = np.asarray(getattr(step, 'next_homing', np.zeros(3)),
+                               dtype=np.float64).reshape(3)
+        weight = self.config.path_blend
+        if weight > 0.0 and np.any(following) and np.any(direction):
+            ahead = steering_direction(following, getattr(step, 'next_pairs', None),
+                                       self.config)
+            blended = (1.0 - weight) * direction + weight * ahead
+            norm = float(np.linalg.norm(blended))
+            if norm > 1e-9:
+                direction = blended / norm
+        return direction
+
     def _smooth(self, homing_base: np.ndarray) -> np.ndarray:
         norm = float(np.linalg.norm(homing_base))
         if norm <= 1e-12:
@@ -429,6 +496,19 @@ class RepeatParameters(CameraInputParameters):
     homing_smoothing: float = parameter(
         0.0, 'Weight of the previous homing direction in an exponential filter of the '
         'direction (0: no filter).', low=0.0, high=0.99)
+    epipolar_homing: bool = parameter(
+        True, 'Steer by the translation direction of the epipolar constraint of the matched '
+        'bearings (independent of the landmark distances) instead of the secant homing '
+        "vector, whose direction leans towards near landmarks (the robot keeps a sideways "
+        'offset from the taught path).')
+    epipolar_max_conditioning: float = parameter(
+        0.1, 'Use the epipolar direction while its conditioning (smallest / largest '
+        'eigenvalue of the constraint) is at most this; above (too close to the viewframe '
+        'for the bearings to have moved), the secant vector.', low=0.001, high=1.0)
+    path_blend: float = parameter(
+        0.0, 'Weight of the direction to the viewframe after the target: the robot aims '
+        'between the two, along the taught path (0: at the target alone).', low=0.0,
+        high=0.95)
     stamped_cmd_vel: bool = parameter(
         True, 'Publish geometry_msgs/TwistStamped (as Jazzy Nav2 does) instead of '
         'geometry_msgs/Twist.', runtime='never')
@@ -552,7 +632,10 @@ class RepeatParameters(CameraInputParameters):
                             allow_backwards=self.allow_backwards,
                             approach_speed_fraction=self.approach_speed_fraction,
                             homing_smoothing=self.homing_smoothing,
-                            image_timeout=self.image_timeout)
+                            image_timeout=self.image_timeout,
+                            epipolar_homing=self.epipolar_homing,
+                            epipolar_max_conditioning=self.epipolar_max_conditioning,
+                            path_blend=self.path_blend)
 
     def load_map(self, path: str | None = None) -> Any:
         """Return the map at ``path``, pruned by ``prune_level`` and ``max_entries``.

@@ -121,7 +121,8 @@ def run(args: argparse.Namespace) -> int:
                        progress=not args.quiet and sys.stderr.isatty(), localise=args.localise)
     print(f'repeat-sim: {"arrived" if summary["arrived"] else "NOT arrived"} '
           f'({summary["state"]}), goal error {summary["goal_error_m"]:.2f} m, mean deviation '
-          f'{summary["mean_path_deviation_m"]:.2f} m, {summary["frames"]} frames, '
+          f'{summary["mean_path_deviation_m"]:.2f} m, lateral RMS {summary["lateral_rms_m"]:.2f} '
+          f'm max {summary["lateral_max_m"]:.2f} m, {summary["frames"]} frames, '
           f'{summary["lost_frames"]} lost, map {summary["viewframes"]} viewframes / '
           f'{summary["entries"]} entries')
     if args.json is not None:

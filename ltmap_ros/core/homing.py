@@ -1,7 +1,7 @@
 """Homing from matched landmark bearings, in pure numpy.
 
-The secant vector, the Pseudo-Huber similarity, and the rotation between two views (the visual
-compass).
+The secant vector, the translation direction of two views by their epipolar constraint, the
+Pseudo-Huber similarity, and the rotation between two views (the visual compass).
 """
 
 from __future__ import annotations
@@ -49,6 +49,67 @@ def secant_homing(reference: np.ndarray, current: np.ndarray) -> np.ndarray:
         return np.zeros(3)
     mean: np.ndarray = np.mean(current - reference, axis=0)
     return mean
+
+
+@dataclass(frozen=True, eq=False)
+class Translation:
+    """The direction from here towards where a reference view was taken, and how well defined.
+
+    :param direction: (3,) unit vector (zeros when undefined), in the views' common frame.
+    :param conditioning: smallest over largest eigenvalue of the constraint matrix, in [0, 1]:
+        near 0 the direction is well defined (the bearings moved clearly), near 1 it is noise
+        (the robot stands at the reference, or too few pairs).
+    :param pairs: matched pairs used.
+    """
+
+    direction: np.ndarray
+    conditioning: float
+    pairs: int
+
+
+def translation_homing(reference: np.ndarray, current: np.ndarray, planar: bool = True,
+                       iterations: int = 4) -> Translation:
+    """Return the direction towards the reference position by the epipolar constraint.
+
+    With the views aligned (no rotation between them), a landmark's stored bearing ``l``, its
+    bearing now ``l~`` and the displacement ``t`` from here to where it was stored lie in one
+    plane: ``t . (l x l~) = 0`` for every landmark, whatever its distance. ``t`` is the
+    eigenvector of the smallest eigenvalue of ``sum w_i n_i n_i^T`` (``n_i = l_i x l~_i``),
+    re-weighted a few times by ``w_i = 1 / max(|n_i . t|, median)`` against mismatches, its
+    sign the one that agrees with the secant vector. Unlike the secant vector
+    (:func:`secant_homing`), whose direction is biased towards near landmarks (by tens of
+    degrees where they crowd on one side), the direction does not depend on the landmark
+    distances.
+
+    :param reference: (N, 3) unit bearings stored in the map.
+    :param current: (N, 3) unit bearings measured now, row ``i`` matching ``reference[i]``.
+    :param planar: the displacement is horizontal (a ground robot): solve for ``t_z = 0``.
+    :param iterations: re-weighting rounds, >= 0.
+    :returns: the direction and its conditioning (zeros and 1.0 with fewer than 3 pairs).
+    :raises ValueError: if the two arrays do not have the same number of rows.
+    """
+    reference, current = _pairs(reference, current)
+    count = reference.shape[0]
+    size = 2 if planar else 3
+    if count < 3:
+        return Translation(np.zeros(3), 1.0, count)
+    normals = np.cross(reference, current)[:, :size]
+    weights = np.ones(count)
+    direction = np.zeros(size)
+    conditioning = 1.0
+    for _ in range(iterations + 1):
+        matrix = (normals * weights[:, None]).T @ normals
+        values, vectors = np.linalg.eigh(matrix)
+        direction = vectors[:, 0]
+        conditioning = float(values[0] / values[-1]) if values[-1] > 0.0 else 1.0
+        residual = np.abs(normals @ direction)
+        weights = 1.0 / np.maximum(residual, float(np.median(residual)) + 1e-15)
+    secant = np.mean(current - reference, axis=0)[:size]
+    if float(direction @ secant) < 0.0:
+        direction = -direction
+    full = np.zeros(3)
+    full[:size] = direction
+    return Translation(full, min(max(conditioning, 0.0), 1.0), count)
 
 
 def pseudo_huber(residual: np.ndarray, huber_b: float) -> np.ndarray:

@@ -217,6 +217,14 @@ class NavigationStep:
     :param similarity: similarity of the current view to the target (``inf`` when nothing
         matched); for 'arrived'/'lost' repeats, the value of the last active frame.
     :param matches: landmarks matched to the target in this frame (0 for repeats).
+    :param next_homing: (3,) secant homing vector (map frame) to the viewframe after the target
+        (towards the goal), from the same frame's lookahead evaluation: with ``homing`` it
+        gives the direction of the taught path between the two and the robot's offset from it.
+        Zeros when there is none: the target is the goal, that viewframe was not evaluated
+        this frame or matched fewer than ``min_matches`` landmarks, or not following.
+    :param pairs: the matched bearings ``(stored, seen)``, two (M, 3) arrays in the map frame,
+        that ``homing`` was computed from (None when not following or nothing to home on).
+    :param next_pairs: the same for ``next_homing`` (None when it is zeros).
     """
 
     state: str
@@ -225,6 +233,9 @@ class NavigationStep:
     homing: np.ndarray = field(default_factory=lambda: np.zeros(3))
     similarity: float = math.inf
     matches: int = 0
+    next_homing: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    pairs: tuple[np.ndarray, np.ndarray] | None = None
+    next_pairs: tuple[np.ndarray, np.ndarray] | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -244,6 +255,8 @@ class _Evaluation:
     homing: np.ndarray
     coverage: float
     entries: int = 0
+    stored: np.ndarray | None = None
+    seen: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -569,7 +582,7 @@ class Navigator:
         coverage = ((float(np.sum(costs)) + ceiling * (entries - costs.size)) / entries
                     if entries else math.inf)
         return _Evaluation(index, costs.size, float(np.mean(costs)) if costs.size else math.inf,
-                           secant_homing(stored, seen), coverage, entries)
+                           secant_homing(stored, seen), coverage, entries, stored, seen)
 
     def _below(self, evaluation: _Evaluation, threshold: float) -> bool:
         """Return whether the similarity is below ``threshold`` with enough entries matched."""
@@ -661,16 +674,36 @@ class Navigator:
         if self._target != self._goal:
             self._track(target)
             if not self._circling(config.advance_patience):
-                return self._result(FOLLOWING, target)
+                return self._with_next(self._result(FOLLOWING, target), cache, target)
             # Converged on this target without reaching the threshold: move on.
             target = evaluate(self._target + self._direction)
             self._set_target(target.index)
             if self._target != self._goal:
                 self._track(target)
-                return self._result(FOLLOWING, target)
+                return self._with_next(self._result(FOLLOWING, target), cache, target)
         approach = self._approach(current, target)
         self._track(approach)
-        return self._final_approach(approach)
+        return self._with_next(self._final_approach(approach), cache, approach)
+
+    def _with_next(self, result: NavigationStep, evaluated: dict[int, _Evaluation],
+                   homed: _Evaluation) -> NavigationStep:
+        """Return ``result`` with the matched pairs and the homing vector to the next viewframe.
+
+        ``homed`` is the evaluation ``result.homing`` came from. Only from what this frame
+        already evaluated (no extra matching); see :attr:`NavigationStep.next_homing`.
+        """
+        if result.state != FOLLOWING or not np.any(result.homing) or homed.stored is None or \
+                homed.seen is None:
+            return result
+        pairs = (homed.stored, homed.seen)
+        following = evaluated.get(self._target + self._direction)
+        if self._target == self._goal or following is None or following.stored is None or \
+                following.seen is None or following.matches < self._config.min_matches:
+            return NavigationStep(result.state, result.target, result.goal, result.homing,
+                                  result.similarity, result.matches, pairs=pairs)
+        return NavigationStep(result.state, result.target, result.goal, result.homing,
+                              result.similarity, result.matches, following.homing.copy(),
+                              pairs, (following.stored, following.seen))
 
     def _recover(self, target: _Evaluation,
                  evaluate: Callable[[int], _Evaluation]) -> _Evaluation:

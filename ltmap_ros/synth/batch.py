@@ -148,18 +148,36 @@ def _seed_job(job: tuple[int, str, BatchConfig]) -> list[dict[str, Any]]:
         results.append(summary)
         print(f'seed {seed} {name}: {"arrived" if summary["arrived"] else "FAILED"} '
               f'goal error {summary["goal_error_m"]:.2f} m, deviation '
-              f'{summary["mean_path_deviation_m"]:.2f} m, {summary["frames"]} frames, '
+              f'{summary["mean_path_deviation_m"]:.2f} m, lateral RMS '
+              f'{summary["lateral_rms_m"]:.2f} m max {summary["lateral_max_m"]:.2f} m, '
+              f'{summary["frames"]} frames, '
               f'entries {100 * summary["entries_fraction"]:.0f} %', file=sys.stderr,
               flush=True)
     return results
+
+
+def _lateral_cells(runs: list[dict[str, Any]]) -> str:
+    """Return the lateral-error cells of a table row (blank for results without them)."""
+    import numpy as np
+
+    if not all('lateral_rms_m' in r for r in runs):
+        return ' | | | '
+    rms = np.array([r['lateral_rms_m'] for r in runs])
+    peak = np.array([r['lateral_max_m'] for r in runs])
+    p95 = np.array([r['lateral_p95_m'] for r in runs])
+    held = int(np.sum((rms <= 0.15) & (peak <= 0.5)))
+    return (f'{np.median(rms):.2f} / {np.max(rms):.2f} | {np.median(peak):.2f} / '
+            f'{np.max(peak):.2f} | {np.median(p95):.2f} | {held}/{len(runs)}')
 
 
 def table(results: list[dict[str, Any]], radius: float) -> str:
     """Return the Markdown summary table of a batch (one row per variant)."""
     lines = ['| run | seeds | arrived (goal error <= %.1f m) | median goal error [m] | '
              'p90 goal error [m] | mean path deviation [m] | map entries kept | '
-             'viewframes | lost frames |' % radius,
-             '|---|---|---|---|---|---|---|---|---|']
+             'viewframes | lost frames | lateral RMS [m] (median / worst) | '
+             'lateral max [m] (median / worst) | lateral p95 [m] (median) | '
+             'RMS <= 0.15 m and max <= 0.5 m |' % radius,
+             '|---|---|---|---|---|---|---|---|---|---|---|---|---|']
     import numpy as np
 
     for name, _, _ in VARIANTS:
@@ -174,7 +192,7 @@ def table(results: list[dict[str, Any]], radius: float) -> str:
             f'{np.mean([r["mean_path_deviation_m"] for r in runs]):.2f} | '
             f'{100 * np.mean([r["entries_fraction"] for r in runs]):.0f} % | '
             f'{np.mean([r["viewframes"] for r in runs]):.1f} | '
-            f'{np.mean([r["lost_frames"] for r in runs]):.1f} |')
+            f'{np.mean([r["lost_frames"] for r in runs]):.1f} | {_lateral_cells(runs)} |')
     failed = [f'seed {r["seed"]} {r["variant"]} ({r["state"]}, {r["goal_error_m"]:.2f} m)'
               for r in results if 'variant' in r and not
               (r['arrived'] and r['goal_error_m'] <= radius)]

@@ -22,6 +22,67 @@ import numpy as np
 
 from ltmap_ros.core.errors import ConfigError
 
+RECOVERY_TOLERANCE_M = 0.15
+
+
+@dataclass(frozen=True, eq=False)
+class LateralError:
+    """How far a driven path lies from the taught path.
+
+    The taught path is the polyline of the teach run's poses (the route: the synthetic teach
+    run drives exactly along it); each driven position's lateral error is its distance to that
+    polyline.
+
+    :param errors: (K,) lateral error of each driven position [m].
+    :param travelled: (K,) distance driven up to each position [m] (0 at the start).
+    """
+
+    errors: np.ndarray
+    travelled: np.ndarray
+
+    @classmethod
+    def of(cls, route: Any, path_xy: np.ndarray) -> LateralError:
+        """Return the lateral error of a driven path against a taught route.
+
+        :param route: the taught route (anything with ``distance_to((K, 2)) -> (K,)``).
+        :param path_xy: (K, 2) driven positions [m], in driving order.
+        """
+        xy = np.asarray(path_xy, dtype=np.float64).reshape(-1, 2)
+        steps = np.linalg.norm(np.diff(xy, axis=0), axis=1)
+        return cls(np.asarray(route.distance_to(xy), dtype=np.float64),
+                   np.concatenate([[0.0], np.cumsum(steps)]))
+
+    @property
+    def rms(self) -> float:
+        """Root mean square lateral error [m] (nan for an empty path)."""
+        return float(np.sqrt(np.mean(self.errors ** 2))) if self.errors.size else math.nan
+
+    @property
+    def max(self) -> float:
+        """Largest lateral error [m] (nan for an empty path)."""
+        return float(np.max(self.errors)) if self.errors.size else math.nan
+
+    @property
+    def p95(self) -> float:
+        """95th percentile of the lateral error [m] (nan for an empty path)."""
+        return float(np.percentile(self.errors, 95)) if self.errors.size else math.nan
+
+    def recovered_after(self, tolerance: float = RECOVERY_TOLERANCE_M) -> float | None:
+        """Return the distance driven until the lateral error stays within ``tolerance``.
+
+        :param tolerance: lateral error that counts as back on the path [m].
+        :returns: the distance driven [m] to the first position from which every later
+            position is within ``tolerance`` (0 when the whole path is); None when the last
+            position is not (the robot never got back for good).
+        """
+        outside = np.flatnonzero(self.errors > tolerance)
+        if outside.size == 0:
+            return 0.0
+        last = int(outside[-1])
+        if last + 1 >= self.errors.size:
+            return None
+        return float(self.travelled[last + 1])
+
 
 @dataclass(frozen=True)
 class RepeatSimConfig:
@@ -70,6 +131,8 @@ class RepeatSimResult:
     :param path: (frames + 1, 3) driven positions [m] (start first).
     :param targets: (frames,) target viewframe index of each frame.
     :param duration_s: simulated time [s].
+    :param lateral: the lateral error of the driven path against the taught route (None: not
+        known, e.g. a result made without the route).
     """
 
     arrived: bool
@@ -81,13 +144,26 @@ class RepeatSimResult:
     path: np.ndarray = field(repr=False)
     targets: np.ndarray = field(repr=False)
     duration_s: float = 0.0
+    lateral: LateralError | None = field(default=None, repr=False)
 
     def summary(self) -> dict[str, Any]:
-        """Return the JSON summary of ``ltmap repeat-sim --json``."""
-        return {'arrived': bool(self.arrived), 'goal_error_m': float(self.goal_error_m),
-                'mean_path_deviation_m': float(self.mean_path_deviation_m),
-                'frames': int(self.frames), 'lost_frames': int(self.lost_frames),
-                'state': self.state, 'duration_s': float(self.duration_s)}
+        """Return the JSON summary of ``ltmap repeat-sim --json``.
+
+        With ``lateral`` known it adds ``lateral_rms_m``, ``lateral_max_m``, ``lateral_p95_m``
+        and ``recovered_after_m`` (see :meth:`LateralError.recovered_after`; null if the robot
+        never stays within 0.15 m of the path).
+        """
+        summary: dict[str, Any] = {
+            'arrived': bool(self.arrived), 'goal_error_m': float(self.goal_error_m),
+            'mean_path_deviation_m': float(self.mean_path_deviation_m),
+            'frames': int(self.frames), 'lost_frames': int(self.lost_frames),
+            'state': self.state, 'duration_s': float(self.duration_s)}
+        if self.lateral is not None:
+            summary.update({'lateral_rms_m': self.lateral.rms,
+                            'lateral_max_m': self.lateral.max,
+                            'lateral_p95_m': self.lateral.p95,
+                            'recovered_after_m': self.lateral.recovered_after()})
+        return summary
 
 
 class RepeatSimulation:
@@ -153,12 +229,13 @@ class RepeatSimulation:
             positions.append(np.array(self.robot.pose.position, dtype=np.float64))
         path = np.array(positions)
         goal_error = float(np.linalg.norm(path[-1, :2] - self.goal_xy))
-        deviation = float(np.mean(self.route.distance_to(path[:, :2])))
+        lateral = LateralError.of(self.route, path[:, :2])
+        deviation = float(np.mean(lateral.errors))
         arrived = state == 'arrived' and goal_error <= self.config.success_radius
         return RepeatSimResult(arrived=arrived, state=state, goal_error_m=goal_error,
                                mean_path_deviation_m=deviation, frames=frame, lost_frames=lost,
                                path=path, targets=np.array(targets, dtype=np.int64),
-                               duration_s=frame * dt)
+                               duration_s=frame * dt, lateral=lateral)
 
 
 def start_pose(route: Any, reverse: bool, config: RepeatSimConfig) -> Any:
@@ -206,13 +283,26 @@ def plot_run(route: Any, result: RepeatSimResult, path_png: Any, title: str = ''
         axes.plot(leaves_xy[:, 0], leaves_xy[:, 1], 'o', color='tab:blue', ms=4, mfc='white',
                   label=f'viewframes ({len(leaves_xy)})')
     path = result.path
-    axes.plot(path[:, 0], path[:, 1], '-', color='tab:red', lw=1.2, label='repeated path')
+    lateral = result.lateral if result.lateral is not None else LateralError.of(route,
+                                                                                path[:, :2])
+    if len(path) >= 2:
+        from matplotlib.collections import LineCollection
+
+        segments = np.stack([path[:-1, :2], path[1:, :2]], axis=1)
+        colour_of = 0.5 * (lateral.errors[:-1] + lateral.errors[1:])
+        top = max(0.5, float(np.max(colour_of)))
+        lines = LineCollection(segments, cmap='plasma', norm=plt.Normalize(0.0, top),
+                               linewidths=2.0, label='repeated path (lateral error)')
+        lines.set_array(colour_of)
+        axes.add_collection(lines)
+        figure.colorbar(lines, ax=axes, shrink=0.7, pad=0.02,
+                        label='lateral error to the taught path [m]')
     axes.plot(path[0, 0], path[0, 1], '^', color='tab:red', ms=9, label='repeat start')
     axes.plot(path[-1, 0], path[-1, 1], 'x', color='tab:red', ms=10, mew=2, label='repeat end')
     verdict = 'arrived' if result.arrived else f'not arrived ({result.state})'
-    axes.set_title(f'{title}\n{verdict}: goal error {result.goal_error_m:.2f} m, mean '
-                   f'deviation {result.mean_path_deviation_m:.2f} m, {result.frames} frames',
-                   fontsize=10)
+    axes.set_title(f'{title}\n{verdict}: goal error {result.goal_error_m:.2f} m, lateral '
+                   f'error RMS {lateral.rms:.2f} m, max {lateral.max:.2f} m, p95 '
+                   f'{lateral.p95:.2f} m, {result.frames} frames', fontsize=10)
     axes.set_xlabel('x [m]')
     axes.set_ylabel('y [m]')
     axes.set_xlim(low[0], high[0])
