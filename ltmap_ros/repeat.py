@@ -144,7 +144,6 @@ class RepeatConfig:
             raise ConfigError(f'path_blend is {self.path_blend}; allowed [0, 1)')
 
 
-
 def velocity_command(homing_base: np.ndarray, config: RepeatConfig,
                      speed_scale: float = 1.0) -> VelocityCommand:
     """Return the command that moves the robot along a homing direction given in base_link.
@@ -209,6 +208,7 @@ def steering_direction(homing: np.ndarray, pairs: tuple[np.ndarray, np.ndarray] 
     if not math.isfinite(norm) or norm <= 1e-12:
         return np.zeros(3)
     return vector / norm
+
 
 @dataclass(frozen=True)
 class RepeatStep:
@@ -499,7 +499,7 @@ class RepeatParameters(CameraInputParameters):
     epipolar_homing: bool = parameter(
         True, 'Steer by the translation direction of the epipolar constraint of the matched '
         'bearings (independent of the landmark distances) instead of the secant homing '
-        "vector, whose direction leans towards near landmarks (the robot keeps a sideways "
+        'vector, whose direction leans towards near landmarks (the robot keeps a sideways '
         'offset from the taught path).')
     epipolar_max_conditioning: float = parameter(
         0.1, 'Use the epipolar direction while its conditioning (smallest / largest '

@@ -9,7 +9,8 @@ import pytest
 
 from ltmap_ros.core.errors import ConfigError
 from ltmap_ros.core.homing import (estimate_rotation, pseudo_huber, rotation_about_z,
-                                   RotationConfig, secant_homing, similarity)
+                                   RotationConfig, secant_homing, similarity,
+                                   translation_homing)
 
 NOISE_SIGMA = math.sqrt(math.radians(1.0) ** 2 * 5.0)   # variance 5 deg^2 -> sigma ~2.24 deg
 OUTLIER_FRACTION = 0.2
@@ -135,6 +136,68 @@ def test_secant_degenerate_inputs() -> None:
 
 
 # ---------------------------------------------------------------- similarity -------------
+
+# ---------------------------------------------------------------- translation homing ------
+
+def lopsided_world(rng: np.random.Generator, count: int = 300) -> np.ndarray:
+    """Return landmarks at 2-40 m, the near ones crowded on one side (+y), at heights 0-3 m.
+
+    The secant vector leans towards the near landmarks there; the epipolar direction does not.
+    """
+    far = rng.uniform(-40.0, 40.0, size=(count, 3))
+    near = np.column_stack([rng.uniform(-4.0, 4.0, count // 3), rng.uniform(1.5, 4.0, count // 3),
+                            np.zeros(count // 3)])
+    points = np.vstack([far, near])
+    points[:, 2] = rng.uniform(0.0, 3.0, size=len(points))
+    return points
+
+
+def angle_between(a: np.ndarray, b: np.ndarray) -> float:
+    """Return the angle [deg] between two vectors."""
+    cosine = float(a @ b) / (np.linalg.norm(a) * np.linalg.norm(b))
+    return math.degrees(math.acos(min(1.0, max(-1.0, cosine))))
+
+
+@pytest.mark.parametrize('planar', [True, False])
+def test_translation_points_at_the_reference_where_the_secant_leans(planar: bool) -> None:
+    rng = np.random.default_rng(31 + planar)
+    secant_errors, errors = [], []
+    for _ in range(50):
+        landmarks = lopsided_world(rng)
+        goal = np.array([0.0, 0.0, 1.0])
+        offset = rng.normal(size=3)
+        if planar:
+            offset[2] = 0.0
+        robot = goal + offset / np.linalg.norm(offset) * rng.uniform(0.5, 2.0)
+        stored = perturb(bearings_from(goal, landmarks), math.radians(0.05), rng, False)
+        seen = perturb(bearings_from(robot, landmarks), math.radians(0.05), rng, False)
+        seen, _ = add_outliers(seen, 0.1, rng, False)
+        result = translation_homing(stored, seen, planar=planar)
+        assert result.pairs == len(landmarks) and 0.0 <= result.conditioning < 0.01
+        assert np.linalg.norm(result.direction) == pytest.approx(1.0)
+        if planar:
+            assert result.direction[2] == 0.0
+        truth = goal - robot
+        errors.append(angle_between(result.direction, truth))
+        secant_errors.append(angle_between(secant_homing(stored, seen), truth))
+    assert max(errors) < 1.0
+    assert np.median(secant_errors) > 10.0 and np.median(secant_errors) > 50 * np.median(errors)
+
+
+def test_translation_is_ill_conditioned_at_the_reference() -> None:
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        landmarks = lopsided_world(rng)
+        here = bearings_from(np.zeros(3), landmarks)
+        noisy = perturb(here, math.radians(0.05), rng, False)
+        assert translation_homing(here, noisy).conditioning > 0.1
+    few = translation_homing(here[:2], noisy[:2])
+    assert few.conditioning == 1.0 and not np.any(few.direction) and few.pairs == 2
+    same = translation_homing(here, here)
+    assert same.conditioning == 1.0 and not np.any(same.direction)
+    with pytest.raises(ValueError, match='matched pairs'):
+        translation_homing(np.zeros((4, 3)), np.zeros((3, 3)))
+
 
 def test_pseudo_huber_shape() -> None:
     b = 0.2

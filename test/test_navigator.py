@@ -255,6 +255,33 @@ def test_step_reports_the_target_match(taught: Taught) -> None:
         assert result.matches >= config.min_matches
 
 
+def test_step_carries_the_matched_pairs_and_the_next_homing(taught: Taught) -> None:
+    config = replace(NAV, arrival_threshold=1e-6, goal_threshold=1e-6, skip_margin=1e-6)
+    index = 5
+    view = taught.world.view(taught.places[index] + np.array([0.7, -0.4, 0.0]))
+    result = Navigator(taught.tree, config, start=index).step(view)
+    assert result.state == 'following' and result.target == index and result.pairs is not None
+    stored, seen = result.pairs
+    assert stored.shape == seen.shape == (result.matches, 3)
+    np.testing.assert_allclose(result.homing, (seen - stored).mean(axis=0), atol=1e-12)
+    following = taught.tree.viewframe(index + 1)
+    matches = match_viewframes(view, following, config.max_hamming, config.homing_max_angle)
+    expected = (view.bearings[matches.query] - following.bearings[matches.reference]).mean(0)
+    np.testing.assert_allclose(result.next_homing, expected, atol=1e-12)
+    assert result.next_pairs is not None and len(result.next_pairs[0]) == len(matches)
+    # reverse: the next viewframe is the one before the target
+    back = Navigator(taught.tree, config, start=index, reverse=True).step(view)
+    before = taught.tree.viewframe(index - 1)
+    matches = match_viewframes(view, before, config.max_hamming, config.homing_max_angle)
+    np.testing.assert_allclose(back.next_homing, (view.bearings[matches.query] -
+                                                  before.bearings[matches.reference]).mean(0),
+                               atol=1e-12)
+    # no lookahead: nothing evaluated beyond the target, so no next homing
+    alone = Navigator(taught.tree, replace(config, lookahead=0), start=index).step(view)
+    assert not np.any(alone.next_homing) and alone.next_pairs is None
+    assert alone.pairs is not None
+
+
 # ---------------------------------------------------------------- final approach ---------
 
 def test_final_approach_never_arrives_far_from_the_goal(taught: Taught) -> None:

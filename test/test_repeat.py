@@ -14,8 +14,8 @@ from ltmap_ros.core.errors import ConfigError, LtmapError, NavigationError
 from ltmap_ros.core.navigator import NavigatorConfig
 from ltmap_ros.core.tree import LandmarkTree, TreeConfig
 from ltmap_ros.repeat import (controller_from_parameters, prepare_map, RepeatConfig,
-                              RepeatController, RepeatParameters, STATES, velocity_command,
-                              VelocityCommand)
+                              RepeatController, RepeatParameters, STATES, steering_direction,
+                              velocity_command, VelocityCommand)
 from ltmap_ros.teach import CompassConfig, TeachConfig, TeachSession
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -112,12 +112,66 @@ def test_limits_hold_and_nothing_is_nan_for_any_input(rng):
 def test_config_and_command_validation():
     for bad in ({'drive': 'tracked'}, {'max_linear_speed': 0.0}, {'image_timeout': -1.0},
                 {'approach_speed_fraction': 1.5}, {'homing_smoothing': 1.0},
-                {'turn_in_place_angle': 4.0}, {'max_angular_speed': math.nan}):
+                {'turn_in_place_angle': 4.0}, {'max_angular_speed': math.nan},
+                {'epipolar_max_conditioning': 0.0}, {'path_blend': 1.0}):
         with pytest.raises(ConfigError):
             RepeatConfig(**bad)
     with pytest.raises(LtmapError):
         VelocityCommand(linear=np.array([np.nan, 0.0, 0.0]))
     assert VelocityCommand.zero().as_dict() == {'linear': [0.0] * 3, 'angular': [0.0] * 3}
+
+
+def test_steering_follows_the_epipolar_direction_not_the_leaning_secant():
+    rng = np.random.default_rng(3)
+    # near landmarks crowd on one side (+y): the secant vector leans towards them
+    points = np.vstack([np.column_stack([rng.uniform(-1, 3, 100), rng.uniform(0.8, 2, 100),
+                                         rng.uniform(0, 2, 100)]),
+                        rng.uniform(-30, 30, (200, 3))])
+    target, robot = np.array([1.0, 0.0, 0.5]), np.array([0.0, -0.3, 0.5])
+
+    def bearings(position):
+        offsets = points - position
+        return offsets / np.linalg.norm(offsets, axis=1, keepdims=True)
+
+    stored, seen = bearings(target), bearings(robot)
+    secant = (seen - stored).mean(axis=0)
+    truth = (target - robot) / np.linalg.norm(target - robot)
+    truth[2] = 0.0
+    steer = steering_direction(secant, (stored, seen), RepeatConfig())
+    assert np.linalg.norm(steer) == pytest.approx(1.0) and steer[2] == 0.0
+    assert math.degrees(math.acos(min(1.0, steer @ truth))) < 0.5
+    leaning = secant / np.linalg.norm(secant)
+    assert math.degrees(math.acos(leaning @ (truth / np.linalg.norm(truth)))) > 10.0
+    np.testing.assert_allclose(steering_direction(secant, (stored, seen),
+                                                  RepeatConfig(epipolar_homing=False)), leaning)
+    np.testing.assert_allclose(steering_direction(secant, None, RepeatConfig()), leaning)
+    # at the viewframe the epipolar direction is noise: the secant vector is kept
+    np.testing.assert_allclose(steering_direction(secant, (stored, stored), RepeatConfig()),
+                               leaning)
+    assert not np.any(steering_direction(np.zeros(3), None, RepeatConfig()))
+
+
+@pytest.mark.parametrize('start', [(-8.0, 0.5, 0.5), (-8.0, -0.5, 0.0)])
+def test_a_sideways_start_is_brought_back_onto_the_taught_line(world, route, start):
+    lateral = {}
+    for epipolar in (True, False):
+        controller = RepeatController(route, NAV, RepeatConfig(image_timeout=1.0,
+                                                               epipolar_homing=epipolar),
+                                      compass=CompassConfig(mode='odometry'))
+        controller.start()
+        pose, xs, ys = np.array(start), [], []
+        for k in range(500):
+            step = controller.add_viewframe(world.view(*pose), DT * k, float(pose[2]))
+            if step.state in ('arrived', 'lost'):
+                break
+            command = controller.command_at(DT * k)
+            pose = unicycle(pose, float(command.linear[0]), float(command.angular[2]), DT)
+            xs.append(pose[0])
+            ys.append(abs(pose[1]))
+        assert step.state == 'arrived' and math.hypot(pose[0] - 8.0, pose[1]) < 0.5
+        lateral[epipolar] = max(y for x, y in zip(xs, ys) if x > -5.0)
+    # back within 2 cm after 3 m (the taught line is y = 0), 3 times closer than the secant
+    assert lateral[True] < 0.02 and lateral[True] < lateral[False] / 3.0
 
 
 # ------------------------------------------------------------------ controller states

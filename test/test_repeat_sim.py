@@ -16,9 +16,10 @@ from ltmap_ros.cli import main
 from ltmap_ros.core.errors import ConfigError
 from ltmap_ros.core.tree import LandmarkTree
 from ltmap_ros.repeat import controller_from_parameters, RepeatParameters
-from ltmap_ros.synth.batch import parse_seeds
-from ltmap_ros.synth.repeat_sim import (plot_run, RepeatSimConfig, RepeatSimulation,
-                                        start_pose)
+from ltmap_ros.synth.batch import parse_seeds, table
+from ltmap_ros.synth.repeat_sim import (LateralError, plot_run, RepeatSimConfig,
+                                        RepeatSimulation, start_pose)
+from ltmap_ros.synth.route import Route
 from ltmap_ros.teach import TeachParameters, TeachSession
 
 REPO = Path(__file__).resolve().parents[1]
@@ -88,8 +89,13 @@ def test_summary_png_and_frame_limit(small_world, tmp_path):
     summary = result.summary()
     for key, kind in (('arrived', bool), ('goal_error_m', float),
                       ('mean_path_deviation_m', float), ('frames', int),
-                      ('lost_frames', int)):
+                      ('lost_frames', int), ('lateral_rms_m', float), ('lateral_max_m', float),
+                      ('lateral_p95_m', float)):
         assert isinstance(summary[key], kind)
+    assert summary['lateral_max_m'] >= summary['lateral_p95_m'] >= 0.0
+    assert summary['lateral_max_m'] >= summary['lateral_rms_m'] > 0.0   # started 0.3 m aside
+    assert summary['mean_path_deviation_m'] == pytest.approx(np.mean(result.lateral.errors))
+    assert summary['recovered_after_m'] is None or summary['recovered_after_m'] > 0.0
     json.dumps(summary, allow_nan=False)
     png = tmp_path / 'run.png'
     plot_run(small_world['world'].route, result, png, 'test',
@@ -109,7 +115,8 @@ def test_repeat_sim_command_writes_json_and_png(small_world, tmp_path):
     assert code == (0 if summary['arrived'] else 3)
     assert summary['arrived'] and summary['goal_error_m'] <= 0.5
     assert set(summary) >= {'arrived', 'goal_error_m', 'mean_path_deviation_m', 'frames',
-                            'lost_frames'}
+                            'lost_frames', 'lateral_rms_m', 'lateral_max_m', 'lateral_p95_m',
+                            'recovered_after_m'}
     assert out_png.stat().st_size > 10000
 
 
@@ -123,6 +130,41 @@ def test_pruned_run_reports_the_map_fraction(small_world, tmp_path):
     full = LandmarkTree.load(small_world['map']).stats().entries
     assert summary['entries'] <= 0.35 * full
     assert summary['entries_fraction'] == pytest.approx(summary['entries'] / full)
+
+
+def test_lateral_error_is_the_distance_to_the_taught_polyline():
+    route = Route(np.array([[0.0, 0.0], [20.0, 0.0]]))
+    # 0.5 m to the left, closing linearly to the path over the first 4 m, then on it
+    x = np.linspace(0.0, 10.0, 101)
+    y = np.clip(0.5 - 0.125 * x, 0.0, None)
+    path = np.column_stack([x, y])
+    lateral = LateralError.of(route, path)
+    np.testing.assert_allclose(lateral.errors, y, atol=1e-9)
+    assert lateral.rms == pytest.approx(float(np.sqrt(np.mean(y ** 2))))
+    assert lateral.peak == pytest.approx(0.5)
+    assert lateral.p95 == pytest.approx(float(np.percentile(y, 95)))
+    assert lateral.travelled[-1] == pytest.approx(np.sum(np.hypot(np.diff(x), np.diff(y))))
+    # within 0.15 m from x = 2.8 m on (0.5 - 0.125 x <= 0.15)
+    recovered = lateral.recovered_after(0.15)
+    assert recovered == pytest.approx(float(lateral.travelled[np.argmax(y <= 0.15)]))
+    assert 2.7 < recovered < 2.9
+    assert LateralError.of(route, np.column_stack([x, np.zeros_like(x)])).recovered_after() == 0.0
+    drifting = np.column_stack([x, 0.02 * x])         # leaves the path for good
+    assert LateralError.of(route, drifting).recovered_after(0.15) is None
+    # beyond the end of the taught path: the distance to its end point
+    assert LateralError.of(route, np.array([[23.0, 4.0]])).errors[0] == pytest.approx(5.0)
+
+
+def test_batch_table_has_the_lateral_columns():
+    runs = [{'variant': 'forward', 'seed': seed, 'arrived': True, 'goal_error_m': 0.1,
+             'mean_path_deviation_m': 0.05, 'entries_fraction': 1.0, 'viewframes': 40,
+             'lost_frames': 0, 'state': 'arrived', 'lateral_rms_m': rms, 'lateral_max_m': peak,
+             'lateral_p95_m': 0.1} for seed, rms, peak in ((0, 0.05, 0.2), (1, 0.2, 0.3),
+                                                           (2, 0.1, 0.6))]
+    text = table(runs, 0.5)
+    assert 'lateral RMS [m]' in text.splitlines()[0]
+    row = [line for line in text.splitlines() if line.startswith('| forward |')][0]
+    assert '| 0.10 / 0.20 | 0.30 / 0.60 | 0.10 | 1/3 |' in row
 
 
 def test_seed_lists():

@@ -68,18 +68,20 @@ class Translation:
 
 
 def translation_homing(reference: np.ndarray, current: np.ndarray, planar: bool = True,
-                       iterations: int = 4) -> Translation:
+                       iterations: int = 6) -> Translation:
     """Return the direction towards the reference position by the epipolar constraint.
 
     With the views aligned (no rotation between them), a landmark's stored bearing ``l``, its
     bearing now ``l~`` and the displacement ``t`` from here to where it was stored lie in one
     plane: ``t . (l x l~) = 0`` for every landmark, whatever its distance. ``t`` is the
-    eigenvector of the smallest eigenvalue of ``sum w_i n_i n_i^T`` (``n_i = l_i x l~_i``),
-    re-weighted a few times by ``w_i = 1 / max(|n_i . t|, median)`` against mismatches, its
-    sign the one that agrees with the secant vector. Unlike the secant vector
-    (:func:`secant_homing`), whose direction is biased towards near landmarks (by tens of
-    degrees where they crowd on one side), the direction does not depend on the landmark
-    distances.
+    eigenvector of the smallest eigenvalue of ``sum w_i n_i n_i^T`` (``n_i = l_i x l~_i``):
+    first with ``w_i = 1 / max(|n_i|^2, median)`` (a mismatch, whose bearings lie far apart,
+    does not outweigh the rest), then re-weighted by Cauchy weights
+    ``w_i = 1 / (1 + (r_i / (2 median r))^2)`` of the residuals ``r_i = |n_i . t|``. The sign
+    is the one the weighted bearing changes agree with (every landmark's ``(l~ - l) . t`` is
+    positive: it is the secant vector's rule, vote by vote). Unlike the secant vector
+    (:func:`secant_homing`), whose direction leans towards near landmarks (by tens of degrees
+    where they crowd on one side), the direction does not depend on the landmark distances.
 
     :param reference: (N, 3) unit bearings stored in the map.
     :param current: (N, 3) unit bearings measured now, row ``i`` matching ``reference[i]``.
@@ -94,18 +96,24 @@ def translation_homing(reference: np.ndarray, current: np.ndarray, planar: bool 
     if count < 3:
         return Translation(np.zeros(3), 1.0, count)
     normals = np.cross(reference, current)[:, :size]
-    weights = np.ones(count)
+    squared = np.einsum('ij,ij->i', normals, normals)
+    floor = float(np.median(squared))
+    if floor <= 0.0:
+        return Translation(np.zeros(3), 1.0, count)
+    weights = 1.0 / np.maximum(squared, floor)
     direction = np.zeros(size)
     conditioning = 1.0
     for _ in range(iterations + 1):
-        matrix = (normals * weights[:, None]).T @ normals
-        values, vectors = np.linalg.eigh(matrix)
+        values, vectors = np.linalg.eigh((normals * weights[:, None]).T @ normals)
         direction = vectors[:, 0]
         conditioning = float(values[0] / values[-1]) if values[-1] > 0.0 else 1.0
         residual = np.abs(normals @ direction)
-        weights = 1.0 / np.maximum(residual, float(np.median(residual)) + 1e-15)
-    secant = np.mean(current - reference, axis=0)[:size]
-    if float(direction @ secant) < 0.0:
+        scale = 2.0 * float(np.median(residual))
+        if scale <= 0.0:
+            break
+        weights = 1.0 / (1.0 + (residual / scale) ** 2)
+    votes = weights * ((current - reference)[:, :size] @ direction)
+    if float(np.sum(votes)) < 0.0:
         direction = -direction
     full = np.zeros(3)
     full[:size] = direction

@@ -58,7 +58,7 @@ class LateralError:
         return float(np.sqrt(np.mean(self.errors ** 2))) if self.errors.size else math.nan
 
     @property
-    def max(self) -> float:
+    def peak(self) -> float:
         """Largest lateral error [m] (nan for an empty path)."""
         return float(np.max(self.errors)) if self.errors.size else math.nan
 
@@ -160,7 +160,7 @@ class RepeatSimResult:
             'state': self.state, 'duration_s': float(self.duration_s)}
         if self.lateral is not None:
             summary.update({'lateral_rms_m': self.lateral.rms,
-                            'lateral_max_m': self.lateral.max,
+                            'lateral_max_m': self.lateral.peak,
                             'lateral_p95_m': self.lateral.p95,
                             'recovered_after_m': self.lateral.recovered_after()})
         return summary
@@ -301,7 +301,7 @@ def plot_run(route: Any, result: RepeatSimResult, path_png: Any, title: str = ''
     axes.plot(path[-1, 0], path[-1, 1], 'x', color='tab:red', ms=10, mew=2, label='repeat end')
     verdict = 'arrived' if result.arrived else f'not arrived ({result.state})'
     axes.set_title(f'{title}\n{verdict}: goal error {result.goal_error_m:.2f} m, lateral '
-                   f'error RMS {lateral.rms:.2f} m, max {lateral.max:.2f} m, p95 '
+                   f'error RMS {lateral.rms:.2f} m, max {lateral.peak:.2f} m, p95 '
                    f'{lateral.p95:.2f} m, {result.frames} frames', fontsize=10)
     axes.set_xlabel('x [m]')
     axes.set_ylabel('y [m]')
