@@ -308,6 +308,11 @@ class RepeatController:
         self._command = VelocityCommand.zero()
 
     @property
+    def localised(self) -> int | None:
+        """Return the viewframe the robot last localised at (None: told its start, or not yet)."""
+        return None if self._navigator is None else self._navigator.localised
+
+    @property
     def running(self) -> bool:
         """Return True between :meth:`start` and arrival, lost, or :meth:`stop`."""
         return self._running

@@ -164,7 +164,13 @@ def test_batch_table_has_the_lateral_columns():
     text = table(runs, 0.5)
     assert 'lateral RMS [m]' in text.splitlines()[0]
     row = [line for line in text.splitlines() if line.startswith('| forward |')][0]
-    assert '| 0.10 / 0.20 | 0.30 / 0.60 | 0.10 | 1/3 |' in row
+    assert '| 0.10 / 0.20 | 0.30 / 0.60 | 0.10 | 1/3 | 0/3 |  |' in row
+    for run, recovered, frames, error in zip(runs, (1.0, 6.0, None), (1, 4, None),
+                                             (0.3, 0.2, None)):
+        run.update({'recovered_after_m': recovered, 'start_at': 0.5, 'localised_frames': frames,
+                    'localise_error_m': error})
+    row = [line for line in table(runs, 0.5).splitlines() if line.startswith('| forward |')][0]
+    assert row.endswith('| 1/3 | 1/3 | 1/3 |')
 
 
 def test_seed_lists():

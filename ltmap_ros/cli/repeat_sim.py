@@ -63,6 +63,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='lateral offset of the start from the route [m], left positive')
     parser.add_argument('--start-yaw-deg', type=float, default=0.0,
                         help='heading offset of the start from the route direction [deg]')
+    parser.add_argument('--start-at', type=float, default=None, metavar='FRACTION',
+                        help='start at this fraction of the route, in [0, 1], not told where '
+                             '(the robot localises; implies --localise)')
+    parser.add_argument('--odom-yaw-offset-deg', type=float, default=0.0,
+                        help="turn the repeat run's odometry frame by this against the teach "
+                             "run's [deg] (use -p compass:=visual)")
     parser.add_argument('--localise', action='store_true',
                         help='let the robot localise itself in the map (default: it is told '
                              'it starts at the first viewframe, or the last with --reverse)')
@@ -99,7 +105,8 @@ def batch_config(args: argparse.Namespace) -> Any:
         overrides=parse_overrides(args.overrides), prune_level=args.prune_level,
         entries_fraction=args.entries_fraction or 0.35, camera=args.camera, rate=args.rate,
         start_offset=args.start_offset, start_yaw=math.radians(args.start_yaw_deg),
-        time_factor=args.time_factor)
+        time_factor=args.time_factor, start_at=args.start_at,
+        odom_yaw_offset=math.radians(args.odom_yaw_offset_deg))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -118,13 +125,18 @@ def run(args: argparse.Namespace) -> int:
                        parse_overrides(args.overrides), args.prune_level, args.entries_fraction,
                        args.camera, args.length_m, args.route, args.rate, args.start_offset,
                        math.radians(args.start_yaw_deg), args.time_factor, args.out,
-                       progress=not args.quiet and sys.stderr.isatty(), localise=args.localise)
+                       progress=not args.quiet and sys.stderr.isatty(), localise=args.localise,
+                       start_at=args.start_at,
+                       odom_yaw_offset=math.radians(args.odom_yaw_offset_deg))
     print(f'repeat-sim: {"arrived" if summary["arrived"] else "NOT arrived"} '
           f'({summary["state"]}), goal error {summary["goal_error_m"]:.2f} m, mean deviation '
           f'{summary["mean_path_deviation_m"]:.2f} m, lateral RMS {summary["lateral_rms_m"]:.2f} '
           f'm max {summary["lateral_max_m"]:.2f} m, {summary["frames"]} frames, '
           f'{summary["lost_frames"]} lost, map {summary["viewframes"]} viewframes / '
-          f'{summary["entries"]} entries')
+          f'{summary["entries"]} entries'
+          + ('' if summary['localised_frames'] is None else
+             f', localised after {summary["localised_frames"]} frames, '
+             f'{summary["localise_error_m"]:.2f} m from that viewframe'))
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(summary, indent=2) + '\n', encoding='utf-8')

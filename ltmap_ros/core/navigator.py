@@ -357,6 +357,7 @@ class Navigator:
         self._goal_recent: Viewframe | bool | None = None
         self._windows: dict[tuple[int, ...], _Window] = {}
         self._localised_nodes = 0
+        self._localised: int | None = None
         self._last_similarity = math.inf
         self._leaf_of = {id(leaf): i for i, leaf in enumerate(tree.leaves())}
 
@@ -393,6 +394,11 @@ class Navigator:
     def reverse(self) -> bool:
         """Return whether the route is followed backwards (towards viewframe 0)."""
         return self._direction < 0
+
+    @property
+    def localised(self) -> int | None:
+        """Return the viewframe the last localisation in :meth:`step` found (None: none yet)."""
+        return self._localised
 
     @property
     def localised_nodes(self) -> int:
@@ -635,6 +641,7 @@ class Navigator:
                 self._state = LOCALISING
                 self._last_similarity = value
                 return self._weak(None)
+            self._localised = index
             if self._beyond(index, self._goal):
                 index = self._goal
             self._target = index

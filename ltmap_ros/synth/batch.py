@@ -42,6 +42,9 @@ class BatchConfig:
     :param start_offset: lateral offset of the start from the route [m], left positive.
     :param start_yaw: heading offset of the start from the route direction [rad].
     :param time_factor: give up after this times the route time at full speed.
+    :param start_at: start at this fraction of the route and localise (None: at its start).
+    :param odom_yaw_offset: the repeat runs' odometry frame turned against the teach run's
+        [rad].
     """
 
     length_m: float = 100.0
@@ -59,6 +62,8 @@ class BatchConfig:
     start_offset: float = 0.0
     start_yaw: float = 0.0
     time_factor: float = 3.0
+    start_at: float | None = None
+    odom_yaw_offset: float = 0.0
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -143,7 +148,8 @@ def _seed_job(job: tuple[int, str, BatchConfig]) -> list[dict[str, Any]]:
                            config.entries_fraction if pruned else None, config.camera,
                            config.length_m, config.route, config.rate, config.start_offset,
                            config.start_yaw, config.time_factor,
-                           workdir / f'run_{seed}_{slug}.png')
+                           workdir / f'run_{seed}_{slug}.png', start_at=config.start_at,
+                           odom_yaw_offset=config.odom_yaw_offset)
         summary.update({'variant': name, 'prepare_s': prepared})
         results.append(summary)
         print(f'seed {seed} {name}: {"arrived" if summary["arrived"] else "FAILED"} '
@@ -161,13 +167,21 @@ def _lateral_cells(runs: list[dict[str, Any]]) -> str:
     import numpy as np
 
     if not all('lateral_rms_m' in r for r in runs):
-        return ' | | | '
+        return ' | | | | | '
     rms = np.array([r['lateral_rms_m'] for r in runs])
     peak = np.array([r['lateral_max_m'] for r in runs])
     p95 = np.array([r['lateral_p95_m'] for r in runs])
     held = int(np.sum((rms <= 0.15) & (peak <= 0.5)))
+    recovered = sum(1 for r in runs if r.get('recovered_after_m') is not None and
+                    r['recovered_after_m'] <= 5.0)
+    tried = [r for r in runs if r.get('localised_frames') is not None or
+             r.get('start_at') is not None]
+    localised = sum(1 for r in tried if r.get('localised_frames') is not None and
+                    r['localised_frames'] <= 3 and r.get('localise_error_m') is not None and
+                    r['localise_error_m'] <= 1.0)
     return (f'{np.median(rms):.2f} / {np.max(rms):.2f} | {np.median(peak):.2f} / '
-            f'{np.max(peak):.2f} | {np.median(p95):.2f} | {held}/{len(runs)}')
+            f'{np.max(peak):.2f} | {np.median(p95):.2f} | {held}/{len(runs)} | '
+            f'{recovered}/{len(runs)} | ' + (f'{localised}/{len(tried)}' if tried else ''))
 
 
 def table(results: list[dict[str, Any]], radius: float) -> str:
@@ -176,8 +190,9 @@ def table(results: list[dict[str, Any]], radius: float) -> str:
              'p90 goal error [m] | mean path deviation [m] | map entries kept | '
              'viewframes | lost frames | lateral RMS [m] (median / worst) | '
              'lateral max [m] (median / worst) | lateral p95 [m] (median) | '
-             'RMS <= 0.15 m and max <= 0.5 m |' % radius,
-             '|---|---|---|---|---|---|---|---|---|---|---|---|---|']
+             'RMS <= 0.15 m and max <= 0.5 m | back within 0.15 m after <= 5 m | '
+             'localised in <= 3 frames, <= 1 m |' % radius,
+             '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|']
     import numpy as np
 
     for name, _, _ in VARIANTS:

@@ -95,6 +95,10 @@ class RepeatSimConfig:
     :param start_offset: lateral offset of the start from the route [m] (positive: left).
     :param start_yaw_offset: heading offset of the start from the route direction [rad].
     :param success_radius: a run succeeds when it arrives within this of the goal [m], > 0.
+    :param start_at: start at this fraction of the route's length, in [0, 1] (None: at its
+        start, or its end in reverse); the robot is not told where it is (it localises).
+    :param odom_yaw_offset: the repeat run's odometry frame is turned by this against the
+        teach run's [rad]: the yaw handed to the controller is the true yaw plus this.
     """
 
     rate: float = 10.0
@@ -103,6 +107,8 @@ class RepeatSimConfig:
     start_offset: float = 0.0
     start_yaw_offset: float = 0.0
     success_radius: float = 0.5
+    start_at: float | None = None
+    odom_yaw_offset: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ('rate', 'time_factor', 'success_radius'):
@@ -111,9 +117,12 @@ class RepeatSimConfig:
                 raise ConfigError(f'{name} is {value}; allowed: a finite number > 0')
         if not (math.isfinite(self.min_time) and self.min_time >= 0.0):
             raise ConfigError(f'min_time is {self.min_time}; allowed: a finite number >= 0')
-        for name in ('start_offset', 'start_yaw_offset'):
+        for name in ('start_offset', 'start_yaw_offset', 'odom_yaw_offset'):
             if not math.isfinite(getattr(self, name)):
                 raise ConfigError(f'{name} must be finite, got {getattr(self, name)}')
+        if self.start_at is not None and not 0.0 <= self.start_at <= 1.0:
+            raise ConfigError(f'start_at is {self.start_at}; allowed [0, 1] (a fraction of the '
+                              'route)')
 
 
 @dataclass(frozen=True, eq=False)
@@ -133,6 +142,10 @@ class RepeatSimResult:
     :param duration_s: simulated time [s].
     :param lateral: the lateral error of the driven path against the taught route (None: not
         known, e.g. a result made without the route).
+    :param localised_frames: frames until the robot first knew where it was (the first
+        'following' frame, counted from 1); None if it was told its start, or never localised.
+    :param localise_error_m: distance from the robot to the viewframe it localised at, at
+        that frame [m] (None as above, or when the map holds no viewframe positions).
     """
 
     arrived: bool
@@ -145,19 +158,25 @@ class RepeatSimResult:
     targets: np.ndarray = field(repr=False)
     duration_s: float = 0.0
     lateral: LateralError | None = field(default=None, repr=False)
+    localised_frames: int | None = None
+    localise_error_m: float | None = None
 
     def summary(self) -> dict[str, Any]:
         """Return the JSON summary of ``ltmap repeat-sim --json``.
 
         With ``lateral`` known it adds ``lateral_rms_m``, ``lateral_max_m``, ``lateral_p95_m``
         and ``recovered_after_m`` (see :meth:`LateralError.recovered_after`; null if the robot
-        never stays within 0.15 m of the path).
+        never stays within 0.15 m of the path); always ``localised_frames`` and
+        ``localise_error_m`` (null unless the robot localised itself).
         """
         summary: dict[str, Any] = {
             'arrived': bool(self.arrived), 'goal_error_m': float(self.goal_error_m),
             'mean_path_deviation_m': float(self.mean_path_deviation_m),
             'frames': int(self.frames), 'lost_frames': int(self.lost_frames),
-            'state': self.state, 'duration_s': float(self.duration_s)}
+            'state': self.state, 'duration_s': float(self.duration_s),
+            'localised_frames': self.localised_frames,
+            'localise_error_m': None if self.localise_error_m is None
+            else float(self.localise_error_m)}
         if self.lateral is not None:
             summary.update({'lateral_rms_m': self.lateral.rms,
                             'lateral_max_m': self.lateral.peak,
@@ -176,16 +195,21 @@ class RepeatSimulation:
     :param route: the taught route (:class:`ltmap_ros.synth.route.Route`), for the deviation.
     :param goal_xy: (2,) the taught goal [m].
     :param config: rate, time limit and success radius.
+    :param viewframes_xy: (V, 2) taught positions of the map's viewframes [m], to judge a
+        localisation (None: not judged).
     """
 
     def __init__(self, render: Callable[[Any], np.ndarray], controller: Any, robot: Any,
-                 route: Any, goal_xy: np.ndarray, config: RepeatSimConfig | None = None) -> None:
+                 route: Any, goal_xy: np.ndarray, config: RepeatSimConfig | None = None,
+                 viewframes_xy: np.ndarray | None = None) -> None:
         self.render = render
         self.controller = controller
         self.robot = robot
         self.route = route
         self.goal_xy = np.asarray(goal_xy, dtype=np.float64).reshape(2)
         self.config = config or RepeatSimConfig()
+        self.viewframes_xy = None if viewframes_xy is None else \
+            np.asarray(viewframes_xy, dtype=np.float64).reshape(-1, 2)
 
     def max_frames(self) -> int:
         """Return the frame limit.
@@ -212,11 +236,21 @@ class RepeatSimulation:
         lost = 0
         state = 'idle'
         frame = 0
+        localised_frames: int | None = None
+        localise_error: float | None = None
         for frame in range(1, limit + 1):
             now = frame * dt
             pose = self.robot.pose
-            step = self.controller.add_image(self.render(pose), now, float(pose.yaw))
+            yaw = float(pose.yaw) + self.config.odom_yaw_offset
+            step = self.controller.add_image(self.render(pose), now,
+                                             math.atan2(math.sin(yaw), math.cos(yaw)))
             state = step.state
+            localised = getattr(self.controller, 'localised', None)
+            if localised_frames is None and localised is not None:
+                localised_frames = frame
+                if self.viewframes_xy is not None and 0 <= localised < len(self.viewframes_xy):
+                    localise_error = float(np.linalg.norm(
+                        self.viewframes_xy[localised] - np.asarray(pose.position[:2])))
             targets.append(step.target)
             if state == 'lost' or step.matches < min_matches:
                 lost += 1
@@ -235,7 +269,9 @@ class RepeatSimulation:
         return RepeatSimResult(arrived=arrived, state=state, goal_error_m=goal_error,
                                mean_path_deviation_m=deviation, frames=frame, lost_frames=lost,
                                path=path, targets=np.array(targets, dtype=np.int64),
-                               duration_s=frame * dt, lateral=lateral)
+                               duration_s=frame * dt, lateral=lateral,
+                               localised_frames=localised_frames,
+                               localise_error_m=localise_error)
 
 
 def start_pose(route: Any, reverse: bool, config: RepeatSimConfig) -> Any:
@@ -245,12 +281,23 @@ def start_pose(route: Any, reverse: bool, config: RepeatSimConfig) -> Any:
 
     Reverse starts where the teach run ended, facing the way it drove: the robot has to turn
     round to go home. The same rule as the ``simulate`` node's (:func:`closed_loop.start_pose`).
+    With ``start_at``, the point at that fraction of the route, looking along it as driven
+    (in reverse too: the robot turns round to go home).
     """
     from ltmap_ros.synth.closed_loop import start_pose as closed_loop_start_pose
+    from ltmap_ros.synth.kinematics import Pose
 
-    return closed_loop_start_pose(route, 'route_end' if reverse else 'route_start',
-                                  lateral_offset_m=config.start_offset,
-                                  yaw_offset=config.start_yaw_offset)
+    if config.start_at is None:
+        return closed_loop_start_pose(route, 'route_end' if reverse else 'route_start',
+                                      lateral_offset_m=config.start_offset,
+                                      yaw_offset=config.start_yaw_offset)
+    s = config.start_at * route.length
+    base = route.pose_at(s)
+    heading = float(route.heading_at(s)) + config.start_yaw_offset
+    left = np.array([-math.sin(base.yaw), math.cos(base.yaw)])
+    xy = np.array([base.x, base.y]) + config.start_offset * left
+    return Pose.planar(float(xy[0]), float(xy[1]), math.atan2(math.sin(heading),
+                                                               math.cos(heading)))
 
 
 def plot_run(route: Any, result: RepeatSimResult, path_png: Any, title: str = '',
@@ -321,7 +368,8 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
              length_m: float = 100.0, route_kind: str = 'random', rate: float = 5.0,
              start_offset: float = 0.0, start_yaw: float = 0.0, time_factor: float = 3.0,
              out_png: Path | None = None, progress: bool = False,
-             localise: bool = False) -> dict[str, Any]:
+             localise: bool = False, start_at: float | None = None,
+             odom_yaw_offset: float = 0.0) -> dict[str, Any]:
     """Run one closed-loop repeat of a map in the world of ``seed``; return the JSON summary.
 
     The summary holds ``arrived``, ``goal_error_m``, ``mean_path_deviation_m``, ``frames``,
@@ -331,6 +379,10 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
     :param localise: let the navigator localise the robot; otherwise (and unless the
         parameters name a ``start``) it is told it starts at the route's first viewframe (the
         last with ``reverse``), where the simulation puts it.
+    :param start_at: start at this fraction of the route instead, in [0, 1]; the robot
+        localises (``localise`` is implied).
+    :param odom_yaw_offset: turn the repeat run's odometry frame by this against the teach
+        run's [rad] (see :class:`RepeatSimConfig`).
     """
     import dataclasses
 
@@ -360,6 +412,8 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
             raise ConfigError(f'--entries-fraction is {entries_fraction}; allowed (0, 1]')
         tree.fit_budget(int(math.floor(entries_fraction * full_entries)),
                         strategy=params.budget_strategy)
+    if start_at is not None:
+        localise = True
     if not localise and params.start < 0:
         params = dataclasses.replace(params, start=len(tree) - 1 if reverse else 0)
     world = World.from_seed(seed, route_config=RouteConfig(kind=route_kind, length_m=length_m))
@@ -369,15 +423,19 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
     renderer = Renderer(world, camera_model, RenderOptions(seed=seed))
     controller = controller_from_parameters(params, tree)
     sim_config = RepeatSimConfig(rate=rate, time_factor=time_factor, start_offset=start_offset,
-                                 start_yaw_offset=start_yaw)
+                                 start_yaw_offset=start_yaw, start_at=start_at,
+                                 odom_yaw_offset=odom_yaw_offset)
     limits = DriveLimits(max_linear_speed=params.max_linear_speed,
                          max_angular_speed=params.max_angular_speed)
     pose = start_pose(world.route, reverse, sim_config)
     robot = Holonomic3D(pose, limits) if params.drive == 'holonomic' \
         else DifferentialDrive(pose, limits)
     goal = world.route.xy_at(0.0 if reverse else world.route.length)
+    positions = [leaf.position for leaf in tree.leaves()]
+    viewframes_xy = None if any(p is None for p in positions) else \
+        np.array([p[:2] for p in positions], dtype=np.float64).reshape(-1, 2)
     simulation = RepeatSimulation(lambda p: renderer.render(p).image, controller, robot,
-                                  world.route, goal, sim_config)
+                                  world.route, goal, sim_config, viewframes_xy)
 
     def report(frame: int, limit: int, step: Any) -> None:
         if frame % 10 == 0 or step.state in ('arrived', 'lost'):
@@ -390,7 +448,10 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
         print('', file=sys.stderr)
     stats = tree.stats()
     summary = result.summary()
-    summary.update({'seed': seed, 'reverse': reverse, 'viewframes': int(stats.viewframes),
+    summary.update({'seed': seed, 'reverse': reverse, 'start_at': start_at,
+                    'odom_yaw_offset_deg': math.degrees(odom_yaw_offset),
+                    'start_offset_m': start_offset, 'start_yaw_deg': math.degrees(start_yaw),
+                    'viewframes': int(stats.viewframes),
                     'entries': int(stats.entries),
                     'entries_fraction': float(stats.entries) / max(full_entries, 1),
                     'depth': int(stats.depth), 'budget_strategy': params.budget_strategy,
