@@ -330,8 +330,9 @@ def plot_run(route: Any, result: RepeatSimResult, path_png: Any, title: str = ''
         axes.plot(leaves_xy[:, 0], leaves_xy[:, 1], 'o', color='tab:blue', ms=4, mfc='white',
                   label=f'viewframes ({len(leaves_xy)})')
     path = result.path
-    lateral = result.lateral if result.lateral is not None else LateralError.of(route,
-                                                                                path[:, :2])
+    lateral = result.lateral
+    if lateral is None:
+        lateral = LateralError.of(route, path[:, :2])
     if len(path) >= 2:
         from matplotlib.collections import LineCollection
 
