@@ -296,8 +296,8 @@ def start_pose(route: Any, reverse: bool, config: RepeatSimConfig) -> Any:
     heading = float(route.heading_at(s)) + config.start_yaw_offset
     left = np.array([-math.sin(base.yaw), math.cos(base.yaw)])
     xy = np.array([base.x, base.y]) + config.start_offset * left
-    return Pose.planar(float(xy[0]), float(xy[1]), math.atan2(math.sin(heading),
-                                                               math.cos(heading)))
+    yaw = math.atan2(math.sin(heading), math.cos(heading))
+    return Pose.planar(float(xy[0]), float(xy[1]), yaw)
 
 
 def plot_run(route: Any, result: RepeatSimResult, path_png: Any, title: str = '',
