@@ -187,6 +187,14 @@ repeat:
     # Navigator: skip to a viewframe further along when its similarity is below this times the
     # target's. (float, [0.01, 1.0], restart)
     nav_skip_margin: 0.5
+    # Navigator: after this many consecutive frames in which no viewframe near the target has
+    # nav_relocalise_fraction of its landmarks matched (the robot was moved, or is far off the
+    # route), localise again; no motion until it knows. 0: off [frames]. (int, [0, 100000],
+    # restart)
+    nav_relocalise_frames: 2
+    # Navigator: matched fraction of a viewframe below which a frame counts towards
+    # nav_relocalise_frames. (float, [0.0, 1.0], restart)
+    nav_relocalise_fraction: 0.15
     # Navigator: bearing gate of the matches during localisation [deg]. (float, [0.01, 180.0],
     # restart)
     nav_localise_max_angle_deg: 20.0

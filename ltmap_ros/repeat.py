@@ -313,6 +313,11 @@ class RepeatController:
         return None if self._navigator is None else self._navigator.localised
 
     @property
+    def localised_count(self) -> int:
+        """Return how often the robot localised since :meth:`start` (0: told its start)."""
+        return 0 if self._navigator is None else self._navigator.localisations
+
+    @property
     def running(self) -> bool:
         """Return True between :meth:`start` and arrival, lost, or :meth:`stop`."""
         return self._running
@@ -589,6 +594,14 @@ class RepeatParameters(CameraInputParameters):
     nav_skip_margin: float = parameter(
         0.5, 'Navigator: skip to a viewframe further along when its similarity is below '
         "this times the target's.", low=0.01, high=1.0, runtime='restart')
+    nav_relocalise_frames: int = parameter(
+        2, 'Navigator: after this many consecutive frames in which no viewframe near the '
+        'target has nav_relocalise_fraction of its landmarks matched (the robot was moved, '
+        'or is far off the route), localise again; no motion until it knows. 0: off.',
+        unit='frames', low=0, high=100000, runtime='restart')
+    nav_relocalise_fraction: float = parameter(
+        0.15, 'Navigator: matched fraction of a viewframe below which a frame counts towards '
+        'nav_relocalise_frames.', low=0.0, high=1.0, runtime='restart')
     nav_localise_max_angle_deg: float = parameter(
         20.0, 'Navigator: bearing gate of the matches during localisation.', unit='deg',
         low=0.01, high=180.0, runtime='restart')

@@ -69,6 +69,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--odom-yaw-offset-deg', type=float, default=0.0,
                         help="turn the repeat run's odometry frame by this against the teach "
                              "run's [deg] (use -p compass:=visual)")
+    parser.add_argument('--kidnap-at-m', type=float, default=None,
+                        help='teleport the robot once it has driven this far [m]')
+    parser.add_argument('--kidnap-by-m', type=float, default=10.0,
+                        help='... this far along the route, in the direction of travel [m] '
+                             '(negative: back; default 10)')
     parser.add_argument('--localise', action='store_true',
                         help='let the robot localise itself in the map (default: it is told '
                              'it starts at the first viewframe, or the last with --reverse)')
@@ -106,7 +111,8 @@ def batch_config(args: argparse.Namespace) -> Any:
         entries_fraction=args.entries_fraction or 0.35, camera=args.camera, rate=args.rate,
         start_offset=args.start_offset, start_yaw=math.radians(args.start_yaw_deg),
         time_factor=args.time_factor, start_at=args.start_at,
-        odom_yaw_offset=math.radians(args.odom_yaw_offset_deg))
+        odom_yaw_offset=math.radians(args.odom_yaw_offset_deg), kidnap_at=args.kidnap_at_m,
+        kidnap_by=args.kidnap_by_m)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -127,7 +133,8 @@ def run(args: argparse.Namespace) -> int:
                        math.radians(args.start_yaw_deg), args.time_factor, args.out,
                        progress=not args.quiet and sys.stderr.isatty(), localise=args.localise,
                        start_at=args.start_at,
-                       odom_yaw_offset=math.radians(args.odom_yaw_offset_deg))
+                       odom_yaw_offset=math.radians(args.odom_yaw_offset_deg),
+                       kidnap_at=args.kidnap_at_m, kidnap_by=args.kidnap_by_m)
     print(f'repeat-sim: {"arrived" if summary["arrived"] else "NOT arrived"} '
           f'({summary["state"]}), goal error {summary["goal_error_m"]:.2f} m, mean deviation '
           f'{summary["mean_path_deviation_m"]:.2f} m, lateral RMS {summary["lateral_rms_m"]:.2f} '
@@ -136,7 +143,8 @@ def run(args: argparse.Namespace) -> int:
           f'{summary["entries"]} entries'
           + ('' if summary['localised_frames'] is None else
              f', localised after {summary["localised_frames"]} frames, '
-             f'{summary["localise_error_m"]:.2f} m from that viewframe'))
+             f'{summary["localise_error_m"]:.2f} m from that viewframe')
+          + ('' if summary['kidnap'] is None else f', kidnap: {summary["kidnap"]}'))
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(summary, indent=2) + '\n', encoding='utf-8')

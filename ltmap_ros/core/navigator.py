@@ -120,6 +120,13 @@ class NavigatorConfig:
         the node alone, keeps a small node (a single landmark, one outlier) from cutting off
         the right branch.
     :param localise_beam_width: most partial root-to-node paths kept per tree level; >= 1.
+    :param relocalise_frames: while following, a frame in which no viewframe of the window
+        (target and lookahead) has ``relocalise_fraction`` of its entries matched is "stray":
+        no homing from it; after this many consecutive stray frames the robot is nowhere near
+        its target (moved, kidnapped) and localises again ('localising', no homing until it
+        knows). 0 switches the rule off; >= 0.
+    :param relocalise_fraction: matched fraction of a viewframe's entries below which a frame
+        is stray, in [0, 1].
     """
 
     # defaults: the repeat node's nav_* parameters (the camera robot); the paper simulation
@@ -145,6 +152,8 @@ class NavigatorConfig:
     localise_max_angle: float = math.radians(20.0)
     localise_min_fraction: float = 0.3
     localise_beam_width: int = 8
+    relocalise_frames: int = 2
+    relocalise_fraction: float = 0.15
 
     def __post_init__(self) -> None:
         bits = 8 * DESCRIPTOR_BYTES
@@ -199,6 +208,11 @@ class NavigatorConfig:
         _require(_is_real(self.localise_min_fraction) and
                  0.0 <= self.localise_min_fraction <= 1.0,
                  f'localise_min_fraction must be in [0, 1], got {self.localise_min_fraction}')
+        _require(_is_int(self.relocalise_frames) and self.relocalise_frames >= 0,
+                 f'relocalise_frames must be an integer >= 0 [frames], got '
+                 f'{self.relocalise_frames}')
+        _require(_is_real(self.relocalise_fraction) and 0.0 <= self.relocalise_fraction <= 1.0,
+                 f'relocalise_fraction must be in [0, 1], got {self.relocalise_fraction}')
         _require(_is_int(self.localise_beam_width) and self.localise_beam_width >= 1,
                  f'localise_beam_width must be an integer >= 1, got {self.localise_beam_width}')
 
@@ -358,6 +372,8 @@ class Navigator:
         self._windows: dict[tuple[int, ...], _Window] = {}
         self._localised_nodes = 0
         self._localised: int | None = None
+        self._localisations = 0
+        self._stray_frames = 0
         self._last_similarity = math.inf
         self._leaf_of = {id(leaf): i for i, leaf in enumerate(tree.leaves())}
 
@@ -399,6 +415,11 @@ class Navigator:
     def localised(self) -> int | None:
         """Return the viewframe the last localisation in :meth:`step` found (None: none yet)."""
         return self._localised
+
+    @property
+    def localisations(self) -> int:
+        """Return how often :meth:`step` localised the robot (the first time and after)."""
+        return self._localisations
 
     @property
     def localised_nodes(self) -> int:
@@ -642,6 +663,7 @@ class Navigator:
                 self._last_similarity = value
                 return self._weak(None)
             self._localised = index
+            self._localisations += 1
             if self._beyond(index, self._goal):
                 index = self._goal
             self._target = index
@@ -660,6 +682,18 @@ class Navigator:
             return cache[index]
 
         good = [e for e in evaluations if e.matches >= config.min_matches]
+        if config.relocalise_frames and good:
+            fraction = max(e.matches / e.entries for e in evaluations if e.entries)
+            self._stray_frames = self._stray_frames + 1 \
+                if fraction < config.relocalise_fraction else 0
+            if self._stray_frames >= config.relocalise_frames:
+                # Nowhere near the target any more (moved, kidnapped): localise again.
+                self._stray_frames = 0
+                self._set_target(-1)
+                self._state = LOCALISING
+                return self._weak(None)
+            if self._stray_frames:
+                good = []
         if not good:
             return self._weak(evaluations[0])
         self._weak_frames = 0

@@ -45,6 +45,8 @@ class BatchConfig:
     :param start_at: start at this fraction of the route and localise (None: at its start).
     :param odom_yaw_offset: the repeat runs' odometry frame turned against the teach run's
         [rad].
+    :param kidnap_at: teleport the robot once it has driven this far [m] (None: never) ...
+    :param kidnap_by: ... this far along the route [m].
     """
 
     length_m: float = 100.0
@@ -64,6 +66,8 @@ class BatchConfig:
     time_factor: float = 3.0
     start_at: float | None = None
     odom_yaw_offset: float = 0.0
+    kidnap_at: float | None = None
+    kidnap_by: float = 10.0
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -149,7 +153,8 @@ def _seed_job(job: tuple[int, str, BatchConfig]) -> list[dict[str, Any]]:
                            config.length_m, config.route, config.rate, config.start_offset,
                            config.start_yaw, config.time_factor,
                            workdir / f'run_{seed}_{slug}.png', start_at=config.start_at,
-                           odom_yaw_offset=config.odom_yaw_offset)
+                           odom_yaw_offset=config.odom_yaw_offset,
+                           kidnap_at=config.kidnap_at, kidnap_by=config.kidnap_by)
         summary.update({'variant': name, 'prepare_s': prepared})
         results.append(summary)
         print(f'seed {seed} {name}: {"arrived" if summary["arrived"] else "FAILED"} '

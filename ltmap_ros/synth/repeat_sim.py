@@ -99,6 +99,9 @@ class RepeatSimConfig:
         start, or its end in reverse); the robot is not told where it is (it localises).
     :param odom_yaw_offset: the repeat run's odometry frame is turned by this against the
         teach run's [rad]: the yaw handed to the controller is the true yaw plus this.
+    :param kidnap_at: teleport the robot once it has driven this far [m] (None: never).
+    :param kidnap_by: ... this far along the route in the direction of travel [m] (negative:
+        back), keeping its heading relative to the route; its odometry jumps with it.
     """
 
     rate: float = 10.0
@@ -109,6 +112,8 @@ class RepeatSimConfig:
     success_radius: float = 0.5
     start_at: float | None = None
     odom_yaw_offset: float = 0.0
+    kidnap_at: float | None = None
+    kidnap_by: float = 10.0
 
     def __post_init__(self) -> None:
         for name in ('rate', 'time_factor', 'success_radius'):
@@ -117,7 +122,10 @@ class RepeatSimConfig:
                 raise ConfigError(f'{name} is {value}; allowed: a finite number > 0')
         if not (math.isfinite(self.min_time) and self.min_time >= 0.0):
             raise ConfigError(f'min_time is {self.min_time}; allowed: a finite number >= 0')
-        for name in ('start_offset', 'start_yaw_offset', 'odom_yaw_offset'):
+        if self.kidnap_at is not None and not (math.isfinite(self.kidnap_at) and
+                                               self.kidnap_at >= 0.0):
+            raise ConfigError(f'kidnap_at is {self.kidnap_at}; allowed: a distance >= 0 m')
+        for name in ('start_offset', 'start_yaw_offset', 'odom_yaw_offset', 'kidnap_by'):
             if not math.isfinite(getattr(self, name)):
                 raise ConfigError(f'{name} must be finite, got {getattr(self, name)}')
         if self.start_at is not None and not 0.0 <= self.start_at <= 1.0:
@@ -146,6 +154,12 @@ class RepeatSimResult:
         'following' frame, counted from 1); None if it was told its start, or never localised.
     :param localise_error_m: distance from the robot to the viewframe it localised at, at
         that frame [m] (None as above, or when the map holds no viewframe positions).
+    :param kidnap: what happened after the kidnap (None: no kidnap): ``frame`` (the first
+        frame at the new place), ``said_lost_frames`` (frames until the controller said it did
+        not know where it was: state localising or lost; None if never),
+        ``relocalised_frames`` (frames until it localised again; None if never),
+        ``relocalise_error_m``, ``blind_frames`` (frames after the kidnap with a non-zero
+        command while its target lay more than 3 m away: driving on a wrong belief).
     """
 
     arrived: bool
@@ -160,6 +174,7 @@ class RepeatSimResult:
     lateral: LateralError | None = field(default=None, repr=False)
     localised_frames: int | None = None
     localise_error_m: float | None = None
+    kidnap: dict[str, Any] | None = None
 
     def summary(self) -> dict[str, Any]:
         """Return the JSON summary of ``ltmap repeat-sim --json``.
@@ -176,7 +191,7 @@ class RepeatSimResult:
             'state': self.state, 'duration_s': float(self.duration_s),
             'localised_frames': self.localised_frames,
             'localise_error_m': None if self.localise_error_m is None
-            else float(self.localise_error_m)}
+            else float(self.localise_error_m), 'kidnap': self.kidnap}
         if self.lateral is not None:
             summary.update({'lateral_rms_m': self.lateral.rms,
                             'lateral_max_m': self.lateral.peak,
@@ -238,15 +253,27 @@ class RepeatSimulation:
         frame = 0
         localised_frames: int | None = None
         localise_error: float | None = None
+        travelled = 0.0
+        kidnap: dict[str, Any] | None = None
+        relocalised_before: int | None = None
         for frame in range(1, limit + 1):
             now = frame * dt
+            if kidnap is None and self.config.kidnap_at is not None and \
+                    travelled >= self.config.kidnap_at:
+                self._teleport()
+                kidnap = {'frame': frame, 'at_m': travelled, 'said_lost_frames': None,
+                          'relocalised_frames': None, 'relocalise_error_m': None,
+                          'blind_frames': 0}
+                relocalised_before = getattr(self.controller, 'localised_count', None)
             pose = self.robot.pose
             yaw = float(pose.yaw) + self.config.odom_yaw_offset
             step = self.controller.add_image(self.render(pose), now,
                                              math.atan2(math.sin(yaw), math.cos(yaw)))
             state = step.state
             localised = getattr(self.controller, 'localised', None)
-            if localised_frames is None and localised is not None:
+            told = getattr(self.controller, 'start_index', None) is not None
+            if localised_frames is None and localised is not None and not told and \
+                    kidnap is None:
                 localised_frames = frame
                 if self.viewframes_xy is not None and 0 <= localised < len(self.viewframes_xy):
                     localise_error = float(np.linalg.norm(
@@ -254,13 +281,21 @@ class RepeatSimulation:
             targets.append(step.target)
             if state == 'lost' or step.matches < min_matches:
                 lost += 1
+            if kidnap is not None:
+                self._judge_kidnap(kidnap, frame, step, pose, relocalised_before)
             if progress is not None:
                 progress(frame, limit, step)
             if state in ('arrived', 'lost'):
                 break
             command = self.controller.command_at(now)
+            if kidnap is not None and not command.is_zero and self.viewframes_xy is not None \
+                    and 0 <= step.target < len(self.viewframes_xy) and np.linalg.norm(
+                        self.viewframes_xy[step.target] - np.asarray(pose.position[:2])) > 3.0:
+                kidnap['blind_frames'] += 1
             self.robot.step(Twist(tuple(command.linear), tuple(command.angular)), dt)
-            positions.append(np.array(self.robot.pose.position, dtype=np.float64))
+            moved = np.array(self.robot.pose.position, dtype=np.float64)
+            travelled += float(np.linalg.norm(moved[:2] - positions[-1][:2]))
+            positions.append(moved)
         path = np.array(positions)
         goal_error = float(np.linalg.norm(path[-1, :2] - self.goal_xy))
         lateral = LateralError.of(self.route, path[:, :2])
@@ -271,7 +306,37 @@ class RepeatSimulation:
                                path=path, targets=np.array(targets, dtype=np.int64),
                                duration_s=frame * dt, lateral=lateral,
                                localised_frames=localised_frames,
-                               localise_error_m=localise_error)
+                               localise_error_m=localise_error, kidnap=kidnap)
+
+    def _teleport(self) -> None:
+        """Move the robot ``kidnap_by`` along the route, keeping its heading to the route."""
+        from ltmap_ros.synth.kinematics import Pose
+
+        pose = self.robot.pose
+        s, _ = self.route.project(np.asarray(pose.position[:2]))
+        reverse = bool(getattr(self.controller, 'reverse', False))
+        target = float(np.clip(s[0] + (-1.0 if reverse else 1.0) * self.config.kidnap_by, 0.0,
+                               self.route.length))
+        relative = float(pose.yaw) - float(self.route.heading_at(float(s[0])))
+        xy = self.route.xy_at(target)
+        yaw = float(self.route.heading_at(target)) + relative
+        self.robot.pose = Pose.planar(float(xy[0]), float(xy[1]),
+                                      math.atan2(math.sin(yaw), math.cos(yaw)))
+
+    def _judge_kidnap(self, kidnap: dict[str, Any], frame: int, step: Any, pose: Any,
+                      count_before: int | None) -> None:
+        """Record when the controller noticed the kidnap and when it relocalised."""
+        after = frame - kidnap['frame'] + 1
+        if kidnap['said_lost_frames'] is None and step.state in ('localising', 'lost'):
+            kidnap['said_lost_frames'] = after
+        count = getattr(self.controller, 'localised_count', None)
+        if kidnap['relocalised_frames'] is None and count is not None and \
+                count_before is not None and count > count_before:
+            kidnap['relocalised_frames'] = after
+            localised = self.controller.localised
+            if self.viewframes_xy is not None and localised is not None:
+                kidnap['relocalise_error_m'] = float(np.linalg.norm(
+                    self.viewframes_xy[localised] - np.asarray(pose.position[:2])))
 
 
 def start_pose(route: Any, reverse: bool, config: RepeatSimConfig) -> Any:
@@ -338,6 +403,8 @@ def plot_run(route: Any, result: RepeatSimResult, path_png: Any, title: str = ''
 
         segments = np.stack([path[:-1, :2], path[1:, :2]], axis=1)
         colour_of = 0.5 * (lateral.errors[:-1] + lateral.errors[1:])
+        driven = np.linalg.norm(segments[:, 1] - segments[:, 0], axis=1) <= 1.5   # no jumps
+        segments, colour_of = segments[driven], colour_of[driven]
         top = max(0.5, float(np.max(colour_of)))
         lines = LineCollection(segments, cmap='plasma', norm=plt.Normalize(0.0, top),
                                linewidths=2.0, label='repeated path (lateral error)')
@@ -370,7 +437,8 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
              start_offset: float = 0.0, start_yaw: float = 0.0, time_factor: float = 3.0,
              out_png: Path | None = None, progress: bool = False,
              localise: bool = False, start_at: float | None = None,
-             odom_yaw_offset: float = 0.0) -> dict[str, Any]:
+             odom_yaw_offset: float = 0.0, kidnap_at: float | None = None,
+             kidnap_by: float = 10.0) -> dict[str, Any]:
     """Run one closed-loop repeat of a map in the world of ``seed``; return the JSON summary.
 
     The summary holds ``arrived``, ``goal_error_m``, ``mean_path_deviation_m``, ``frames``,
@@ -384,6 +452,8 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
         localises (``localise`` is implied).
     :param odom_yaw_offset: turn the repeat run's odometry frame by this against the teach
         run's [rad] (see :class:`RepeatSimConfig`).
+    :param kidnap_at: teleport the robot once it has driven this far [m] ...
+    :param kidnap_by: ... this far along the route [m] (see :class:`RepeatSimConfig`).
     """
     import dataclasses
 
@@ -425,7 +495,8 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
     controller = controller_from_parameters(params, tree)
     sim_config = RepeatSimConfig(rate=rate, time_factor=time_factor, start_offset=start_offset,
                                  start_yaw_offset=start_yaw, start_at=start_at,
-                                 odom_yaw_offset=odom_yaw_offset)
+                                 odom_yaw_offset=odom_yaw_offset, kidnap_at=kidnap_at,
+                                 kidnap_by=kidnap_by)
     limits = DriveLimits(max_linear_speed=params.max_linear_speed,
                          max_angular_speed=params.max_angular_speed)
     pose = start_pose(world.route, reverse, sim_config)
@@ -450,6 +521,7 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
     stats = tree.stats()
     summary = result.summary()
     summary.update({'seed': seed, 'reverse': reverse, 'start_at': start_at,
+                    'localisations': int(controller.localised_count),
                     'odom_yaw_offset_deg': math.degrees(odom_yaw_offset),
                     'start_offset_m': start_offset, 'start_yaw_deg': math.degrees(start_yaw),
                     'viewframes': int(stats.viewframes),
