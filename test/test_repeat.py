@@ -174,6 +174,37 @@ def test_a_sideways_start_is_brought_back_onto_the_taught_line(world, route, sta
     assert lateral[True] < 0.02 and lateral[True] < lateral[False] / 3.0
 
 
+def test_a_kidnapped_robot_stops_relocalises_and_goes_on(world, route):
+    # A matched fraction of 0.5 tells following (first loop: never stray) from a view 13 m
+    # further on in this noise-free world (the skyline and a few near landmarks match).
+    config = RepeatParameters(nav_relocalise_fraction=0.5).navigator_config()
+    controller = RepeatController(route, config, RepeatConfig(image_timeout=1.0),
+                                  compass=CompassConfig(mode='odometry'), start=0)
+    controller.start()
+    pose = np.array([-8.0, 0.0, 0.0])
+    for k in range(10):
+        step = controller.add_viewframe(world.view(*pose), DT * k, 0.0)
+        assert step.state == 'following' and not step.command.is_zero
+        command = controller.command_at(DT * k)
+        pose = unicycle(pose, float(command.linear[0]), float(command.angular[2]), DT)
+    assert controller.localised_count == 0 and controller.state['target'] < 5
+    pose = np.array([5.0, 0.1, 0.0])                     # kidnapped 13 m along the route
+    states, commands = [], []
+    for k in range(10, 14):
+        step = controller.add_viewframe(world.view(*pose), DT * k, 0.0)
+        states.append(step.state)
+        commands.append(controller.command_at(DT * k).is_zero)
+    # one stray frame (no homing), then localising (zero), then following from near x = 5
+    assert states[:2] == ['following', 'localising'] and states[2:] == ['following'] * 2
+    assert commands[:2] == [True, True] and commands[2:] == [False, False]
+    assert controller.localised_count == 1
+    assert abs(route.viewframe(controller.localised).position[0] - 5.0) <= 1.0
+    end, steps = drive(controller, world, pose)
+    assert steps[-1].state == 'arrived' and math.hypot(end[0] - 8.0, end[1]) < 0.5
+    with pytest.raises(ConfigError):
+        RepeatParameters(nav_relocalise_fraction=1.5)
+
+
 # ------------------------------------------------------------------ controller states
 
 def test_zero_before_start_after_stop_and_when_images_are_stale(world, route):

@@ -173,6 +173,30 @@ def test_batch_table_has_the_lateral_columns():
     assert row.endswith('| 1/3 | 1/3 | 1/3 |')
 
 
+def test_start_anywhere_and_a_kidnap_report_in_the_rendered_world(small_world, tmp_path):
+    out_json = tmp_path / 's.json'
+    common = ['repeat-sim', '--map', str(small_world['map']), '--seed', str(SEED), '--route',
+              'straight', '--length-m', str(LENGTH), '--json', str(out_json), '--quiet',
+              *[f'-p{name}:={value}' for name, value in SMALL.items()]]
+    main(common + ['--start-at', '0.4'])
+    summary = json.loads(out_json.read_text())
+    assert summary['start_at'] == 0.4 and summary['arrived'], summary
+    assert summary['localised_frames'] is not None and summary['localised_frames'] <= 3
+    assert summary['localise_error_m'] <= 1.0
+    assert summary['kidnap'] is None
+    # a kidnap is reported (here 4 m along an 8 m route: 28 % of the entries still match,
+    # so it is not "stray"; the 10 m kidnap of the camera world is measured in the notes)
+    main(common + ['--kidnap-at-m', '1.0', '--kidnap-by-m', '4.0'])
+    kidnap = json.loads(out_json.read_text())['kidnap']
+    assert kidnap is not None and kidnap['at_m'] >= 1.0 and kidnap['frame'] > 1
+    assert set(kidnap) == {'frame', 'at_m', 'said_lost_frames', 'relocalised_frames',
+                           'relocalise_error_m', 'blind_frames'}
+    with pytest.raises(ConfigError):
+        RepeatSimConfig(start_at=1.5)
+    with pytest.raises(ConfigError):
+        RepeatSimConfig(kidnap_at=-1.0)
+
+
 def test_seed_lists():
     assert parse_seeds('0-3') == [0, 1, 2, 3]
     assert parse_seeds('1,5,7-9') == [1, 5, 7, 8, 9]
