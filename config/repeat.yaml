@@ -193,8 +193,13 @@ repeat:
     # restart)
     nav_relocalise_frames: 2
     # Navigator: matched fraction of a viewframe below which a frame counts towards
-    # nav_relocalise_frames. (float, [0.0, 1.0], restart)
+    # nav_relocalise_frames (if it also dropped by nav_relocalise_drop). (float, [0.0, 1.0],
+    # restart)
     nav_relocalise_fraction: 0.15
+    # Navigator: a frame counts towards nav_relocalise_frames only when its matched fraction also
+    # fell below this times that of the last frame that did not (a kidnap is a sudden drop, a
+    # thinning map a gradual one). (float, [0.01, 1.0], restart)
+    nav_relocalise_drop: 0.5
     # Navigator: bearing gate of the matches during localisation [deg]. (float, [0.01, 180.0],
     # restart)
     nav_localise_max_angle_deg: 20.0

@@ -601,7 +601,13 @@ class RepeatParameters(CameraInputParameters):
         unit='frames', low=0, high=100000, runtime='restart')
     nav_relocalise_fraction: float = parameter(
         0.15, 'Navigator: matched fraction of a viewframe below which a frame counts towards '
-        'nav_relocalise_frames.', low=0.0, high=1.0, runtime='restart')
+        'nav_relocalise_frames (if it also dropped by nav_relocalise_drop).', low=0.0,
+        high=1.0, runtime='restart')
+    nav_relocalise_drop: float = parameter(
+        0.5, 'Navigator: a frame counts towards nav_relocalise_frames only when its matched '
+        'fraction also fell below this times that of the last frame that did not (a kidnap '
+        'is a sudden drop, a thinning map a gradual one).', low=0.01, high=1.0,
+        runtime='restart')
     nav_localise_max_angle_deg: float = parameter(
         20.0, 'Navigator: bearing gate of the matches during localisation.', unit='deg',
         low=0.01, high=180.0, runtime='restart')

@@ -201,6 +201,17 @@ def test_a_kidnapped_robot_stops_relocalises_and_goes_on(world, route):
     assert abs(route.viewframe(controller.localised).position[0] - 5.0) <= 1.0
     end, steps = drive(controller, world, pose)
     assert steps[-1].state == 'arrived' and math.hypot(end[0] - 8.0, end[1]) < 0.5
+    # the drop must be sudden: a fraction that sank to a third is not one below a hundredth
+    config = RepeatParameters(nav_relocalise_fraction=0.5,
+                              nav_relocalise_drop=0.01).navigator_config()
+    controller = RepeatController(route, config, RepeatConfig(image_timeout=1.0),
+                                  compass=CompassConfig(mode='odometry'), start=0)
+    controller.start()
+    controller.add_viewframe(world.view(-8.0, 0.0, 0.0), 0.0, 0.0)
+    for k in range(1, 4):
+        assert controller.add_viewframe(world.view(5.0, 0.1, 0.0), DT * k, 0.0).state == \
+            'following'
+    assert controller.localised_count == 0
     with pytest.raises(ConfigError):
         RepeatParameters(nav_relocalise_fraction=1.5)
 

@@ -126,7 +126,11 @@ class NavigatorConfig:
         its target (moved, kidnapped) and localises again ('localising', no homing until it
         knows). 0 switches the rule off; >= 0.
     :param relocalise_fraction: matched fraction of a viewframe's entries below which a frame
-        is stray, in [0, 1].
+        is stray, in [0, 1] ...
+    :param relocalise_drop: ... provided it also fell below this times the fraction of the
+        last frame that was not stray, in (0, 1]: a kidnap is a sudden drop (from about half
+        the entries to a tenth in the camera world), a stretch where the map thins out (a
+        pruned map) a gradual one.
     """
 
     # defaults: the repeat node's nav_* parameters (the camera robot); the paper simulation
@@ -154,6 +158,7 @@ class NavigatorConfig:
     localise_beam_width: int = 8
     relocalise_frames: int = 2
     relocalise_fraction: float = 0.15
+    relocalise_drop: float = 0.5
 
     def __post_init__(self) -> None:
         bits = 8 * DESCRIPTOR_BYTES
@@ -213,6 +218,8 @@ class NavigatorConfig:
                  f'{self.relocalise_frames}')
         _require(_is_real(self.relocalise_fraction) and 0.0 <= self.relocalise_fraction <= 1.0,
                  f'relocalise_fraction must be in [0, 1], got {self.relocalise_fraction}')
+        _require(_is_real(self.relocalise_drop) and 0.0 < self.relocalise_drop <= 1.0,
+                 f'relocalise_drop must be in (0, 1], got {self.relocalise_drop}')
         _require(_is_int(self.localise_beam_width) and self.localise_beam_width >= 1,
                  f'localise_beam_width must be an integer >= 1, got {self.localise_beam_width}')
 
@@ -374,6 +381,7 @@ class Navigator:
         self._localised: int | None = None
         self._localisations = 0
         self._stray_frames = 0
+        self._steady_fraction = 1.0
         self._last_similarity = math.inf
         self._leaf_of = {id(leaf): i for i, leaf in enumerate(tree.leaves())}
 
@@ -684,8 +692,11 @@ class Navigator:
         good = [e for e in evaluations if e.matches >= config.min_matches]
         if config.relocalise_frames and good:
             fraction = max(e.matches / e.entries for e in evaluations if e.entries)
-            self._stray_frames = self._stray_frames + 1 \
-                if fraction < config.relocalise_fraction else 0
+            stray = fraction < config.relocalise_fraction and \
+                fraction < config.relocalise_drop * self._steady_fraction
+            self._stray_frames = self._stray_frames + 1 if stray else 0
+            if not stray:
+                self._steady_fraction = fraction
             if self._stray_frames >= config.relocalise_frames:
                 # Nowhere near the target any more (moved, kidnapped): localise again.
                 self._stray_frames = 0
