@@ -380,7 +380,8 @@ def plot_run(route: Any, result: RepeatSimResult, path_png: Any, title: str = ''
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
-    figure, axes = plt.subplots(figsize=(8, 8))
+    figure, (axes, profile) = plt.subplots(1, 2, figsize=(13, 7.5),
+                                           gridspec_kw={'width_ratios': [1.1, 1.0]})
     shown = np.vstack([route.points, result.path[:, :2]])
     low, high = shown.min(axis=0) - 8.0, shown.max(axis=0) + 8.0
     if board_xy is not None and len(board_xy):
@@ -412,12 +413,21 @@ def plot_run(route: Any, result: RepeatSimResult, path_png: Any, title: str = ''
         axes.add_collection(lines)
         figure.colorbar(lines, ax=axes, shrink=0.7, pad=0.02,
                         label='lateral error to the taught path [m]')
+    profile.plot(lateral.travelled, lateral.errors, '-', color='tab:purple', lw=1.0)
+    profile.axhline(RECOVERY_TOLERANCE_M, color='0.5', ls='--', lw=0.8,
+                    label=f'{RECOVERY_TOLERANCE_M:.2f} m')
+    profile.set_xlabel('distance driven [m]')
+    profile.set_ylabel('lateral error to the taught path [m]')
+    profile.set_ylim(0.0, max(0.3, 1.1 * float(np.max(lateral.errors)) if lateral.errors.size
+                              else 0.3))
+    profile.grid(True, alpha=0.3)
+    profile.legend(loc='upper right', fontsize=8)
     axes.plot(path[0, 0], path[0, 1], '^', color='tab:red', ms=9, label='repeat start')
     axes.plot(path[-1, 0], path[-1, 1], 'x', color='tab:red', ms=10, mew=2, label='repeat end')
     verdict = 'arrived' if result.arrived else f'not arrived ({result.state})'
-    axes.set_title(f'{title}\n{verdict}: goal error {result.goal_error_m:.2f} m, lateral '
-                   f'error RMS {lateral.rms:.2f} m, max {lateral.peak:.2f} m, p95 '
-                   f'{lateral.p95:.2f} m, {result.frames} frames', fontsize=10)
+    figure.suptitle(f'{title}\n{verdict}: goal error {result.goal_error_m:.2f} m, lateral '
+                    f'error RMS {lateral.rms:.2f} m, max {lateral.peak:.2f} m, p95 '
+                    f'{lateral.p95:.2f} m, {result.frames} frames', fontsize=10)
     axes.set_xlabel('x [m]')
     axes.set_ylabel('y [m]')
     axes.set_xlim(low[0], high[0])
