@@ -319,6 +319,10 @@ class Navigator:
 
     - weak frame: if no candidate has ``min_matches`` matches, the frame gives no homing;
       ``max_weak_frames`` consecutive weak frames -> ``lost`` (a good frame resets the count);
+    - stray frame (``relocalise_frames``): no candidate has ``relocalise_fraction`` of its
+      entries matched, and the best fraction fell below ``relocalise_drop`` times the last
+      steady one: no homing; after ``relocalise_frames`` in a row the robot localises again
+      (the target becomes -1, state ``localising``);
     - skip ahead: if a candidate further along matches better than the target (its coverage,
       the truncated similarity over all its entries, below ``skip_margin`` times the
       target's), or the target itself is weak, the best such candidate becomes the target;
