@@ -221,7 +221,8 @@ def test_learning_config_validation() -> None:
                 {'max_hamming': 300}, {'max_angle': 4.0}):
         with pytest.raises(ConfigError):
             paper.LearningConfig(**bad)
-    for bad in ({'step': -1.0}, {'step_budget_factor': 0.0}, {'success_radius': 0.0}):
+    for bad in ({'step': -1.0}, {'step_budget_factor': 0.0}, {'success_radius': 0.0},
+                {'steering': 'compass'}):
         with pytest.raises(ConfigError):
             paper.RunConfig(**bad)
 
@@ -254,10 +255,11 @@ def test_flat_map_stores_every_viewframe_whole() -> None:
 
 # ------------------------------------------------------------------ navigation
 
-@pytest.mark.parametrize('dim', [2, 3])
-def test_navigation_repeats_the_route_to_the_goal(dim: int) -> None:
+@pytest.mark.parametrize('dim, steering', [(2, 'secant'), (3, 'secant'), (2, 'epipolar'),
+                                           (3, 'epipolar')])
+def test_navigation_repeats_the_route_to_the_goal(dim: int, steering: str) -> None:
     scenario, world, sensor, teaching = _teach(dim, seed=13)
-    run = paper.RunConfig()
+    run = paper.RunConfig(steering=steering)
     result = paper.navigate(teaching.tree, paper.PAPER_NAVIGATOR, sensor, run,
                             np.random.default_rng(14), world.start, teaching.goal,
                             teaching.path)

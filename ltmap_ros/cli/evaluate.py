@@ -69,6 +69,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       help='step length of the learning walk and of the navigation')
     runs.add_argument('--success-radius', type=float, default=5.0,
                       help='a run succeeds when it ends this close to the taught goal')
+    runs.add_argument('--steering', choices=('secant', 'epipolar'), default='secant',
+                      help='move along the secant homing vector (the paper) or the epipolar '
+                           'translation direction of the matched bearings')
     runs.add_argument('--step-budget-factor', type=float, default=3.0,
                       help='a run stops after factor * taught length / step moves')
     runs.add_argument('--localise', action='store_true',
@@ -112,7 +115,7 @@ def build_config(args: argparse.Namespace):
     tree, learning, navigator = tuned.configs(args.dim, args.step)
     return EvaluationConfig(
         scenario=scenario, learning=learning, tree=tree, navigator=navigator,
-        run=RunConfig(args.step, args.step_budget_factor, args.success_radius),
+        run=RunConfig(args.step, args.step_budget_factor, args.success_radius, args.steering),
         prune_levels=tuple(args.prune_levels), seeds=args.seeds, seed_base=args.seed_base,
         flat_baseline=not args.no_flat, localise=args.localise,
         keep_trajectories=(args.seed_base,))

@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from ltmap_ros.core.errors import ConfigError, ViewframeError
-from ltmap_ros.core.homing import secant_homing, similarity
+from ltmap_ros.core.homing import secant_homing, similarity, translation_homing
 from ltmap_ros.core.matching import hamming_distances, match_viewframes
 from ltmap_ros.core.navigator import Navigator, NavigatorConfig
 from ltmap_ros.core.tree import LandmarkTree, TreeConfig
@@ -538,11 +538,16 @@ class RunConfig:
     :param step: length of each discrete move along the normalised homing vector (> 0).
     :param step_budget_factor: the run stops after ``factor * taught length / step`` moves.
     :param success_radius: a run succeeds when it ends within this distance of the taught goal.
+    :param steering: ``secant``: move along the navigator's secant homing vector (the paper);
+        ``epipolar``: along the translation direction of the matched bearings
+        (:func:`~ltmap_ros.core.homing.translation_homing`), the secant vector where that is
+        ill-conditioned (conditioning above 0.1), as the camera robot's controller does.
     """
 
     step: float = 1.0
     step_budget_factor: float = 3.0
     success_radius: float = 5.0
+    steering: str = 'secant'
 
     def __post_init__(self) -> None:
         _check(math.isfinite(self.step) and self.step > 0.0, f'step must be > 0, got {self.step}')
@@ -550,6 +555,8 @@ class RunConfig:
                f'step_budget_factor must be > 0, got {self.step_budget_factor}')
         _check(self.success_radius > 0.0,
                f'success_radius must be > 0, got {self.success_radius}')
+        _check(self.steering in ('secant', 'epipolar'),
+               f'steering must be secant or epipolar, got {self.steering!r}')
 
 
 @dataclass(frozen=True, eq=False)
@@ -602,6 +609,11 @@ def navigate(tree: LandmarkTree, navigator_config: NavigatorConfig, sensor: Bear
         if state in ('arrived', 'lost'):
             break
         direction = np.asarray(result.homing, dtype=np.float64).reshape(3).copy()
+        if run.steering == 'epipolar' and result.pairs is not None and np.any(direction):
+            translation = translation_homing(result.pairs[0], result.pairs[1],
+                                             planar=dim == 2)
+            if translation.conditioning <= 0.1:
+                direction = translation.direction.copy()
         if dim == 2:
             direction[2] = 0.0
         norm = float(np.linalg.norm(direction))
