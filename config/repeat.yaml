@@ -115,6 +115,18 @@ repeat:
     # Weight of the previous homing direction in an exponential filter of the direction (0: no
     # filter). (float, [0.0, 0.99], live)
     homing_smoothing: 0.0
+    # Steer by the translation direction of the epipolar constraint of the matched bearings
+    # (independent of the landmark distances) instead of the secant homing vector, whose direction
+    # leans towards near landmarks (the robot keeps a sideways offset from the taught path). (bool,
+    # live)
+    epipolar_homing: true
+    # Use the epipolar direction while its conditioning (smallest / largest eigenvalue of the
+    # constraint) is at most this; above (too close to the viewframe for the bearings to have
+    # moved), the secant vector. (float, [0.001, 1.0], live)
+    epipolar_max_conditioning: 0.1
+    # Weight of the direction to the viewframe after the target: the robot aims between the two,
+    # along the taught path (0: at the target alone). (float, [0.0, 0.95], live)
+    path_blend: 0.0
     # Publish geometry_msgs/TwistStamped (as Jazzy Nav2 does) instead of geometry_msgs/Twist.
     # (bool, read-only)
     stamped_cmd_vel: true
@@ -185,6 +197,19 @@ repeat:
     # Navigator: skip to a viewframe further along when its similarity is below this times the
     # target's. (float, [0.01, 1.0], restart)
     nav_skip_margin: 0.5
+    # Navigator: after this many consecutive frames in which no viewframe near the target has
+    # nav_relocalise_fraction of its landmarks matched (the robot was moved, or is far off the
+    # route), localise again; no motion until it knows. 0: off [frames]. (int, [0, 100000],
+    # restart)
+    nav_relocalise_frames: 2
+    # Navigator: matched fraction of a viewframe below which a frame counts towards
+    # nav_relocalise_frames (if it also dropped by nav_relocalise_drop). (float, [0.0, 1.0],
+    # restart)
+    nav_relocalise_fraction: 0.15
+    # Navigator: a frame counts towards nav_relocalise_frames only when its matched fraction also
+    # fell below this times that of the last frame that did not (a kidnap is a sudden drop, a
+    # thinning map a gradual one). (float, [0.01, 1.0], restart)
+    nav_relocalise_drop: 0.5
     # Navigator: bearing gate of the matches during localisation [deg]. (float, [0.01, 180.0],
     # restart)
     nav_localise_max_angle_deg: 20.0

@@ -1,7 +1,7 @@
 """Homing from matched landmark bearings, in pure numpy.
 
-The secant vector, the Pseudo-Huber similarity, and the rotation between two views (the visual
-compass).
+The secant vector, the translation direction of two views by their epipolar constraint, the
+Pseudo-Huber similarity, and the rotation between two views (the visual compass).
 """
 
 from __future__ import annotations
@@ -49,6 +49,75 @@ def secant_homing(reference: np.ndarray, current: np.ndarray) -> np.ndarray:
         return np.zeros(3)
     mean: np.ndarray = np.mean(current - reference, axis=0)
     return mean
+
+
+@dataclass(frozen=True, eq=False)
+class Translation:
+    """The direction from here towards where a reference view was taken, and how well defined.
+
+    :param direction: (3,) unit vector (zeros when undefined), in the views' common frame.
+    :param conditioning: smallest over largest eigenvalue of the constraint matrix, in [0, 1]:
+        near 0 the direction is well defined (the bearings moved clearly), near 1 it is noise
+        (the robot stands at the reference, or too few pairs).
+    :param pairs: matched pairs used.
+    """
+
+    direction: np.ndarray
+    conditioning: float
+    pairs: int
+
+
+def translation_homing(reference: np.ndarray, current: np.ndarray, planar: bool = True,
+                       iterations: int = 6) -> Translation:
+    """Return the direction towards the reference position by the epipolar constraint.
+
+    With the views aligned (no rotation between them), a landmark's stored bearing ``l``, its
+    bearing now ``l~`` and the displacement ``t`` from here to where it was stored lie in one
+    plane: ``t . (l x l~) = 0`` for every landmark, whatever its distance. ``t`` is the
+    eigenvector of the smallest eigenvalue of ``sum w_i n_i n_i^T`` (``n_i = l_i x l~_i``):
+    first with ``w_i = 1 / max(|n_i|^2, median)`` (a mismatch, whose bearings lie far apart,
+    does not outweigh the rest), then re-weighted by Cauchy weights
+    ``w_i = 1 / (1 + (r_i / (2 median r))^2)`` of the residuals ``r_i = |n_i . t|``. The sign
+    is the one the weighted bearing changes agree with (every landmark's ``(l~ - l) . t`` is
+    positive: it is the secant vector's rule, vote by vote). Unlike the secant vector
+    (:func:`secant_homing`), whose direction leans towards near landmarks (by tens of degrees
+    where they crowd on one side), the direction does not depend on the landmark distances.
+
+    :param reference: (N, 3) unit bearings stored in the map.
+    :param current: (N, 3) unit bearings measured now, row ``i`` matching ``reference[i]``.
+    :param planar: the displacement is horizontal (a ground robot): solve for ``t_z = 0``.
+    :param iterations: re-weighting rounds, >= 0.
+    :returns: the direction and its conditioning (zeros and 1.0 with fewer than 3 pairs).
+    :raises ValueError: if the two arrays do not have the same number of rows.
+    """
+    reference, current = _pairs(reference, current)
+    count = reference.shape[0]
+    size = 2 if planar else 3
+    if count < 3:
+        return Translation(np.zeros(3), 1.0, count)
+    normals = np.cross(reference, current)[:, :size]
+    squared = np.einsum('ij,ij->i', normals, normals)
+    floor = float(np.median(squared))
+    if floor <= 0.0:
+        return Translation(np.zeros(3), 1.0, count)
+    weights = 1.0 / np.maximum(squared, floor)
+    direction = np.zeros(size)
+    conditioning = 1.0
+    for _ in range(iterations + 1):
+        values, vectors = np.linalg.eigh((normals * weights[:, None]).T @ normals)
+        direction = vectors[:, 0]
+        conditioning = float(values[0] / values[-1]) if values[-1] > 0.0 else 1.0
+        residual = np.abs(normals @ direction)
+        scale = 2.0 * float(np.median(residual))
+        if scale <= 0.0:
+            break
+        weights = 1.0 / (1.0 + (residual / scale) ** 2)
+    votes = weights * ((current - reference)[:, :size] @ direction)
+    if float(np.sum(votes)) < 0.0:
+        direction = -direction
+    full = np.zeros(3)
+    full[:size] = direction
+    return Translation(full, min(max(conditioning, 0.0), 1.0), count)
 
 
 def pseudo_huber(residual: np.ndarray, huber_b: float) -> np.ndarray:

@@ -127,6 +127,17 @@ class NavigatorConfig:
         the node alone, keeps a small node (a single landmark, one outlier) from cutting off
         the right branch.
     :param localise_beam_width: most partial root-to-node paths kept per tree level; >= 1.
+    :param relocalise_frames: while following, a frame in which no viewframe of the window
+        (target and lookahead) has ``relocalise_fraction`` of its entries matched is "stray":
+        no homing from it; after this many consecutive stray frames the robot is nowhere near
+        its target (moved, kidnapped) and localises again ('localising', no homing until it
+        knows). 0 switches the rule off; >= 0.
+    :param relocalise_fraction: matched fraction of a viewframe's entries below which a frame
+        is stray, in [0, 1] ...
+    :param relocalise_drop: ... provided it also fell below this times the fraction of the
+        last frame that was not stray, in (0, 1]: a kidnap is a sudden drop (from about half
+        the entries to a tenth in the camera world), a stretch where the map thins out (a
+        pruned map) a gradual one.
     """
 
     # defaults: the repeat node's nav_* parameters (the camera robot); the paper simulation
@@ -152,6 +163,9 @@ class NavigatorConfig:
     localise_max_angle: float = math.radians(20.0)
     localise_min_fraction: float = 0.3
     localise_beam_width: int = 8
+    relocalise_frames: int = 2
+    relocalise_fraction: float = 0.15
+    relocalise_drop: float = 0.5
 
     def __post_init__(self) -> None:
         bits = 8 * DESCRIPTOR_BYTES
@@ -206,6 +220,13 @@ class NavigatorConfig:
         _require(_is_real(self.localise_min_fraction) and
                  0.0 <= self.localise_min_fraction <= 1.0,
                  f'localise_min_fraction must be in [0, 1], got {self.localise_min_fraction}')
+        _require(_is_int(self.relocalise_frames) and self.relocalise_frames >= 0,
+                 f'relocalise_frames must be an integer >= 0 [frames], got '
+                 f'{self.relocalise_frames}')
+        _require(_is_real(self.relocalise_fraction) and 0.0 <= self.relocalise_fraction <= 1.0,
+                 f'relocalise_fraction must be in [0, 1], got {self.relocalise_fraction}')
+        _require(_is_real(self.relocalise_drop) and 0.0 < self.relocalise_drop <= 1.0,
+                 f'relocalise_drop must be in (0, 1], got {self.relocalise_drop}')
         _require(_is_int(self.localise_beam_width) and self.localise_beam_width >= 1,
                  f'localise_beam_width must be an integer >= 1, got {self.localise_beam_width}')
 
@@ -224,6 +245,14 @@ class NavigationStep:
     :param similarity: similarity of the current view to the target (``inf`` when nothing
         matched); for 'arrived'/'lost' repeats, the value of the last active frame.
     :param matches: landmarks matched to the target in this frame (0 for repeats).
+    :param next_homing: (3,) secant homing vector (map frame) to the viewframe after the target
+        (towards the goal), from the same frame's lookahead evaluation: with ``homing`` it
+        gives the direction of the taught path between the two and the robot's offset from it.
+        Zeros when there is none: the target is the goal, that viewframe was not evaluated
+        this frame or matched fewer than ``min_matches`` landmarks, or not following.
+    :param pairs: the matched bearings ``(stored, seen)``, two (M, 3) arrays in the map frame,
+        that ``homing`` was computed from (None when not following or nothing to home on).
+    :param next_pairs: the same for ``next_homing`` (None when it is zeros).
     """
 
     state: str
@@ -232,6 +261,9 @@ class NavigationStep:
     homing: np.ndarray = field(default_factory=lambda: np.zeros(3))
     similarity: float = math.inf
     matches: int = 0
+    next_homing: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    pairs: tuple[np.ndarray, np.ndarray] | None = None
+    next_pairs: tuple[np.ndarray, np.ndarray] | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -251,6 +283,8 @@ class _Evaluation:
     homing: np.ndarray
     coverage: float
     entries: int = 0
+    stored: np.ndarray | None = None
+    seen: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -311,6 +345,10 @@ class Navigator:
 
     - weak frame: if no candidate has ``min_matches`` matches, the frame gives no homing;
       ``max_weak_frames`` consecutive weak frames -> ``lost`` (a good frame resets the count);
+    - stray frame (``relocalise_frames``): no candidate has ``relocalise_fraction`` of its
+      entries matched, and the best fraction fell below ``relocalise_drop`` times the last
+      steady one: no homing; after ``relocalise_frames`` in a row the robot localises again
+      (the target becomes -1, state ``localising``);
     - skip ahead: if a candidate further along matches better than the target (its coverage,
       the truncated similarity over all its entries, below ``skip_margin`` times the
       target's), or the target itself is weak, the best such candidate becomes the target;
@@ -373,6 +411,10 @@ class Navigator:
         self._goal_index: LandmarkIndex | None = None
         self._sample: tuple[LandmarkIndex, np.ndarray] | None = None
         self._localised_nodes = 0
+        self._localised: int | None = None
+        self._localisations = 0
+        self._stray_frames = 0
+        self._steady_fraction = 1.0
         self._last_similarity = math.inf
         self._leaf_of = {id(leaf): i for i, leaf in enumerate(tree.leaves())}
 
@@ -409,6 +451,16 @@ class Navigator:
     def reverse(self) -> bool:
         """Return whether the route is followed backwards (towards viewframe 0)."""
         return self._direction < 0
+
+    @property
+    def localised(self) -> int | None:
+        """Return the viewframe the last localisation in :meth:`step` found (None: none yet)."""
+        return self._localised
+
+    @property
+    def localisations(self) -> int:
+        """Return how often :meth:`step` localised the robot (the first time and after)."""
+        return self._localisations
 
     @property
     def localised_nodes(self) -> int:
@@ -673,7 +725,7 @@ class Navigator:
         coverage = ((float(np.sum(costs)) + ceiling * (entries - costs.size)) / entries
                     if entries else math.inf)
         return _Evaluation(index, costs.size, float(np.mean(costs)) if costs.size else math.inf,
-                           secant_homing(stored, seen), coverage, entries)
+                           secant_homing(stored, seen), coverage, entries, stored, seen)
 
     def _below(self, evaluation: _Evaluation, threshold: float) -> bool:
         """Return whether the similarity is below ``threshold`` with enough entries matched."""
@@ -726,6 +778,8 @@ class Navigator:
                 self._state = LOCALISING
                 self._last_similarity = value
                 return self._weak(None)
+            self._localised = index
+            self._localisations += 1
             if self._beyond(index, self._goal):
                 index = self._goal
             self._target = index
@@ -744,6 +798,21 @@ class Navigator:
             return cache[index]
 
         good = [e for e in evaluations if e.matches >= config.min_matches]
+        if config.relocalise_frames and good:
+            fraction = max(e.matches / e.entries for e in evaluations if e.entries)
+            stray = fraction < config.relocalise_fraction and \
+                fraction < config.relocalise_drop * self._steady_fraction
+            self._stray_frames = self._stray_frames + 1 if stray else 0
+            if not stray:
+                self._steady_fraction = fraction
+            if self._stray_frames >= config.relocalise_frames:
+                # Nowhere near the target any more (moved, kidnapped): localise again.
+                self._stray_frames = 0
+                self._set_target(-1)
+                self._state = LOCALISING
+                return self._weak(None)
+            if self._stray_frames:
+                good = []
         if not good:
             return self._weak(evaluations[0])
         self._weak_frames = 0
@@ -765,16 +834,36 @@ class Navigator:
         if self._target != self._goal:
             self._track(target)
             if not self._circling(config.advance_patience):
-                return self._result(FOLLOWING, target)
+                return self._with_next(self._result(FOLLOWING, target), cache, target)
             # Converged on this target without reaching the threshold: move on.
             target = evaluate(self._target + self._direction)
             self._set_target(target.index)
             if self._target != self._goal:
                 self._track(target)
-                return self._result(FOLLOWING, target)
+                return self._with_next(self._result(FOLLOWING, target), cache, target)
         approach = self._approach(current, target)
         self._track(approach)
-        return self._final_approach(approach)
+        return self._with_next(self._final_approach(approach), cache, approach)
+
+    def _with_next(self, result: NavigationStep, evaluated: dict[int, _Evaluation],
+                   homed: _Evaluation) -> NavigationStep:
+        """Return ``result`` with the matched pairs and the homing vector to the next viewframe.
+
+        ``homed`` is the evaluation ``result.homing`` came from. Only from what this frame
+        already evaluated (no extra matching); see :attr:`NavigationStep.next_homing`.
+        """
+        if result.state != FOLLOWING or not np.any(result.homing) or homed.stored is None or \
+                homed.seen is None:
+            return result
+        pairs = (homed.stored, homed.seen)
+        following = evaluated.get(self._target + self._direction)
+        if self._target == self._goal or following is None or following.stored is None or \
+                following.seen is None or following.matches < self._config.min_matches:
+            return NavigationStep(result.state, result.target, result.goal, result.homing,
+                                  result.similarity, result.matches, pairs=pairs)
+        return NavigationStep(result.state, result.target, result.goal, result.homing,
+                              result.similarity, result.matches, following.homing.copy(),
+                              pairs, (following.stored, following.seen))
 
     def _recover(self, target: _Evaluation,
                  evaluate: Callable[[int], _Evaluation]) -> _Evaluation:
