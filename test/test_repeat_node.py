@@ -99,6 +99,7 @@ class Robot:
         assert wait_for(lambda: all(p.get_subscription_count() for p in (
             self.clock_pub, self.image_pub, self.odom_pub)), DEADLINE_S)
         self.sent = 0
+        self.image_stamps: set[int] = set()    # header stamps of the images sent [ns]
 
     def set_clock(self, seconds: float) -> None:
         self.clock_pub.publish(Clock(clock=time_msg(int(round(seconds * 1e9)))))
@@ -116,6 +117,7 @@ class Robot:
         self.odom_pub.publish(odom)
         self.image_pub.publish(image)
         self.sent += 1
+        self.image_stamps.add(stamp_ns(image))
         used = self.states.wait_until(
             lambda m: parse_json_message(m)['images'] >= self.sent and
             parse_json_message(m)['last_image_time'] == pytest.approx(clock_s), DEADLINE_S)
@@ -123,11 +125,14 @@ class Robot:
         return parse_json_message(used)
 
     def command_at(self, clock_s: float) -> TwistStamped:
-        """Advance the clock to ``clock_s`` and return the command the timer publishes then."""
+        """Advance the clock to ``clock_s`` and return the command the timer publishes then.
+
+        The timer's commands carry the node clock; the answers to images carry their stamps.
+        """
         self.set_clock(clock_s)
         wanted = int(round(clock_s * 1e9))
         command = self.commands.wait_until(
-            lambda c: c.header.stamp.sec * 10 ** 9 + c.header.stamp.nanosec >= wanted,
+            lambda c: stamp_ns(c) >= wanted and stamp_ns(c) not in self.image_stamps,
             DEADLINE_S)
         assert command is not None, (clock_s, self.state())
         return command
@@ -138,6 +143,10 @@ class Robot:
         future = client.call_async(Trigger.Request())
         assert self.ros.wait_for_future(future, DEADLINE_S)
         return future.result()
+
+
+def stamp_ns(msg: Any) -> int:
+    return int(msg.header.stamp.sec) * 10 ** 9 + int(msg.header.stamp.nanosec)
 
 
 def is_zero(command: TwistStamped) -> bool:
@@ -183,6 +192,37 @@ def test_stopping_the_images_gives_a_zero_command_within_image_timeout(
     for command in robot.commands.messages:
         assert math.hypot(command.twist.linear.x, command.twist.linear.y) <= 0.5 + 1e-9
         assert abs(command.twist.angular.z) <= 1.0 + 1e-9
+
+
+def test_each_image_is_answered_at_once_by_a_command_carrying_its_stamp(
+        route: dict[str, Any], ros: RosTestContext) -> None:
+    robot = Robot(ros, route)
+    clock = 100.0
+    for index in range(4):
+        # the clock stands still while the image is processed: the timer cannot publish then
+        state = robot.send_frame(index, clock)
+        image_stamp = stamp_ns(robot.frames[index][0])
+        answer = robot.commands.wait_until(lambda c: stamp_ns(c) == image_stamp, DEADLINE_S)
+        assert answer is not None, (index, state, robot.commands.messages[-3:])
+        assert [stamp_ns(c) for c in robot.commands.messages].count(image_stamp) == 1
+        assert answer.header.frame_id == 'base_link'
+        expected = limited_command(robot.node.controller.command_at(clock),
+                                   robot.node.controller.config)
+        t = answer.twist
+        assert (t.linear.x, t.linear.y, t.linear.z) == tuple(expected.linear)
+        assert (t.angular.x, t.angular.y, t.angular.z) == tuple(expected.angular)
+        if index >= 1:
+            assert state['state'] == 'following' and t.linear.x > 0.0, (state, t)
+        clock += 0.4
+    # the timer's commands carry the node clock, never an image's stamp
+    timer = robot.command_at(clock)
+    assert stamp_ns(timer) >= int(round(clock * 1e9))
+    assert len({stamp_ns(c) for c in robot.commands.messages} & robot.image_stamps) == 4
+    # stopped: an image gets no answer (only the zeros of the timer for image_timeout)
+    assert robot.call('stop').success
+    robot.send_frame(4, clock + 0.1)
+    robot.command_at(clock + 0.15)
+    assert stamp_ns(robot.frames[4][0]) not in {stamp_ns(c) for c in robot.commands.messages}
 
 
 def test_parameters_out_of_range_are_refused_with_a_reason_and_the_old_value_kept(

@@ -2,8 +2,10 @@
 
 A thin shell over :class:`ltmap_ros.repeat.RepeatController`, the class ``ltmap repeat-sim``
 runs: loads ``map_path`` (pruned by ``prune_level`` / ``max_entries``), turns every camera image
-(and the compass: ``/odom`` or ``/imu`` yaw) into a velocity command. A timer at
-``control_rate`` publishes ``/cmd_vel`` (TwistStamped or Twist): the latest command while
+(and the compass: ``/odom`` or ``/imu`` yaw) into a velocity command. Each processed image is
+answered at once on ``/cmd_vel`` (TwistStamped or Twist) while running, a TwistStamped carrying
+that image's header stamp (latency = receive time minus the stamp). A timer at
+``control_rate`` also publishes ``/cmd_vel``, stamped with the node clock: the latest command while
 following, zero on arrival, when lost, after ``~/stop``, and once the last image is older than
 ``image_timeout``; on shutdown (SIGINT/SIGTERM) one last zero, whose delivery it awaits for at
 most ``STOP_DELIVERY_S``. Also ``~/homing`` (geometry_msgs/Vector3Stamped, base frame), ``~/state``
@@ -182,16 +184,20 @@ class RepeatNode(Node):
             self._images += 1
             received = self._now()
             if not self._controller.compass.needs_yaw():
-                self._follow([((gray, received), None)])
+                self._follow([((gray, received, msg.header.stamp), None)])
                 return
             stamp = time_ns(msg.header.stamp) or self.get_clock().now().nanoseconds
-            self._follow(self._pairing.add_image(stamp, (gray, received)))
+            self._follow(self._pairing.add_image(stamp, (gray, received, msg.header.stamp)))
 
-    def _follow(self, ready: list[tuple[tuple[Any, float], CompassSample | None]]) -> None:
-        """Hand the freshest released image to the controller (older ones are dropped)."""
+    def _follow(self, ready: list[tuple[tuple[Any, float, Any], CompassSample | None]]) -> None:
+        """Hand the freshest released image to the controller (older ones are dropped).
+
+        While running, the command that answers the image is published at once, stamped with
+        the image's header stamp; on arrival or when lost, the zero that stops the robot.
+        """
         if not ready:
             return
-        (gray, received), sample = ready[-1]
+        (gray, received, image_stamp), sample = ready[-1]
         yaw = None if sample is None else sample.yaw
         if self._controller.compass.needs_yaw() and yaw is None:
             self._bad_compass.record(RuntimeError(
@@ -208,8 +214,11 @@ class RepeatNode(Node):
         self._stale = False
         if step.state == 'following':
             self._publish_homing(step.homing_base)
+        if self._controller.running:
+            self._publish_command(limited_command(self._controller.command_at(received),
+                                                  self._controller.config), image_stamp)
         if step.state in ('arrived', 'lost') and was != step.state:
-            self._publish_command(VelocityCommand.zero())
+            self._publish_command(VelocityCommand.zero(), image_stamp)
             self.get_logger().info(f'{step.state} (target {step.target}, goal {step.goal}, '
                                    f'similarity {step.similarity:.3g})')
         self._publish_state()
@@ -245,12 +254,14 @@ class RepeatNode(Node):
             elif now - self._diagnosed >= self.DIAGNOSTICS_PERIOD_S or now < self._diagnosed:
                 self._publish_diagnostics()
 
-    def _publish_command(self, command: VelocityCommand) -> None:
+    def _publish_command(self, command: VelocityCommand, stamp: Any = None) -> None:
+        """Publish one command, stamped with ``stamp`` (an image's) or else the node clock."""
         if not self.context.ok():
             return
         params = self._params.config
         msg = make_twist(command.linear, command.angular, stamped=params.stamped_cmd_vel,
-                         stamp=self.get_clock().now().to_msg(), frame_id=params.base_frame)
+                         stamp=self.get_clock().now().to_msg() if stamp is None else stamp,
+                         frame_id=params.base_frame)
         self._cmd_pub.publish(msg)
         self._commands += 1
 
