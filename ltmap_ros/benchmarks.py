@@ -10,6 +10,8 @@
   takes to load.
 - :func:`memory`: the resident memory of a repeat controller holding a 1 km map, measured in a
   fresh interpreter, against the bytes of the map file.
+- :class:`CommandLatency`: image stamps and the stamped commands that answer them (``ltmap
+  bench --ros``; the ROS side is :mod:`ltmap_ros.ros.latency`).
 """
 
 from __future__ import annotations
@@ -424,3 +426,52 @@ def km_figures(tree_config: Any, progress: Callable[[str], None] | None = None
         size = km_map(tree_config, path)
         load = map_load_seconds(path)
         return load, size, memory(path)
+
+
+# ------------------------------------------------------------------------ through ROS
+
+class CommandLatency:
+    """Image stamps and the commands that answer them: latency and answered fraction (no ROS).
+
+    A command answers an image when it carries the image's stamp (the repeat node stamps the
+    command of each processed image so); commands with other stamps (its timer's) answer
+    nothing. The first command received with a stamp counts.
+    """
+
+    def __init__(self) -> None:
+        self._images: set[int] = set()
+        self._answers: dict[int, int] = {}
+
+    def image(self, stamp_ns: int) -> None:
+        """Record an image taken at ``stamp_ns`` [ns]."""
+        self._images.add(int(stamp_ns))
+
+    def command(self, stamp_ns: int, received_ns: int) -> None:
+        """Record a command stamped ``stamp_ns`` [ns] received at ``received_ns`` [ns]."""
+        self._answers.setdefault(int(stamp_ns), int(received_ns))
+
+    def stamps(self) -> list[int]:
+        """Return the image stamps recorded so far, oldest first [ns]."""
+        return sorted(self._images)
+
+    def answered(self, stamp_ns: int) -> bool:
+        """Return True if a command with the stamp ``stamp_ns`` [ns] was received."""
+        return int(stamp_ns) in self._answers
+
+    def figures(self, first_ns: int, last_ns: int) -> dict[str, Any]:
+        """Return the figures over the images stamped in ``[first_ns, last_ns]``.
+
+        :returns: ``images``, ``answered``, ``answered_fraction``, and over the answered
+            images the latency (receive time minus image stamp) ``p50_ms``, ``p99_ms``,
+            ``max_ms`` (NaN when none was answered).
+        """
+        images = [s for s in sorted(self._images) if first_ns <= s <= last_ns]
+        latencies = [1e-6 * (self._answers[s] - s) for s in images if s in self._answers]
+        nan = float('nan')
+        return {
+            'images': len(images), 'answered': len(latencies),
+            'answered_fraction': len(latencies) / len(images) if images else nan,
+            'p50_ms': _percentile(latencies, 50.0) if latencies else nan,
+            'p99_ms': _percentile(latencies, 99.0) if latencies else nan,
+            'max_ms': max(latencies) if latencies else nan,
+        }

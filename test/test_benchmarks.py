@@ -8,8 +8,10 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pytest
 
-from ltmap_ros.benchmarks import _fastest, CorridorConfig, CorridorWorld, FrameCosts
+from ltmap_ros.benchmarks import (_fastest, CommandLatency, CorridorConfig, CorridorWorld,
+                                  FrameCosts)
 from ltmap_ros.cli import bench as bench_cli
 from ltmap_ros.core.tree import TreeConfig
 
@@ -49,6 +51,29 @@ def test_frame_costs_keep_the_fastest_pass_per_frame() -> None:
     assert costs.orb == [1.0, 1.0] and costs.frame == [3.0, 5.0]
     summary = costs.summary()
     assert summary['ratio'] == 4.0 and summary['max_ms'] == 5000.0
+
+
+def test_command_latency_matches_commands_to_images_by_stamp() -> None:
+    tally = CommandLatency()
+    ms = 1_000_000
+    for i in range(10):
+        tally.image(1000 * ms + 100 * ms * i)
+    # images 0-7 answered (image 3 twice: the first counts), 8 and 9 not; a timer command
+    # with a stamp of no image answers nothing
+    for i in range(8):
+        tally.command(1000 * ms + 100 * ms * i, 1000 * ms + 100 * ms * i + (i + 1) * ms)
+    tally.command(1300 * ms, 1300 * ms + 90 * ms)
+    tally.command(1250 * ms, 1251 * ms)
+    assert tally.answered(1300 * ms) and not tally.answered(1250 * ms + 1)
+    figures = tally.figures(1000 * ms, 1900 * ms)
+    assert (figures['images'], figures['answered']) == (10, 8)
+    assert figures['answered_fraction'] == 0.8
+    assert figures['p50_ms'] == 4.5 and figures['max_ms'] == 8.0
+    assert figures['p99_ms'] == pytest.approx(7.93)
+    window = tally.figures(1100 * ms, 1400 * ms)      # images 1-4
+    assert (window['images'], window['answered'], window['max_ms']) == (4, 4, 5.0)
+    empty = tally.figures(5000 * ms, 6000 * ms)
+    assert empty['images'] == 0 and math.isnan(empty['p99_ms'])
 
 
 def test_corridor_views_see_near_and_far_landmarks_and_share_far_ones() -> None:

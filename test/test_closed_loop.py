@@ -167,6 +167,23 @@ def test_reverse_brings_the_robot_back_to_the_start(route: dict[str, Any], ros: 
     assert_commands_within_limits(watcher.commands.messages)
 
 
+def test_bench_ros_matches_each_image_with_the_command_that_answers_it(
+        route: dict[str, Any], tmp_path: Path) -> None:
+    from ltmap_ros.ros.latency import LatencyRun, measure_command_latency
+
+    figures = measure_command_latency(LatencyRun(
+        route['map'], route['camera'], SEED, 'straight', LENGTH_M, rate_hz=5.0, seconds=6.0,
+        log_dir=tmp_path, startup_s=START_DEADLINE_S,
+        repeat_overrides=tuple({'nav_lookahead': 0, **SMALL}.items())))
+    print(f'bench --ros: {figures}')
+    assert figures['final_state'] == 'following', figures   # 8 m take longer than 6 s
+    assert 20 <= figures['images'] <= 40, figures           # 5 Hz for about 6 s
+    # the repeat node keeps up with a half-size camera at 5 Hz: most images are answered
+    assert figures['answered'] >= 0.5 * figures['images'], figures
+    assert 0.0 < figures['p50_ms'] <= figures['p99_ms'] <= figures['max_ms'] < 5000.0, figures
+    assert figures['reception_timestamps'], figures
+
+
 def test_prune_level_from_the_parameter_file_is_what_the_node_follows(
         route: dict[str, Any], ros: RosTestContext, tmp_path: Path) -> None:
     level = 4

@@ -6,6 +6,7 @@ the same ORB settings), so the numbers mean the same on a fast and a slow machin
 
     ltmap bench [--seed S] [--frames N] [--repeats R] [--json FILE]
                 [--frame-route-m M] [--frame-spacing-m D] [--scaling-viewframes V]
+                [--ros [--ros-seconds T] [--ros-route-m M] [--ros-rate HZ]]
 
 Stages: rendering the synthetic world (the simulator must be cheaper than what it feeds), ORB
 landmark extraction with bearings, one teach step (match against the last viewframe, acquire,
@@ -18,6 +19,13 @@ teach frame (image in, extraction, compass, match, acquire/insert) and a whole r
 by localising; median and p95 over the frames, each frame timed right after bare ORB on the same
 image. Costs against the route length (``scaling``) and memory (``memory``) on synthetic
 corridor routes: see :mod:`ltmap_ros.benchmarks`.
+
+Through ROS (``--ros``, key ``ros``): a ``--ros-route-m`` route of the ``--seed`` world is
+recorded (``ltmap make-bag``, 640x640 camera at 2.5 Hz) and taught (``ltmap teach``); then the
+installed ``simulate`` (that world, the camera at ``--ros-rate``) and ``repeat`` (that map,
+localising from the first image) run for ``--ros-seconds`` and every image's stamp is matched
+with the ``/cmd_vel`` that answers it: p50 and p99 latency, and the fraction of images answered
+(:mod:`ltmap_ros.ros.latency`; needs ``install/setup.bash`` sourced).
 """
 
 from __future__ import annotations
@@ -53,6 +61,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              '(default 10000; 0: no scaling and memory figures)')
     parser.add_argument('--localise-trials', type=int, default=20,
                         help='localisations in the long route (default 20)')
+    parser.add_argument('--ros', action='store_true',
+                        help='also measure image stamp to /cmd_vel latency through the '
+                             'installed simulate and repeat nodes')
+    parser.add_argument('--ros-seconds', type=float, default=30.0,
+                        help='--ros: how long the images are counted [s] (default 30)')
+    parser.add_argument('--ros-route-m', type=float, default=30.0,
+                        help='--ros: length of the taught route [m] (default 30)')
+    parser.add_argument('--ros-rate', type=float, default=10.0,
+                        help='--ros: camera rate of the simulator [Hz] (default 10)')
 
 
 def _median_per_call(function: Callable[[Any], Any], inputs: list[Any], repeats: int) -> float:
@@ -165,6 +182,8 @@ def run(args: argparse.Namespace) -> int:
                                                args.repeats)
     stats = tree.stats()
     report_extra = _whole_frame_figures(args, teach_params, repeat_params, camera, orb, mask)
+    if args.ros:
+        report_extra['ros'] = _ros_figures(args)
     baseline = figures['bare_orb']
     rows = [
         ('bare_orb', 'bare ORB detectAndCompute (baseline)'),
@@ -264,6 +283,30 @@ def _whole_frame_figures(args: argparse.Namespace, teach_params: Any, repeat_par
     return extra
 
 
+def _ros_figures(args: argparse.Namespace) -> dict[str, Any]:
+    """Teach a short route and measure the latency through the installed nodes."""
+    import tempfile
+
+    from ltmap_ros.cli import main as ltmap
+    from ltmap_ros.ros.latency import LatencyRun, measure_command_latency
+
+    def say(text: str) -> None:
+        print(f'ltmap bench --ros: {text}', file=sys.stderr)
+
+    with tempfile.TemporaryDirectory(prefix='ltmap_bench_ros_') as folder:
+        bag, route_map = Path(folder) / 'bag', Path(folder) / 'route.ltmap'
+        say(f'teaching a {args.ros_route_m:g} m route (seed {args.seed})')
+        if ltmap(['make-bag', '--out', str(bag), '--seed', str(args.seed), '--route', 'random',
+                  '--length-m', str(args.ros_route_m), '--rate', '2.5', '--quiet',
+                  *(['--camera', str(args.camera)] if args.camera else [])]) != 0 or \
+                ltmap(['teach', str(bag), '--out', str(route_map), '--quiet']) != 0:
+            raise RuntimeError('ltmap make-bag / teach failed')
+        return measure_command_latency(LatencyRun(
+            route_map, bag / 'camera.yaml', args.seed, 'random', args.ros_route_m,
+            rate_hz=args.ros_rate, seconds=args.ros_seconds,
+            log_dir=Path(folder) / 'logs'), say)
+
+
 def _print_extra(extra: dict[str, Any]) -> None:
     """Print the whole-frame, scaling and memory figures."""
     frames = extra['frame_ratios']
@@ -279,6 +322,13 @@ def _print_extra(extra: dict[str, Any]) -> None:
     print(f'{"repeat frame p95":52s} {frames["repeat_frame_p95"]:10.3f}  '
           f'({ms["repeat_frame_p95"]:.1f} ms; max {ms["repeat_frame_max"]:.1f} ms, first '
           f'frame, localising, {ms["repeat_first_frame"]:.1f} ms)')
+    if 'ros' in extra:
+        ros = extra['ros']
+        print(f'through ROS (simulate + repeat, camera at {ros["rate_hz"]:g} Hz, '
+              f'{ros["images"]} images in {ros["seconds"]:.0f} s): image stamp to /cmd_vel '
+              f'p50 {ros["p50_ms"]:.1f} ms, p99 {ros["p99_ms"]:.1f} ms (max '
+              f'{ros["max_ms"]:.0f} ms); {100 * ros["answered_fraction"]:.1f} % of the images '
+              f'answered; repeat {ros["final_state"]}')
     if 'scaling' in extra:
         scaling, memory = extra['scaling'], extra['memory']
         print(f'scaling (synthetic routes, {scaling["synthetic_map"]["viewframes"]} viewframes):')
