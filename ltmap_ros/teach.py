@@ -34,7 +34,7 @@ import numpy as np
 
 from ltmap_ros.core.angles import wrap_angle, yaw_rotation
 from ltmap_ros.core.errors import ConfigError, LtmapError
-from ltmap_ros.core.matching import match_viewframes
+from ltmap_ros.core.matching import LandmarkIndex, match_indexed
 from ltmap_ros.core.tree import BUDGET_STRATEGIES
 from ltmap_ros.core.viewframe import Viewframe
 from ltmap_ros.params import parameter, RELIABILITIES, validate_fields, with_runtime
@@ -454,6 +454,7 @@ class TeachSession:
         self._last_acquired: Viewframe | None = None
         # the last frame not acquired: (aligned view, yaw, similarity, matches, landmarks, frame)
         self._pending: tuple[Viewframe, float, float, int, int, int] | None = None
+        self._indexed: tuple[Viewframe, LandmarkIndex] | None = None   # the last one's index
         self.on_acquired: Callable[[TeachFrame], None] | None = None
 
     @classmethod
@@ -494,7 +495,8 @@ class TeachSession:
         if self._last_acquired is None:
             return self._acquire(aligned, frame, used_yaw, math.inf, 0, len(view), 'first')
         last = self._last_acquired
-        matches = match_viewframes(aligned, last, self.config.max_hamming, self.config.max_angle)
+        matches = match_indexed(LandmarkIndex.of(aligned), self._last_index(),
+                                self.config.max_hamming, self.config.max_angle)
         n = len(matches)
         similarity = math.inf
         if n:
@@ -513,6 +515,14 @@ class TeachSession:
             return self._acquire(aligned, frame, used_yaw, similarity, n, len(view), reason)
         self._pending = (aligned, used_yaw, similarity, n, len(view), frame)
         return TeachFrame(frame, float(stamp), False, None, similarity, n, len(view), used_yaw)
+
+    def _last_index(self) -> LandmarkIndex:
+        """Return the match index of the last acquired viewframe, built once per viewframe."""
+        last = self._last_acquired
+        assert last is not None
+        if self._indexed is None or self._indexed[0] is not last:
+            self._indexed = (last, LandmarkIndex.of(last))
+        return self._indexed[1]
 
     def _compass_references(self) -> list[Viewframe]:
         """Visual compass reference: the last acquired viewframe (already in the map frame).

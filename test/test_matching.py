@@ -102,6 +102,27 @@ def test_gate_first_matches_equal_the_dense_ones_on_random_sets(seed: int) -> No
                                                   reference_descriptors, max_hamming, gate))
 
 
+@pytest.mark.parametrize('seed', range(12))
+def test_an_index_subset_equals_the_index_of_the_subset(seed: int) -> None:
+    query, query_descriptors, reference, reference_descriptors = random_case(seed)
+    rng = np.random.default_rng(100 + seed)
+    if seed % 4 == 0:     # repeated azimuths: the stable order of ties must carry over
+        query[1::2] = query[::2][:len(query[1::2])]
+    keep = rng.random(len(query)) < (0.0 if seed == 5 else 0.6)
+    full = LandmarkIndex(query, query_descriptors)
+    subset, fresh = full.subset(keep), LandmarkIndex(query[keep], query_descriptors[keep])
+    for name in ('bearings', 'words', 'order', 'azimuth', 'elevation', 'sorted_words'):
+        np.testing.assert_array_equal(getattr(subset, name), getattr(fresh, name), name)
+    assert (subset.min_norm, subset.max_norm) == (fresh.min_norm, fresh.max_norm)
+    reference_index = LandmarkIndex(reference, reference_descriptors)
+    for gate in (None, 2.0, 20.0):
+        angle = None if gate is None else math.radians(gate)
+        assert_same(match_indexed(fresh, reference_index, 50, angle),
+                    match_indexed(subset, reference_index, 50, angle))
+    with pytest.raises(ValueError):
+        full.subset(keep[:-1] if len(keep) else np.ones(1, dtype=bool))
+
+
 def test_empty_sets_give_no_matches() -> None:
     rng = np.random.default_rng(3)
     some = directions(rng, 5, None)

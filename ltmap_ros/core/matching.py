@@ -243,6 +243,33 @@ class LandmarkIndex:
         """Return the index of a viewframe's landmarks."""
         return cls(viewframe.bearings, viewframe.descriptors)
 
+    def subset(self, keep: np.ndarray) -> LandmarkIndex:
+        """Return the index of the landmarks ``keep`` selects, without sorting again.
+
+        Equal to ``LandmarkIndex(bearings[keep], descriptors[keep])``: the kept landmarks are
+        numbered 0..K-1 in their original order, and a stable sort of a subset is the subset
+        of the stable sort.
+
+        :param keep: (N,) bool, True for the landmarks kept.
+        :returns: the new index.
+        """
+        keep = np.asarray(keep, dtype=bool).reshape(-1)
+        if keep.shape[0] != len(self):
+            raise ValueError(f'{keep.shape[0]} flags for {len(self)} landmarks')
+        sorted_kept = keep[self.order]
+        renumber = np.cumsum(keep) - 1
+        index = LandmarkIndex.__new__(LandmarkIndex)
+        index.bearings = self.bearings[keep]
+        index.words = self.words[keep]
+        index.order = renumber[self.order[sorted_kept]]
+        index.azimuth = self.azimuth[sorted_kept]
+        index.elevation = self.elevation[sorted_kept]
+        index.sorted_words = np.ascontiguousarray(self.sorted_words[:, sorted_kept])
+        norms = np.sqrt(np.einsum('ij,ij->i', index.bearings, index.bearings))
+        index.min_norm = float(norms.min()) if norms.size else 1.0
+        index.max_norm = float(norms.max()) if norms.size else 1.0
+        return index
+
     def __len__(self) -> int:
         """Return the number of landmarks N."""
         return int(self.order.shape[0])

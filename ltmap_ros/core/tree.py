@@ -18,7 +18,7 @@ from ltmap_ros.core import budget as _budget
 from ltmap_ros.core.budget import BUDGET_STRATEGIES as BUDGET_STRATEGIES  # noqa: F401
 from ltmap_ros.core.budget import MIXED_THIN_FACTOR as MIXED_THIN_FACTOR  # noqa: F401
 from ltmap_ros.core.errors import ConfigError, ViewframeError
-from ltmap_ros.core.matching import match_landmarks
+from ltmap_ros.core.matching import LandmarkIndex, match_indexed
 from ltmap_ros.core.viewframe import DESCRIPTOR_BYTES, Viewframe
 
 
@@ -316,6 +316,10 @@ class _Index:
         self.stats: TreeStats | None = None
 
 
+#: A node's match index and the arrays it was built from: (node, bearings, descriptors, index).
+_NodeIndex = tuple[TreeNode, np.ndarray, np.ndarray, LandmarkIndex]
+
+
 class LandmarkTree:
     """The Landmark-Tree Map (LT-Map): viewframes stored as root-to-leaf paths of a tree.
 
@@ -338,6 +342,10 @@ class LandmarkTree:
         self._leaf_count = 0
         self._next_sequence = 0
         self._index_cache: _Index | None = None
+        # the match indexes of the nodes the last insert compared with: (node, its bearings
+        # and descriptors arrays, its index), reused while the node holds those (read-only)
+        # arrays
+        self._node_indexes: dict[int, _NodeIndex] = {}
 
     # ----------------------------------------------------------------- reading
 
@@ -545,15 +553,17 @@ class LandmarkTree:
         # unit tolerance of Viewframe (the input may already be off by up to that tolerance).
         bearings = viewframe.bearings / np.linalg.norm(viewframe.bearings, axis=1, keepdims=True)
         descriptors = viewframe.descriptors
+        # the view is indexed for matching once; each level matches what remains of it
+        query = LandmarkIndex(bearings, descriptors)
+        used: dict[int, _NodeIndex] = {}
         current = self._root
         while True:
             latest = current.latest_child
             if latest is None:  # only the root of an empty tree has no latest child
                 leaf = current._append(TreeNode(bearings, descriptors))
                 break
-            matches = match_landmarks(bearings, descriptors, latest._bearings,
-                                      latest._descriptors, config.max_hamming,
-                                      config.max_angle)
+            matches = match_indexed(query, self._node_index(latest, used), config.max_hamming,
+                                    config.max_angle)
             if len(matches) == 0:  # no shared elements: a new child with the rest
                 leaf = current._append(TreeNode(bearings, descriptors))
                 break
@@ -566,6 +576,7 @@ class LandmarkTree:
                         leaf = latest._append(TreeNode._empty())
                         break
                     current = latest
+                    query = query.subset(rest)
                     continue
                 # A contained leaf; with nothing remaining (open case: the view equals the
                 # latest leaf) the new leaf is empty too.
@@ -592,8 +603,26 @@ class LandmarkTree:
         leaf._sequence = self._next_sequence
         self._next_sequence += 1
         self._leaf_count += 1
+        self._node_indexes = used
         self._changed()
         return self._leaf_count - 1
+
+    def _node_index(self, node: TreeNode,
+                    used: dict[int, _NodeIndex]
+                    ) -> LandmarkIndex:
+        """Return the match index of ``node``'s entries, reused if the last insert built it.
+
+        Node arrays are read-only and replaced, never changed, so the index is valid while
+        the node holds the same array; ``used`` collects the indexes of this insert.
+        """
+        cached = self._node_indexes.get(id(node))
+        if (cached is not None and cached[0] is node and cached[1] is node._bearings
+                and cached[2] is node._descriptors):
+            index = cached[3]
+        else:
+            index = LandmarkIndex(node._bearings, node._descriptors)
+        used[id(node)] = (node, node._bearings, node._descriptors, index)
+        return index
 
     # ----------------------------------------------------------------- pruning
 
