@@ -171,7 +171,7 @@ repeat:
     nav_recover_window: 8
     # Navigator: viewframes beyond the target tested each frame for skipping ahead. (int, [0,
     # 1000], restart)
-    nav_lookahead: 3
+    nav_lookahead: 1
     # Navigator: skip to a viewframe further along when its similarity is below this times the
     # target's. (float, [0.01, 1.0], restart)
     nav_skip_margin: 0.5

@@ -499,7 +499,7 @@ class RepeatParameters(CameraInputParameters):
         8, 'Navigator: viewframes on each side of the target tested by the recovery rule.',
         unit='viewframes', low=1, high=1000, runtime='restart')
     nav_lookahead: int = parameter(
-        3, 'Navigator: viewframes beyond the target tested each frame for skipping ahead.',
+        1, 'Navigator: viewframes beyond the target tested each frame for skipping ahead.',
         low=0, high=1000, runtime='restart')
     nav_skip_margin: float = parameter(
         0.5, 'Navigator: skip to a viewframe further along when its similarity is below '
