@@ -156,7 +156,7 @@ class NavigatorConfig:
     goal_own_entries: bool = True
     min_matches: int = 12
     max_weak_frames: int = 20
-    lookahead: int = 3
+    lookahead: int = 1
     recover_patience: int = 30
     recover_window: int = 8
     skip_margin: float = 0.5

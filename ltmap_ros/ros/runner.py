@@ -179,7 +179,10 @@ def run_node(make_node: Callable[[], Node], args: Sequence[str] | None = None, *
         node = make_node()
         if signals is not None:
             signals.watch(node)
-        rclpy.spin(node)
+        # A signal during the node's construction has shut the context down already: an
+        # executor made now fails half-built and prints a traceback when collected.
+        if rclpy.ok():
+            rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (LtmapError, *_INPUT_ERRORS) as error:
