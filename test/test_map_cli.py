@@ -53,6 +53,46 @@ def test_info_json(map_path, capsys):
         s.nbytes for s in tree.level_stats()]
 
 
+def test_info_json_reports_the_size_against_the_route(map_path, capsys):
+    assert main(['info', str(map_path), '--json']) == 0
+    report = json.loads(capsys.readouterr().out)
+    # Viewframes: A+e, A+B+e, A+B+C, D = 10 + 12 + 14 + 5 entries in a flat list.
+    assert report['flat_entries'] == 41
+    assert report['entries_shared'] == pytest.approx(19 / 41)
+    assert report['route_length_m'] == pytest.approx(3.0)   # positions x = 0, 1, 2, 3
+    assert report['bytes_per_100m'] == pytest.approx(100.0 * report['nbytes'] / 3.0)
+    assert main(['info', str(map_path)]) == 0
+    table = capsys.readouterr().out
+    assert 'tree rules: min_shared_view_fraction 0, push_down_fraction 1, prune_keeps_ends ' \
+        'false' in table
+    assert 'flat list of the viewframes: 41 entries' in table
+    assert 'route length 3.0 m' in table
+
+
+def test_map_report_without_positions_and_on_random_trees(tmp_path, capsys):
+    from ltmap_ros.map_report import flat_entries, map_report
+
+    rng = np.random.default_rng(5)
+    tree = LandmarkTree(TreeConfig(max_hamming=40, max_angle=0.05, dimension=2,
+                                   push_down_fraction=0.5, min_shared_view_fraction=0.1))
+    pool = rng.integers(0, 256, (60, 32), dtype=np.uint8)
+    angles = rng.uniform(-np.pi, np.pi, 60)
+    bearings = np.stack([np.cos(angles), np.sin(angles), np.zeros(60)], axis=1)
+    for k in range(12):
+        ids = np.flatnonzero(rng.random(60) < 0.4)
+        tree.insert(Viewframe(bearings[ids], pool[ids], stamp=float(k)))
+    assert flat_entries(tree) == sum(len(view) for view in tree.viewframes())
+    report = map_report(tree)
+    assert report['route_length_m'] is None and report['bytes_per_100m'] is None
+    assert report['entries'] == tree.stats().entries <= report['flat_entries']
+    given = map_report(tree, route_length_m=50.0)
+    assert given['bytes_per_100m'] == pytest.approx(2.0 * tree.stats().nbytes)
+    path = tmp_path / 'no_positions.ltmap'
+    tree.save(path)
+    assert main(['info', str(path)]) == 0
+    assert 'route length: unknown (viewframes without positions)' in capsys.readouterr().out
+
+
 def test_info_table_json_file_and_plot(map_path, tmp_path, capsys):
     plot = tmp_path / 'tree.png'
     out = tmp_path / 'info.json'

@@ -54,6 +54,7 @@ def map_report(path: Path) -> tuple[dict[str, Any], LandmarkTree]:
     """
     from ltmap_ros.core.mapfile import read_header
     from ltmap_ros.core.tree import LandmarkTree
+    from ltmap_ros.map_report import map_report as size_report
 
     tree = LandmarkTree.load(path)
     header = read_header(path)
@@ -71,6 +72,7 @@ def map_report(path: Path) -> tuple[dict[str, Any], LandmarkTree]:
         'config': tree.config.to_dict(),
     }
     report.update(stats.to_dict())
+    report.update(size_report(tree))
     report['levels'] = levels
     return report, tree
 
@@ -83,8 +85,14 @@ def format_report(report: dict[str, Any]) -> str:
         f'{report["format_version"]}, dimension {report["dimension"]}',
         f'gates: max_hamming {config["max_hamming"]} bits, max_angle '
         f'{math.degrees(config["max_angle"]):.3g} deg',
+        f'tree rules: min_shared_view_fraction {config["min_shared_view_fraction"]:.3g}, '
+        f'push_down_fraction {config["push_down_fraction"]:.3g}, prune_keeps_ends '
+        f'{str(config["prune_keeps_ends"]).lower()}',
         f'viewframes {report["viewframes"]}, entries {report["entries"]}, edges '
         f'{report["edges"]}, depth {report["depth"]}, payload {report["nbytes"]} bytes',
+        f'flat list of the viewframes: {report["flat_entries"]} entries (the tree holds '
+        f'{100.0 * report["entries_shared"]:.1f} %)',
+        route_line(report),
         'entries by level: ' + ' '.join(
             f'{depth}:{count}' for depth, count in enumerate(report['entries_by_level'])),
         '',
@@ -96,6 +104,16 @@ def format_report(report: dict[str, Any]) -> str:
                      f'{row["edges"]:>6}  {row["nbytes"]:>14}  '
                      f'{100.0 * row["entries_fraction"]:>8.1f}')
     return '\n'.join(lines)
+
+
+def route_line(report: dict[str, Any]) -> str:
+    """Return the route-length line of the table (or why there is none)."""
+    if report['route_length_m'] is None:
+        return 'route length: unknown (viewframes without positions)'
+    if report['bytes_per_100m'] is None:
+        return f'route length {report["route_length_m"]:.1f} m'
+    return (f'route length {report["route_length_m"]:.1f} m, payload '
+            f'{report["bytes_per_100m"] / 1000.0:.1f} kB per 100 m')
 
 
 def write_json(data: Any, target: str) -> None:

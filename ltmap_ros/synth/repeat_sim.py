@@ -245,6 +245,7 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
     import dataclasses
 
     from ltmap_ros.core.tree import LandmarkTree
+    from ltmap_ros.map_report import repeated_map_report
     from ltmap_ros.param_files import default_params_file
     from ltmap_ros.params import load_parameters
     from ltmap_ros.repeat import controller_from_parameters, REPEAT_NODE_NAME, RepeatParameters
@@ -305,6 +306,7 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
                     'entries_fraction': float(stats.entries) / max(full_entries, 1),
                     'depth': int(stats.depth), 'budget_strategy': params.budget_strategy,
                     'wall_time_s': time.perf_counter() - started})
+    summary.update(repeated_map_report(tree, full, params.prune_level))
     if out_png is not None:
         Path(out_png).parent.mkdir(parents=True, exist_ok=True)
         leaves = np.array([leaf.position[:2] for leaf in tree.leaves()
