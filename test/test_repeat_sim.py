@@ -16,7 +16,7 @@ from ltmap_ros.cli import main
 from ltmap_ros.core.errors import ConfigError
 from ltmap_ros.core.tree import LandmarkTree
 from ltmap_ros.repeat import controller_from_parameters, RepeatParameters
-from ltmap_ros.synth.batch import parse_seeds
+from ltmap_ros.synth.batch import BatchConfig, parse_seeds, run_batch, table
 from ltmap_ros.synth.repeat_sim import (plot_run, RepeatSimConfig, RepeatSimulation,
                                         start_pose)
 from ltmap_ros.teach import TeachParameters, TeachSession
@@ -111,6 +111,15 @@ def test_repeat_sim_command_writes_json_and_png(small_world, tmp_path):
     assert set(summary) >= {'arrived', 'goal_error_m', 'mean_path_deviation_m', 'frames',
                             'lost_frames'}
     assert out_png.stat().st_size > 10000
+    tree = LandmarkTree.load(small_world['map'])
+    stats = tree.stats()
+    assert summary['prune_level'] == 0 and summary['depth'] == stats.depth
+    assert summary['map_bytes'] == stats.nbytes
+    assert summary['flat_entries'] == sum(len(view) for view in tree.viewframes())
+    # The map's viewframes lie along the 8 m straight route, every 0.2 m from 0 to 8 m.
+    assert summary['route_length_m'] == pytest.approx(LENGTH, abs=0.25)
+    assert summary['bytes_per_100m'] == pytest.approx(
+        100.0 * stats.nbytes / summary['route_length_m'])
 
 
 def test_pruned_run_reports_the_map_fraction(small_world, tmp_path):
@@ -131,3 +140,51 @@ def test_seed_lists():
     with pytest.raises(ConfigError):
         parse_seeds('a-b')
     assert main(['repeat-sim']) == 1   # neither --map nor --seeds: an error, not a crash
+
+
+def test_batch_runs_the_level_pruned_variants(small_world, tmp_path):
+    # The seed's bag and map are already in the work folder, so the batch only repeats.
+    tree = LandmarkTree.load(small_world['map'])
+    level = 1
+    pruned = tree.pruned(level).stats()
+    assert pruned.entries < tree.stats().entries   # level 1 does cut this map
+    (tmp_path / f'bag_{SEED}').mkdir()
+    (tmp_path / f'route_{SEED}.ltmap').write_bytes(small_world['map'].read_bytes())
+    config = BatchConfig(length_m=LENGTH, route='straight', overrides=dict(SMALL),
+                         camera=str(small_world['camera_yaml']), prune_levels=(level,),
+                         entries_fraction=0.5, time_factor=1.0)
+    assert run_batch([SEED], tmp_path, config) == 0
+    results = json.loads((tmp_path / 'results.json').read_text())
+    by_name = {r['variant']: r for r in results}
+    assert set(by_name) == {'forward', 'forward, pruned', 'reverse', 'reverse, pruned',
+                            'forward, level 1', 'reverse, level 1'}
+    for way in ('forward', 'reverse'):
+        run = by_name[f'{way}, level 1']
+        assert run['prune_level'] == level and run['reverse'] == (way == 'reverse')
+        assert run['entries'] == pruned.entries and run['map_bytes'] == pruned.nbytes
+        assert run['entries_fraction'] == pytest.approx(pruned.entries / tree.stats().entries)
+        assert by_name[way]['prune_level'] == 0 and by_name[way]['entries_fraction'] == 1.0
+        assert by_name[f'{way}, pruned']['entries'] <= 0.5 * tree.stats().entries
+        assert run['route_length_m'] == by_name[way]['route_length_m']
+    rows = [line.split(' | ')[0].lstrip('| ') for line in
+            (tmp_path / 'table.md').read_text().splitlines()[2:8]]
+    assert rows == ['forward', 'forward, pruned', 'forward, level 1', 'reverse',
+                    'reverse, pruned', 'reverse, level 1']
+    assert (tmp_path / f'run_{SEED}_reverse_level1.png').exists()
+
+
+def test_batch_table_orders_levels_numerically():
+    runs = [{'seed': 0, 'variant': name, 'arrived': True, 'goal_error_m': 0.1, 'state': 'arrived',
+             'mean_path_deviation_m': 0.2, 'entries_fraction': fraction, 'viewframes': 3,
+             'lost_frames': 0}
+            for name, fraction in (('reverse, level 10', 0.9), ('forward, level 2', 0.4),
+                                   ('forward', 1.0), ('forward, level 10', 0.9))]
+    lines = table(runs, 0.5).splitlines()[2:]
+    assert [line.split(' | ')[0] for line in lines] == [
+        '| forward', '| forward, level 2', '| forward, level 10', '| reverse, level 10']
+    assert '| 40 % |' in lines[1]
+
+
+def test_prune_levels_is_batch_only_and_checked(small_world):
+    assert main(['repeat-sim', '--map', str(small_world['map']), '--prune-levels', '2']) == 1
+    assert main(['repeat-sim', '--seeds', '0', '--prune-levels', '0,2']) == 1

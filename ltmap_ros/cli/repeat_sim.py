@@ -11,11 +11,14 @@ by the same :class:`~ltmap_ros.repeat.RepeatController` as the ``repeat`` node.
 
 Batch mode (the table of docs/repeat-sim.md)::
 
-    ltmap repeat-sim --seeds 0-19 --workdir out/repeat-sim --jobs 2
+    ltmap repeat-sim --seeds 0-19 --workdir out/repeat-sim --jobs 2 [--prune-levels 2,3]
 
 makes a bag per seed (``ltmap make-bag``), teaches it (``ltmap teach``), and repeats the map
-forwards and in reverse, whole and pruned to ``--entries-fraction`` of its entries; it writes
-``results.json`` and ``table.md`` into the work folder.
+forwards and in reverse, whole, pruned to ``--entries-fraction`` of its entries and to each of
+``--prune-levels``; it writes ``results.json`` and ``table.md`` into the work folder. ``-t``
+overrides a teach parameter of the batch's maps. The JSON of a run (``--json``, and each
+element of ``results.json``) also gives the repeated map's ``prune_level``, ``map_bytes``,
+``route_length_m``, ``bytes_per_100m``, ``depth`` and ``flat_entries``.
 """
 
 from __future__ import annotations
@@ -76,6 +79,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     batch.add_argument('--workdir', type=Path, default=Path('out/repeat-sim'),
                        help='batch mode: folder for bags, maps, results.json and table.md')
     batch.add_argument('--jobs', type=int, default=1, help='batch mode: parallel processes')
+    batch.add_argument('--prune-levels', default=None, metavar='K,K',
+                       help='batch mode: also repeat the map pruned to each of these tree '
+                            "levels, both ways (e.g. '2,3')")
     batch.add_argument('--bag-rate', type=float, default=None,
                        help='batch mode: --rate given to make-bag [Hz]')
     batch.add_argument('--bag-speed', type=float, default=None,
@@ -90,14 +96,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def batch_config(args: argparse.Namespace) -> Any:
     """Return the :class:`~ltmap_ros.synth.batch.BatchConfig` of the batch-mode options."""
     from ltmap_ros.param_files import parse_overrides
-    from ltmap_ros.synth.batch import BatchConfig
+    from ltmap_ros.synth.batch import BatchConfig, parse_seeds
 
+    levels = tuple(parse_seeds(args.prune_levels)) if args.prune_levels else ()
+    if any(level < 1 for level in levels):
+        raise ConfigError(f'--prune-levels {args.prune_levels!r}: levels are >= 1')
     return BatchConfig(
         length_m=args.length_m, route=args.route, bag_rate=args.bag_rate,
         bag_speed=args.bag_speed, teach_params=args.teach_params,
         teach_overrides=list(args.teach_overrides), params=args.params,
         overrides=parse_overrides(args.overrides), prune_level=args.prune_level,
-        entries_fraction=args.entries_fraction or 0.35, camera=args.camera, rate=args.rate,
+        entries_fraction=args.entries_fraction or 0.35, prune_levels=levels,
+        camera=args.camera, rate=args.rate,
         start_offset=args.start_offset, start_yaw=math.radians(args.start_yaw_deg),
         time_factor=args.time_factor)
 
@@ -114,6 +124,8 @@ def run(args: argparse.Namespace) -> int:
                          args.jobs)
     if args.map is None:
         raise ConfigError('--map is required (or --seeds for batch mode)')
+    if args.prune_levels is not None:
+        raise ConfigError('--prune-levels is for batch mode (--seeds); use --prune-level')
     summary = simulate(args.map, args.seed, args.reverse, args.params,
                        parse_overrides(args.overrides), args.prune_level, args.entries_fraction,
                        args.camera, args.length_m, args.route, args.rate, args.start_offset,

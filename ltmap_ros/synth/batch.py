@@ -3,7 +3,8 @@
 For every seed: :func:`~ltmap_ros.synth.bag.write_synthetic_bag` records the bag of the seed's
 route (as ``ltmap make-bag`` does), :func:`~ltmap_ros.bag.frames.teach_from_bag` builds its map
 (as ``ltmap teach`` does: the same code path as the teach node), and the map is repeated
-forwards and in reverse, whole and pruned to ``entries_fraction`` (default 0.35) of its entries.
+forwards and in reverse, whole and pruned to ``entries_fraction`` (default 0.35) of its entries,
+and pruned to each of ``prune_levels`` (the paper's pruning by tree level).
 Results go to ``WORKDIR/results.json`` (every run) and ``WORKDIR/table.md`` (the summary table).
 """
 
@@ -23,6 +24,24 @@ VARIANTS = (('forward', False, None), ('forward, pruned', False, 'fraction'),
             ('reverse', True, None), ('reverse, pruned', True, 'fraction'))
 
 
+def variants(config: BatchConfig) -> list[tuple[str, bool, str | int | None]]:
+    """Return the runs of a seed: :data:`VARIANTS`, then each of ``config.prune_levels``.
+
+    :returns: ``(name, reverse, pruned)``; ``pruned`` is None (whole map), ``'fraction'`` or
+        a prune level.
+    """
+    levels = [(f'{way}, level {level}', way == 'reverse', level)
+              for level in config.prune_levels for way in ('forward', 'reverse')]
+    return list(VARIANTS) + levels
+
+
+def _variant_order(name: str) -> tuple[bool, int]:
+    # Table rows: forward before reverse; whole, fraction-pruned, then by prune level.
+    kind = name.partition(', ')[2]
+    rank = -2 if not kind else -1 if kind == 'pruned' else int(kind.rsplit(' ', 1)[-1])
+    return name.startswith('reverse'), rank
+
+
 @dataclass(frozen=True)
 class BatchConfig:
     """What every seed of a batch does (the ``ltmap repeat-sim`` batch-mode options).
@@ -37,6 +56,7 @@ class BatchConfig:
     :param overrides: repeat parameter overrides ``{name: value}``.
     :param prune_level: the pruned variants: prune to this level instead of a fraction.
     :param entries_fraction: the pruned variants: fraction of the map's entries kept, (0, 1].
+    :param prune_levels: also run the map pruned to each of these levels (>= 1), both ways.
     :param camera: camera YAML of the repeat (None: the bag's camera.yaml).
     :param rate: camera and control rate of the repeat simulation [Hz].
     :param start_offset: lateral offset of the start from the route [m], left positive.
@@ -54,6 +74,7 @@ class BatchConfig:
     overrides: dict[str, Any] = field(default_factory=dict)
     prune_level: int | None = None
     entries_fraction: float = 0.35
+    prune_levels: tuple[int, ...] = ()
     camera: str | None = None
     rate: float = 5.0
     start_offset: float = 0.0
@@ -136,11 +157,12 @@ def _seed_job(job: tuple[int, str, BatchConfig]) -> list[dict[str, Any]]:
             return [{'seed': seed, 'error': f'{step} failed'}]
     prepared = time.perf_counter() - started
     results = []
-    for name, reverse, pruned in VARIANTS:
-        slug = name.replace(', ', '_')
-        summary = simulate(map_path, seed, reverse, config.params, config.overrides,
-                           config.prune_level if pruned else None,
-                           config.entries_fraction if pruned else None, config.camera,
+    for name, reverse, pruned in variants(config):
+        slug = name.replace(', ', '_').replace(' ', '')
+        level = pruned if isinstance(pruned, int) else config.prune_level if pruned else None
+        summary = simulate(map_path, seed, reverse, config.params, config.overrides, level,
+                           config.entries_fraction if pruned == 'fraction' else None,
+                           config.camera,
                            config.length_m, config.route, config.rate, config.start_offset,
                            config.start_yaw, config.time_factor,
                            workdir / f'run_{seed}_{slug}.png')
@@ -162,7 +184,7 @@ def table(results: list[dict[str, Any]], radius: float) -> str:
              '|---|---|---|---|---|---|---|---|---|']
     import numpy as np
 
-    for name, _, _ in VARIANTS:
+    for name in sorted({r['variant'] for r in results if 'variant' in r}, key=_variant_order):
         runs = [r for r in results if r.get('variant') == name]
         if not runs:
             continue
