@@ -227,6 +227,10 @@ class ReplayNode(Node):
                 topic.msg_class, topic.published, qos)
         self._clock_pub = (self.create_publisher(Clock, '/clock', 10)
                            if config.publish_clock else None)
+        self.get_logger().info(
+            f'{path}: playing {len(self._outputs)} topics '
+            f'({", ".join(t.published for t in self._plan.topics.values())}), '
+            f'{self._reader.duration_s:.1f} s of bag at rate x{config.rate:g}')
         self._state_pub = self.create_publisher(String, '~/state', latched_qos())
         self.create_service(Trigger, '~/pause', self._on_pause)
         self.create_service(Trigger, '~/resume', self._on_resume)
@@ -462,11 +466,11 @@ class ReplayNode(Node):
                         self._loops += 1
                 if not again:
                     break
+            self.get_logger().info(f'finished: {self._published} messages published')
             self._set_state('finished')
             self._await_acknowledgements(self.ACK_WAIT_S)
             self._publish_state()
-            self.get_logger().info(f'finished: {self._published} messages published; '
-                                   f'acknowledged {self.state()["acknowledged"]}')
+            self.get_logger().info(f'acknowledged {self.state()["acknowledged"]}')
         except Exception as error:  # noqa: BLE001 - the thread must end cleanly
             if self.context.ok() and not self._stop:
                 self.get_logger().error(f'playback failed: {error!r}')
