@@ -263,7 +263,7 @@ def soak(folder: Path, bag: Path, reference: Path, seconds: float, rate: float =
                     wait_for(lambda: (replay_state.state() or {}).get('state') == 'finished'
                              or not replay.running(), seconds + 600.0)
                     replay.stop()
-                helper.destroy_subscription(replay_state.subscription)
+                # its subscription stays: destroying it under the spinning executor races
                 passes += 1
 
                 # teach gets every message (reliable): wait until it has read them all
@@ -353,7 +353,8 @@ def kill_teach_while_saving(folder: Path, bag: Path, kills: int, seed: int = 0,
                                            messages[:count], rng.uniform(0.0, window_s),
                                            f'teach_{k % 3}', result, attempt)
             finally:
-                helper.destroy_subscription(states.subscription)
+                # the subscription is left alone: destroying it while the background
+                # executor waits on it races (InvalidHandle in the spin thread)
                 helper.destroy_publisher(publisher)
             if new is None:
                 continue
