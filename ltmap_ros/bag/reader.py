@@ -99,6 +99,22 @@ MAX_METADATA_BYTES = 16 << 20  # [bytes] of metadata.yaml (rosbag2 writes a few 
 MAX_CHUNK_BYTES = 1 << 30  # [bytes] most an MCAP chunk may inflate to (rosbag2 writes ~1 MB)
 
 
+def _selected(topic: str, log_time_ns: int, wanted: frozenset[str] | None,
+              start_ns: int | None, end_ns: int | None) -> bool:
+    """Return whether a message of ``topic`` logged at ``log_time_ns`` is asked for.
+
+    :param topic: the message's topic.
+    :param log_time_ns: its log time [ns].
+    :param wanted: the topics asked for, or None for every topic.
+    :param start_ns: first log time asked for [ns], inclusive, or None.
+    :param end_ns: log time to stop before [ns], exclusive, or None.
+    :returns: True if the message is in the selection.
+    """
+    return ((wanted is None or topic in wanted)
+            and (start_ns is None or log_time_ns >= start_ns)
+            and (end_ns is None or log_time_ns < end_ns))
+
+
 @dataclass
 class ReadStats:
     """What one :meth:`BagReader.messages` iteration read, skipped and could not read.
@@ -722,11 +738,7 @@ class BagReader:
                                     f'{record.channel_id} in the chunk at byte {offset}')
                     continue
                 topic, msgtype, _ = channel
-                if wanted is not None and topic not in wanted:
-                    continue
-                if start_ns is not None and record.log_time < start_ns:
-                    continue
-                if end_ns is not None and record.log_time >= end_ns:
+                if not _selected(topic, record.log_time, wanted, start_ns, end_ns):
                     continue
                 heapq.heappush(queue, (record.log_time, 1, offset, number, RawMessage(
                     topic, msgtype, record.log_time, bytes(record.data))))
@@ -741,11 +753,7 @@ class BagReader:
                 if not isinstance(record, Message):
                     continue
                 topic, msgtype, _ = channels[record.channel_id]
-                if wanted is not None and topic not in wanted:
-                    continue
-                if start_ns is not None and record.log_time < start_ns:
-                    continue
-                if end_ns is not None and record.log_time >= end_ns:
+                if not _selected(topic, record.log_time, wanted, start_ns, end_ns):
                     continue
                 yield RawMessage(topic, msgtype, record.log_time, bytes(record.data))
         except Exception as error:  # noqa: BLE001
