@@ -497,9 +497,17 @@ def soak_problems(result: SoakResult, injected: Injected) -> list[str]:
     seen = int(repeat.get('images', 0)) + int(repeat.get('bad_images', 0)) + \
         faults.get('image_repeated', 0)
     if seen >= result.images_per_pass * loops:
+        # every image seen: its image faults exactly; its odometry is best effort too, so a
+        # compass fault may be lost or a late reading counted out of order (never more)
+        image_kinds = {k: v for k, v in faults.items() if not k.startswith('compass_')}
         checks += [('repeat', 'bad_images', int(repeat['bad_images']),
                     injected.bad_images * loops),
-                   ('repeat', 'stamp_faults', faults, expected)]
+                   ('repeat', 'image stamp_faults', image_kinds,
+                    {k: v for k, v in expected.items() if not k.startswith('compass_')})]
+        over = {k: v for k, v in faults.items() if k.startswith('compass_')
+                and k != 'compass_out_of_order' and v > expected.get(k, 0)}
+        if over:
+            problems.append(f'repeat counted more compass faults than injected: {over}')
     else:
         over = {kind: count for kind, count in faults.items()
                 if kind != 'compass_out_of_order' and count > expected.get(kind, 0)}
