@@ -2,6 +2,15 @@
 # and of `ltmap repeat-sim --params config/repeat.yaml`. Every parameter, with what it does, its
 # unit and its allowed range; the table is ltmap_ros.repeat.RepeatParameters (the single source
 # of truth). Angles are in degrees here (*_deg) and radians inside the code.
+# Budget strategy: mixed. No budget by default (max_entries: 0, prune_level: 0): the whole map is
+# kept. When max_entries is set, mixed means: forget whole viewframes evenly along the route (the
+# first and the last are kept) down to 1.5 times the budget, then landmarks of every leaf. Why not
+# the paper's levels: with the paper's tree options (teach.yaml's defaults) the tree that camera
+# images give is a deep chain with the oldest viewframes deepest, so cutting levels deletes whole
+# stretches of the route (issue 9: 0 of 12 level-pruned 100 m runs arrived), while a 35 % mixed
+# budget arrived in 20/20 runs each way (README, 20 seeds). For the paper's level pruning, add
+# demo_pruned.yaml as a second --params-file: its tree options keep the tree wide enough to cut by
+# level.
 # live: a running node applies a change at once; restart: it takes the change and rebuilds what
 # uses it; read-only: fixed once the node runs.
 repeat:

@@ -2,8 +2,11 @@
 
 ``python -m ltmap_ros.param_files [CONFIG_DIR]`` rewrites ``teach.yaml``, ``repeat.yaml``,
 ``simulate.yaml`` and ``replay.yaml`` with every parameter, its comment (what it does, unit,
-range, when a running node takes a change) and its default; ``test_teach.py`` checks that the
-files in ``config/`` are exactly what this writes, so edit the tables
+range, when a running node takes a change) and its default, the teach and repeat files headed
+by which budget strategy they use and why (:func:`strategy_note`), and the overlay
+``demo_pruned.yaml`` (:data:`LEVEL_PRUNING`: the paper's level pruning, which ``ltmap demo``
+repeats); ``test_teach.py`` checks that the files in ``config/`` are exactly what this writes,
+so edit the tables
 (:class:`ltmap_ros.teach.TeachParameters`, :class:`ltmap_ros.repeat.RepeatParameters`,
 :class:`ltmap_ros.node_params.SimulateParameters`,
 :class:`ltmap_ros.node_params.ReplayParameters`), then run this.
@@ -38,6 +41,59 @@ REPEAT_HEADER = """Parameters of the repeat node (ros2 run ltmap_ros repeat --ro
 and of `ltmap repeat-sim --params config/repeat.yaml`. Every parameter, with what it does, its
 unit and its allowed range; the table is ltmap_ros.repeat.RepeatParameters (the single source
 of truth). Angles are in degrees here (*_deg) and radians inside the code."""
+
+
+#: Why each budget strategy is (or is not) the default, for the headers of teach.yaml and
+#: repeat.yaml (:func:`strategy_note`). The figures are measured (issue 9; docs/hierarchy.md,
+#: docs/repeat-sim.md).
+STRATEGY_WHY = {
+    'mixed': 'forget whole viewframes evenly along the route (the first and the last are '
+             'kept) down to 1.5 times the budget, then landmarks of every leaf. Why not the '
+             "paper's levels: with the paper's tree options (teach.yaml's defaults) the tree "
+             'that camera images give is a deep chain with the oldest viewframes deepest, so '
+             'cutting levels deletes whole stretches of the route (issue 9: 0 of 12 '
+             'level-pruned 100 m runs arrived), while a 35 % mixed budget arrived in 20/20 runs '
+             "each way (README, 20 seeds). For the paper's level pruning, add demo_pruned.yaml "
+             'as a second --params-file: its tree options keep the tree wide enough to cut by '
+             'level.',
+    'levels': "cut the deepest tree levels until the budget fits (the paper's pruning). It "
+              'keeps the route only where the tree is wide, ordered from far to near: with '
+              "the paper's tree options camera images give a deep chain and a level cut "
+              'deletes whole stretches of the route (issue 9); see demo_pruned.yaml.',
+    'viewframes': 'forget whole viewframes evenly along the route (the first and the last are '
+                  'kept; the kept ones stay intact). It needs a larger budget than mixed for '
+                  'the same route (the gaps between kept viewframes grow).',
+    'landmarks': 'keep every viewframe and forget landmarks of the leaves.',
+}
+
+#: The paper's level pruning as ``ltmap demo`` repeats it: ``config/demo_pruned.yaml``, an
+#: overlay given after teach.yaml / repeat.yaml. ``(node, {parameter: value})`` per section.
+LEVEL_PRUNING: tuple[tuple[str, dict[str, Any]], ...] = (
+    ('teach', {'track_max_angle_deg': 8.0, 'min_track_frames': 3,
+               'tree_min_shared_view_fraction': 0.1, 'tree_push_down_fraction': 0.7,
+               'tree_prune_keeps_ends': True, 'budget_strategy': 'levels'}),
+    ('repeat', {'prune_level': 3, 'budget_strategy': 'levels'}),
+)
+LEVEL_PRUNING_FILE = 'demo_pruned.yaml'
+
+LEVEL_PRUNING_HEADER = """\
+The paper's level pruning (prune_level, budget_strategy: levels), as `ltmap demo` repeats it.
+An overlay: give it after the node's own file, e.g.
+  ros2 run ltmap_ros teach --ros-args --params-file <share>/config/teach.yaml \\
+      --params-file <share>/config/demo_pruned.yaml -p map_path:=route.ltmap
+  ros2 run ltmap_ros repeat --ros-args --params-file <share>/config/repeat.yaml \\
+      --params-file <share>/config/demo_pruned.yaml -p map_path:=route.ltmap
+(the later file wins; `ltmap teach BAG --params` and `ltmap repeat-sim --params` read it alone:
+what it does not set keeps its default). Why these values: with the paper's tree options camera
+images give a deep chain (depth 15-21) and a level cut deletes whole stretches of the route
+(issue 9: 0 of 12 level-pruned runs arrived). Tracking landmarks through the teach frames,
+storing only those seen in 3 frames or more, the two tree rules and keeping the route's ends
+make the tree 4-5 deep. On 100 m routes (6 seeds, both ways; docs/hierarchy.md) level 3 then
+kept 85-97 % of the entries and arrived 12/12, level 2 kept 44-54 % and arrived 5/12, level 1
+(7-14 %) 0/12; on the demo's 15 m route (seeds 1-3, ltmap repeat-sim) level 3 kept 68-95 % and
+arrived 6/6, level 2 kept 26-52 % and arrived 4/6. So prune_level is 3, a small cut. The teach
+options change the map, so teach with this file too; the repeat node cuts the loaded map to
+prune_level."""
 
 
 def parse_overrides(items: list[str]) -> dict[str, Any]:
@@ -117,16 +173,48 @@ point (5.0, not 5): a parameter's type is fixed when it is declared. The table i
 ltmap_ros.node_params.ReplayParameters (the single source of truth)."""
 
 
+def strategy_note(cls: type) -> str:
+    """Return the header lines saying which budget strategy the table ``cls`` uses and why.
+
+    :param cls: a node parameter table with ``budget_strategy`` and ``max_entries`` rows.
+    :returns: the text (without ``#``), from :data:`STRATEGY_WHY` of the default strategy.
+    """
+    import textwrap
+
+    from ltmap_ros.params import parameter_specs
+
+    defaults = {spec.name: spec.default for spec in parameter_specs(cls)}
+    strategy = defaults['budget_strategy']
+    budget = ('No budget by default (max_entries: 0, prune_level: 0): the whole map is kept. '
+              'When max_entries is set,' if not defaults['max_entries'] else
+              f'a budget of {defaults["max_entries"]} entries by default:')
+    text = f'Budget strategy: {strategy}. {budget} {strategy} means: {STRATEGY_WHY[strategy]}'
+    return '\n'.join(textwrap.wrap(text, width=97))
+
+
 def config_tables() -> list[tuple[str, type, str, str]]:
     """Return ``(file name, table, section, header)`` of every node parameter file."""
     from ltmap_ros.node_params import ReplayParameters, SimulateParameters
     from ltmap_ros.repeat import REPEAT_NODE_NAME, RepeatParameters
     from ltmap_ros.teach import TEACH_NODE_NAME, TeachParameters
 
-    return [('teach.yaml', TeachParameters, TEACH_NODE_NAME, TEACH_HEADER),
-            ('repeat.yaml', RepeatParameters, REPEAT_NODE_NAME, REPEAT_HEADER),
+    return [('teach.yaml', TeachParameters, TEACH_NODE_NAME,
+             TEACH_HEADER + '\n' + strategy_note(TeachParameters)),
+            ('repeat.yaml', RepeatParameters, REPEAT_NODE_NAME,
+             REPEAT_HEADER + '\n' + strategy_note(RepeatParameters)),
             ('simulate.yaml', SimulateParameters, '/**', SIMULATE_HEADER),
             ('replay.yaml', ReplayParameters, '/**', REPLAY_HEADER)]
+
+
+def level_pruning_file() -> str:
+    """Return the text of ``config/demo_pruned.yaml`` (:data:`LEVEL_PRUNING`)."""
+    from ltmap_ros.params import render_parameter_overlay
+    from ltmap_ros.repeat import REPEAT_NODE_NAME, RepeatParameters
+    from ltmap_ros.teach import TEACH_NODE_NAME, TeachParameters
+
+    tables = {TEACH_NODE_NAME: TeachParameters, REPEAT_NODE_NAME: RepeatParameters}
+    return render_parameter_overlay([(tables[node], node, values)
+                                     for node, values in LEVEL_PRUNING], LEVEL_PRUNING_HEADER)
 
 
 def write_config_files(folder: str | Path) -> list[Path]:
@@ -139,6 +227,11 @@ def write_config_files(folder: str | Path) -> list[Path]:
         temporary.write_text(render_parameter_file(cls, node, header), encoding='utf-8')
         os.replace(temporary, path)
         written.append(path)
+    path = folder / LEVEL_PRUNING_FILE
+    temporary = path.with_suffix('.yaml.tmp')
+    temporary.write_text(level_pruning_file(), encoding='utf-8')
+    os.replace(temporary, path)
+    written.append(path)
     return written
 
 

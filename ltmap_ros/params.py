@@ -354,21 +354,14 @@ _RUNTIME_NOTE = ('live: a running node applies a change at once; restart: it tak
                  'and rebuilds what uses it; read-only: fixed once the node runs.')
 
 
-def render_parameter_file(cls: type, node_name: str, header: str = '',
-                          values: Mapping[str, Any] | None = None, width: int = 99) -> str:
-    """Return a commented ROS 2 parameter YAML file holding every parameter of ``cls``.
-
-    :param header: comment lines (without ``#``) written at the top.
-    :param values: values to write instead of the defaults (each is checked).
-    :param width: line width the comments are wrapped to.
-    """
+def _render_rows(specs: Sequence[ParameterSpec], values: Mapping[str, Any],
+                 width: int) -> list[str]:
+    """Return the commented ``name: value`` lines of ``specs`` (``values`` win, each checked)."""
     import textwrap
 
-    lines = [f'# {line}'.rstrip() for line in header.splitlines()]
-    lines += [f'# {line}' for line in textwrap.wrap(_RUNTIME_NOTE, width=width - 2)]
-    lines += [f'{node_name}:', '  ros__parameters:']
-    for spec in parameter_specs(cls):
-        value = spec.check((values or {}).get(spec.name, spec.default))
+    lines = []
+    for spec in specs:
+        value = spec.check(values.get(spec.name, spec.default))
         facts = [spec.kind_name]
         if spec.allowed() != 'any':
             facts.append(spec.allowed())
@@ -377,4 +370,47 @@ def render_parameter_file(cls: type, node_name: str, header: str = '',
         for line in textwrap.wrap(notes, width=width - 6, break_on_hyphens=False):
             lines.append(f'    # {line}')
         lines.append(f'    {spec.name}: {_yaml_scalar(value)}')
+    return lines
+
+
+def _header_lines(header: str, width: int) -> list[str]:
+    import textwrap
+
+    lines = [f'# {line}'.rstrip() for line in header.splitlines()]
+    return lines + [f'# {line}' for line in textwrap.wrap(_RUNTIME_NOTE, width=width - 2)]
+
+
+def render_parameter_file(cls: type, node_name: str, header: str = '',
+                          values: Mapping[str, Any] | None = None, width: int = 99) -> str:
+    """Return a commented ROS 2 parameter YAML file holding every parameter of ``cls``.
+
+    :param header: comment lines (without ``#``) written at the top.
+    :param values: values to write instead of the defaults (each is checked).
+    :param width: line width the comments are wrapped to.
+    """
+    lines = _header_lines(header, width) + [f'{node_name}:', '  ros__parameters:']
+    lines += _render_rows(parameter_specs(cls), values or {}, width)
+    return '\n'.join(lines) + '\n'
+
+
+def render_parameter_overlay(sections: Sequence[tuple[type, str, Mapping[str, Any]]],
+                             header: str = '', width: int = 99) -> str:
+    """Return a commented parameter YAML file holding only some parameters of some nodes.
+
+    An overlay is given after a node's full parameter file (a second ``--params-file``; the
+    later file wins), so it lists only what it changes, each with the comment of its table row.
+
+    :param sections: ``(table, node name, {parameter: value})`` per node section, in order.
+    :param header: comment lines (without ``#``) written at the top.
+    :param width: line width the comments are wrapped to.
+    :raises ConfigError: for a name the table does not have or a value out of its range.
+    """
+    lines = _header_lines(header, width)
+    for cls, node_name, values in sections:
+        specs = {spec.name: spec for spec in parameter_specs(cls)}
+        unknown = sorted(set(values) - set(specs))
+        if unknown:
+            raise ConfigError(f'unknown parameter(s) {unknown} for {cls.__name__}')
+        lines += [f'{node_name}:', '  ros__parameters:']
+        lines += _render_rows([specs[name] for name in values], values, width)
     return '\n'.join(lines) + '\n'
