@@ -17,7 +17,7 @@ import pytest
 
 from ltmap_ros.core.errors import ConfigError
 from ltmap_ros.demo import (choose_prune_level, DemoConfig, format_report, format_summary,
-                            path_deviation)
+                            level_table, path_deviation)
 from ltmap_ros.ros.processes import NodeProcess, ProcessGroup, ros_args, yaml_value
 
 
@@ -41,6 +41,28 @@ def _table(fractions: list[float]) -> list[dict]:
 def test_choose_prune_level(requested: int, keep: float, expected: int) -> None:
     table = _table([0.3, 0.6, 0.9, 1.0])
     assert choose_prune_level(table, requested, keep) == expected
+
+
+def test_level_table_rows_are_the_levels_also_when_pruning_keeps_the_ends() -> None:
+    from ltmap_ros.core.tree import LandmarkTree, TreeConfig
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from teach_repeat_support import PointWorld
+
+    world = PointWorld(4)
+    tree = LandmarkTree(TreeConfig(max_hamming=50, max_angle=math.radians(2.0),
+                                   prune_keeps_ends=True))
+    for i in range(30):
+        tree.insert(world.view(-8.0 + 0.5 * i, 0.0, 0.0))
+    depth = tree.stats().depth
+    table = level_table(tree)
+    assert [row['level'] for row in table] == list(range(1, depth + 1))
+    for row in table:
+        pruned = tree.pruned(row['level']).stats()
+        assert (row['viewframes'], row['entries']) == (pruned.viewframes, pruned.entries)
+        assert row['entries_at_level'] == tree.stats().entries_by_level[row['level']]
+    # the case of the rule: a kept end reaches below the level it was pruned at
+    assert any(tree.pruned(k).stats().depth > k for k in range(1, depth))
 
 
 def test_path_deviation_is_the_mean_distance_to_the_reference() -> None:
@@ -103,6 +125,30 @@ def test_summary_and_report_text() -> None:
     report = format_report(summary)
     assert '| 1 **(repeated)** | 1 | 300 | 13200 | 30.0 % |' in report
     assert '![the tree](tree.png)' in report
+    assert 'level run' not in text and 'tree_levels.png' not in report
+    # with the level run: its cut, its legs, and the legs that failed named in the result
+    summary['level'] = {
+        'params_file': '/share/config/demo_pruned.yaml', 'prune_level': 3,
+        'teach_options': {'min_track_frames': 3}, 'what': 'prune_level 3 (budget_strategy '
+        'levels)', 'cut_applies': True, 'viewframes': 17, 'entries': 6378,
+        'entries_fraction': 0.682, 'bytes': 281416, 'levels': _table([0.13, 0.26, 0.682, 1.0]),
+        'full': {'viewframes': 21, 'entries': 9352, 'depth': 4, 'nbytes': 412464},
+        'teach': {'images_received': 50, 'images_sent': 50},
+        'forward': dict(leg, name='level_forward', lateral_max_m=0.25),
+        'home': dict(home, name='level_home', lateral_max_m=None)}
+    summary['failed_legs'] = ['home', 'level_home']
+    text = format_summary(summary)
+    assert 'level run: demo_pruned.yaml (teach: min_track_frames 3)' in text
+    assert ('  cut:    prune_level 3 (budget_strategy levels): 17 of 21 viewframes kept, 6378 '
+            'entries (68.2 %), 281416 bytes') in text
+    assert '  forward: arrived, goal error 0.21 m' in text and '(max 0.25 m) -> OK' in text
+    assert '  home:   lost (deadline), goal error n/a' in text
+    assert 'result:   FAILURE (did not arrive: home, level_home)' in text
+    report = format_report(summary)
+    assert "## The level run: the paper's pruning" in report
+    assert '| 3 **(repeated)** | 3 | 682 |' in report
+    assert '| level home | reverse | 3 -> 0 | lost (deadline) |' in report
+    assert "![the level run's tree](tree_levels.png)" in report
 
 
 # ---------------------------------------------------------------- the process manager
@@ -186,11 +232,37 @@ def test_demo_smoke_run(tmp_path: Path) -> None:
         assert leg['images'] > 0 and leg['odom_messages'] > 0, leg   # the loop was closed
         assert leg['goal_error_m'] is not None
     assert on_disk['home']['direction'] == 'reverse'
+    # the level run: taught again with the overlay, the repeat node cut the map itself by the
+    # overlay's prune_level, to exactly the map the demo computed (and drew)
+    level = on_disk['level']
+    assert Path(level['params_file']).name == 'demo_pruned.yaml'
+    assert level['teach']['images_received'] == level['teach']['images_sent'] == \
+        teach['images_sent']
+    assert level['teach_options']['tree_prune_keeps_ends'] is True
+    assert level['prune_level'] == 3 and level['budget_strategy'] == 'levels'
+    assert level['full']['viewframes'] == level['teach']['viewframes'] >= 2
+    assert [row['level'] for row in level['levels']] == \
+        list(range(1, level['full']['depth'] + 1))
+    kept = level['levels'][min(level['prune_level'], level['full']['depth']) - 1]
+    assert (level['viewframes'], level['entries']) == (kept['viewframes'], kept['entries'])
+    assert level['cut_applies'] == (level['full']['depth'] > level['prune_level'])
+    for name in ('forward', 'home'):
+        leg = level[name]
+        assert leg['name'] == f'level_{name}'
+        assert leg['images'] > 0 and leg['odom_messages'] > 0, leg
+        assert (leg['map_viewframes'], leg['map_entries']) == \
+            (level['viewframes'], level['entries']), leg
+        assert leg['lateral_max_m'] >= leg['mean_path_deviation_m'] >= 0.0
+    assert summary['success'] == (not summary['failed_legs'])
+    assert set(summary['failed_legs']) <= {'forward', 'home', 'level_forward', 'level_home'}
     # every node was stopped cleanly by SIGINT
-    assert on_disk['exit_codes'] == dict.fromkeys((
-        'replay', 'teach', 'repeat_forward', 'repeat_home', 'simulate'), 0)
-    for log in ('teach', 'replay', 'simulate', 'repeat_forward', 'repeat_home'):
+    nodes = ('replay', 'teach', 'replay_levels', 'teach_levels', 'repeat_forward',
+             'repeat_home', 'repeat_level_forward', 'repeat_level_home', 'simulate')
+    assert on_disk['exit_codes'] == dict.fromkeys(nodes, 0)
+    for log in nodes:
         assert (tmp_path / 'demo' / 'logs' / f'{log}.log').stat().st_size > 0
+    assert [Path(png).name for png in summary['plots']] == ['demo.png', 'tree.png',
+                                                            'tree_levels.png']
     for png in summary['plots']:
         assert Path(png).stat().st_size > 10_000
     assert any('prune: ' in line for line in lines)

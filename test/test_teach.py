@@ -271,6 +271,58 @@ def test_config_files_are_generated_from_the_tables(tmp_path):
             f'config/{path.name} is stale: run python -m ltmap_ros.param_files')
 
 
+@pytest.mark.parametrize('cls, node', [(TeachParameters, 'teach'), (RepeatParameters, 'repeat')])
+def test_default_files_say_which_budget_strategy_they_use_and_why(cls, node):
+    from ltmap_ros.param_files import STRATEGY_WHY, strategy_note
+
+    default = {spec.name: spec.default for spec in parameter_specs(cls)}['budget_strategy']
+    note = strategy_note(cls)
+    assert note.startswith(f'Budget strategy: {default}.')
+    assert ' '.join(STRATEGY_WHY[default].split()) in ' '.join(note.split())
+    path = REPO / 'config' / f'{node}.yaml'
+    header = [line[2:] for line in path.read_text().splitlines() if line.startswith('# ')]
+    assert ' '.join(note.split()) in ' '.join(header)
+    # the file's budget_strategy line is the strategy its header names
+    assert read_parameter_file(path, node)['budget_strategy'] == default
+
+
+def test_level_pruning_overlay_sets_the_paper_pruning_and_the_tree_options(tmp_path):
+    from ltmap_ros.param_files import LEVEL_PRUNING, LEVEL_PRUNING_FILE
+
+    path = REPO / 'config' / LEVEL_PRUNING_FILE
+    sections = dict(LEVEL_PRUNING)
+    assert read_parameter_file(path, 'teach') == sections['teach']
+    assert read_parameter_file(path, 'repeat') == sections['repeat']
+    teach = load_parameters(TeachParameters, path, 'teach')
+    tree = teach.tree_config()
+    assert (tree.min_shared_view_fraction, tree.push_down_fraction, tree.prune_keeps_ends) == \
+        (0.1, 0.7, True)
+    assert teach.teach_config().min_track_frames == 3
+    assert teach.budget_strategy == 'levels' and teach.prune_level == 0
+    repeat = load_parameters(RepeatParameters, path, 'repeat')
+    assert (repeat.prune_level, repeat.budget_strategy, repeat.max_entries) == (3, 'levels', 0)
+    # layered after the full file (as the nodes and the demo give them), it wins
+    merged = {**read_parameter_file(REPO / 'config' / 'repeat.yaml', 'repeat'),
+              **read_parameter_file(path, 'repeat')}
+    assert from_mapping(RepeatParameters, merged).prune_level == 3
+
+
+def test_overlay_renders_only_its_rows_and_refuses_unknown_ones(tmp_path):
+    from ltmap_ros.params import render_parameter_overlay
+
+    text = render_parameter_overlay([(TeachParameters, 'teach', {'max_entries': 12}),
+                                     (RepeatParameters, 'repeat', {'prune_level': 2})], 'hi')
+    path = tmp_path / 'overlay.yaml'
+    path.write_text(text)
+    assert text.startswith('# hi\n')
+    assert read_parameter_file(path, 'teach') == {'max_entries': 12}
+    assert read_parameter_file(path, 'repeat') == {'prune_level': 2}
+    with pytest.raises(ConfigError, match='unknown parameter'):
+        render_parameter_overlay([(TeachParameters, 'teach', {'prune_levle': 2})])
+    with pytest.raises(ConfigError, match='prune_level'):
+        render_parameter_overlay([(RepeatParameters, 'repeat', {'prune_level': -1})])
+
+
 # ------------------------------------------------------------------ ltmap teach on a bag
 
 @pytest.fixture(scope='module')

@@ -1,7 +1,8 @@
 """``ltmap demo``: the end-to-end demo through the installed ROS nodes.
 
 Make a bag, replay it into teach, prune and cut the map to a budget, then simulate + repeat
-forwards and home; print a summary, write a report.
+forwards and home; then the level run (a map taught with config/demo_pruned.yaml, cut by its
+prune_level) forwards and home; print a summary, write a report.
 """
 
 from __future__ import annotations
@@ -36,6 +37,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='cut the repeated map to this share of the entries by forgetting '
                              'whole viewframes evenly, then landmarks of the leaves (default '
                              '0.35; 0: repeat it whole)')
+    parser.add_argument('--level-params', type=Path, default=None, metavar='YAML',
+                        help='overlay parameter file of the level run (teach and repeat '
+                             'sections, given after teach.yaml / repeat.yaml; default: the '
+                             "installed config/demo_pruned.yaml: the paper's level pruning)")
+    parser.add_argument('--no-level-run', action='store_true',
+                        help='skip the level run (teach with the overlay, repeat the map cut '
+                             'by its prune_level, forwards and home)')
     parser.add_argument('--domain-id', type=int, default=None,
                         help='ROS_DOMAIN_ID of the nodes (default: $ROS_DOMAIN_ID, else 0)')
     parser.add_argument('--quick', action='store_true',
@@ -58,7 +66,8 @@ def _clear_previous(out: Path) -> None:
     for name in ('bag', 'logs'):
         if (out / name).is_dir():
             shutil.rmtree(out / name)
-    for pattern in ('route*.ltmap', 'summary.json', 'report.md', 'demo.png', 'tree.png'):
+    for pattern in ('route*.ltmap', 'summary.json', 'report.md', 'demo.png', 'tree.png',
+                    'tree_levels.png'):
         for path in out.glob(pattern):
             path.unlink()
 
@@ -72,6 +81,10 @@ def run(args: argparse.Namespace) -> int:
         ('rate_hz', args.rate), ('prune_level', args.prune_level),
         ('keep_fraction', args.keep_fraction), ('budget_fraction', args.budget_fraction))
         if value is not None}
+    if args.level_params is not None:
+        overrides['level_params'] = str(args.level_params)
+    if args.no_level_run:
+        overrides['level_run'] = False
     domain = args.domain_id if args.domain_id is not None else \
         int(os.environ.get('ROS_DOMAIN_ID', '0') or 0)
     overrides['domain_id'] = domain

@@ -33,6 +33,12 @@ class DemoConfig:
         map's entries the way the repeat node's default ``budget_strategy`` (``mixed``) does:
         whole viewframes forgotten evenly along the route (the first and the last are kept),
         then landmarks of every leaf; in [0, 1]; 0 or 1: no budget.
+    :param level_run: also teach the bag with the ``level_params`` overlay and repeat that map
+        cut by the overlay's ``prune_level`` (the paper's level pruning), forwards and home,
+        after the legs above; its legs count to the demo's success.
+    :param level_params: the overlay parameter file of the level run (sections ``teach`` and
+        ``repeat``, given after ``teach.yaml`` / ``repeat.yaml``); empty: the installed
+        ``config/demo_pruned.yaml``.
     :param repeat_speed_m_s: speed limit of the repeat node [m/s], in (0, 2].
     :param goal_tolerance_m: a leg succeeds when ``repeat`` says arrived and ``/odom`` is within
         this distance of the goal viewframe's taught position [m], > 0.
@@ -54,6 +60,8 @@ class DemoConfig:
     prune_level: int = 0
     keep_fraction: float = 0.8
     budget_fraction: float = 0.35
+    level_run: bool = True
+    level_params: str = ''
     repeat_speed_m_s: float = 0.5
     goal_tolerance_m: float = 0.5
     time_factor: float = 3.0
@@ -89,6 +97,9 @@ class DemoConfig:
               '(0, 1]')
         check('budget_fraction', finite['budget_fraction'] and
               0.0 <= self.budget_fraction <= 1.0, '[0, 1] (0: no budget)')
+        check('level_run', isinstance(self.level_run, bool), 'true or false')
+        check('level_params', isinstance(self.level_params, str),
+              "a parameter file path ('': the installed config/demo_pruned.yaml)")
         check('repeat_speed_m_s', finite['repeat_speed_m_s']
               and 0.0 < self.repeat_speed_m_s <= 2.0, '(0, 2] m/s')
         check('goal_tolerance_m', finite['goal_tolerance_m'] and self.goal_tolerance_m > 0.0,

@@ -41,11 +41,12 @@ def level_table(tree: Any) -> list[dict[str, Any]]:
     """
     full = tree.stats()
     rows = []
-    for stats in tree.level_stats():
-        rows.append({'level': int(stats.depth), 'viewframes': int(stats.viewframes),
+    # element k - 1 is level k (its depth may be larger: prune_keeps_ends keeps the ends whole)
+    for level, stats in enumerate(tree.level_stats(), start=1):
+        rows.append({'level': level, 'viewframes': int(stats.viewframes),
                      'entries': int(stats.entries), 'bytes': int(stats.nbytes),
                      'entries_fraction': stats.entries / full.entries if full.entries else 1.0,
-                     'entries_at_level': int(full.entries_by_level[stats.depth])})
+                     'entries_at_level': int(full.entries_by_level[level])})
     return rows
 
 
@@ -70,20 +71,34 @@ def choose_prune_level(table: Sequence[Mapping[str, Any]], requested: int,
     return 0
 
 
+def path_distances(path: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Return the distance [m] of each point of ``path`` to the nearest point of ``reference``.
+
+    :param path: (N, 2) positions [m].
+    :param reference: (M, 2) densely sampled positions [m] (the bag's odometry, 1 cm apart at
+        0.5 m/s and 50 Hz: the nearest point is the lateral distance to the taught path).
+    :returns: (N,) distances; empty when either is empty.
+    """
+    path = np.asarray(path, dtype=np.float64).reshape(-1, 2)
+    reference = np.asarray(reference, dtype=np.float64).reshape(-1, 2)
+    if len(path) == 0 or len(reference) == 0:
+        return np.zeros(0)
+    distances = []
+    for chunk in np.array_split(path, max(1, len(path) // 256)):
+        d2 = ((chunk[:, None, :] - reference[None, :, :]) ** 2).sum(axis=2)
+        distances.append(np.sqrt(d2.min(axis=1)))
+    return np.concatenate(distances)
+
+
 def path_deviation(path: np.ndarray, reference: np.ndarray) -> float:
     """Return the mean distance [m] of the points of ``path`` to the dense ``reference``.
 
     :param path: (N, 2) positions [m].
     :param reference: (M, 2) densely sampled positions [m] (the bag's odometry).
-    :returns: the mean nearest-point distance; NaN for an empty path.
+    :returns: the mean nearest-point distance (:func:`path_distances`); NaN for an empty path.
     """
-    if len(path) == 0 or len(reference) == 0:
-        return math.nan
-    distances = []
-    for chunk in np.array_split(path, max(1, len(path) // 256)):
-        d2 = ((chunk[:, None, :] - reference[None, :, :]) ** 2).sum(axis=2)
-        distances.append(np.sqrt(d2.min(axis=1)))
-    return float(np.concatenate(distances).mean())
+    distances = path_distances(path, reference)
+    return float(distances.mean()) if distances.size else math.nan
 
 
 def leaf_positions(tree: Any) -> np.ndarray:
@@ -144,23 +159,72 @@ def format_summary(summary: Mapping[str, Any]) -> str:
     lines.append(f'repeated: {what}: {prune["viewframes"]} viewframes, {prune["entries"]} '
                  f'entries ({100 * prune["entries_fraction"]:.1f} %), {prune["bytes"]} bytes')
     for name in ('forward', 'home'):
-        leg = summary[name]
-        error = leg['goal_error_m']
-        error_text = f'{error:.2f} m' if isinstance(error, float) and math.isfinite(error) \
-            else 'n/a'
-        lines.append(
-            f'{name + ":":9s} {leg["state"]}{" (deadline)" if leg["timed_out"] else ""}, goal '
-            f'error {error_text}, {leg["images"]} images, {leg["wall_s"]:.0f} s, mean path '
-            f'deviation {_fmt(leg["mean_path_deviation_m"])} m -> '
-            f'{"OK" if leg["arrived"] else "FAILED"}')
+        if name in summary:
+            lines.append(_leg_line(f'{name}:', summary[name]))
+    level = summary.get('level')
+    if level is not None:
+        lines += _level_lines(level)
     phases = ', '.join(f'{k} {v:.0f} s' for k, v in summary.get('phases_s', {}).items())
     lines.append(f'time:     {summary.get("wall_s", 0):.0f} s ({phases})')
-    lines.append(f'result:   {"SUCCESS" if summary["success"] else "FAILURE"}')
+    failed = summary.get('failed_legs') or []
+    lines.append(f'result:   {"SUCCESS" if summary["success"] else "FAILURE"}'
+                 + (f' (did not arrive: {", ".join(failed)})' if failed else ''))
     return '\n'.join(lines)
 
 
-def _fmt(value: Any) -> str:
-    return f'{value:.2f}' if isinstance(value, float) and math.isfinite(value) else 'n/a'
+def _leg_line(label: str, leg: Mapping[str, Any]) -> str:
+    return (f'{label:9s} {leg["state"]}{" (deadline)" if leg["timed_out"] else ""}, goal '
+            f'error {_fmt(leg["goal_error_m"], " m")}, {leg["images"]} images, '
+            f'{leg["wall_s"]:.0f} s, mean path deviation {_fmt(leg["mean_path_deviation_m"])} m'
+            + (f' (max {_fmt(leg["lateral_max_m"])} m)' if 'lateral_max_m' in leg else '')
+            + f' -> {"OK" if leg["arrived"] else "FAILED"}')
+
+
+def _level_lines(level: Mapping[str, Any]) -> list[str]:
+    """Return the summary lines of the level run (the paper's level pruning)."""
+    full = level['full']
+    options = ', '.join(f'{k} {v}' for k, v in level['teach_options'].items())
+    lines = [
+        f'level run: {Path(level["params_file"]).name} (teach: {options})',
+        f'  teach:  {level["teach"]["images_received"]}/{level["teach"]["images_sent"]} '
+        f'images -> {full["viewframes"]} viewframes, {full["entries"]} entries, depth '
+        f'{full["depth"]}, {full["nbytes"]} bytes; by level (k: viewframes / entries kept): '
+        + ', '.join(f'{row["level"]}: {row["viewframes"]} / {row["entries"]} '
+                    f'({100 * row["entries_fraction"]:.0f} %)' for row in level['levels']),
+        f'  cut:    {level["what"]}: {level["viewframes"]} of {full["viewframes"]} viewframes '
+        f'kept, {level["entries"]} entries ({100 * level["entries_fraction"]:.1f} %), '
+        f'{level["bytes"]} bytes',
+    ]
+    for name in ('forward', 'home'):
+        if name in level:
+            lines.append(_leg_line(f'  {name}:', level[name]))
+    return lines
+
+
+def _fmt(value: Any, unit: str = '') -> str:
+    return f'{value:.2f}{unit}' if isinstance(value, float) and math.isfinite(value) else 'n/a'
+
+
+def _level_report(level: Mapping[str, Any]) -> list[str]:
+    """Return the ``report.md`` section of the level run."""
+    full = level['full']
+    lines = ['', "## The level run: the paper's pruning", '',
+             f'Taught again from the same bag with `teach.yaml` + `{level["params_file"]}` '
+             '(teach: ' + ', '.join(f'`{k}: {v}`' for k, v in level['teach_options'].items())
+             + f'): {full["viewframes"]} viewframes, {full["entries"]} entries, depth '
+             f'{full["depth"]}. The repeat node loads that map with `repeat.yaml` + the same '
+             f'file and cuts it itself: {level["what"]}; it keeps {level["viewframes"]} of '
+             f'{full["viewframes"]} viewframes and {level["entries"]} entries '
+             f'({100 * level["entries_fraction"]:.1f} %), {level["bytes"]} bytes. Both legs '
+             'count to the result.', '',
+             '| level k | viewframes | entries | bytes | share of entries |',
+             '| ---: | ---: | ---: | ---: | ---: |']
+    for row in level['levels']:
+        mark = ' **(repeated)**' if level['cut_applies'] and \
+            row['level'] == level['prune_level'] else ''
+        lines.append(f'| {row["level"]}{mark} | {row["viewframes"]} | {row["entries"]} | '
+                     f'{row["bytes"]} | {100 * row["entries_fraction"]:.1f} % |')
+    return lines
 
 
 def format_report(summary: Mapping[str, Any]) -> str:
@@ -190,17 +254,28 @@ def format_report(summary: Mapping[str, Any]) -> str:
               f'{prune["bytes"]} bytes.']
     lines += ['', '## Repeat', '',
               '| leg | direction | viewframes | state | goal error [m] | mean deviation [m] | '
-              'images | wall [s] |',
-              '| --- | --- | --- | --- | ---: | ---: | ---: | ---: |']
+              'max deviation [m] | images | wall [s] |',
+              '| --- | --- | --- | --- | ---: | ---: | ---: | ---: | ---: |']
+    legs = [(name, summary[name]) for name in ('forward', 'home') if name in summary]
+    level = summary.get('level')
     for name in ('forward', 'home'):
-        leg = summary[name]
+        if level is not None and name in level:
+            legs.append((f'level {name}', level[name]))
+    for name, leg in legs:
         lines.append(f'| {name} | {leg["direction"]} | {leg["start"]} -> {leg["goal"]} | '
                      f'{leg["state"]}{" (deadline)" if leg["timed_out"] else ""} | '
                      f'{_fmt(leg["goal_error_m"])} | {_fmt(leg["mean_path_deviation_m"])} | '
-                     f'{leg["images"]} | {leg["wall_s"]:.0f} |')
+                     f'{_fmt(leg.get("lateral_max_m"))} | {leg["images"]} | '
+                     f'{leg["wall_s"]:.0f} |')
     lines += ['', f'Goal tolerance {c["goal_tolerance_m"]:g} m (`/odom` against the goal '
-              "viewframe's taught position).", '', '## The tree', '', '![the tree](tree.png)',
-              '', '## Timing', '', '| stage | wall [s] |', '| --- | ---: |']
+              "viewframe's taught position)."]
+    if level is not None:
+        lines += _level_report(level)
+    lines += ['', '## The tree', '', '![the tree](tree.png)']
+    if level is not None:
+        lines += ['', "The level run's tree (dashed: the cut):", '',
+                  "![the level run's tree](tree_levels.png)"]
+    lines += ['', '## Timing', '', '| stage | wall [s] |', '| --- | ---: |']
     lines += [f'| {k} | {v:.1f} |' for k, v in summary.get('phases_s', {}).items()]
     lines += ['', '```', format_summary(summary).strip(), '```', '']
     return '\n'.join(lines)

@@ -1,7 +1,9 @@
 """The end-to-end demo through the ROS nodes: the orchestration.
 
 Make a bag of a synthetic route, replay it into ``teach``, prune the map and cut it to a budget,
-then ``simulate`` + ``repeat`` drive the route forwards and home again.
+then ``simulate`` + ``repeat`` drive the route forwards and home again. The level run teaches the
+same bag again with the overlay ``config/demo_pruned.yaml`` (the tree options that make a level
+cut keep the route) and repeats that map cut by the overlay's ``prune_level``, forwards and home.
 
 The nodes run as the installed executables (what ``ros2 run ltmap_ros <exe>`` starts), each a
 child process with its log in ``<out>/logs``; an in-process observer node with its own rclpy
@@ -26,7 +28,7 @@ from ltmap_ros.core.errors import DemoError
 from ltmap_ros.demo.config import DemoConfig, IMAGE_TOPIC, ODOM_TOPIC, TERMINAL_REPEAT_STATES
 from ltmap_ros.demo.observe import DemoObserver
 from ltmap_ros.demo.report import (bag_odometry, choose_prune_level, format_report,
-                                   leaf_positions, level_table, path_deviation,
+                                   leaf_positions, level_table, path_distances,
                                    world_board_positions, write_json)
 
 
@@ -50,8 +52,14 @@ class LegResult:
     :param odom_messages: ``/odom`` messages of the leg.
     :param wall_s: wall time of the leg [s].
     :param mean_path_deviation_m: mean distance of the path to the taught path [m].
+    :param lateral_rms_m: root mean square distance of the path to the taught path [m].
+    :param lateral_max_m: largest distance of the path to the taught path [m].
     :param final_target: the target viewframe when the leg ended.
     :param timed_out: the leg hit its deadline.
+    :param final_xy: the last ``/odom`` position of the leg [m].
+    :param map_viewframes: viewframes of the map the repeat node follows, as its ``~/state``
+        says (after its own pruning); -1 if it said nothing.
+    :param map_entries: entries of that map, likewise.
     """
 
     name: str
@@ -65,9 +73,25 @@ class LegResult:
     odom_messages: int = 0
     wall_s: float = 0.0
     mean_path_deviation_m: float = math.nan
+    lateral_rms_m: float = math.nan
+    lateral_max_m: float = math.nan
     final_target: int = -1
     timed_out: bool = False
     final_xy: list[float] = field(default_factory=list)
+    map_viewframes: int = -1
+    map_entries: int = -1
+
+    def measure_path(self, path: np.ndarray, taught: np.ndarray) -> None:
+        """Set the path deviation measures from the leg's driven and the taught positions.
+
+        :param path: (N, 2) positions driven in the leg [m].
+        :param taught: (M, 2) densely sampled taught positions [m] (the bag's odometry).
+        """
+        distances = path_distances(path, taught)
+        if distances.size:
+            self.mean_path_deviation_m = float(distances.mean())
+            self.lateral_rms_m = float(np.sqrt(np.mean(distances ** 2)))
+            self.lateral_max_m = float(distances.max())
 
 
 # ------------------------------------------------------------------------------- the demo
@@ -90,6 +114,7 @@ class Demo:
         self.phases: dict[str, float] = {}
         self.summary: dict[str, Any] = {}
         self._trees: tuple[Any, Any] = (None, None)
+        self._level_trees: tuple[Any, Any] = (None, None)
         self._taught = np.zeros((0, 2))
 
     # -------------------------------------------------------------------------- helpers
@@ -156,19 +181,33 @@ class Demo:
                  f'{summary.duration_s:.1f} s of bag')
         return result
 
-    def teach(self, group: Any, observer: DemoObserver, bag: Mapping[str, Any]) -> dict[str, Any]:
-        """Replay the bag into the ``teach`` node and save the map it builds."""
+    def teach(self, group: Any, observer: DemoObserver, bag: Mapping[str, Any],
+              overlay: Path | None = None, label: str = '') -> dict[str, Any]:
+        """Replay the bag into the ``teach`` node and save the map it builds.
+
+        :param group: the process group.
+        :param observer: the observer node.
+        :param bag: what :meth:`make_bag` returned.
+        :param overlay: a parameter file given after ``teach.yaml`` (its values win), or None.
+        :param label: '' for the first teach (``route.ltmap``, logs ``teach``, ``replay``);
+            else a suffix of the map, the logs and the phase (``levels``: ``route_levels``).
+        """
         from ltmap_ros.ros.processes import config_file, ros_args
 
         c = self.config
         started = time.monotonic()
-        map_path = (self.out / 'route.ltmap').resolve()
+        suffix = f'_{label}' if label else ''
+        map_path = (self.out / f'route{suffix}.ltmap').resolve()
         teach_state = observer.watch('/teach/state')
         replay_state = observer.watch('/replay/state')
-        teach = group.start('teach', ros_args(config_file('teach.yaml'), {
+        teach_state.reset()      # a previous teach node of the same name latched its state
+        replay_state.reset()
+        files = [config_file('teach.yaml')] + ([overlay] if overlay is not None else [])
+        teach = group.start('teach', ros_args(files, {
             'image_reliability': 'reliable', 'compass': 'odometry',
             'camera_yaml': str(Path(bag['camera_yaml']).resolve()),
-            'map_path': str(map_path), 'prune_level': 0, 'max_entries': 0}))
+            'map_path': str(map_path), 'prune_level': 0, 'max_entries': 0}),
+            log_name=f'teach{suffix}')
         self._wait('the teach node to start', lambda: teach_state.last is not None,
                    c.startup_timeout_s, [teach])
         images = int(bag['topics'].get(IMAGE_TOPIC, bag['frames']))
@@ -176,9 +215,11 @@ class Demo:
         replay = group.start('replay', ros_args(config_file('replay.yaml'), {
             'bag': str(Path(bag['path']).resolve()), 'rate': float(c.replay_rate),
             'topics': [IMAGE_TOPIC, ODOM_TOPIC], 'qos_reliability': 'reliable',
-            'qos_depth': 0, 'wait_for_subscribers': 2, 'state_period': 0.5}))
-        self.say(f'teach: replaying {images} images at x{c.replay_rate:g} into teach '
-                 f'(reliable QoS, nothing dropped)')
+            'qos_depth': 0, 'wait_for_subscribers': 2, 'state_period': 0.5}),
+            log_name=f'replay{suffix}')
+        self.say(f'teach{suffix}: replaying {images} images at x{c.replay_rate:g} into teach '
+                 f'(reliable QoS, nothing dropped)'
+                 + (f', parameters teach.yaml + {overlay}' if overlay is not None else ''))
 
         def teach_done() -> bool:
             r, t = replay_state.last, teach_state.last
@@ -187,7 +228,7 @@ class Demo:
 
         def progress() -> str:
             r, t = replay_state.last or {}, teach_state.last or {}
-            return (f'teach: replay {r.get("state", "starting")} '
+            return (f'teach{suffix}: replay {r.get("state", "starting")} '
                     f'{r.get("topics", {}).get(IMAGE_TOPIC, 0)}/{images} images sent; teach '
                     f'received {t.get("images", 0)}, {t.get("viewframes", 0)} viewframes')
 
@@ -198,7 +239,7 @@ class Demo:
         ok, message = observer.call_trigger('/teach/save_map', c.startup_timeout_s)
         if not ok:
             raise DemoError(f'/teach/save_map failed: {message}')
-        self.say(f'teach: ~/save_map: {message}')
+        self.say(f'teach{suffix}: ~/save_map: {message}')
         final = dict(teach_state.last or {})
         replay_final = dict(replay_state.last or {})
         group.stop(replay, c.stop_timeout_s)
@@ -207,7 +248,7 @@ class Demo:
             raise DemoError(f'teach exited with code {code}; see {teach.log_path}')
         if not map_path.is_file():
             raise DemoError(f'teach saved no map at {map_path}; see {teach.log_path}')
-        self._phase('teach', started)
+        self._phase(f'teach{suffix}', started)
         return {'map': str(map_path), 'images_sent': images,
                 'images_received': int(final.get('images', 0)),
                 'replay_published': int(replay_final.get('published', 0)),
@@ -256,20 +297,75 @@ class Demo:
                   'full': full.to_dict(), 'levels': table}
         return result, tree, pruned
 
+    def level_cut(self, map_path: Path, overlay: Path) -> tuple[dict[str, Any], Any, Any]:
+        """Cut the level run's map as the repeat node will: ``repeat.yaml`` + the overlay.
+
+        The repeat node loads the whole map and prunes it itself (``prune_level``, then
+        ``max_entries`` by ``budget_strategy``: :func:`ltmap_ros.repeat.prepare_map`); the demo
+        does the same here to know which viewframes survive (the picture, the goal positions).
+
+        :param map_path: the map the level run's teach saved.
+        :param overlay: the overlay parameter file (its ``repeat`` section).
+        :returns: the summary of the cut, the whole tree, the cut tree.
+        :raises ConfigError: if the files' repeat values are invalid.
+        """
+        from ltmap_ros.core.tree import LandmarkTree
+        from ltmap_ros.params import from_mapping, read_parameter_file
+        from ltmap_ros.repeat import prepare_map, RepeatParameters
+        from ltmap_ros.ros.processes import config_file
+
+        started = time.monotonic()
+        values = {**read_parameter_file(config_file('repeat.yaml'), 'repeat'),
+                  **read_parameter_file(overlay, 'repeat')}
+        params = from_mapping(RepeatParameters, values)
+        tree = LandmarkTree.load(map_path)
+        full = tree.stats()
+        cut = prepare_map(tree.copy(), params.prune_level, params.max_entries,
+                          params.budget_strategy)
+        stats = cut.stats()
+        teach_values = read_parameter_file(overlay, 'teach')
+        self._phase('level_cut', started)
+        applies = stats.entries < full.entries
+        what = (f'prune_level {params.prune_level} (budget_strategy {params.budget_strategy}'
+                + (f', max_entries {params.max_entries}' if params.max_entries else '') + ')')
+        if not applies:
+            what += f': the map is {full.depth} levels deep, the cut keeps all of it'
+        self.say(f'level cut: {full.viewframes} viewframes, {full.entries} entries, depth '
+                 f'{full.depth}; {what}: {stats.viewframes} viewframes, {stats.entries} '
+                 f'entries ({100 * stats.entries / max(1, full.entries):.1f} %), '
+                 f'{stats.nbytes} bytes')
+        result = {'params_file': str(overlay), 'teach_options': teach_values,
+                  'prune_level': params.prune_level, 'max_entries': params.max_entries,
+                  'budget_strategy': params.budget_strategy, 'what': what,
+                  'cut_applies': applies, 'path': str(map_path),
+                  'viewframes': stats.viewframes, 'entries': stats.entries,
+                  'depth': stats.depth, 'bytes': stats.nbytes,
+                  'entries_fraction': stats.entries / full.entries if full.entries else 1.0,
+                  'full': full.to_dict(), 'levels': level_table(tree)}
+        return result, tree, cut
+
     def repeat_leg(self, group: Any, observer: DemoObserver, leg: LegResult, map_path: Path,
-                   goal_xy: np.ndarray, camera_yaml: Path) -> LegResult:
-        """Run one ``repeat`` node until it says arrived or lost, or the deadline."""
+                   goal_xy: np.ndarray, camera_yaml: Path,
+                   overlay: Path | None = None) -> LegResult:
+        """Run one ``repeat`` node until it says arrived or lost, or the deadline.
+
+        :param overlay: a parameter file given after ``repeat.yaml`` that decides how the node
+            cuts the map it loads; None: the node follows ``map_path`` whole (``prune_level``
+            and ``max_entries`` 0).
+        """
         from ltmap_ros.ros.processes import config_file, ros_args
 
         c = self.config
         started = time.monotonic()
         watch = observer.watch('/repeat/state')
         watch.reset()
-        repeat = group.start('repeat', ros_args(config_file('repeat.yaml'), {
+        files = [config_file('repeat.yaml')] + ([overlay] if overlay is not None else [])
+        cut = {} if overlay is not None else {'prune_level': 0, 'max_entries': 0}
+        repeat = group.start('repeat', ros_args(files, {
             'map_path': str(map_path), 'direction': leg.direction, 'start': leg.start,
             'goal': leg.goal, 'camera_yaml': str(camera_yaml),
             'max_linear_speed': float(c.repeat_speed_m_s), 'image_reliability': 'best_effort',
-            'stamped_cmd_vel': True, 'autostart': True, 'prune_level': 0, 'max_entries': 0}),
+            'stamped_cmd_vel': True, 'autostart': True, **cut}),
             log_name=f'repeat_{leg.name}')
         self._wait(f'the repeat node ({leg.name}) to start', lambda: watch.last is not None,
                    c.startup_timeout_s, [repeat])
@@ -308,6 +404,8 @@ class Demo:
         leg.state = str(state.get('state', 'unknown'))
         leg.images = int(state.get('images', 0))
         leg.final_target = int(state.get('target', -1))
+        leg.map_viewframes = int(state.get('viewframes', -1))
+        leg.map_entries = int(state.get('entries', -1))
         leg.odom_messages = len(observer.odom.path(leg.name))
         if latest is not None:
             leg.final_xy = [round(latest[1], 4), round(latest[2], 4)]
@@ -368,22 +466,30 @@ class Demo:
         return summary
 
     def _run_nodes(self, group: Any, observer: DemoObserver, summary: dict[str, Any]) -> None:
-        """Teach, prune, simulate and repeat both legs; fill ``summary`` as stages end."""
+        """Teach, prune, simulate and repeat the legs; fill ``summary`` as stages end."""
         from ltmap_ros.ros.processes import config_file, ros_args
 
         c = self.config
         bag = summary['bag']
         summary['teach'] = self.teach(group, observer, bag)
+        overlay = None
+        if c.level_run:
+            overlay = Path(c.level_params).resolve() if c.level_params else \
+                config_file('demo_pruned.yaml')
+            if not overlay.is_file():
+                raise DemoError(f"the level run's parameter file {overlay} is missing")
+            # before simulate starts: it publishes the images and /odom the teach node hears
+            level_teach = self.teach(group, observer, bag, overlay, 'levels')
         prune, full_tree, tree = self.prune(Path(summary['teach']['map']))
         summary['prune'] = prune
         self._taught = bag_odometry(Path(bag['path']))
         self._trees = (full_tree, tree)
-        leaves = tree.leaves()
-        positions = [leaf.position for leaf in leaves]
-        if len(leaves) < 2 or positions[0] is None or positions[-1] is None:
-            raise DemoError('the map has fewer than two viewframes with positions')
-        first_xy = np.asarray(positions[0][:2], dtype=np.float64)
-        last_xy = np.asarray(positions[-1][:2], dtype=np.float64)
+        first_xy, last_xy, last = _ends(tree)
+        if overlay is not None:
+            level, level_full, level_tree = self.level_cut(Path(level_teach['map']), overlay)
+            level['teach'] = level_teach
+            summary['level'] = level
+            self._level_trees = (level_full, level_tree)
         camera_yaml = Path(bag['camera_yaml']).resolve()
         started = time.monotonic()
         sim_state = observer.watch('/simulate/state')
@@ -397,23 +503,43 @@ class Demo:
                    c.startup_timeout_s, [simulate])
         self._phase('simulate_start', started)
         self.say(f'simulate: world seed {c.seed} running at {c.rate_hz:g} Hz')
-        last = len(leaves) - 1
-        map_path = Path(prune['path'])
-        forward = LegResult('forward', 'forward', 0, last)
-        summary['forward'] = asdict(forward)
-        self.repeat_leg(group, observer, forward, map_path, last_xy, camera_yaml)
-        forward.mean_path_deviation_m = path_deviation(observer.odom.path('forward'),
-                                                       self._taught)
-        summary['forward'] = asdict(forward)
-        # home from where the forward leg ended: its last target viewframe
-        home = LegResult('home', 'reverse', forward.final_target if forward.final_target >= 0
-                         else last, 0)
-        self.repeat_leg(group, observer, home, map_path, first_xy, camera_yaml)
-        home.mean_path_deviation_m = path_deviation(observer.odom.path('home'), self._taught)
-        summary['home'] = asdict(home)
+        forward, home = self._both_ways(group, observer, summary, '', Path(prune['path']),
+                                        (first_xy, last_xy, last), camera_yaml)
+        legs = [forward, home]
+        if overlay is not None:
+            # the level-cut map, from home again: the repeat node cuts it itself
+            legs += self._both_ways(group, observer, summary['level'], 'level_',
+                                    Path(summary['level']['path']), _ends(self._level_trees[1]),
+                                    camera_yaml, overlay)
         summary['simulate'] = _node_state_summary(sim_state.last, (
             'frame', 'time_s', 'commands', 'bad_commands', 'errors'))
-        summary['success'] = bool(forward.arrived and home.arrived)
+        summary['failed_legs'] = [leg.name for leg in legs if not leg.arrived]
+        summary['success'] = not summary['failed_legs']
+
+    def _both_ways(self, group: Any, observer: DemoObserver, record: dict[str, Any],
+                   prefix: str, map_path: Path, ends: tuple[np.ndarray, np.ndarray, int],
+                   camera_yaml: Path, overlay: Path | None = None) -> list[LegResult]:
+        """Repeat a map forwards, then home from where that leg ended; fill ``record``.
+
+        :param record: the dict the legs are written into (keys ``forward``, ``home``).
+        :param prefix: the legs' name prefix ('' or ``level_``).
+        :param ends: the first and last viewframe's positions [m] and the last index, in the
+            map the repeat node follows.
+        :returns: the two legs.
+        """
+        first_xy, last_xy, last = ends
+        forward = LegResult(f'{prefix}forward', 'forward', 0, last)
+        record['forward'] = asdict(forward)
+        self.repeat_leg(group, observer, forward, map_path, last_xy, camera_yaml, overlay)
+        forward.measure_path(observer.odom.path(forward.name), self._taught)
+        record['forward'] = asdict(forward)
+        # home from where the forward leg ended: its last target viewframe
+        home = LegResult(f'{prefix}home', 'reverse', forward.final_target
+                         if forward.final_target >= 0 else last, 0)
+        self.repeat_leg(group, observer, home, map_path, first_xy, camera_yaml, overlay)
+        home.measure_path(observer.odom.path(home.name), self._taught)
+        record['home'] = asdict(home)
+        return [forward, home]
 
     def plots(self, trees: tuple[Any, Any], observer: DemoObserver) -> list[str]:
         """Draw the paths, the tree and the memory by level; return the PNG paths.
@@ -428,14 +554,42 @@ class Demo:
 
         boards = world_board_positions(self.config.seed, self.config.length_m)
         paths = {'forward': observer.odom.path('forward'), 'home': observer.odom.path('home')}
+        level_panel = None
+        level = self.summary.get('level')
+        level_full, level_tree = self._level_trees
+        if level is not None and level_tree is not None:
+            level_panel = {
+                'repeated': {'forward': observer.odom.path('level_forward'),
+                             'home': observer.odom.path('level_home')},
+                'full_viewframes': leaf_positions(level_full),
+                'viewframes': leaf_positions(level_tree), 'levels': level['levels'],
+                'prune_level': int(level['prune_level']) if level['cut_applies'] else 0,
+                'title': f'level run: map taught with {Path(level["params_file"]).name}, '
+                         f'cut to {level["what"]}'}
         overview = save_demo_figure(
             self.out / 'demo.png', taught=taught, repeated=paths,
             full_viewframes=leaf_positions(full_tree), viewframes=leaf_positions(tree),
             levels=prune['levels'], prune_level=int(prune['level']), boards=boards,
             title=f'ltmap demo: seed {self.config.seed}, {self.config.length_m:g} m route',
-            repeated_map=prune if prune.get('budget_cut') else None)
-        tree_png = save_demo_tree(full_tree, self.out / 'tree.png', int(prune['level']))
-        return [str(overview), str(tree_png)]
+            repeated_map=prune if prune.get('budget_cut') else None, level_panel=level_panel)
+        pictures = [str(overview),
+                    str(save_demo_tree(full_tree, self.out / 'tree.png', int(prune['level'])))]
+        if level_panel is not None:
+            pictures.append(str(save_demo_tree(level_full, self.out / 'tree_levels.png',
+                                               level_panel['prune_level'])))
+        return pictures
+
+
+def _ends(tree: Any) -> tuple[np.ndarray, np.ndarray, int]:
+    """Return the first and last viewframe's taught positions [m] and the last index.
+
+    :raises DemoError: if the map has fewer than two viewframes or their ends no position.
+    """
+    positions = [leaf.position for leaf in tree.leaves()]
+    if len(positions) < 2 or positions[0] is None or positions[-1] is None:
+        raise DemoError('the map has fewer than two viewframes with positions')
+    return (np.asarray(positions[0][:2], dtype=np.float64),
+            np.asarray(positions[-1][:2], dtype=np.float64), len(positions) - 1)
 
 
 class _Interrupted(BaseException):

@@ -65,19 +65,22 @@ def config_file(name: str) -> Path:
     return Path(get_package_share_directory(PACKAGE)) / 'config' / name
 
 
-def ros_args(params_file: Path | None = None, parameters: dict[str, Any] | None = None,
+def ros_args(params_file: Path | Sequence[Path] | None = None,
+             parameters: dict[str, Any] | None = None,
              remaps: dict[str, str] | None = None) -> list[str]:
     """Return a ``--ros-args`` command-line tail.
 
-    :param params_file: a ``--params-file`` to load.
+    :param params_file: a ``--params-file`` to load, or several (in order: a later file's
+        values win).
     :param parameters: ``-p name:=value`` overrides (values in YAML syntax: strings as they
         are, bools as ``true``/``false``, floats with a decimal point).
     :param remaps: ``-r from:=to`` remappings.
     :returns: the argument list (empty if nothing is given).
     """
     args: list[str] = []
-    if params_file is not None:
-        args += ['--params-file', str(params_file)]
+    files = [params_file] if isinstance(params_file, (str, Path)) else list(params_file or ())
+    for path in files:
+        args += ['--params-file', str(path)]
     for name, value in (parameters or {}).items():
         args += ['-p', f'{name}:={yaml_value(value)}']
     for source, target in (remaps or {}).items():

@@ -1,7 +1,8 @@
 """Pictures of ``ltmap demo``.
 
 Taught vs repeated paths (forwards and home) over the synthetic world, the map's memory by prune
-level, and the landmark tree.
+level, and the landmark tree; with the level run, a second row: its taught viewframes with the
+ones the level cut kept marked, its repeated paths, and its map's memory by level.
 """
 
 from __future__ import annotations
@@ -21,7 +22,8 @@ def _figure(width_in: float, height_in: float, dpi: int) -> Any:
 
 def draw_paths(ax: Any, taught: np.ndarray, repeated: Mapping[str, np.ndarray],
                full_viewframes: np.ndarray, viewframes: np.ndarray,
-               boards: np.ndarray | None = None, margin_m: float = 4.0) -> None:
+               boards: np.ndarray | None = None, margin_m: float = 4.0,
+               kept_label: str = 'kept after pruning', title: str = '') -> None:
     """Draw the taught path, the viewframes and the repeated paths into ``ax``.
 
     :param ax: a matplotlib ``Axes``.
@@ -31,6 +33,8 @@ def draw_paths(ax: Any, taught: np.ndarray, repeated: Mapping[str, np.ndarray],
     :param viewframes: (W, 2) positions of the repeated (pruned) map's viewframes [m].
     :param boards: (B, 2) landmark board centres [m] near the route, or None.
     :param margin_m: space kept around the paths [m].
+    :param kept_label: legend text of the viewframes the repeated map kept.
+    :param title: the panel's title ('' for none).
     """
     everything = [p for p in (taught, *repeated.values()) if len(p)]
     if everything:
@@ -51,7 +55,7 @@ def draw_paths(ax: Any, taught: np.ndarray, repeated: Mapping[str, np.ndarray],
     if len(viewframes) and len(viewframes) != len(full_viewframes):
         ax.scatter(viewframes[:, 0], viewframes[:, 1], s=70, facecolors='none',
                    edgecolors='tab:green', lw=1.2,
-                   label=f'kept after pruning ({len(viewframes)})', zorder=4)
+                   label=f'{kept_label} ({len(viewframes)})', zorder=4)
     for name, path in repeated.items():
         color, label = LEG_STYLES.get(name, ('tab:red', name))
         if len(path):
@@ -67,6 +71,8 @@ def draw_paths(ax: Any, taught: np.ndarray, repeated: Mapping[str, np.ndarray],
     ax.set_ylabel('y [m]')
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7, loc='best')
+    if title:
+        ax.set_title(title, fontsize=9)
 
 
 def draw_memory(ax: Any, levels: Sequence[Mapping[str, Any]], prune_level: int,
@@ -111,7 +117,8 @@ def save_demo_figure(path: str | Path, taught: np.ndarray, repeated: Mapping[str
                      full_viewframes: np.ndarray, viewframes: np.ndarray,
                      levels: Sequence[Mapping[str, Any]], prune_level: int,
                      boards: np.ndarray | None = None, title: str = 'ltmap demo',
-                     dpi: int = 130, repeated_map: Mapping[str, Any] | None = None) -> Path:
+                     dpi: int = 130, repeated_map: Mapping[str, Any] | None = None,
+                     level_panel: Mapping[str, Any] | None = None) -> Path:
     """Save the demo's overview PNG: paths on the left, memory by level on the right.
 
     :param path: the PNG to write.
@@ -125,13 +132,25 @@ def save_demo_figure(path: str | Path, taught: np.ndarray, repeated: Mapping[str
     :param title: figure title.
     :param dpi: resolution [dots per inch].
     :param repeated_map: see ``repeated`` of :func:`draw_memory`.
+    :param level_panel: the level run, drawn as a second row, or None: ``{"repeated",
+        "full_viewframes", "viewframes", "levels", "prune_level", "title"}`` as the arguments
+        above, for the map the level run taught and the viewframes its cut kept
+        (``prune_level`` 0 when the cut kept the whole map).
     :returns: the path written.
     """
-    figure = _figure(12.0, 5.5, dpi)
-    grid = figure.add_gridspec(1, 2, width_ratios=(1.6, 1.0))
+    rows = 1 if level_panel is None else 2
+    figure = _figure(12.0, 5.5 * rows, dpi)
+    grid = figure.add_gridspec(rows, 2, width_ratios=(1.6, 1.0))
     draw_paths(figure.add_subplot(grid[0, 0]), taught, repeated, full_viewframes, viewframes,
-               boards)
+               boards, title='' if level_panel is None else
+               'the map cut to the budget (repeat.yaml: mixed)')
     draw_memory(figure.add_subplot(grid[0, 1]), levels, prune_level, repeated_map)
+    if level_panel is not None:
+        kept_level = int(level_panel['prune_level'])
+        draw_paths(figure.add_subplot(grid[1, 0]), taught, level_panel['repeated'],
+                   level_panel['full_viewframes'], level_panel['viewframes'], boards,
+                   kept_label=f'kept at level {kept_level}', title=level_panel['title'])
+        draw_memory(figure.add_subplot(grid[1, 1]), level_panel['levels'], kept_level)
     figure.suptitle(title, fontsize=11)
     path = Path(path)
     figure.savefig(path)
