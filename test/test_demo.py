@@ -65,6 +65,28 @@ def test_level_table_rows_are_the_levels_also_when_pruning_keeps_the_ends() -> N
     assert any(tree.pruned(k).stats().depth > k for k in range(1, depth))
 
 
+def test_paths_panel_marks_the_kept_and_the_dropped_viewframes() -> None:
+    from matplotlib.figure import Figure
+
+    from ltmap_ros.viz.demo_plots import draw_paths
+
+    taught = np.stack([np.linspace(0.0, 10.0, 101), np.zeros(101)], axis=1)
+    full = np.stack([np.arange(0.0, 11.0, 1.0), np.zeros(11)], axis=1)
+    kept = full[[0, 2, 3, 7, 10]]
+    ax = Figure().add_subplot()
+    draw_paths(ax, taught, {'forward': taught[::5] + [0.0, 0.1]}, full, kept,
+               kept_label='kept at level 3', title='level run')
+    labels = ax.get_legend_handles_labels()[1]
+    assert 'viewframes (11)' in labels and 'kept at level 3 (5)' in labels
+    assert 'dropped (6)' in labels and ax.get_title() == 'level run'
+    dropped = next(c for c in ax.collections if c.get_label() == 'dropped (6)').get_offsets()
+    np.testing.assert_array_equal(np.asarray(dropped)[:, 0], [1, 4, 5, 6, 8, 9])
+    ax = Figure().add_subplot()
+    draw_paths(ax, taught, {}, full, full)                  # nothing cut: nothing marked
+    assert not any(label.startswith(('kept', 'dropped'))
+                   for label in ax.get_legend_handles_labels()[1])
+
+
 def test_path_deviation_is_the_mean_distance_to_the_reference() -> None:
     reference = np.stack([np.linspace(0.0, 10.0, 1001), np.zeros(1001)], axis=1)
     path = np.array([[1.0, 0.5], [5.0, -1.5], [9.0, 0.0]])

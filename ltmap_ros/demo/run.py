@@ -571,7 +571,8 @@ class Demo:
             full_viewframes=leaf_positions(full_tree), viewframes=leaf_positions(tree),
             levels=prune['levels'], prune_level=int(prune['level']), boards=boards,
             title=f'ltmap demo: seed {self.config.seed}, {self.config.length_m:g} m route',
-            repeated_map=prune if prune.get('budget_cut') else None, level_panel=level_panel)
+            repeated_map=prune if prune.get('budget_cut') else None, level_panel=level_panel,
+            paths_title=f'repeated: {prune["what"]}' if level_panel is not None else '')
         pictures = [str(overview),
                     str(save_demo_tree(full_tree, self.out / 'tree.png', int(prune['level'])))]
         if level_panel is not None:

@@ -56,6 +56,10 @@ def draw_paths(ax: Any, taught: np.ndarray, repeated: Mapping[str, np.ndarray],
         ax.scatter(viewframes[:, 0], viewframes[:, 1], s=70, facecolors='none',
                    edgecolors='tab:green', lw=1.2,
                    label=f'{kept_label} ({len(viewframes)})', zorder=4)
+        dropped = full_viewframes[_not_in(full_viewframes, viewframes)]
+        if len(dropped):
+            ax.scatter(dropped[:, 0], dropped[:, 1], s=40, marker='x', color='tab:red',
+                       lw=1.0, label=f'dropped ({len(dropped)})', zorder=4)
     for name, path in repeated.items():
         color, label = LEG_STYLES.get(name, ('tab:red', name))
         if len(path):
@@ -73,6 +77,24 @@ def draw_paths(ax: Any, taught: np.ndarray, repeated: Mapping[str, np.ndarray],
     ax.legend(fontsize=7, loc='best')
     if title:
         ax.set_title(title, fontsize=9)
+
+
+def _not_in(points: np.ndarray, kept: np.ndarray, tolerance_m: float = 1e-6) -> np.ndarray:
+    """Return the (N,) mask of ``points`` that are none of the ``kept`` positions.
+
+    :param points: (N, 2) positions [m] (NaN rows: unknown, never dropped).
+    :param kept: (K, 2) positions [m].
+    :param tolerance_m: positions closer than this are the same viewframe [m].
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    kept = np.asarray(kept, dtype=np.float64).reshape(-1, 2)
+    kept = kept[np.isfinite(kept).all(axis=1)]
+    finite = np.isfinite(points).all(axis=1)
+    mask = finite.copy()
+    if finite.any() and len(kept):
+        d2 = ((points[finite][:, None, :] - kept[None, :, :]) ** 2).sum(axis=2)
+        mask[finite] = d2.min(axis=1) > tolerance_m ** 2
+    return mask
 
 
 def draw_memory(ax: Any, levels: Sequence[Mapping[str, Any]], prune_level: int,
@@ -118,7 +140,8 @@ def save_demo_figure(path: str | Path, taught: np.ndarray, repeated: Mapping[str
                      levels: Sequence[Mapping[str, Any]], prune_level: int,
                      boards: np.ndarray | None = None, title: str = 'ltmap demo',
                      dpi: int = 130, repeated_map: Mapping[str, Any] | None = None,
-                     level_panel: Mapping[str, Any] | None = None) -> Path:
+                     level_panel: Mapping[str, Any] | None = None,
+                     paths_title: str = '') -> Path:
     """Save the demo's overview PNG: paths on the left, memory by level on the right.
 
     :param path: the PNG to write.
@@ -136,14 +159,14 @@ def save_demo_figure(path: str | Path, taught: np.ndarray, repeated: Mapping[str
         "full_viewframes", "viewframes", "levels", "prune_level", "title"}`` as the arguments
         above, for the map the level run taught and the viewframes its cut kept
         (``prune_level`` 0 when the cut kept the whole map).
+    :param paths_title: the title of the (first) paths panel.
     :returns: the path written.
     """
     rows = 1 if level_panel is None else 2
     figure = _figure(12.0, 5.5 * rows, dpi)
     grid = figure.add_gridspec(rows, 2, width_ratios=(1.6, 1.0))
     draw_paths(figure.add_subplot(grid[0, 0]), taught, repeated, full_viewframes, viewframes,
-               boards, title='' if level_panel is None else
-               'the map cut to the budget (repeat.yaml: mixed)')
+               boards, title=paths_title)
     draw_memory(figure.add_subplot(grid[0, 1]), levels, prune_level, repeated_map)
     if level_panel is not None:
         kept_level = int(level_panel['prune_level'])
