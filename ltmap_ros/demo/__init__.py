@@ -1,9 +1,10 @@
 """The end-to-end demo (``ltmap demo``): the ROS nodes teach a synthetic route and repeat it.
 
 :mod:`~ltmap_ros.demo.config` holds the settings, :mod:`~ltmap_ros.demo.run` the orchestration
-(bag, replay -> teach, prune, simulate + repeat forwards and home), :mod:`~ltmap_ros.demo.observe`
-the observer node that watches the ROS graph, and :mod:`~ltmap_ros.demo.report` the measures,
-the printed summary and ``report.md``.
+(bag, replay -> teach, prune, simulate + repeat forwards and home; then the level run: teach
+with ``config/demo_pruned.yaml``, repeat that map cut by its ``prune_level``),
+:mod:`~ltmap_ros.demo.observe` the observer node that watches the ROS graph, and
+:mod:`~ltmap_ros.demo.report` the measures, the printed summary and ``report.md``.
 """
 
 from ltmap_ros.demo.config import DemoConfig

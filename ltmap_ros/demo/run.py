@@ -564,21 +564,35 @@ class Demo:
                 'full_viewframes': leaf_positions(level_full),
                 'viewframes': leaf_positions(level_tree), 'levels': level['levels'],
                 'prune_level': int(level['prune_level']) if level['cut_applies'] else 0,
-                'title': f'level run: map taught with {Path(level["params_file"]).name}, '
-                         f'cut to {level["what"]}'}
+                'title': f'level run ({Path(level["params_file"]).name}): prune_level '
+                         f'{level["prune_level"]} keeps {level["viewframes"]} of '
+                         f'{level["full"]["viewframes"]} viewframes, '
+                         f'{100 * level["entries_fraction"]:.0f} % of the entries'}
         overview = save_demo_figure(
             self.out / 'demo.png', taught=taught, repeated=paths,
             full_viewframes=leaf_positions(full_tree), viewframes=leaf_positions(tree),
             levels=prune['levels'], prune_level=int(prune['level']), boards=boards,
             title=f'ltmap demo: seed {self.config.seed}, {self.config.length_m:g} m route',
             repeated_map=prune if prune.get('budget_cut') else None, level_panel=level_panel,
-            paths_title=f'repeated: {prune["what"]}' if level_panel is not None else '')
+            paths_title=_paths_title(prune) if level_panel is not None else '')
         pictures = [str(overview),
                     str(save_demo_tree(full_tree, self.out / 'tree.png', int(prune['level'])))]
         if level_panel is not None:
             pictures.append(str(save_demo_tree(level_full, self.out / 'tree_levels.png',
                                                level_panel['prune_level'])))
         return pictures
+
+
+def _paths_title(prune: Mapping[str, Any]) -> str:
+    """Return the title of the first paths panel: which map those legs repeated."""
+    how = []
+    if prune['level']:
+        how.append(f'level {prune["level"]}')
+    if prune.get('budget_cut'):
+        how.append('mixed budget')
+    return (f'{" + ".join(how) or "whole map"}: {prune["viewframes"]} of '
+            f'{prune["full"]["viewframes"]} viewframes, '
+            f'{100 * prune["entries_fraction"]:.0f} % of the entries')
 
 
 def _ends(tree: Any) -> tuple[np.ndarray, np.ndarray, int]:
