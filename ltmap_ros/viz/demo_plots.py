@@ -89,7 +89,7 @@ def _not_in(points: np.ndarray, kept: np.ndarray, tolerance_m: float = 1e-6) -> 
     points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     kept = np.asarray(kept, dtype=np.float64).reshape(-1, 2)
     kept = kept[np.isfinite(kept).all(axis=1)]
-    finite = np.isfinite(points).all(axis=1)
+    finite = np.all(np.isfinite(points), axis=1).astype(bool)
     mask = finite.copy()
     if finite.any() and len(kept):
         d2 = ((points[finite][:, None, :] - kept[None, :, :]) ** 2).sum(axis=2)
