@@ -121,6 +121,10 @@ def test_ros_args_keep_parameter_types() -> None:
     assert ros_args(None, {'rate': 5.0, 'bag': '/x y'}) == [
         '--ros-args', '-p', 'rate:=5.0', '-p', 'bag:=/x y']
     assert ros_args() == []
+    # several parameter files, in order (a later file wins): teach.yaml, then an overlay
+    assert ros_args([Path('/c/teach.yaml'), Path('/c/demo_pruned.yaml')], {'rate': 1.0}) == [
+        '--ros-args', '--params-file', '/c/teach.yaml', '--params-file', '/c/demo_pruned.yaml',
+        '-p', 'rate:=1.0']
 
 
 def test_summary_and_report_text() -> None:
