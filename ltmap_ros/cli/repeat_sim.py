@@ -19,6 +19,12 @@ forwards and in reverse, whole, pruned to ``--entries-fraction`` of its entries 
 overrides a teach parameter of the batch's maps. The JSON of a run (``--json``, and each
 element of ``results.json``) also gives the repeated map's ``prune_level``, ``map_bytes``,
 ``route_length_m``, ``bytes_per_100m``, ``depth`` and ``flat_entries``.
+
+"Time factor" (``--give-up-factor``, old name ``--time-factor``) is only the give-up limit.
+``--real-time`` is real time: each processed frame's controller cost (process CPU time, times
+``--cpu-slowdown``) delays its command in the simulated clock, and images arriving while the
+controller is busy are dropped; the JSON then reports ``frames_dropped``,
+``answered_fraction`` and ``latency_p50_ms`` / ``latency_p99_ms``.
 """
 
 from __future__ import annotations
@@ -80,8 +86,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--localise', action='store_true',
                         help='let the robot localise itself in the map (default: it is told '
                              'it starts at the first viewframe, or the last with --reverse)')
-    parser.add_argument('--time-factor', type=float, default=3.0,
-                        help='give up after this times the route time at full speed')
+    parser.add_argument('--give-up-factor', '--time-factor', dest='time_factor', type=float,
+                        default=3.0, metavar='FACTOR',
+                        help='give-up limit: stop after this times the route time at full '
+                             'speed, plus 30 s (default 3; --time-factor is the old name; it '
+                             'does not make the run real time, --real-time does)')
+    parser.add_argument('--real-time', action='store_true',
+                        help='charge each processed frame its measured controller cost '
+                             '(process CPU time of extraction + compass + navigator + '
+                             'command, so other load on the machine does not inflate it) as '
+                             'latency in the simulated clock: its command takes effect that '
+                             'much after the image stamp, the previous one acts meanwhile, '
+                             'and images arriving while the controller is busy are dropped '
+                             '(see --busy-policy)')
+    parser.add_argument('--cpu-slowdown', type=float, default=1.0, metavar='F',
+                        help='with --real-time: multiply the measured cost by F, to emulate '
+                             'a slower CPU (an emulation, not a measurement of one; default 1)')
+    parser.add_argument('--busy-policy', choices=('drop', 'latest'), default='drop',
+                        help='with --real-time: an image arriving while the controller is '
+                             'busy is dropped (drop, the default), or waits as the newest '
+                             'one and is processed when the controller is free (latest, a '
+                             'depth-1 keep-last queue)')
     parser.add_argument('--quiet', action='store_true', help='no progress on stderr')
     batch = parser.add_argument_group('batch mode')
     batch.add_argument('--seeds', default=None,
@@ -122,7 +147,20 @@ def batch_config(args: argparse.Namespace) -> Any:
         start_offset=args.start_offset, start_yaw=math.radians(args.start_yaw_deg),
         time_factor=args.time_factor, start_at=args.start_at,
         odom_yaw_offset=math.radians(args.odom_yaw_offset_deg), kidnap_at=args.kidnap_at_m,
-        kidnap_by=args.kidnap_by_m)
+        kidnap_by=args.kidnap_by_m, real_time=args.real_time, cpu_slowdown=args.cpu_slowdown,
+        busy_policy=args.busy_policy)
+
+
+def real_time_text(summary: dict[str, Any]) -> str:
+    """Return the real-time part of a run's one-line report."""
+    def ms(value: float | None) -> str:
+        return 'n/a' if value is None else f'{value:.0f}'
+
+    return (f', real time: {summary["frames_dropped"]} frames dropped, '
+            f'{100 * summary["answered_fraction"]:.0f} % answered, latency p50 '
+            f'{ms(summary["latency_p50_ms"])} ms p99 {ms(summary["latency_p99_ms"])} ms '
+            f'(controller CPU p50 {ms(summary["controller_cpu_p50_ms"])} ms x '
+            f'{summary["cpu_slowdown"]:g})')
 
 
 def run(args: argparse.Namespace) -> int:
@@ -146,7 +184,9 @@ def run(args: argparse.Namespace) -> int:
                        progress=not args.quiet and sys.stderr.isatty(), localise=args.localise,
                        start_at=args.start_at,
                        odom_yaw_offset=math.radians(args.odom_yaw_offset_deg),
-                       kidnap_at=args.kidnap_at_m, kidnap_by=args.kidnap_by_m)
+                       kidnap_at=args.kidnap_at_m, kidnap_by=args.kidnap_by_m,
+                       real_time=args.real_time, cpu_slowdown=args.cpu_slowdown,
+                       busy_policy=args.busy_policy)
     print(f'repeat-sim: {"arrived" if summary["arrived"] else "NOT arrived"} '
           f'({summary["state"]}), goal error {summary["goal_error_m"]:.2f} m, mean deviation '
           f'{summary["mean_path_deviation_m"]:.2f} m, lateral RMS {summary["lateral_rms_m"]:.2f} '
@@ -156,7 +196,8 @@ def run(args: argparse.Namespace) -> int:
           + ('' if summary['localised_frames'] is None else
              f', localised after {summary["localised_frames"]} frames, '
              f'{summary["localise_error_m"]:.2f} m from that viewframe')
-          + ('' if summary['kidnap'] is None else f', kidnap: {summary["kidnap"]}'))
+          + ('' if summary['kidnap'] is None else f', kidnap: {summary["kidnap"]}')
+          + ('' if not summary['real_time'] else real_time_text(summary)))
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(summary, indent=2) + '\n', encoding='utf-8')

@@ -67,6 +67,10 @@ class BatchConfig:
         [rad].
     :param kidnap_at: teleport the robot once it has driven this far [m] (None: never) ...
     :param kidnap_by: ... this far along the route [m].
+    :param real_time: charge the controller's cost as latency in the simulated clock.
+    :param cpu_slowdown: real time: multiply the measured cost by this.
+    :param busy_policy: real time: ``'drop'`` or ``'latest'`` (see
+        :class:`~ltmap_ros.synth.repeat_sim.RepeatSimConfig`).
     """
 
     length_m: float = 100.0
@@ -89,6 +93,9 @@ class BatchConfig:
     odom_yaw_offset: float = 0.0
     kidnap_at: float | None = None
     kidnap_by: float = 10.0
+    real_time: bool = False
+    cpu_slowdown: float = 1.0
+    busy_policy: str = 'drop'
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -176,7 +183,9 @@ def _seed_job(job: tuple[int, str, BatchConfig]) -> list[dict[str, Any]]:
                            config.start_yaw, config.time_factor,
                            workdir / f'run_{seed}_{slug}.png', start_at=config.start_at,
                            odom_yaw_offset=config.odom_yaw_offset,
-                           kidnap_at=config.kidnap_at, kidnap_by=config.kidnap_by)
+                           kidnap_at=config.kidnap_at, kidnap_by=config.kidnap_by,
+                           real_time=config.real_time, cpu_slowdown=config.cpu_slowdown,
+                           busy_policy=config.busy_policy)
         summary.update({'variant': name, 'prepare_s': prepared})
         results.append(summary)
         print(f'seed {seed} {name}: {"arrived" if summary["arrived"] else "FAILED"} '
@@ -184,9 +193,47 @@ def _seed_job(job: tuple[int, str, BatchConfig]) -> list[dict[str, Any]]:
               f'{summary["mean_path_deviation_m"]:.2f} m, lateral RMS '
               f'{summary["lateral_rms_m"]:.2f} m max {summary["lateral_max_m"]:.2f} m, '
               f'{summary["frames"]} frames, '
-              f'entries {100 * summary["entries_fraction"]:.0f} %', file=sys.stderr,
-              flush=True)
+              f'entries {100 * summary["entries_fraction"]:.0f} %'
+              + (_real_time_note(summary) if summary.get('real_time') else ''),
+              file=sys.stderr, flush=True)
     return results
+
+
+def _real_time_note(summary: dict[str, Any]) -> str:
+    """Return the real-time part of a run's progress line."""
+    p50, p99 = summary['latency_p50_ms'], summary['latency_p99_ms']
+    return (f', {summary["frames_dropped"]} dropped, '
+            f'{100 * summary["answered_fraction"]:.0f} % answered, latency p50 '
+            f'{"n/a" if p50 is None else f"{p50:.0f}"} ms p99 '
+            f'{"n/a" if p99 is None else f"{p99:.0f}"} ms')
+
+
+def real_time_table(results: list[dict[str, Any]]) -> str:
+    """Return the Markdown table of the real-time figures (empty if no run was real time)."""
+    import numpy as np
+
+    timed = [r for r in results if r.get('real_time')]
+    if not timed:
+        return ''
+    lines = ['| run | seeds | frames dropped (mean) | answered (mean / worst) | '
+             'latency p50 [ms] (median) | latency p99 [ms] (median / worst) | '
+             'controller CPU p50 [ms] (median) | CPU slowdown |',
+             '|---|---|---|---|---|---|---|---|']
+    for name in sorted({r['variant'] for r in timed if 'variant' in r}, key=_variant_order):
+        runs = [r for r in timed if r.get('variant') == name]
+        answered = np.array([r['answered_fraction'] for r in runs])
+        p50 = [r['latency_p50_ms'] for r in runs if r['latency_p50_ms'] is not None]
+        p99 = [r['latency_p99_ms'] for r in runs if r['latency_p99_ms'] is not None]
+        cpu = [r['controller_cpu_p50_ms'] for r in runs
+               if r['controller_cpu_p50_ms'] is not None]
+        lines.append(
+            f'| {name} | {len(runs)} | {np.mean([r["frames_dropped"] for r in runs]):.1f} | '
+            f'{100 * np.mean(answered):.0f} % / {100 * np.min(answered):.0f} % | '
+            + (f'{np.median(p50):.0f}' if p50 else '') + ' | '
+            + (f'{np.median(p99):.0f} / {np.max(p99):.0f}' if p99 else '') + ' | '
+            + (f'{np.median(cpu):.0f}' if cpu else '') + ' | '
+            + ', '.join(sorted({f'{r["cpu_slowdown"]:g}' for r in runs})) + ' |')
+    return '\n'.join(lines) + '\n'
 
 
 def _lateral_cells(runs: list[dict[str, Any]]) -> str:
@@ -267,6 +314,8 @@ def run_batch(seeds: list[int], workdir: Path, config: BatchConfig, jobs: int = 
                                               encoding='utf-8')
         done = len({r['seed'] for r in results})
         text = table(results, 0.5)
+        timing = real_time_table(results)
+        text += f'\nReal time (simulated clock):\n\n{timing}' if timing else ''
         text += (f'\n{done} of {len(seeds)} seeds, {time.perf_counter() - started:.0f} s '
                  'wall time.\n')
         (workdir / 'table.md').write_text(text, encoding='utf-8')

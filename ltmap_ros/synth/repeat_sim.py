@@ -23,6 +23,7 @@ import numpy as np
 from ltmap_ros.core.errors import ConfigError
 
 RECOVERY_TOLERANCE_M = 0.15
+BUSY_POLICIES = ('drop', 'latest')
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,8 +90,9 @@ class RepeatSimConfig:
     """How a closed-loop repeat run is simulated and judged.
 
     :param rate: camera rate [Hz] = control rate of the simulation, > 0.
-    :param time_factor: the run stops after ``time_factor`` times the time the route takes
-        at the controller's speed limit (plus ``min_time``), > 0.
+    :param time_factor: the give-up limit (``--give-up-factor``, alias ``--time-factor``): the
+        run stops after ``time_factor`` times the time the route takes at the controller's
+        speed limit (plus ``min_time``), > 0. It does not make the run real time.
     :param min_time: extra time allowed for localising and the final approach [s], >= 0.
     :param start_offset: lateral offset of the start from the route [m] (positive: left).
     :param start_yaw_offset: heading offset of the start from the route direction [rad].
@@ -102,6 +104,14 @@ class RepeatSimConfig:
     :param kidnap_at: teleport the robot once it has driven this far [m] (None: never).
     :param kidnap_by: ... this far along the route in the direction of travel [m] (negative:
         back), keeping its heading relative to the route; its odometry jumps with it.
+    :param real_time: charge each processed frame's controller cost as latency in the
+        simulated clock (see :meth:`RepeatSimulation._run_real_time`); False: every image is
+        answered at the instant it is taken.
+    :param cpu_slowdown: real time: multiply the measured cost by this (emulates a slower
+        CPU), > 0.
+    :param busy_policy: real time: an image arriving while the controller is busy is
+        ``'drop'`` -ped, or kept as the ``'latest'`` waiting image (an older waiting one is
+        dropped) and processed as soon as the controller is free.
     """
 
     rate: float = 10.0
@@ -114,9 +124,15 @@ class RepeatSimConfig:
     odom_yaw_offset: float = 0.0
     kidnap_at: float | None = None
     kidnap_by: float = 10.0
+    real_time: bool = False
+    cpu_slowdown: float = 1.0
+    busy_policy: str = 'drop'
 
     def __post_init__(self) -> None:
-        for name in ('rate', 'time_factor', 'success_radius'):
+        if self.busy_policy not in BUSY_POLICIES:
+            raise ConfigError(f'busy_policy is {self.busy_policy!r}; allowed: '
+                              f'{"|".join(BUSY_POLICIES)}')
+        for name in ('rate', 'time_factor', 'success_radius', 'cpu_slowdown'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ConfigError(f'{name} is {value}; allowed: a finite number > 0')
@@ -160,6 +176,14 @@ class RepeatSimResult:
         ``relocalised_frames`` (frames until it localised again; None if never),
         ``relocalise_error_m``, ``blind_frames`` (frames after the kidnap with a non-zero
         command while its target lay more than 3 m away: driving on a wrong belief).
+    :param real_time: the run charged the controller's cost in the simulated clock.
+    :param frames_dropped: camera frames the controller never processed (real time: they
+        arrived while it was busy).
+    :param latencies_s: (A,) simulated-clock latency from each answered image's stamp to the
+        moment its command took effect [s] (zeros without ``real_time``).
+    :param cpu_costs_s: (P,) measured process CPU time of each processed frame's controller
+        work (extraction + compass + navigator + command) [s], before ``cpu_slowdown``.
+    :param cpu_slowdown: the factor the real-time run multiplied the measured costs by.
     """
 
     arrived: bool
@@ -175,6 +199,11 @@ class RepeatSimResult:
     localised_frames: int | None = None
     localise_error_m: float | None = None
     kidnap: dict[str, Any] | None = None
+    real_time: bool = False
+    frames_dropped: int = 0
+    latencies_s: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+    cpu_costs_s: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+    cpu_slowdown: float = 1.0
 
     def summary(self) -> dict[str, Any]:
         """Return the JSON summary of ``ltmap repeat-sim --json``.
@@ -182,7 +211,12 @@ class RepeatSimResult:
         With ``lateral`` known it adds ``lateral_rms_m``, ``lateral_max_m``, ``lateral_p95_m``
         and ``recovered_after_m`` (see :meth:`LateralError.recovered_after`; null if the robot
         never stays within 0.15 m of the path); always ``localised_frames`` and
-        ``localise_error_m`` (null unless the robot localised itself).
+        ``localise_error_m`` (null unless the robot localised itself); and ``real_time``,
+        ``frames_dropped``, ``answered_fraction`` (answered images / camera frames),
+        ``latency_p50_ms`` / ``latency_p99_ms`` (simulated clock, image stamp to command; 0
+        without real time; null when nothing was answered), ``controller_cpu_p50_ms`` /
+        ``controller_cpu_p99_ms`` (measured CPU time per processed frame, before
+        ``cpu_slowdown``) and ``cpu_slowdown``.
         """
         summary: dict[str, Any] = {
             'arrived': bool(self.arrived), 'goal_error_m': float(self.goal_error_m),
@@ -192,12 +226,76 @@ class RepeatSimResult:
             'localised_frames': self.localised_frames,
             'localise_error_m': None if self.localise_error_m is None
             else float(self.localise_error_m), 'kidnap': self.kidnap}
+        summary.update(self.timing())
         if self.lateral is not None:
             summary.update({'lateral_rms_m': self.lateral.rms,
                             'lateral_max_m': self.lateral.peak,
                             'lateral_p95_m': self.lateral.p95,
                             'recovered_after_m': self.lateral.recovered_after()})
         return summary
+
+    def timing(self) -> dict[str, Any]:
+        """Return the real-time keys of :meth:`summary`."""
+        def percentile(values: np.ndarray, q: float) -> float | None:
+            return float(1e3 * np.percentile(values, q)) if values.size else None
+
+        return {'real_time': bool(self.real_time), 'frames_dropped': int(self.frames_dropped),
+                'answered_fraction': float(self.latencies_s.size) / max(int(self.frames), 1),
+                'latency_p50_ms': percentile(self.latencies_s, 50),
+                'latency_p99_ms': percentile(self.latencies_s, 99),
+                'controller_cpu_p50_ms': percentile(self.cpu_costs_s, 50),
+                'controller_cpu_p99_ms': percentile(self.cpu_costs_s, 99),
+                'cpu_slowdown': float(self.cpu_slowdown)}
+
+
+@dataclass
+class _Run:
+    """What :meth:`RepeatSimulation.run` accumulates (plain mutable state)."""
+
+    positions: list[np.ndarray]
+    targets: list[int] = field(default_factory=list)
+    costs: list[float] = field(default_factory=list)
+    latencies: list[float] = field(default_factory=list)
+    frame: int = 0
+    lost: int = 0
+    dropped: int = 0
+    state: str = 'idle'
+    duration_s: float = 0.0
+    travelled: float = 0.0
+    finished: bool = False
+    localised_frames: int | None = None
+    localise_error: float | None = None
+    kidnap: dict[str, Any] | None = None
+    relocalised_before: int | None = None
+
+
+@dataclass
+class _Clock:
+    """The simulated clock of a real-time run.
+
+    :param time: simulated time the robot has been driven to [s].
+    :param command: the command acting on the robot.
+    :param busy_until: the controller is busy until then [s].
+    :param pending: ``(command, started, stamp, final)`` of the image being processed: its
+        command takes effect at ``busy_until``.
+    :param answered: when the image whose command acts started processing [s].
+    :param waiting: ``(frame, stamp)`` of the image waiting for the controller (``latest``).
+    :param poses: robot pose at each arrived, not yet processed frame.
+    """
+
+    time: float
+    command: Any
+    busy_until: float = 0.0
+    pending: tuple[Any, float, float, bool] | None = None
+    answered: float | None = None
+    waiting: tuple[int, float] | None = None
+    poses: dict[int, Any] = field(default_factory=dict)
+
+
+def _zero_command() -> Any:
+    from ltmap_ros.repeat import VelocityCommand
+
+    return VelocityCommand.zero()
 
 
 class RepeatSimulation:
@@ -212,11 +310,16 @@ class RepeatSimulation:
     :param config: rate, time limit and success radius.
     :param viewframes_xy: (V, 2) taught positions of the map's viewframes [m], to judge a
         localisation (None: not judged).
+    :param cost: real time: ``cost(measured) -> seconds`` charged for a frame whose
+        controller work took ``measured`` seconds of process CPU time (None: ``measured *
+        config.cpu_slowdown``); tests inject a fixed cost.
     """
 
     def __init__(self, render: Callable[[Any], np.ndarray], controller: Any, robot: Any,
                  route: Any, goal_xy: np.ndarray, config: RepeatSimConfig | None = None,
-                 viewframes_xy: np.ndarray | None = None) -> None:
+                 viewframes_xy: np.ndarray | None = None,
+                 cost: Callable[[float], float] | None = None) -> None:
+        self.cost = cost
         self.render = render
         self.controller = controller
         self.robot = robot
@@ -238,75 +341,208 @@ class RepeatSimulation:
     def run(self, progress: Callable[[int, int, Any], None] | None = None) -> RepeatSimResult:
         """Run until the controller arrives, is lost, or the time is up.
 
-        :param progress: ``progress(frame, max_frames, step)`` after each frame.
-        """
-        from ltmap_ros.synth.kinematics import Twist
+        Without ``config.real_time`` every frame is answered at once: the command computed
+        from the image of frame ``k`` drives the robot for the whole period after it. With it,
+        see :meth:`_run_real_time`.
 
-        dt = 1.0 / self.config.rate
-        limit = self.max_frames()
-        min_matches = getattr(self.controller.navigator_config, 'min_matches', 1)
+        :param progress: ``progress(frame, max_frames, step)`` after each processed frame.
+        """
+        run = _Run(positions=[np.array(self.robot.pose.position, dtype=np.float64)])
         self.controller.start()
-        positions = [np.array(self.robot.pose.position, dtype=np.float64)]
-        targets = []
-        lost = 0
-        state = 'idle'
-        frame = 0
-        localised_frames: int | None = None
-        localise_error: float | None = None
-        travelled = 0.0
-        kidnap: dict[str, Any] | None = None
-        relocalised_before: int | None = None
-        for frame in range(1, limit + 1):
-            now = frame * dt
-            if kidnap is None and self.config.kidnap_at is not None and \
-                    travelled >= self.config.kidnap_at:
-                self._teleport()
-                kidnap = {'frame': frame, 'at_m': travelled, 'said_lost_frames': None,
-                          'relocalised_frames': None, 'relocalise_error_m': None,
-                          'blind_frames': 0}
-                relocalised_before = getattr(self.controller, 'localised_count', None)
-            pose = self.robot.pose
-            yaw = float(pose.yaw) + self.config.odom_yaw_offset
-            step = self.controller.add_image(self.render(pose), now,
-                                             math.atan2(math.sin(yaw), math.cos(yaw)))
-            state = step.state
-            localised = getattr(self.controller, 'localised', None)
-            told = getattr(self.controller, 'start_index', None) is not None
-            if localised_frames is None and localised is not None and not told and \
-                    kidnap is None:
-                localised_frames = frame
-                if self.viewframes_xy is not None and 0 <= localised < len(self.viewframes_xy):
-                    localise_error = float(np.linalg.norm(
-                        self.viewframes_xy[localised] - np.asarray(pose.position[:2])))
-            targets.append(step.target)
-            if state == 'lost' or step.matches < min_matches:
-                lost += 1
-            if kidnap is not None:
-                self._judge_kidnap(kidnap, frame, step, pose, relocalised_before)
-            if progress is not None:
-                progress(frame, limit, step)
-            if state in ('arrived', 'lost'):
-                break
-            command = self.controller.command_at(now)
-            if kidnap is not None and not command.is_zero and self.viewframes_xy is not None \
-                    and 0 <= step.target < len(self.viewframes_xy) and np.linalg.norm(
-                        self.viewframes_xy[step.target] - np.asarray(pose.position[:2])) > 3.0:
-                kidnap['blind_frames'] += 1
-            self.robot.step(Twist(tuple(command.linear), tuple(command.angular)), dt)
-            moved = np.array(self.robot.pose.position, dtype=np.float64)
-            travelled += float(np.linalg.norm(moved[:2] - positions[-1][:2]))
-            positions.append(moved)
-        path = np.array(positions)
+        if self.config.real_time:
+            self._run_real_time(run, progress)
+        else:
+            self._run_at_once(run, progress)
+        path = np.array(run.positions)
         goal_error = float(np.linalg.norm(path[-1, :2] - self.goal_xy))
         lateral = LateralError.of(self.route, path[:, :2])
         deviation = float(np.mean(lateral.errors))
-        arrived = state == 'arrived' and goal_error <= self.config.success_radius
-        return RepeatSimResult(arrived=arrived, state=state, goal_error_m=goal_error,
-                               mean_path_deviation_m=deviation, frames=frame, lost_frames=lost,
-                               path=path, targets=np.array(targets, dtype=np.int64),
-                               duration_s=frame * dt, lateral=lateral,
-                               localised_frames=localised_frames,
-                               localise_error_m=localise_error, kidnap=kidnap)
+        arrived = run.state == 'arrived' and goal_error <= self.config.success_radius
+        return RepeatSimResult(arrived=arrived, state=run.state, goal_error_m=goal_error,
+                               mean_path_deviation_m=deviation, frames=run.frame,
+                               lost_frames=run.lost, path=path,
+                               targets=np.array(run.targets, dtype=np.int64),
+                               duration_s=run.duration_s, lateral=lateral,
+                               localised_frames=run.localised_frames,
+                               localise_error_m=run.localise_error, kidnap=run.kidnap,
+                               real_time=self.config.real_time,
+                               frames_dropped=run.dropped,
+                               latencies_s=np.array(run.latencies, dtype=np.float64),
+                               cpu_costs_s=np.array(run.costs, dtype=np.float64),
+                               cpu_slowdown=self.config.cpu_slowdown)
+
+    def _run_at_once(self, run: _Run, progress: Callable[[int, int, Any], None] | None
+                     ) -> None:
+        """Every frame answered at once, its command held for one period (the default)."""
+        dt = 1.0 / self.config.rate
+        limit = self.max_frames()
+        for frame in range(1, limit + 1):
+            run.frame = frame
+            now = frame * dt
+            self._maybe_kidnap(run, frame)
+            _, command, _ = self._process(run, frame, now, limit, progress)
+            run.latencies.append(0.0)
+            run.duration_s = frame * dt
+            if run.state in ('arrived', 'lost'):
+                break
+            self._drive(command, dt)
+            run.positions.append(np.array(self.robot.pose.position, dtype=np.float64))
+            run.travelled += float(np.linalg.norm(run.positions[-1][:2] -
+                                                  run.positions[-2][:2]))
+
+    def _run_real_time(self, run: _Run, progress: Callable[[int, int, Any], None] | None
+                       ) -> None:
+        """Charge each processed frame's controller cost as latency in the simulated clock.
+
+        Frame ``k`` arrives at ``k / rate`` (the robot has then driven ``k - 1`` periods, as
+        without ``real_time``). If the controller is idle it starts at once; its cost ``c``
+        (``cost(measured)``, by default the process CPU time of extraction + compass +
+        navigator + command times ``cpu_slowdown``) makes the command take effect at
+        ``k / rate + c``; until then the previous command keeps acting (the node's timer waits
+        for the image callback). A frame that arrives while the controller is busy is dropped
+        (``busy_policy='drop'``), or waits, replacing an older waiting one, and is processed
+        the moment the controller is free (``'latest'``). While idle, the command drops to
+        zero once the image it answered started processing more than ``image_timeout`` ago
+        (the node's stale-input rule). Arrival or lost ends the run when that frame's answer
+        takes effect.
+        """
+        dt = 1.0 / self.config.rate
+        limit = self.max_frames()
+        timeout = float(getattr(self.controller.config, 'image_timeout', math.inf))
+        clock = _Clock(time=dt, command=self.controller.command_at(0.0))
+        for frame in range(1, limit + 2):
+            now = frame * dt
+            if frame > 1:
+                self._advance(run, clock, now, timeout, limit, progress)
+                if run.finished:
+                    break
+                run.positions.append(np.array(self.robot.pose.position, dtype=np.float64))
+                run.travelled += float(np.linalg.norm(run.positions[-1][:2] -
+                                                      run.positions[-2][:2]))
+            if frame > limit:
+                break
+            run.frame = frame
+            run.duration_s = now
+            self._maybe_kidnap(run, frame)
+            clock.poses[frame] = self.robot.pose
+            if now < clock.busy_until - 1e-12:
+                if self.config.busy_policy == 'latest' and clock.waiting is not None:
+                    clock.poses.pop(clock.waiting[0], None)
+                    run.dropped += 1
+                if self.config.busy_policy == 'latest':
+                    clock.waiting = (frame, now)
+                else:
+                    clock.poses.pop(frame, None)
+                    run.dropped += 1
+                continue
+            self._start(run, clock, frame, now, limit, progress)
+        if clock.waiting is not None:
+            run.dropped += 1
+
+    def _start(self, run: _Run, clock: _Clock, frame: int, stamp: float, limit: int,
+               progress: Callable[[int, int, Any], None] | None) -> None:
+        """Start processing the image of ``frame`` (taken at ``stamp``) now (``clock.time``)."""
+        now = clock.time
+        pose = clock.poses.pop(frame)
+        step, command, measured = self._process(run, frame, now, limit, progress, pose)
+        cost = measured * self.config.cpu_slowdown if self.cost is None else \
+            float(self.cost(measured))
+        if not (math.isfinite(cost) and cost >= 0.0):
+            raise ConfigError(f'the cost of frame {frame} is {cost}; allowed: a time >= 0 s')
+        clock.busy_until = now + cost
+        clock.pending = (command, now, stamp, run.state in ('arrived', 'lost'))
+
+    def _advance(self, run: _Run, clock: _Clock, until: float, timeout: float, limit: int,
+                 progress: Callable[[int, int, Any], None] | None) -> None:
+        """Drive the robot from ``clock.time`` to ``until`` [s], handling answers on the way."""
+        while True:
+            if clock.pending is not None and clock.busy_until <= clock.time + 1e-12:
+                command, started, stamp, final = clock.pending
+                clock.pending = None
+                clock.command, clock.answered = command, started
+                run.latencies.append(clock.time - stamp)
+                if final:
+                    run.finished = True
+                    if clock.time > run.frame * (1.0 / self.config.rate) + 1e-12:
+                        run.positions.append(np.array(self.robot.pose.position,
+                                                      dtype=np.float64))
+                    run.duration_s = clock.time
+                    return
+                if clock.waiting is not None:
+                    frame, waited = clock.waiting
+                    clock.waiting = None
+                    self._start(run, clock, frame, waited, limit, progress)
+                continue
+            if clock.pending is None and clock.answered is not None and \
+                    not clock.command.is_zero and \
+                    clock.time >= clock.answered + timeout - 1e-12:
+                clock.command = _zero_command()
+                continue
+            if clock.time >= until - 1e-12:
+                return
+            at = until
+            if clock.pending is not None:
+                at = min(at, clock.busy_until)
+            elif clock.answered is not None and not clock.command.is_zero:
+                at = min(at, clock.answered + timeout)
+            self._drive(clock.command, at - clock.time)
+            clock.time = at
+
+    def _process(self, run: _Run, frame: int, now: float, limit: int,
+                 progress: Callable[[int, int, Any], None] | None, pose: Any = None
+                 ) -> tuple[Any, Any, float]:
+        """Hand the image of ``frame`` at ``pose`` to the controller at time ``now`` [s].
+
+        :returns: ``(step, command, measured)``: the controller's step, the command that
+            answers the image, and the process CPU time of both calls [s].
+        """
+        pose = self.robot.pose if pose is None else pose
+        yaw = float(pose.yaw) + self.config.odom_yaw_offset
+        image = self.render(pose)
+        started = time.process_time()
+        step = self.controller.add_image(image, now, math.atan2(math.sin(yaw), math.cos(yaw)))
+        command = self.controller.command_at(now)
+        measured = time.process_time() - started
+        run.costs.append(measured)
+        run.state = step.state
+        localised = getattr(self.controller, 'localised', None)
+        told = getattr(self.controller, 'start_index', None) is not None
+        if run.localised_frames is None and localised is not None and not told and \
+                run.kidnap is None:
+            run.localised_frames = frame
+            if self.viewframes_xy is not None and 0 <= localised < len(self.viewframes_xy):
+                run.localise_error = float(np.linalg.norm(
+                    self.viewframes_xy[localised] - np.asarray(pose.position[:2])))
+        run.targets.append(step.target)
+        min_matches = getattr(self.controller.navigator_config, 'min_matches', 1)
+        if run.state == 'lost' or step.matches < min_matches:
+            run.lost += 1
+        if run.kidnap is not None:
+            self._judge_kidnap(run.kidnap, frame, step, pose, run.relocalised_before)
+        if progress is not None:
+            progress(frame, limit, step)
+        if run.kidnap is not None and run.state not in ('arrived', 'lost') and \
+                not command.is_zero and self.viewframes_xy is not None \
+                and 0 <= step.target < len(self.viewframes_xy) and np.linalg.norm(
+                    self.viewframes_xy[step.target] - np.asarray(pose.position[:2])) > 3.0:
+            run.kidnap['blind_frames'] += 1
+        return step, command, measured
+
+    def _drive(self, command: Any, dt: float) -> None:
+        """Integrate ``command`` for ``dt`` [s]."""
+        from ltmap_ros.synth.kinematics import Twist
+
+        self.robot.step(Twist(tuple(command.linear), tuple(command.angular)), dt)
+
+    def _maybe_kidnap(self, run: _Run, frame: int) -> None:
+        """Teleport the robot once it has driven ``kidnap_at`` (at most once)."""
+        if run.kidnap is None and self.config.kidnap_at is not None and \
+                run.travelled >= self.config.kidnap_at:
+            self._teleport()
+            run.kidnap = {'frame': frame, 'at_m': run.travelled, 'said_lost_frames': None,
+                          'relocalised_frames': None, 'relocalise_error_m': None,
+                          'blind_frames': 0}
+            run.relocalised_before = getattr(self.controller, 'localised_count', None)
 
     def _teleport(self) -> None:
         """Move the robot ``kidnap_by`` along the route, keeping its heading to the route."""
@@ -448,7 +684,8 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
              out_png: Path | None = None, progress: bool = False,
              localise: bool = False, start_at: float | None = None,
              odom_yaw_offset: float = 0.0, kidnap_at: float | None = None,
-             kidnap_by: float = 10.0) -> dict[str, Any]:
+             kidnap_by: float = 10.0, real_time: bool = False, cpu_slowdown: float = 1.0,
+             busy_policy: str = 'drop') -> dict[str, Any]:
     """Run one closed-loop repeat of a map in the world of ``seed``; return the JSON summary.
 
     The summary holds ``arrived``, ``goal_error_m``, ``mean_path_deviation_m``, ``frames``,
@@ -464,6 +701,9 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
         run's [rad] (see :class:`RepeatSimConfig`).
     :param kidnap_at: teleport the robot once it has driven this far [m] ...
     :param kidnap_by: ... this far along the route [m] (see :class:`RepeatSimConfig`).
+    :param real_time: charge the controller's measured cost (process CPU time) as latency
+        in the simulated clock; ``cpu_slowdown`` and ``busy_policy`` as in
+        :class:`RepeatSimConfig`.
     """
     import dataclasses
 
@@ -507,7 +747,8 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
     sim_config = RepeatSimConfig(rate=rate, time_factor=time_factor, start_offset=start_offset,
                                  start_yaw_offset=start_yaw, start_at=start_at,
                                  odom_yaw_offset=odom_yaw_offset, kidnap_at=kidnap_at,
-                                 kidnap_by=kidnap_by)
+                                 kidnap_by=kidnap_by, real_time=real_time,
+                                 cpu_slowdown=cpu_slowdown, busy_policy=busy_policy)
     limits = DriveLimits(max_linear_speed=params.max_linear_speed,
                          max_angular_speed=params.max_angular_speed)
     pose = start_pose(world.route, reverse, sim_config)
