@@ -260,3 +260,218 @@ def test_batch_table_orders_levels_numerically():
 def test_prune_levels_is_batch_only_and_checked(small_world):
     assert main(['repeat-sim', '--map', str(small_world['map']), '--prune-levels', '2']) == 1
     assert main(['repeat-sim', '--seeds', '0', '--prune-levels', '0,2']) == 1
+
+
+# -- real time (--real-time): the controller's cost charged in the simulated clock ------------
+
+class FixedSpeedController:
+    """Drives straight ahead at ``speed`` while following; arrives at ``goal_x`` [m].
+
+    The image is the robot's x [m] (a fake renderer), so the controller knows where it is.
+    It records the stamp of every image it is handed.
+    """
+
+    def __init__(self, speed: float = 0.5, timeout: float = 0.5, goal_x: float = np.inf):
+        from types import SimpleNamespace
+
+        self.config = SimpleNamespace(max_linear_speed=speed, image_timeout=timeout)
+        self.navigator_config = SimpleNamespace(min_matches=1)
+        self.speed, self.timeout, self.goal_x = speed, timeout, goal_x
+        self.stamps: list[float] = []
+
+    def start(self):
+        self.running, self.last = True, None
+
+    def add_image(self, image, stamp, yaw):
+        from types import SimpleNamespace
+
+        self.stamps.append(stamp)
+        self.last = stamp
+        state = 'arrived' if image[0] >= self.goal_x else 'following'
+        self.running = state == 'following'
+        return SimpleNamespace(state=state, target=0, matches=5)
+
+    def command_at(self, now):
+        from ltmap_ros.repeat import VelocityCommand
+
+        if not self.running or self.last is None or now - self.last > self.timeout:
+            return VelocityCommand.zero()
+        return VelocityCommand(linear=(self.speed, 0.0, 0.0))
+
+
+def fake_run(cost, length=4.0, goal_x=np.inf, **options):
+    """Run a :class:`FixedSpeedController` on a straight route at 10 Hz (real time)."""
+    from ltmap_ros.synth.kinematics import DifferentialDrive, DriveLimits, Pose
+
+    controller = FixedSpeedController(goal_x=goal_x, **{k: options.pop(k) for k in
+                                                        ('speed', 'timeout') if k in options})
+    route = Route(np.array([[0.0, 0.0], [length, 0.0]]))
+    robot = DifferentialDrive(Pose.planar(0.0, 0.0, 0.0), DriveLimits(1.0, 1.0))
+    options.setdefault('real_time', True)
+    config = RepeatSimConfig(rate=10.0, time_factor=1.0, min_time=0.0, **options)
+    simulation = RepeatSimulation(lambda pose: np.array([pose.x]), controller, robot, route,
+                                  np.array([length, 0.0]), config, cost=cost)
+    return simulation.run(), controller
+
+
+def test_real_time_drops_the_frames_that_arrive_while_the_controller_is_busy():
+    # 0.25 s per frame at 10 Hz: frame 1 (0.1 s) keeps the controller busy until 0.35 s, the
+    # frames of 0.2 and 0.3 s are dropped, the next one processed is 0.4 s, and so on.
+    result, controller = fake_run(lambda measured: 0.25)
+    assert result.frames == 80                      # 4 m at 0.5 m/s, give-up factor 1
+    expected = 0.1 + 0.3 * np.arange(len(controller.stamps))
+    assert controller.stamps == pytest.approx(expected.tolist())
+    assert len(controller.stamps) == 27             # 0.1, 0.4, ..., 7.9 s
+    assert result.frames_dropped == 80 - 27
+    # the answer to 7.9 s would come at 8.15 s, after the run ended
+    assert result.latencies_s == pytest.approx([0.25] * 26)
+    summary = result.summary()
+    assert summary['real_time'] is True and summary['frames_dropped'] == 53
+    assert summary['answered_fraction'] == pytest.approx(26 / 80)
+    assert summary['latency_p50_ms'] == pytest.approx(250.0)
+    assert summary['latency_p99_ms'] == pytest.approx(250.0)
+    json.dumps(summary, allow_nan=False)
+
+
+def test_real_time_latency_delays_the_command_in_the_simulated_clock():
+    result, _ = fake_run(lambda measured: 0.25)
+    # path[j] is the pose at (j + 1) / 10 s; the first command acts from 0.1 + 0.25 s on,
+    # and the later ones keep it (each answer comes before the last one goes stale).
+    times = 0.1 * (np.arange(len(result.path)) + 1.0)
+    assert result.path[:, 0] == pytest.approx(0.5 * np.maximum(0.0, times - 0.35), abs=1e-9)
+    # without real time the robot moves from the first frame on
+    at_once, _ = fake_run(lambda measured: 0.25, real_time=False)
+    assert at_once.path[1:, 0] == pytest.approx(0.05 * np.arange(1, len(at_once.path)))
+    assert at_once.frames_dropped == 0 and at_once.latencies_s == pytest.approx(
+        [0.0] * at_once.frames)
+
+
+def test_real_time_arrival_takes_effect_after_the_cost():
+    # arrived is decided on the image of the first frame at x >= 1 m; the robot drives on
+    # at 0.5 m/s until that answer takes effect 0.25 s later
+    result, controller = fake_run(lambda measured: 0.25, goal_x=1.0)
+    assert result.state == 'arrived'
+    arrived_at = controller.stamps[-1]
+    assert result.duration_s == pytest.approx(arrived_at + 0.25)
+    assert result.path[-1, 0] == pytest.approx(0.5 * (arrived_at + 0.25 - 0.35))
+    assert result.path[-1, 0] - 1.0 >= 0.5 * 0.25 - 1e-9
+
+
+def test_real_time_stale_answers_stop_the_robot():
+    # an answer that comes more than image_timeout after its image started is stale: zero
+    result, controller = fake_run(lambda measured: 0.6)
+    assert len(controller.stamps) > 5 and np.all(result.path[:, 0] == 0.0)
+    moving, _ = fake_run(lambda measured: 0.6, timeout=1.0)
+    assert moving.path[-1, 0] > 1.0
+
+
+def test_real_time_latest_policy_processes_the_newest_waiting_image():
+    result, controller = fake_run(lambda measured: 0.25, busy_policy='latest')
+    # the controller is never idle: it starts every 0.25 s, on the newest frame
+    assert np.diff(controller.stamps) == pytest.approx([0.25] * (len(controller.stamps) - 1))
+    assert np.all(result.latencies_s >= 0.25 - 1e-9)
+    assert np.all(result.latencies_s <= 0.35 + 1e-9)
+    assert result.latencies_s.size >= len(controller.stamps) - 1
+    processed = len(controller.stamps)
+    assert result.frames_dropped == result.frames - processed
+    with pytest.raises(ConfigError):
+        RepeatSimConfig(busy_policy='queue')
+    with pytest.raises(ConfigError):
+        RepeatSimConfig(cpu_slowdown=0.0)
+
+
+def test_real_time_cost_is_the_measured_cpu_time_times_the_slowdown():
+    seen: list[float] = []
+
+    def cost(measured):
+        seen.append(measured)
+        return 0.0
+
+    result, _ = fake_run(cost)
+    assert len(seen) == result.frames and min(seen) >= 0.0
+    assert result.cpu_costs_s == pytest.approx(seen)
+    slowed, _ = fake_run(None, cpu_slowdown=1e6)   # any CPU time > 0.6 us is > 0.6 s
+    assert slowed.frames_dropped > 0.5 * slowed.frames
+
+
+def fresh_renderer(small_world):
+    """Return a new renderer of the small world (its image noise starts from its seed again)."""
+    from ltmap_ros.synth.render import Renderer, RenderOptions
+
+    return Renderer(small_world['world'], small_world['renderer'].camera, RenderOptions())
+
+
+def test_non_real_time_run_is_unchanged(small_world):
+    # Recorded with the code before real time existed (main at 5de8d71): the same paths.
+    import hashlib
+
+    for reverse, frames, digest in (
+            (False, 95, '72640f50b1c7d1860946bc1006dc6e41e49f891cd5e85a7b202e681e423039d2'),
+            (True, 107, '7b50ec6a430fe975494e754a883874b81ffd632e05f96b2bc7833100911d5554')):
+        result, _ = run_once(dict(small_world, renderer=fresh_renderer(small_world)), reverse)
+        assert result.frames == frames and result.state == 'arrived'
+        assert hashlib.sha256(np.round(result.path, 9).tobytes()).hexdigest() == digest
+
+
+def test_real_time_at_zero_cost_drives_the_same_path(small_world):
+    from ltmap_ros.synth.kinematics import DifferentialDrive, DriveLimits
+
+    params = RepeatParameters(camera_yaml=str(small_world['camera_yaml']), **SMALL)
+    route = small_world['world'].route
+    paths = []
+    for real_time in (False, True):
+        renderer = fresh_renderer(small_world)
+        tree = params.load_map(str(small_world['map']))
+        controller = controller_from_parameters(params, tree, small_world['extractor'])
+        config = RepeatSimConfig(rate=5.0, start_offset=0.3, real_time=real_time)
+        robot = DifferentialDrive(start_pose(route, False, config),
+                                  DriveLimits(params.max_linear_speed, params.max_angular_speed))
+        simulation = RepeatSimulation(lambda pose: renderer.render(pose).image, controller,
+                                      robot, route, route.xy_at(route.length), config,
+                                      cost=lambda measured: 0.0)
+        paths.append(simulation.run())
+    at_once, timed = paths
+    assert timed.frames == at_once.frames and timed.state == at_once.state == 'arrived'
+    assert np.array_equal(timed.path, at_once.path)
+    assert timed.frames_dropped == 0 and np.all(timed.latencies_s == 0.0)
+
+
+def test_repeat_sim_real_time_json_and_batch_pass_through(small_world, tmp_path, monkeypatch):
+    out_json = tmp_path / 'rt.json'
+    main(['repeat-sim', '--map', str(small_world['map']), '--seed', str(SEED), '--route',
+          'straight', '--length-m', str(LENGTH), '--json', str(out_json), '--quiet',
+          '--rate', '10', '--real-time', '--give-up-factor', '2',
+          *[f'-p{name}:={value}' for name, value in SMALL.items()]])
+    summary = json.loads(out_json.read_text())
+    assert summary['real_time'] is True and summary['cpu_slowdown'] == 1.0
+    for key in ('frames_dropped', 'answered_fraction', 'latency_p50_ms', 'latency_p99_ms',
+                'controller_cpu_p50_ms', 'controller_cpu_p99_ms'):
+        assert summary[key] is not None, key
+    assert 0.0 < summary['answered_fraction'] <= 1.0
+    assert summary['latency_p99_ms'] >= summary['latency_p50_ms'] > 0.0
+    # the batch hands the options to every run, and adds a real-time table
+    import ltmap_ros.synth.repeat_sim as repeat_sim
+
+    calls = []
+
+    def fake_simulate(*args, **kwargs):
+        calls.append(kwargs)
+        return {'arrived': True, 'goal_error_m': 0.1, 'mean_path_deviation_m': 0.0,
+                'lateral_rms_m': 0.0, 'lateral_max_m': 0.0, 'lateral_p95_m': 0.0,
+                'seed': args[1], 'frames': 30, 'lost_frames': 0, 'state': 'arrived',
+                'entries_fraction': 1.0,
+                'viewframes': 3, 'real_time': True, 'frames_dropped': 20,
+                'answered_fraction': 0.3, 'latency_p50_ms': 250.0, 'latency_p99_ms': 260.0,
+                'controller_cpu_p50_ms': 50.0, 'controller_cpu_p99_ms': 60.0,
+                'cpu_slowdown': 5.0}
+
+    monkeypatch.setattr(repeat_sim, 'simulate', fake_simulate)
+    (tmp_path / f'bag_{SEED}').mkdir()
+    (tmp_path / f'route_{SEED}.ltmap').write_bytes(b'')
+    run_batch([SEED], tmp_path, BatchConfig(real_time=True, cpu_slowdown=5.0,
+                                            busy_policy='latest'))
+    assert len(calls) == 4 and all(c['real_time'] and c['cpu_slowdown'] == 5.0 and
+                                   c['busy_policy'] == 'latest' for c in calls)
+    text = (tmp_path / 'table.md').read_text()
+    assert 'Real time (simulated clock)' in text
+    assert '| forward | 1 | 20.0 | 30 % / 30 % | 250 | 260 / 260 | 50 | 5 |' in text

@@ -455,6 +455,7 @@ class RepeatSimulation:
     def _advance(self, run: _Run, clock: _Clock, until: float, timeout: float, limit: int,
                  progress: Callable[[int, int, Any], None] | None) -> None:
         """Drive the robot from ``clock.time`` to ``until`` [s], handling answers on the way."""
+        dt = 1.0 / self.config.rate
         while True:
             if clock.pending is not None and clock.busy_until <= clock.time + 1e-12:
                 command, started, stamp, final = clock.pending
@@ -463,7 +464,7 @@ class RepeatSimulation:
                 run.latencies.append(clock.time - stamp)
                 if final:
                     run.finished = True
-                    if clock.time > run.frame * (1.0 / self.config.rate) + 1e-12:
+                    if clock.time > run.frame * dt + 1e-12:
                         run.positions.append(np.array(self.robot.pose.position,
                                                       dtype=np.float64))
                     run.duration_s = clock.time
@@ -485,7 +486,10 @@ class RepeatSimulation:
                 at = min(at, clock.busy_until)
             elif clock.answered is not None and not clock.command.is_zero:
                 at = min(at, clock.answered + timeout)
-            self._drive(clock.command, at - clock.time)
+            span = at - clock.time
+            # a whole period is driven as exactly 1 / rate (k * dt - (k - 1) * dt is not), so
+            # that a run at zero cost drives the path of a run without real time bit for bit
+            self._drive(clock.command, dt if abs(span - dt) < 1e-12 else span)
             clock.time = at
 
     def _process(self, run: _Run, frame: int, now: float, limit: int,
