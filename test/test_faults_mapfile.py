@@ -63,7 +63,7 @@ def npy_claiming(shape: tuple[int, ...], descr: str, payload: bytes) -> bytes:
 
 
 def members_of(tree: LandmarkTree) -> dict[str, bytes]:
-    arrays = tree.to_arrays()
+    arrays = mapfile.file_arrays(tree)
     members = {'header': mapfile.encode_header(mapfile.build_header(tree, arrays)), **arrays}
     return {name: mapfile._npy_bytes(array) for name, array in members.items()}
 
@@ -78,7 +78,7 @@ def refused(path: Path, match: str) -> MapFormatError:
 # ----------------------------------------------------------------------------- allocation bombs
 
 @pytest.mark.parametrize('name, shape, descr', [
-    ('bearings', (10**13, 3), '<f4'),       # 120 TB claimed by a member of a few bytes
+    ('bearings_oct', (10**13, 2), '<u2'),   # 40 TB claimed by a member of a few bytes
     ('descriptors', (2**40, 32), '|u1'),
     ('header', (10**12,), '|u1'),
 ])
@@ -109,14 +109,14 @@ def test_an_array_claiming_fewer_bytes_than_it_holds_is_refused(tmp_path: Path) 
 def test_a_deeply_nested_json_header_is_refused_without_recursion_error(tmp_path: Path) -> None:
     members = members_of(small_tree())
     for depth in (100_000, 33):
-        text = '{"format": "ltmap", "version": 1, "x": ' + '[' * depth + ']' * depth + '}'
+        text = '{"format": "ltmap", "version": 2, "x": ' + '[' * depth + ']' * depth + '}'
         members['header'] = mapfile._npy_bytes(np.frombuffer(text.encode(), dtype=np.uint8))
         path = tmp_path / f'nested{depth}.ltmap'
         path.write_bytes(sealed(members))
         error = refused(path, 'nested')
         assert f'nested {depth + 1} deep' in str(error)
     # brackets inside strings are no nesting: this header is refused for its content only
-    text = json.dumps({'format': 'ltmap', 'version': 1, 'note': '[' * 1000})
+    text = json.dumps({'format': 'ltmap', 'version': 2, 'note': '[' * 1000})
     members['header'] = mapfile._npy_bytes(np.frombuffer(text.encode(), dtype=np.uint8))
     path = tmp_path / 'brackets.ltmap'
     path.write_bytes(sealed(members))
@@ -125,7 +125,7 @@ def test_a_deeply_nested_json_header_is_refused_without_recursion_error(tmp_path
 
 def test_a_huge_json_header_is_refused_before_it_is_read(tmp_path: Path) -> None:
     members = members_of(small_tree())
-    text = json.dumps({'format': 'ltmap', 'version': 1, 'pad': ' ' * (2 << 20)})
+    text = json.dumps({'format': 'ltmap', 'version': 2, 'pad': ' ' * (2 << 20)})
     members['header'] = mapfile._npy_bytes(np.frombuffer(text.encode(), dtype=np.uint8))
     path = tmp_path / 'fat.ltmap'
     path.write_bytes(sealed(members))
@@ -220,10 +220,10 @@ def test_a_file_over_the_size_limit_is_refused_before_hashing(tmp_path: Path,
 
 def test_read_header_reads_only_the_header(tmp_path: Path) -> None:
     members = members_of(small_tree())
-    members['bearings'] = npy_claiming((10**13, 3), '<f4', b'\0' * 96)
+    members['bearings_oct'] = npy_claiming((10**13, 2), '<u2', b'\0' * 96)
     path = tmp_path / 'bomb.ltmap'
     path.write_bytes(sealed(members))
-    with pytest.raises(MapFormatError, match="array 'bearings' claims"):
+    with pytest.raises(MapFormatError, match="array 'bearings_oct' claims"):
         mapfile.read_header(path)
     path = tmp_path / 'map.ltmap'
     small_tree().save(path)

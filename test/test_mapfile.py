@@ -1,4 +1,8 @@
-"""The ``.ltmap`` file: exact round trips, atomic saves, and every corruption refused clearly."""
+"""The ``.ltmap`` file: round trips, old format 1 files, atomic saves, corruption refused.
+
+Format 2 round-trips within its bearing bound, format 1 exactly; every corruption is refused
+with a clear reason.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +13,7 @@ import os
 from pathlib import Path
 import zipfile
 
+from hypothesis import given, HealthCheck, settings, strategies as st
 import numpy as np
 import pytest
 
@@ -16,6 +21,10 @@ from ltmap_ros.core import LandmarkTree, MapFormatError, TreeConfig, Viewframe
 from ltmap_ros.core import mapfile
 
 PICKLE_RAN: list[str] = []
+DATA = Path(__file__).parent / 'data'
+# Written by the format 1 writer of ltmap_ros before format 2 (main at 5de8d71):
+# small_tree().save(...) and small_tree(dimension=3, seed=7).save(...).
+V1_FILES = {DATA / 'map_v1.ltmap': {}, DATA / 'map_v1_3d.ltmap': {'dimension': 3, 'seed': 7}}
 
 
 def record_unpickling(note: str) -> None:
@@ -46,17 +55,32 @@ def small_tree(dimension: int = 2, poses: bool = True, seed: int = 3) -> Landmar
     return tree
 
 
-def assert_same_tree(a: LandmarkTree, b: LandmarkTree) -> None:
+def angles_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Return the angles [deg] between the rows of two (n, 3) arrays of unit vectors."""
+    return np.degrees(2.0 * np.arcsin(np.clip(np.linalg.norm(a - b, axis=1) / 2.0, 0.0, 1.0)))
+
+
+def assert_same_tree(a: LandmarkTree, b: LandmarkTree, exact: bool = True) -> None:
+    """Assert two trees are equal; with ``exact=False`` bearings within the format 2 bound."""
     assert a.config == b.config
     arrays_a, arrays_b = a.to_arrays(), b.to_arrays()
     assert arrays_a.keys() == arrays_b.keys()
     for name in arrays_a:
         assert arrays_a[name].dtype == arrays_b[name].dtype
-        np.testing.assert_array_equal(arrays_a[name], arrays_b[name])
+        if exact or name != 'bearings':
+            np.testing.assert_array_equal(arrays_a[name], arrays_b[name])
+        else:
+            assert arrays_a[name].shape == arrays_b[name].shape
+            assert np.all(angles_deg(arrays_a[name].astype(np.float64),
+                                     arrays_b[name].astype(np.float64))
+                          <= mapfile.BEARING_MAX_ERROR_DEG)
     assert a.stats() == b.stats()
     for k in range(len(a)):
         va, vb = a.viewframe(k), b.viewframe(k)
-        np.testing.assert_array_equal(va.bearings, vb.bearings)
+        if exact:
+            np.testing.assert_array_equal(va.bearings, vb.bearings)
+        else:
+            assert np.all(angles_deg(va.bearings, vb.bearings) <= mapfile.BEARING_MAX_ERROR_DEG)
         np.testing.assert_array_equal(va.descriptors, vb.descriptors)
         assert va.stamp == vb.stamp
         assert (va.position is None) == (vb.position is None)
@@ -66,11 +90,14 @@ def assert_same_tree(a: LandmarkTree, b: LandmarkTree) -> None:
 
 def craft(path: Path, tree: LandmarkTree | None = None, arrays: dict | None = None,
           header_changes: dict | None = None, extra: dict | None = None,
-          allow_pickle: bool = False) -> Path:
-    """Write a sealed map file whose arrays or header were changed (checksums made to match)."""
+          allow_pickle: bool = False, version: int = mapfile.FORMAT_VERSION) -> Path:
+    """Write a sealed map file whose arrays or header were changed (checksums made to match).
+
+    :param version: the format the arrays are laid out in (``arrays`` replace those).
+    """
     tree = tree or small_tree()
-    members = tree.to_arrays()
-    header = mapfile.build_header(tree, members)
+    members = mapfile.file_arrays(tree, version)
+    header = mapfile.build_header(tree, members, version)
     for name, array in (arrays or {}).items():
         members[name] = array
         if array.dtype != object:
@@ -98,7 +125,13 @@ def test_round_trip(tmp_path, dimension, poses):
     path = tmp_path / 'map.ltmap'
     tree.save(path)
     loaded = LandmarkTree.load(path)
-    assert_same_tree(tree, loaded)
+    assert_same_tree(tree, loaded, exact=False)
+    if dimension == 2:  # planar bearings stay planar exactly
+        assert np.all(loaded.to_arrays()['bearings'][:, 2] == 0.0)
+    again = tmp_path / 'again.ltmap'
+    loaded.save(again)  # a loaded map saves to the same bytes
+    assert again.read_bytes() == path.read_bytes()
+    assert_same_tree(loaded, LandmarkTree.load(again))
     assert loaded.config.dimension == dimension
     assert [leaf.stamp for leaf in loaded.leaves()] == [leaf.stamp for leaf in tree.leaves()]
     header = mapfile.read_header(path)
@@ -113,7 +146,7 @@ def test_round_trip_of_pruned_and_empty_trees(tmp_path):
     for k, tree in enumerate([small_tree().pruned(1), LandmarkTree()]):
         path = tmp_path / f'{k}.ltmap'
         tree.save(path)
-        assert_same_tree(tree, LandmarkTree.load(path))
+        assert_same_tree(tree, LandmarkTree.load(path), exact=False)
 
 
 def test_file_holds_the_documented_arrays(tmp_path):
@@ -123,10 +156,14 @@ def test_file_holds_the_documented_arrays(tmp_path):
     with np.load(path, allow_pickle=False) as npz:  # an ordinary .npz for numpy too
         names = set(npz.files)
         assert names == {'header', *mapfile.ARRAY_SPECS}
-        assert npz['bearings'].dtype == np.float32 and npz['descriptors'].dtype == np.uint8
-        assert npz['node_parent'].dtype == np.int32
+        assert npz['bearings_oct'].dtype == np.uint16 and npz['descriptors'].dtype == np.uint8
+        assert npz['bearings_oct'].shape == (13, 2)
+        # 7 nodes, the deepest at depth 3, the largest of 6 entries: one byte each
+        assert npz['node_depth'].dtype == np.uint8 and npz['node_count'].dtype == np.uint8
+        np.testing.assert_array_equal(npz['node_depth'], [node.depth for node in tree.nodes()])
+        np.testing.assert_array_equal(npz['node_count'], [len(node) for node in tree.nodes()])
         payload = sum(npz[name].nbytes for name in mapfile.ARRAY_SPECS)
-    assert payload == tree.stats().nbytes
+    assert payload == tree.stats().nbytes == 2 * 7 + 36 * 13 + 32 * 4
 
 
 def test_saving_is_deterministic_and_overwrites(tmp_path):
@@ -173,7 +210,7 @@ def test_failed_save_leaves_the_old_file_intact(tmp_path, monkeypatch, failing):
     monkeypatch.undo()
     assert path.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ['map.ltmap']
-    assert_same_tree(LandmarkTree.load(path), old)
+    assert_same_tree(LandmarkTree.load(path), old, exact=False)
 
 
 def test_save_into_a_missing_folder_raises_oserror(tmp_path):
@@ -245,8 +282,13 @@ def test_plain_npz_without_the_seal_is_refused(tmp_path):
 
 
 def test_newer_version_is_refused(tmp_path):
-    error = refused(craft(tmp_path / 'v2.ltmap', header_changes={'version': 2}), 'newer')
-    assert 'version 2' in str(error)
+    changes = {'version': 3, 'software': 'ltmap_ros 9.0.0'}
+    error = str(refused(craft(tmp_path / 'v3.ltmap', header_changes=changes), 'newer'))
+    # what version, what this build reads, what to do
+    assert 'map format version 3 (written by ltmap_ros 9.0.0)' in error
+    assert 'reads (format versions 1, 2)' in error and 'upgrade ltmap_ros' in error
+    error = str(refused(craft(tmp_path / 'v0.ltmap', header_changes={'version': 0}), 'invalid'))
+    assert 'invalid format version 0 (this ltmap_ros reads format versions 1, 2)' in error
 
 
 @pytest.mark.parametrize('changes, match', [
@@ -283,17 +325,17 @@ def test_pickle_inside_is_refused_without_running_it(tmp_path):
 
 def test_array_checksum_mismatch_is_refused(tmp_path):
     tree = small_tree()
-    arrays = tree.to_arrays()
+    arrays = mapfile.file_arrays(tree)
     header = mapfile.build_header(tree, arrays)
-    arrays['bearings'] = arrays['bearings'][:, [1, 0, 2]].copy()  # still unit vectors
+    arrays['bearings_oct'] = arrays['bearings_oct'][:, ::-1].copy()  # still valid codes
     path = tmp_path / 'sum.ltmap'
     path.write_bytes(mapfile.pack_archive({'header': mapfile.encode_header(header), **arrays}))
-    refused(path, "checksum mismatch for array 'bearings'")
+    refused(path, "checksum mismatch for array 'bearings_oct'")
 
 
 def test_compressed_member_is_refused(tmp_path):
     tree = small_tree()
-    arrays = tree.to_arrays()
+    arrays = mapfile.file_arrays(tree)
     buffer = io.BytesIO()
     with zipfile.ZipFile(buffer, 'w', compression=zipfile.ZIP_DEFLATED) as archive:
         archive.writestr('header.npy', mapfile._npy_bytes(
@@ -310,36 +352,60 @@ def _cut(array: np.ndarray) -> np.ndarray:
 
 
 @pytest.mark.parametrize('name, change, match', [
-    ('node_parent', lambda a: a.astype(np.int64), 'dtype'),
-    ('bearings', lambda a: a.astype(np.float64), 'dtype'),
+    ('node_depth', lambda a: a.astype(np.int64), 'dtype'),
+    ('node_count', lambda a: a.astype(np.int8), 'dtype'),
+    ('node_count', lambda a: a.astype('>u2'), 'dtype'),
+    ('bearings_oct', lambda a: a.astype(np.float32), 'dtype'),
+    ('bearings_oct', lambda a: a.astype(np.int16), 'dtype'),
     ('descriptors', lambda a: a.view(np.int8), 'dtype'),
-    ('bearings', lambda a: a[:, :2].copy(), 'shape'),
+    ('bearings_oct', lambda a: a[:, :1].copy(), 'shape'),
     ('descriptors', lambda a: a[:, :16].copy(), 'shape'),
     ('leaf_position', lambda a: a[:, 0].copy(), 'shape'),
-    ('node_parent', lambda a: a.reshape(1, -1), 'shape'),
+    ('node_depth', lambda a: a.reshape(1, -1), 'shape'),
     ('leaf_stamp', _cut, 'leaves'),
     ('leaf_position', _cut, 'leaves'),
-    ('node_count', _cut, 'node counts'),
+    ('node_count', lambda a: a[:-1].copy(), 'node counts'),
     ('descriptors', _cut, 'entries'),
-    ('node_parent', lambda a: a[:0].copy(), 'no nodes'),
+    ('bearings_oct', _cut, 'entries'),
+    ('node_depth', lambda a: a[:0].copy(), 'no nodes'),
 ])
 def test_wrong_dtypes_shapes_and_sizes_are_refused(tmp_path, name, change, match):
-    arrays = small_tree().to_arrays()
+    arrays = mapfile.file_arrays(small_tree())
     refused(craft(tmp_path / 'bad.ltmap', arrays={name: change(arrays[name])}), match)
+
+
+@pytest.mark.parametrize('name, change, match', [
+    ('node_parent', lambda a: a.astype(np.int64), 'dtype'),
+    ('bearings', lambda a: a.astype(np.float64), 'dtype'),
+    ('bearings', lambda a: a[:, :2].copy(), 'shape'),
+    ('node_parent', lambda a: a.reshape(1, -1), 'shape'),
+    ('node_count', _cut, 'node counts'),
+    ('bearings', _cut, 'entries'),
+    ('node_parent', lambda a: a[:0].copy(), 'no nodes'),
+])
+def test_wrong_format_1_arrays_are_refused(tmp_path, name, change, match):
+    arrays = mapfile.file_arrays(small_tree(), 1)
+    refused(craft(tmp_path / 'bad.ltmap', arrays={name: change(arrays[name])}, version=1),
+            match)
 
 
 def test_missing_and_unexpected_arrays_are_refused(tmp_path):
     tree = small_tree()
-    arrays = tree.to_arrays()
+    arrays = mapfile.file_arrays(tree)
     del arrays['leaf_position']
     path = tmp_path / 'missing.ltmap'
     path.write_bytes(mapfile.pack_archive(
-        {'header': mapfile.encode_header(mapfile.build_header(tree, tree.to_arrays())),
+        {'header': mapfile.encode_header(mapfile.build_header(tree, mapfile.file_arrays(tree))),
          **arrays}))
     refused(path, 'missing arrays')
     refused(craft(tmp_path / 'extra.ltmap', extra={'notes': np.zeros(2)}), 'unexpected')
-    path.write_bytes(mapfile.pack_archive(tree.to_arrays()))
+    path.write_bytes(mapfile.pack_archive(mapfile.file_arrays(tree)))
     refused(path, 'missing array .header')
+    # the arrays of one version under the header of the other
+    v1 = mapfile.file_arrays(tree, 1)
+    path.write_bytes(mapfile.pack_archive(
+        {'header': mapfile.encode_header(mapfile.build_header(tree, v1, 2)), **v1}))
+    refused(path, r"missing arrays \['bearings_oct', 'node_depth'\]")
 
 
 def _tree_arrays(parent: list[int], counts: list[int]) -> dict:
@@ -368,14 +434,52 @@ def _tree_arrays(parent: list[int], counts: list[int]) -> dict:
     ([-1, 0, 1], [0, 3, -1], 'negative'),
 ])
 def test_inconsistent_structure_is_refused(tmp_path, parent, counts, match):
-    refused(craft(tmp_path / 'bad.ltmap', arrays=_tree_arrays(parent, counts)), match)
+    refused(craft(tmp_path / 'bad.ltmap', arrays=_tree_arrays(parent, counts), version=1),
+            match)
+
+
+def _depth_arrays(depth: list[int], counts: list[int]) -> dict:
+    """Return format 2 map arrays for a given node depth list (one code per entry)."""
+    entries = int(sum(counts))
+    leaves = sum(1 for i in range(1, len(depth))
+                 if i + 1 == len(depth) or depth[i + 1] <= depth[i])
+    return {'node_depth': np.asarray(depth, dtype=np.uint8),
+            'node_count': np.asarray(counts, dtype=np.uint8),
+            'bearings_oct': np.full((entries, 2), mapfile.OCT_STEPS, dtype=np.uint16),
+            'descriptors': np.zeros((entries, 32), dtype=np.uint8),
+            'leaf_stamp': np.full(leaves, np.nan), 'leaf_position': np.full((leaves, 3), np.nan)}
+
+
+@pytest.mark.parametrize('depth, counts, match', [
+    ([1, 1], [0, 1], 'node 0 must be the root'),
+    ([0, 0], [0, 1], 'node 1 has depth 0'),
+    ([0, 1, 3], [0, 1, 1], 'node 2 has depth 3 after a node of depth 1'),
+    ([0, 2], [0, 1], 'pre-order'),
+    ([0, 1], [1, 1], 'root must be empty'),
+    ([0, 1, 1], [0, 1, 1], 'node counts sum to 2 entries but there are 3'),
+])
+def test_inconsistent_depths_are_refused(tmp_path, depth, counts, match):
+    arrays = _depth_arrays(depth, counts)
+    if match.startswith('node counts'):
+        arrays['bearings_oct'] = np.concatenate([arrays['bearings_oct'], [[0, 0]]]).astype(
+            np.uint16)
+        arrays['descriptors'] = np.zeros((3, 32), dtype=np.uint8)
+    refused(craft(tmp_path / 'bad.ltmap', arrays=arrays), match)
 
 
 def test_a_valid_hand_made_structure_loads(tmp_path):
-    tree = LandmarkTree.load(craft(tmp_path / 'ok.ltmap',
-                                   arrays=_tree_arrays([-1, 0, 1, 1, 0], [0, 2, 1, 0, 1])))
-    assert [len(node) for node in tree.nodes()] == [0, 2, 1, 0, 1]
-    assert tree.stats().viewframes == 3 and tree.stats().depth == 2
+    for path, bearing in (
+            (craft(tmp_path / 'ok1.ltmap', version=1,
+                   arrays=_tree_arrays([-1, 0, 1, 1, 0], [0, 2, 1, 0, 1])), [1.0, 0.0, 0.0]),
+            (craft(tmp_path / 'ok2.ltmap', arrays=_depth_arrays([0, 1, 2, 2, 1],
+                                                                [0, 2, 1, 0, 1])),
+             [0.0, 0.0, 1.0])):  # the centre of the octahedral square is the zenith
+        tree = LandmarkTree.load(path)
+        assert [len(node) for node in tree.nodes()] == [0, 2, 1, 0, 1]
+        assert [node.depth for node in tree.nodes()] == [0, 1, 2, 2, 1]
+        assert tree.stats().viewframes == 3 and tree.stats().depth == 2
+        np.testing.assert_array_equal(tree.to_arrays()['node_parent'], [-1, 0, 1, 1, 0])
+        assert np.all(tree.to_arrays()['bearings'] == bearing)
 
 
 @pytest.mark.parametrize('name, row, value, match', [
@@ -388,20 +492,158 @@ def test_a_valid_hand_made_structure_loads(tmp_path):
     ('leaf_position', 1, [1.0, np.inf, 0.0], 'partly'),
 ])
 def test_bad_values_are_refused(tmp_path, name, row, value, match):
-    arrays = small_tree().to_arrays()
+    version = 1 if name == 'bearings' else 2
+    arrays = mapfile.file_arrays(small_tree(), version)
     changed = arrays[name].copy()
     changed[row] = value
-    refused(craft(tmp_path / 'bad.ltmap', arrays={name: changed}), match)
+    refused(craft(tmp_path / 'bad.ltmap', arrays={name: changed}, version=version), match)
+
+
+@pytest.mark.parametrize('code', [[65535, 0], [0, 65535], [2 * mapfile.OCT_STEPS + 1, 7]])
+def test_a_bearing_code_off_the_grid_is_refused(tmp_path, code):
+    arrays = mapfile.file_arrays(small_tree())
+    codes = arrays['bearings_oct'].copy()
+    codes[4] = code
+    error = refused(craft(tmp_path / 'bad.ltmap', arrays={'bearings_oct': codes}), 'grid')
+    assert f'bearing code 4 {code}' in str(error)
 
 
 def test_bearings_keep_float32_precision_through_a_file(tmp_path):
-    tree = small_tree()
+    tree = small_tree(dimension=3)
     path = tmp_path / 'map.ltmap'
     tree.save(path)
     loaded = LandmarkTree.load(path).viewframe(0).bearings
     np.testing.assert_array_equal(loaded, loaded.astype(np.float32).astype(np.float64))
     assert np.max(np.abs(np.linalg.norm(loaded, axis=1) - 1.0)) < 1e-6
-    assert math.isclose(float(loaded[0] @ tree.viewframe(0).bearings[0]), 1.0, abs_tol=1e-7)
+    error = angles_deg(loaded, tree.viewframe(0).bearings)
+    assert 0.0 < error.max() <= mapfile.BEARING_MAX_ERROR_DEG
+
+
+def test_format_1_writer_round_trips_exactly(tmp_path):
+    for dimension in (2, 3):
+        tree = small_tree(dimension)
+        path = tmp_path / f'v1_{dimension}.ltmap'
+        mapfile.save_tree(tree, path, version=1)
+        assert mapfile.read_header(path)['version'] == 1
+        with np.load(path, allow_pickle=False) as npz:
+            assert set(npz.files) == {'header', *mapfile.ARRAY_SPECS_V1}
+            payload = sum(npz[name].nbytes for name in mapfile.ARRAY_SPECS_V1)
+        assert payload == 8 * 7 + 44 * 13 + 32 * 4  # format 1: 44 bytes an entry, 8 a node
+        assert_same_tree(tree, LandmarkTree.load(path))
+    with pytest.raises(ValueError, match='1 and 2, not 3'):
+        mapfile.encode_tree(tree, version=3)
+
+
+@pytest.mark.parametrize('path', sorted(V1_FILES))
+def test_format_1_files_of_the_old_writer_still_load(tmp_path, path):
+    tree = small_tree(**V1_FILES[path])
+    header = mapfile.read_header(path)
+    assert header['version'] == 1 and 'node_parent' in header['arrays']
+    loaded = LandmarkTree.load(path)
+    assert_same_tree(tree, loaded)  # format 1 stores what the tree holds: exactly equal
+    resaved = tmp_path / 'resaved.ltmap'
+    loaded.save(resaved)  # saving writes format 2
+    assert mapfile.read_header(resaved)['version'] == 2
+    assert resaved.stat().st_size < path.stat().st_size
+    assert_same_tree(tree, LandmarkTree.load(resaved), exact=False)
+
+
+def test_node_fields_take_the_smallest_type_that_holds_them(tmp_path):
+    rng = np.random.default_rng(0)
+    bearings = rng.standard_normal((300, 3))
+    bearings /= np.linalg.norm(bearings, axis=1, keepdims=True)
+    # a chain of 300 nodes (depth 300 > 255) whose last node holds 300 entries (> 255)
+    count = [0] + [0] * 299 + [300]
+    chain = LandmarkTree.from_arrays(
+        TreeConfig(), node_parent=np.arange(-1, 300, dtype=np.int32),
+        node_count=np.asarray(count, dtype=np.int32), bearings=bearings.astype(np.float32),
+        descriptors=rng.integers(0, 256, (300, 32), dtype=np.uint8),
+        leaf_stamp=np.array([1.0]), leaf_position=np.full((1, 3), np.nan))
+    arrays = mapfile.file_arrays(chain)
+    assert arrays['node_depth'].dtype == np.uint16 and arrays['node_count'].dtype == np.uint16
+    assert chain.stats().depth == 300
+    assert chain.stats().nbytes == sum(a.nbytes for a in arrays.values()) == (
+        4 * 301 + 36 * 300 + 32)
+    path = tmp_path / 'chain.ltmap'
+    chain.save(path)
+    assert_same_tree(chain, LandmarkTree.load(path), exact=False)
+    assert mapfile.smallest_unsigned(255) == np.uint8
+    assert mapfile.smallest_unsigned(256) == np.uint16
+    assert mapfile.smallest_unsigned(65536) == np.uint32
+    with pytest.raises(ValueError, match='32 bits'):
+        mapfile.smallest_unsigned(1 << 32)
+
+
+# ----------------------------------------------------------------------------- bearing codes
+
+def _unit(vector: list[float]) -> np.ndarray:
+    array = np.asarray(vector, dtype=np.float64).reshape(1, 3)
+    return array / np.linalg.norm(array)
+
+
+CODEC = settings(max_examples=300, deadline=None, derandomize=True,
+                 suppress_health_check=[HealthCheck.too_slow])
+COMPONENT = st.floats(-1.0, 1.0, allow_nan=False)
+
+
+@CODEC
+@given(st.tuples(COMPONENT, COMPONENT, COMPONENT).filter(
+    lambda v: 1e-3 < math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)))
+def test_any_unit_vector_decodes_within_the_bound(vector):
+    bearing = _unit(list(vector))
+    codes = mapfile.encode_bearings(bearing)
+    assert codes.dtype == np.uint16 and codes.shape == (1, 2)
+    assert int(codes.max()) <= 2 * mapfile.OCT_STEPS
+    decoded = mapfile.decode_bearings(codes)
+    assert abs(float(np.linalg.norm(decoded)) - 1.0) < 1e-12
+    assert angles_deg(decoded, bearing)[0] <= mapfile.BEARING_MAX_ERROR_DEG
+    np.testing.assert_array_equal(mapfile.encode_bearings(decoded), codes)  # idempotent
+    rounded = decoded.astype(np.float32).astype(np.float64)  # as a loaded tree holds it
+    np.testing.assert_array_equal(mapfile.encode_bearings(rounded), codes)
+
+
+@CODEC
+@given(st.floats(-math.pi, math.pi, allow_nan=False))
+def test_planar_bearings_decode_planar(azimuth):
+    bearing = np.array([[math.cos(azimuth), math.sin(azimuth), 0.0]])
+    decoded = mapfile.decode_bearings(mapfile.encode_bearings(bearing))
+    assert decoded[0, 2] == 0.0
+    assert angles_deg(decoded, bearing)[0] <= 0.0018
+
+
+def test_codes_that_fold_onto_one_bearing_are_written_one_way():
+    steps = mapfile.OCT_STEPS
+    corners = np.array([[0, 0], [0, 2 * steps], [2 * steps, 0], [2 * steps, 2 * steps]])
+    south = mapfile.decode_bearings(corners)
+    np.testing.assert_array_equal(south, np.tile([0.0, 0.0, -1.0], (4, 1)))
+    np.testing.assert_array_equal(mapfile.encode_bearings(south),
+                                  np.tile([2 * steps, 2 * steps], (4, 1)))
+    mirrored = np.array([[2 * steps, steps - 100], [2 * steps, steps + 100],
+                         [steps - 7, 0], [steps + 7, 0]])
+    decoded = mapfile.decode_bearings(mirrored)
+    np.testing.assert_array_equal(decoded[0], decoded[1])
+    np.testing.assert_array_equal(decoded[2], decoded[3])
+    np.testing.assert_array_equal(mapfile.encode_bearings(decoded),
+                                  [[2 * steps, steps + 100]] * 2 + [[steps + 7, 0]] * 2)
+
+
+def test_the_bearing_bound_is_measured_and_tight():
+    rng = np.random.default_rng(1)
+    bearings = rng.standard_normal((200_000, 3))
+    bearings /= np.linalg.norm(bearings, axis=1, keepdims=True)
+    # the worst cells lie near the diagonals (+-1, +-1, +-1) / sqrt(3)
+    diagonal = np.sign(rng.standard_normal((200_000, 3))) + 0.01 * rng.standard_normal(
+        (200_000, 3))
+    diagonal /= np.linalg.norm(diagonal, axis=1, keepdims=True)
+    bearings = np.concatenate([bearings, diagonal])
+    codes = mapfile.encode_bearings(bearings)
+    error = angles_deg(mapfile.decode_bearings(codes), bearings)
+    assert 0.98 * mapfile.BEARING_MAX_ERROR_DEG < error.max() <= mapfile.BEARING_MAX_ERROR_DEG
+    assert 0.0011 < error[:200_000].mean() < 0.0013  # 0.00122 on 1e7 random unit vectors
+    # choosing the best of the four grid points beats rounding each coordinate (0.0037 deg)
+    poles = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    assert np.all(angles_deg(mapfile.decode_bearings(mapfile.encode_bearings(poles)),
+                             poles) == 0.0)
 
 
 def test_header_is_readable_json_with_checksums(tmp_path):

@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from ltmap_ros.core import ConfigError, LandmarkTree, TreeConfig, Viewframe, ViewframeError
+from ltmap_ros.core import ConfigError, LandmarkTree, mapfile, TreeConfig, Viewframe
+from ltmap_ros.core import ViewframeError
 from ltmap_ros.core.tree import payload_nbytes, TreeNode
 
 POOL = 40
@@ -284,8 +285,11 @@ def test_example_counted_by_hand():
     assert (stats.viewframes, stats.entries, stats.edges, stats.depth) == (4, 19, 6, 3)
     assert stats.entries_by_level == (0, 15, 2, 2)
     assert stats.nodes == 7
-    assert stats.nbytes == 8 * 7 + 44 * 19 + 32 * 4 == payload_nbytes(7, 19, 4)
-    assert stats.nbytes == sum(a.nbytes for a in tree.to_arrays().values())
+    # a node's depth and entry count one byte each (depth 3, at most 10 entries), an entry 36
+    assert stats.nbytes == 2 * 7 + 36 * 19 + 32 * 4 == payload_nbytes(7, 19, 4, 3, 10)
+    assert stats.nbytes == sum(a.nbytes for a in mapfile.file_arrays(tree).values())
+    assert payload_nbytes(7, 19, 4, 256, 10) == 3 * 7 + 36 * 19 + 32 * 4
+    assert payload_nbytes(7, 19, 4, 3, 65536) == 5 * 7 + 36 * 19 + 32 * 4
 
 
 @pytest.mark.parametrize('level, viewframes, entries, edges, mapping, stamps', [

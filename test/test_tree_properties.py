@@ -7,7 +7,7 @@ import math
 from hypothesis import given, HealthCheck, settings, strategies as st
 import numpy as np
 
-from ltmap_ros.core import LandmarkTree, TreeConfig, Viewframe
+from ltmap_ros.core import LandmarkTree, mapfile, TreeConfig, Viewframe
 from ltmap_ros.core.matching import hamming_distances
 from ltmap_ros.core.tree import MIXED_THIN_FACTOR
 
@@ -119,7 +119,7 @@ def recount(tree: LandmarkTree) -> dict:
 def assert_stats_recount(tree: LandmarkTree) -> None:
     stats = tree.stats()
     assert {key: getattr(stats, key) for key in recount(tree)} == recount(tree)
-    assert stats.nbytes == sum(array.nbytes for array in tree.to_arrays().values())
+    assert stats.nbytes == sum(array.nbytes for array in mapfile.file_arrays(tree).values())
     assert len(tree) == stats.viewframes == len(tree.viewframes())
 
 
@@ -220,25 +220,45 @@ def test_teaching_with_a_budget_after_every_insert(scenario, budget):
 @settings(max_examples=25, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(scenarios())
-def test_save_load_round_trips_exactly(tmp_path, scenario):
+def test_save_load_round_trips_up_to_the_bearing_codes(tmp_path, scenario):
     world, tree, inserted = teach(*scenario)
     path = tmp_path / 'map.ltmap'
     tree.save(path)
     loaded = LandmarkTree.load(path)
     assert loaded.config == tree.config
-    for name, array in tree.to_arrays().items():
-        np.testing.assert_array_equal(loaded.to_arrays()[name], array)
-    for k in range(len(tree)):
-        a, b = tree.viewframe(k), loaded.viewframe(k)
-        np.testing.assert_array_equal(a.bearings, b.bearings)
-        np.testing.assert_array_equal(a.descriptors, b.descriptors)
-        assert a.stamp == b.stamp
+
+    def assert_same(a: LandmarkTree, b: LandmarkTree) -> None:
+        """Equal trees, but each bearing within the format's bound."""
+        for name, array in a.to_arrays().items():
+            if name == 'bearings':
+                assert_within_bound(b.to_arrays()[name], array)
+            else:
+                np.testing.assert_array_equal(b.to_arrays()[name], array)
+        for k in range(len(a)):
+            va, vb = a.viewframe(k), b.viewframe(k)
+            assert_within_bound(vb.bearings, va.bearings)
+            np.testing.assert_array_equal(va.descriptors, vb.descriptors)
+            assert va.stamp == vb.stamp
+
+    assert_same(tree, loaded)
     assert_comes_back(world, loaded, inserted)
-    # Teaching goes on identically from the loaded map.
+    again = tmp_path / 'again.ltmap'
+    loaded.save(again)  # a loaded map is saved to the same bytes
+    assert again.read_bytes() == path.read_bytes()
+    for name, array in loaded.to_arrays().items():
+        np.testing.assert_array_equal(LandmarkTree.load(again).to_arrays()[name], array)
+    # Teaching goes on from the loaded map as from the taught one.
     extra = world.view(list(range(POOL // 2)), [1] * (POOL // 2), stamp=99.0)
     assert tree.insert(extra) == loaded.insert(extra)
-    for name, array in tree.to_arrays().items():
-        np.testing.assert_array_equal(loaded.to_arrays()[name], array)
+    assert_same(tree, loaded)
+
+
+def assert_within_bound(a: np.ndarray, b: np.ndarray) -> None:
+    """Assert the rows of two (n, 3) unit vector arrays lie within the map format's bound."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    assert a.shape == b.shape
+    chord = np.linalg.norm(a - b, axis=1)
+    assert np.all(np.degrees(2.0 * np.arcsin(chord / 2.0)) <= mapfile.BEARING_MAX_ERROR_DEG)
 
 
 def assert_thinned(tree: LandmarkTree, thinned: LandmarkTree, mapping: list[int],

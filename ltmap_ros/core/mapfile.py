@@ -1,31 +1,46 @@
 """The ``.ltmap`` map file: a sealed NumPy ``.npz`` of flat arrays plus a JSON header; no pickle.
 
-Layout (format version 1). A zip archive of uncompressed ``.npy`` members, read with
-``allow_pickle=False``:
+Layout (format version 2, written by default). A zip archive of uncompressed ``.npy`` members,
+read with ``allow_pickle=False``:
 
-- ``header``: uint8 UTF-8 JSON ``{"format": "ltmap", "version": 1, "dimension": 2|3,
+- ``header``: uint8 UTF-8 JSON ``{"format": "ltmap", "version": 2, "dimension": 2|3,
   "config": TreeConfig.to_dict(), "arrays": {name: {"dtype", "shape", "sha256"}},
   "counts": {"nodes", "entries", "viewframes"}, "software": "ltmap_ros X.Y.Z"}``;
-- ``node_parent`` (M,) int32: parent of each node, nodes in depth-first pre-order (root first,
-  parent -1; every other parent is an earlier node on the path to the node before it);
-- ``node_count`` (M,) int32: entries stored in each node (the root has none);
-- ``bearings`` (E, 3) float32 unit vectors and ``descriptors`` (E, 32) uint8, node by node;
+- ``node_depth`` (M,) uint8, uint16 or uint32 (the smallest that holds the tree's depth): the
+  depth of each node, nodes in depth-first pre-order (root first, depth 0; every other node's
+  depth is in ``[1, depth of the node before it + 1]``, its parent being the last earlier node
+  one level up);
+- ``node_count`` (M,) uint8, uint16 or uint32 (the smallest that holds the largest node):
+  entries stored in each node (the root has none);
+- ``bearings_oct`` (E, 2) uint16: each entry's unit bearing as an octahedral code (see
+  :func:`encode_bearings`; within :data:`BEARING_MAX_ERROR_DEG` of the bearing), and
+  ``descriptors`` (E, 32) uint8, node by node;
 - ``leaf_stamp`` (L,) float64 [s] and ``leaf_position`` (L, 3) float64 [m] per leaf (leaves in
   pre-order are the viewframes in teach order), NaN where unknown.
 
-Bearings are stored as float32 (12 bytes instead of 24 per entry; ~1e-7 rad, far below any
-bearing noise). The tree keeps its bearings rounded to float32 in memory as well, so a map
-round-trips exactly. The archive's zip comment holds ``ltmap-sha256:`` and the SHA-256 of every
-byte before it (the *seal*), so truncation at any byte and any flipped byte are detected before
-the archive is parsed; the header's per-array checksums then guard each array. Files are
-written to a temporary file in the target's folder (``.<name>.<pid>.<random>.tmp``), fsynced
-and renamed over the target; temporaries that killed saves leave are removed by the next save
-or load of the same map.
+An entry costs 36 bytes (4 of bearing, 32 of descriptor), a node 2 to 8 (2 for every map
+measured), a viewframe 32, a file about 4 KB of header and zip records.
+
+Format version 1 (written by ltmap_ros before format 2, still read; :func:`encode_tree` writes
+it on request): ``node_parent`` (M,) int32 (parent of each node, -1 for the root) and
+``node_count`` (M,) int32 instead of the depths and counts above, ``bearings`` (E, 3) float32
+unit vectors instead of ``bearings_oct``: 44 bytes an entry and 8 a node.
+
+The tree keeps its bearings rounded to float32 in memory (exactly what format 1 stores), so a
+format 1 map round-trips exactly, and a format 2 map within :data:`BEARING_MAX_ERROR_DEG` of
+each bearing (0.0025 deg, against a 2 deg matching gate and pixel-sized bearing noise); saving a
+loaded format 2 map gives the same bytes again. The archive's zip comment holds
+``ltmap-sha256:`` and the SHA-256 of every byte before it (the *seal*), so truncation at any
+byte and any flipped byte are detected before the archive is parsed; the header's per-array
+checksums then guard each array. Files are written to a temporary file in the target's folder
+(``.<name>.<pid>.<random>.tmp``), fsynced and renamed over the target; temporaries that killed
+saves leave are removed by the next save or load of the same map.
 
 Reading never trusts a claim before checking it against the file: the first bytes, then the
 end record and seal, then a chunked hash, then each member's ``.npy`` header against the bytes
 the member holds, all before an array is allocated; limits: :data:`MAX_FILE_BYTES`,
-:data:`MAX_MEMBERS`, :data:`MAX_HEADER_BYTES`, :data:`MAX_HEADER_DEPTH`.
+:data:`MAX_MEMBERS`, :data:`MAX_HEADER_BYTES`, :data:`MAX_HEADER_DEPTH`. A file of a format
+version this build does not read is refused, saying which versions it reads.
 """
 
 from __future__ import annotations
@@ -51,20 +66,38 @@ from ltmap_ros.core.tree import LandmarkTree, TreeConfig
 from ltmap_ros.core.viewframe import DESCRIPTOR_BYTES, UNIT_TOLERANCE
 
 FORMAT_NAME = 'ltmap'
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # the version :func:`save_tree` writes
+READ_VERSIONS = (1, 2)  # the versions this build reads
 SEAL_PREFIX = b'ltmap-sha256:'
 SEAL_LENGTH = len(SEAL_PREFIX) + 64
-# name -> (dtype, shape after the first axis)
-ARRAY_SPECS: dict[str, tuple[np.dtype, tuple[int, ...]]] = {
-    'node_parent': (np.dtype('<i4'), ()),
-    'node_count': (np.dtype('<i4'), ()),
-    'bearings': (np.dtype('<f4'), (3,)),
-    'descriptors': (np.dtype('u1'), (DESCRIPTOR_BYTES,)),
-    'leaf_stamp': (np.dtype('<f8'), ()),
-    'leaf_position': (np.dtype('<f8'), (3,)),
+#: Octahedral grid steps from the centre of the unit square to its edge: a code's components
+#: are ``k + OCT_STEPS`` with ``k`` in ``[-OCT_STEPS, OCT_STEPS]`` (65535 values of uint16).
+OCT_STEPS = 32767
+#: Largest angle [deg] between a unit bearing and its decoded octahedral code: measured
+#: 0.00247 deg (hill-climbed from the worst of 2e6 random unit vectors; 1e7 random ones:
+#: 0.00247, mean 0.00122), near the diagonals (+-1, +-1, +-1) / sqrt(3).
+BEARING_MAX_ERROR_DEG = 0.0025
+_UNSIGNED = (np.dtype('u1'), np.dtype('<u2'), np.dtype('<u4'))
+# name -> (allowed dtypes, shape after the first axis), per format version
+ARRAY_SPECS_V1: dict[str, tuple[tuple[np.dtype, ...], tuple[int, ...]]] = {
+    'node_parent': ((np.dtype('<i4'),), ()),
+    'node_count': ((np.dtype('<i4'),), ()),
+    'bearings': ((np.dtype('<f4'),), (3,)),
+    'descriptors': ((np.dtype('u1'),), (DESCRIPTOR_BYTES,)),
+    'leaf_stamp': ((np.dtype('<f8'),), ()),
+    'leaf_position': ((np.dtype('<f8'),), (3,)),
 }
+ARRAY_SPECS: dict[str, tuple[tuple[np.dtype, ...], tuple[int, ...]]] = {
+    'node_depth': (_UNSIGNED, ()),
+    'node_count': (_UNSIGNED, ()),
+    'bearings_oct': ((np.dtype('<u2'),), (2,)),
+    'descriptors': ((np.dtype('u1'),), (DESCRIPTOR_BYTES,)),
+    'leaf_stamp': ((np.dtype('<f8'),), ()),
+    'leaf_position': ((np.dtype('<f8'),), (3,)),
+}
+_SPECS = {1: ARRAY_SPECS_V1, 2: ARRAY_SPECS}
 _EOCD = b'PK\x05\x06'
-# Limits checked before anything is allocated (a map of 13771 entries takes 607 KB)
+# Limits checked before anything is allocated (a 100 m map of 103014 entries takes 3.7 MB)
 MAX_FILE_BYTES = 2**31 - 1  # [bytes] larger archives would need zip64, which ltmap never writes
 MAX_MEMBERS = 16  # archive members (a map has 7)
 MAX_HEADER_BYTES = 1 << 20  # [bytes] of JSON header (a map's is about 2 KB)
@@ -87,6 +120,115 @@ def _npy_bytes(array: np.ndarray, allow_pickle: bool = False) -> bytes:
     buffer = io.BytesIO()
     np.lib.format.write_array(buffer, np.asanyarray(array), allow_pickle=allow_pickle)
     return buffer.getvalue()
+
+
+# --------------------------------------------------------------------------- bearings
+
+def decode_bearings(codes: np.ndarray) -> np.ndarray:
+    """Return the unit bearings of octahedral codes (see :func:`encode_bearings`).
+
+    A code ``(a, b)`` is the point ``(a - OCT_STEPS, b - OCT_STEPS) / OCT_STEPS`` of the unit
+    square, which the octahedral map folds onto the octahedron ``|x| + |y| + |z| = 1`` (the
+    square's inner diamond is the upper half ``z >= 0``, its four corners fold down to
+    ``z < 0``); the bearing is that point normalised. Computed on integers up to the final
+    division, so a code always decodes to the same float64 vector.
+
+    :param codes: (E, 2) unsigned integers, each in ``[0, 2 * OCT_STEPS]``.
+    :returns: (E, 3) float64 unit vectors.
+    """
+    k = np.asarray(codes).reshape(-1, 2).astype(np.int64) - OCT_STEPS
+    first, second = k[:, 0], k[:, 1]
+    z = OCT_STEPS - np.abs(first) - np.abs(second)
+    lower = z < 0
+    x = np.where(lower, np.where(first >= 0, 1, -1) * (OCT_STEPS - np.abs(second)), first)
+    y = np.where(lower, np.where(second >= 0, 1, -1) * (OCT_STEPS - np.abs(first)), second)
+    vectors = np.stack([x, y, z], axis=1).astype(np.float64)
+    units: np.ndarray = vectors / np.linalg.norm(vectors, axis=1, keepdims=True)
+    return units
+
+
+def encode_bearings(bearings: np.ndarray) -> np.ndarray:
+    """Return the octahedral codes of unit bearings: two uint16 per bearing (4 bytes, not 12).
+
+    The bearing is projected onto the octahedron ``|x| + |y| + |z| = 1``, its lower half
+    unfolded onto the corners of the unit square, and each square coordinate is taken to the
+    floor or the ceiling of the grid of :data:`OCT_STEPS` steps: of the four grid points around
+    it, the one whose decoded bearing is closest in angle (within :data:`BEARING_MAX_ERROR_DEG`
+    of the bearing). A bearing with ``z == 0`` exactly (a planar, 2D map) is coded on the
+    square's diamond edge, so it decodes with ``z == 0`` exactly (within 0.0018 deg there).
+    Encoding a decoded code gives the code back (a loaded map saves to the same bytes): of the
+    codes on the square's border that fold onto one bearing, the one with non-negative
+    components is taken.
+
+    :param bearings: (E, 3) unit vectors (any finite non-zero vectors: they are normalised).
+    :returns: (E, 2) uint16 codes, each component in ``[0, 2 * OCT_STEPS]``.
+    """
+    vectors = np.asarray(bearings, dtype=np.float64).reshape(-1, 3)
+    units = vectors / np.linalg.norm(vectors, axis=1, keepdims=True)
+    on_octahedron = vectors / np.abs(vectors).sum(axis=1, keepdims=True)
+    u, v, z = on_octahedron[:, 0], on_octahedron[:, 1], on_octahedron[:, 2]
+    lower = z < 0.0
+    square = np.stack([np.where(lower, np.where(u >= 0.0, 1.0, -1.0) * (1.0 - np.abs(v)), u),
+                       np.where(lower, np.where(v >= 0.0, 1.0, -1.0) * (1.0 - np.abs(u)), v)],
+                      axis=1) * OCT_STEPS
+    low = np.clip(np.floor(square), -OCT_STEPS, OCT_STEPS).astype(np.int64)
+    high = np.clip(np.ceil(square), -OCT_STEPS, OCT_STEPS).astype(np.int64)
+    planar = vectors[:, 2] == 0.0
+    best = np.zeros((len(vectors), 2), dtype=np.int64)
+    best_cosine = np.full(len(vectors), -np.inf)
+    for first in (low[:, 0], high[:, 0]):
+        for second in (low[:, 1], high[:, 1]):
+            candidate = np.stack([first, second], axis=1)
+            cosine = np.einsum('ij,ij->i', decode_bearings(candidate + OCT_STEPS), units)
+            # planar bearings only take the codes of the diamond's edge (z == 0); one of the
+            # four grid points around a point of that edge always lies on it
+            cosine[planar & (np.abs(first) + np.abs(second) != OCT_STEPS)] = -np.inf
+            better = cosine > best_cosine
+            best[better] = candidate[better]
+            best_cosine[better] = cosine[better]
+    # The square's border folds onto itself: (+-K, k) and (+-K, -k) are one bearing, as are
+    # (k, +-K) and (-k, +-K) (the four corners are the south pole); take the positive one
+    on_border = np.abs(best) == OCT_STEPS
+    best[on_border[:, 0], 1] = np.abs(best[on_border[:, 0], 1])
+    best[on_border[:, 1], 0] = np.abs(best[on_border[:, 1], 0])
+    return (best + OCT_STEPS).astype(np.dtype('<u2'))
+
+
+def smallest_unsigned(largest: int) -> np.dtype:
+    """Return the smallest of uint8, uint16, uint32 (little-endian) that holds ``largest``.
+
+    :raises ValueError: if ``largest`` is negative or over 2**32 - 1.
+    """
+    for dtype in _UNSIGNED:
+        if 0 <= largest <= np.iinfo(dtype).max:
+            return dtype
+    raise ValueError(f'{largest} does not fit an unsigned integer of at most 32 bits')
+
+
+def file_arrays(tree: LandmarkTree, version: int = FORMAT_VERSION) -> dict[str, np.ndarray]:
+    """Return the arrays a map file of format ``version`` stores for ``tree``.
+
+    :param version: 2 (the default) or 1 (:meth:`LandmarkTree.to_arrays` as they are).
+    :raises ValueError: for another version.
+    """
+    arrays = tree.to_arrays()
+    if version == 1:
+        return arrays
+    if version != 2:
+        raise ValueError(f'ltmap_ros writes map format versions 1 and 2, not {version!r}')
+    parents = arrays['node_parent'].tolist()
+    depths = [0] * len(parents)
+    for i in range(1, len(parents)):
+        depths[i] = depths[parents[i]] + 1
+    counts = arrays['node_count']
+    return {
+        'node_depth': np.asarray(depths, dtype=smallest_unsigned(max(depths))),
+        'node_count': counts.astype(smallest_unsigned(int(counts.max()))),
+        'bearings_oct': encode_bearings(arrays['bearings']),
+        'descriptors': arrays['descriptors'],
+        'leaf_stamp': arrays['leaf_stamp'],
+        'leaf_position': arrays['leaf_position'],
+    }
 
 
 def seal(archive: bytes) -> bytes:
@@ -123,27 +265,36 @@ def encode_header(header: Mapping[str, Any]) -> np.ndarray:
     return np.frombuffer(text.encode('utf-8'), dtype=np.uint8).copy()
 
 
-def build_header(tree: LandmarkTree, arrays: Mapping[str, np.ndarray]) -> dict[str, Any]:
-    """Return the header of a map file holding ``arrays`` (from :meth:`LandmarkTree.to_arrays`)."""
+def build_header(tree: LandmarkTree, arrays: Mapping[str, np.ndarray],
+                 version: int = FORMAT_VERSION) -> dict[str, Any]:
+    """Return the header of a map file holding ``arrays`` (from :func:`file_arrays`).
+
+    :param version: the format version ``arrays`` are laid out in.
+    """
     from ltmap_ros import __version__
     return {
         'format': FORMAT_NAME,
-        'version': FORMAT_VERSION,
+        'version': version,
         'dimension': tree.config.dimension,
         'config': tree.config.to_dict(),
         'arrays': {name: {'dtype': array.dtype.str, 'shape': list(array.shape),
                           'sha256': array_sha256(array)} for name, array in arrays.items()},
-        'counts': {'nodes': int(len(arrays['node_parent'])),
-                   'entries': int(len(arrays['bearings'])),
+        'counts': {'nodes': int(len(arrays['node_count'])),
+                   'entries': int(len(arrays['descriptors'])),
                    'viewframes': int(len(arrays['leaf_stamp']))},
         'software': f'ltmap_ros {__version__}',
     }
 
 
-def encode_tree(tree: LandmarkTree) -> bytes:
-    """Return the bytes of the map file of ``tree``."""
-    arrays = tree.to_arrays()
-    members = {'header': encode_header(build_header(tree, arrays))}
+def encode_tree(tree: LandmarkTree, version: int = FORMAT_VERSION) -> bytes:
+    """Return the bytes of the map file of ``tree``.
+
+    :param version: the format version to write: 2 (the default), or 1 for a build of
+        ltmap_ros that reads only format 1.
+    :raises ValueError: for another version.
+    """
+    arrays = file_arrays(tree, version)
+    members = {'header': encode_header(build_header(tree, arrays, version))}
     members.update(arrays)
     return pack_archive(members)
 
@@ -266,12 +417,13 @@ def write_atomic(path: str | Path, data: bytes) -> None:
         os.close(folder_descriptor)
 
 
-def save_tree(tree: LandmarkTree, path: str | Path) -> None:
+def save_tree(tree: LandmarkTree, path: str | Path, version: int = FORMAT_VERSION) -> None:
     """Write ``tree`` to the map file ``path`` atomically (see the module docstring).
 
+    :param version: the format version to write (see :func:`encode_tree`).
     :raises OSError: if the file cannot be written (an existing file is left intact).
     """
-    write_atomic(path, encode_tree(tree))
+    write_atomic(path, encode_tree(tree, version))
 
 
 # --------------------------------------------------------------------------- reading
@@ -464,30 +616,40 @@ def _decode_header(arrays: Mapping[str, np.ndarray], source: str) -> dict[str, A
     if not isinstance(header, dict) or header.get('format') != FORMAT_NAME:
         raise _fail(source, "not an ltmap map (header format is not 'ltmap')")
     version = header.get('version')
+    reads = f'format versions {", ".join(map(str, READ_VERSIONS))}'
     if not isinstance(version, int) or isinstance(version, bool) or version < 1:
-        raise _fail(source, f'invalid format version {version!r}')
-    if version > FORMAT_VERSION:
-        raise _fail(source, f'format version {version} is newer than this ltmap_ros reads '
-                            f'(up to {FORMAT_VERSION}); upgrade ltmap_ros')
+        raise _fail(source, f'invalid format version {version!r} (this ltmap_ros reads '
+                            f'{reads}): the header is damaged or was not written by ltmap_ros')
+    if version not in READ_VERSIONS:
+        from ltmap_ros import __version__
+        writer = header.get('software')
+        by = f' by {writer}' if isinstance(writer, str) and len(writer) <= 80 else ''
+        raise _fail(source, f'map format version {version} (written{by}) is newer than this '
+                            f'ltmap_ros {__version__} reads ({reads}); upgrade ltmap_ros, or '
+                            f'save the map in format {FORMAT_VERSION} with the version that '
+                            f'wrote it')
     return header
 
 
 def _check_arrays(arrays: Mapping[str, np.ndarray], header: Mapping[str, Any],
                   source: str) -> None:
+    """Check the arrays of the header's format version: names, dtypes, shapes, checksums."""
+    specs = _SPECS[header['version']]
     present = set(arrays) - {'header'}
-    missing = sorted(set(ARRAY_SPECS) - present)
+    missing = sorted(set(specs) - present)
     if missing:
         raise _fail(source, f'missing arrays {missing}')
-    extra = sorted(present - set(ARRAY_SPECS))
+    extra = sorted(present - set(specs))
     if extra:
-        raise _fail(source, f'unexpected arrays {extra}')
+        raise _fail(source, f'unexpected arrays {extra} (format version {header["version"]})')
     described = header.get('arrays')
     if not isinstance(described, dict):
         raise _fail(source, 'header has no array checksums')
-    for name, (dtype, tail) in ARRAY_SPECS.items():
+    for name, (dtypes, tail) in specs.items():
         array = arrays[name]
-        if array.dtype != dtype:
-            raise _fail(source, f'array {name!r} has dtype {array.dtype}, expected {dtype}')
+        if array.dtype not in dtypes:
+            expected = ' or '.join(str(dtype) for dtype in dtypes)
+            raise _fail(source, f'array {name!r} has dtype {array.dtype}, expected {expected}')
         if array.ndim != 1 + len(tail) or array.shape[1:] != tail:
             expected = '(n, ' + ', '.join(map(str, tail)) + ')' if tail else '(n,)'
             raise _fail(source, f'array {name!r} has shape {array.shape}, expected {expected}')
@@ -497,6 +659,47 @@ def _check_arrays(arrays: Mapping[str, np.ndarray], header: Mapping[str, Any],
         if entry.get('shape') != list(array.shape) or entry.get('dtype') != array.dtype.str:
             raise _fail(source, f'array {name!r} is {array.dtype.str} {list(array.shape)} but '
                                 f'the header says {entry.get("dtype")} {entry.get("shape")}')
+
+
+def _tree_arrays_of_v2(arrays: Mapping[str, np.ndarray], source: str) -> dict[str, np.ndarray]:
+    """Return the :meth:`LandmarkTree.to_arrays` arrays of checked format 2 arrays.
+
+    :raises MapFormatError: if the node depths are not those of a pre-order or a bearing code
+        is out of the grid.
+    """
+    depth = arrays['node_depth'].astype(np.int64)
+    if len(depth) == 0:
+        raise _fail(source, 'no nodes (a map has at least its root)')
+    if depth[0] != 0:
+        raise _fail(source, f'node 0 must be the root (depth 0), has depth {depth[0]}')
+    rest = depth[1:]
+    if np.any(rest < 1):
+        i = int(np.argmax(rest < 1)) + 1
+        raise _fail(source, f'node {i} has depth 0: only the root (node 0) has depth 0')
+    rise = np.diff(depth)
+    if np.any(rise > 1):
+        i = int(np.argmax(rise > 1)) + 1
+        raise _fail(source, f'node {i} has depth {depth[i]} after a node of depth '
+                            f'{depth[i - 1]}: nodes are not in depth-first pre-order')
+    parent = [-1]
+    path = [0]  # the path from the root to the previous node
+    for i, level in enumerate(rest.tolist(), start=1):
+        del path[level:]
+        parent.append(path[-1])
+        path.append(i)
+    codes = arrays['bearings_oct']
+    if codes.size and int(codes.max()) > 2 * OCT_STEPS:
+        row = int(np.argmax(codes.max(axis=1) > 2 * OCT_STEPS))
+        raise _fail(source, f'bearing code {row} {codes[row].tolist()} is out of the '
+                            f'octahedral grid [0, {2 * OCT_STEPS}]')
+    return {
+        'node_parent': np.asarray(parent, dtype=np.int32),
+        'node_count': arrays['node_count'].astype(np.int64),
+        'bearings': decode_bearings(codes),
+        'descriptors': arrays['descriptors'],
+        'leaf_stamp': arrays['leaf_stamp'],
+        'leaf_position': arrays['leaf_position'],
+    }
 
 
 def _check_structure(arrays: Mapping[str, np.ndarray], source: str) -> None:
@@ -613,6 +816,8 @@ def decode_tree(data: bytes, source: str = '<bytes>') -> LandmarkTree:
 def _tree_from_arrays(arrays: Mapping[str, np.ndarray], source: str) -> LandmarkTree:
     header = _decode_header(arrays, source)
     _check_arrays(arrays, header, source)
+    if header['version'] == 2:
+        arrays = _tree_arrays_of_v2(arrays, source)
     _check_structure(arrays, source)
     _check_values(arrays, source)
     config_values = header.get('config')
@@ -625,7 +830,7 @@ def _tree_from_arrays(arrays: Mapping[str, np.ndarray], source: str) -> Landmark
     if header.get('dimension', config.dimension) != config.dimension:
         raise _fail(source, f'header dimension {header.get("dimension")!r} disagrees with the '
                             f'configuration ({config.dimension})')
-    return LandmarkTree.from_arrays(config, **{name: arrays[name] for name in ARRAY_SPECS})
+    return LandmarkTree.from_arrays(config, **{name: arrays[name] for name in ARRAY_SPECS_V1})
 
 
 def read_header(path: str | Path) -> dict[str, Any]:

@@ -151,8 +151,9 @@ class TreeStats:
     :param entries: landmark entries stored over all nodes (a bearing + a descriptor each).
     :param edges: parent-child links (number of nodes minus one).
     :param depth: largest leaf depth (root depth 0; 0 for an empty tree).
-    :param nbytes: bytes of the arrays a map file stores for this tree (the payload, without
-        the JSON header and the zip container): ``8 * nodes + 44 * entries + 32 * viewframes``.
+    :param nbytes: bytes of the arrays a map file (format 2) stores for this tree (the
+        payload, without the JSON header and the zip container): :func:`payload_nbytes`,
+        ``36 * entries + 32 * viewframes`` plus 2 to 8 bytes a node.
     :param entries_by_level: entries stored in the nodes of depth 0, 1, ..., depth.
     """
 
@@ -175,20 +176,31 @@ class TreeStats:
                 'entries_by_level': list(self.entries_by_level)}
 
 
-def payload_nbytes(nodes: int, entries: int, viewframes: int) -> int:
-    """Return the bytes of the arrays a map file stores (see :class:`TreeStats`).
+def _unsigned_bytes(largest: int) -> int:
+    """Return the bytes of the smallest unsigned integer (8, 16 or 32 bits) holding ``largest``."""
+    return 1 if largest < 1 << 8 else 2 if largest < 1 << 16 else 4
 
-    Per node an int32 parent and an int32 entry count; per entry float32 (3,) bearing and 32
-    descriptor bytes; per leaf a float64 stamp and a float64 (3,) position.
+
+def payload_nbytes(nodes: int, entries: int, viewframes: int, depth: int,
+                   largest_node: int) -> int:
+    """Return the bytes of the arrays a map file stores (format 2; see :class:`TreeStats`).
+
+    Per entry a (2,) uint16 octahedral bearing and 32 descriptor bytes; per node its depth and
+    its entry count, each in the smallest of uint8/16/32 that holds the tree's largest (see
+    :mod:`ltmap_ros.core.mapfile`); per leaf a float64 stamp and a float64 (3,) position.
+
+    :param depth: the tree's depth (the largest node depth).
+    :param largest_node: the most entries a node of the tree holds.
     """
-    return 8 * nodes + (3 * 4 + DESCRIPTOR_BYTES) * entries + 4 * 8 * viewframes
+    per_node = _unsigned_bytes(depth) + _unsigned_bytes(largest_node)
+    return per_node * nodes + (2 * 2 + DESCRIPTOR_BYTES) * entries + 4 * 8 * viewframes
 
 
 def _stored_bearings(bearings: np.ndarray) -> np.ndarray:
     """Return bearings rounded to float32 precision (held as float64), read-only.
 
-    Nodes keep exactly the values a map file stores, so a saved and reloaded tree is identical
-    to the one in memory (and matches new viewframes identically).
+    Nodes keep exactly the values a format 1 map file stores. Format 2 files store them as
+    octahedral codes, within ``mapfile.BEARING_MAX_ERROR_DEG`` (0.0025 deg) of these.
     """
     stored = np.asarray(bearings, dtype=np.float64).reshape(-1, 3)
     stored = stored.astype(np.float32).astype(np.float64)
@@ -542,7 +554,8 @@ class LandmarkTree:
             entries = int(index.counts.sum())
             index.stats = TreeStats(
                 viewframes=len(index.leaves), entries=entries, edges=len(index.nodes) - 1,
-                depth=depth, nbytes=payload_nbytes(len(index.nodes), entries, len(index.leaves)),
+                depth=depth, nbytes=payload_nbytes(len(index.nodes), entries, len(index.leaves),
+                                                   depth, int(index.counts.max())),
                 entries_by_level=tuple(int(round(v)) for v in by_level))
         return index.stats
 
@@ -560,13 +573,18 @@ class LandmarkTree:
         is_leaf = np.zeros(len(index.nodes), dtype=bool)
         is_leaf[1:] = [not node._children for node in index.nodes[1:]]
         leaves_by_depth = np.bincount(index.depths[is_leaf], minlength=full.depth + 1)
+        largest_by_depth = np.zeros(full.depth + 1, dtype=np.int64)
+        np.maximum.at(largest_by_depth, index.depths, index.counts)
+        largest_by_depth = np.maximum.accumulate(largest_by_depth)
         result = []
         for level in range(1, full.depth + 1):
             nodes = int(nodes_by_depth[:level + 1].sum())
             entries = int(sum(full.entries_by_level[:level + 1]))
             viewframes = int(leaves_by_depth[:level].sum() + nodes_by_depth[level])
             result.append(TreeStats(viewframes=viewframes, entries=entries, edges=nodes - 1,
-                                    depth=level, nbytes=payload_nbytes(nodes, entries, viewframes),
+                                    depth=level,
+                                    nbytes=payload_nbytes(nodes, entries, viewframes, level,
+                                                          int(largest_by_depth[level])),
                                     entries_by_level=full.entries_by_level[:level + 1]))
         return result
 
