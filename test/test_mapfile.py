@@ -627,6 +627,19 @@ def test_codes_that_fold_onto_one_bearing_are_written_one_way():
                                   [[2 * steps, steps + 100]] * 2 + [[steps + 7, 0]] * 2)
 
 
+def test_the_codec_works_in_chunks_as_in_one_piece(monkeypatch):
+    rng = np.random.default_rng(2)
+    bearings = rng.standard_normal((23, 3))
+    bearings /= np.linalg.norm(bearings, axis=1, keepdims=True)
+    codes = mapfile.encode_bearings(bearings)
+    decoded = mapfile.decode_bearings(codes, np.float32)
+    monkeypatch.setattr(mapfile, '_CODEC_ROWS', 5)  # 23 rows: 5 chunks, the last of 3
+    np.testing.assert_array_equal(mapfile.encode_bearings(bearings), codes)
+    chunked = mapfile.decode_bearings(codes, np.float32)
+    assert chunked.dtype == np.float32
+    np.testing.assert_array_equal(chunked, decoded)
+
+
 def test_the_bearing_bound_is_measured_and_tight():
     rng = np.random.default_rng(1)
     bearings = rng.standard_normal((200_000, 3))

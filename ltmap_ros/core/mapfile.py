@@ -78,6 +78,7 @@ OCT_STEPS = 32767
 #: 0.00247, mean 0.00122), near the diagonals (+-1, +-1, +-1) / sqrt(3).
 BEARING_MAX_ERROR_DEG = 0.0025
 _UNSIGNED = (np.dtype('u1'), np.dtype('<u2'), np.dtype('<u4'))
+_CODEC_ROWS = 1 << 16  # bearings coded at a time (bounds the codec's temporary arrays)
 # name -> (allowed dtypes, shape after the first axis), per format version
 ARRAY_SPECS_V1: dict[str, tuple[tuple[np.dtype, ...], tuple[int, ...]]] = {
     'node_parent': ((np.dtype('<i4'),), ()),
@@ -124,7 +125,18 @@ def _npy_bytes(array: np.ndarray, allow_pickle: bool = False) -> bytes:
 
 # --------------------------------------------------------------------------- bearings
 
-def decode_bearings(codes: np.ndarray) -> np.ndarray:
+def _in_chunks(function: Any, rows: np.ndarray, columns: int, dtype: Any) -> np.ndarray:
+    """Return ``function`` applied to ``rows`` :data:`_CODEC_ROWS` at a time, stacked.
+
+    Keeps the codec's temporaries small: a 1 km map has a million entries.
+    """
+    result = np.empty((len(rows), columns), dtype=dtype)
+    for start in range(0, len(rows), _CODEC_ROWS):
+        result[start:start + _CODEC_ROWS] = function(rows[start:start + _CODEC_ROWS])
+    return result
+
+
+def decode_bearings(codes: np.ndarray, dtype: Any = np.float64) -> np.ndarray:
     """Return the unit bearings of octahedral codes (see :func:`encode_bearings`).
 
     A code ``(a, b)`` is the point ``(a - OCT_STEPS, b - OCT_STEPS) / OCT_STEPS`` of the unit
@@ -134,9 +146,14 @@ def decode_bearings(codes: np.ndarray) -> np.ndarray:
     division, so a code always decodes to the same float64 vector.
 
     :param codes: (E, 2) unsigned integers, each in ``[0, 2 * OCT_STEPS]``.
-    :returns: (E, 3) float64 unit vectors.
+    :param dtype: of the result (float32: what the tree holds, rounded from the float64 unit
+        vectors).
+    :returns: (E, 3) unit vectors.
     """
-    k = np.asarray(codes).reshape(-1, 2).astype(np.int64) - OCT_STEPS
+    codes = np.asarray(codes).reshape(-1, 2)
+    if len(codes) > _CODEC_ROWS:
+        return _in_chunks(decode_bearings, codes, 3, dtype)
+    k = codes.astype(np.int64) - OCT_STEPS
     first, second = k[:, 0], k[:, 1]
     z = OCT_STEPS - np.abs(first) - np.abs(second)
     lower = z < 0
@@ -144,7 +161,7 @@ def decode_bearings(codes: np.ndarray) -> np.ndarray:
     y = np.where(lower, np.where(second >= 0, 1, -1) * (OCT_STEPS - np.abs(first)), second)
     vectors = np.stack([x, y, z], axis=1).astype(np.float64)
     units: np.ndarray = vectors / np.linalg.norm(vectors, axis=1, keepdims=True)
-    return units
+    return units.astype(dtype, copy=False)
 
 
 def encode_bearings(bearings: np.ndarray) -> np.ndarray:
@@ -163,7 +180,10 @@ def encode_bearings(bearings: np.ndarray) -> np.ndarray:
     :param bearings: (E, 3) unit vectors (any finite non-zero vectors: they are normalised).
     :returns: (E, 2) uint16 codes, each component in ``[0, 2 * OCT_STEPS]``.
     """
-    vectors = np.asarray(bearings, dtype=np.float64).reshape(-1, 3)
+    bearings = np.asarray(bearings).reshape(-1, 3)
+    if len(bearings) > _CODEC_ROWS:
+        return _in_chunks(encode_bearings, bearings, 2, np.dtype('<u2'))
+    vectors = bearings.astype(np.float64)
     units = vectors / np.linalg.norm(vectors, axis=1, keepdims=True)
     on_octahedron = vectors / np.abs(vectors).sum(axis=1, keepdims=True)
     u, v, z = on_octahedron[:, 0], on_octahedron[:, 1], on_octahedron[:, 2]
@@ -695,7 +715,7 @@ def _tree_arrays_of_v2(arrays: Mapping[str, np.ndarray], source: str) -> dict[st
     return {
         'node_parent': np.asarray(parent, dtype=np.int32),
         'node_count': arrays['node_count'].astype(np.int64),
-        'bearings': decode_bearings(codes),
+        'bearings': decode_bearings(codes, np.float32),  # what the tree holds
         'descriptors': arrays['descriptors'],
         'leaf_stamp': arrays['leaf_stamp'],
         'leaf_position': arrays['leaf_position'],
