@@ -39,8 +39,9 @@ def test_bench_json_holds_frame_ratios_scaling_and_memory(tmp_path: Path) -> Non
     assert 0.0 < scaling['map_load_s_1km'] < 60.0
     assert scaling['km_map']['viewframes'] == round(1000.0 / 0.7)
     memory = report['memory']
-    # 44 bytes per entry in the file's arrays, plus the header and the zip container
-    assert 44.0 <= memory['bytes_per_entry_disk'] < 50.0
+    # 36 bytes per entry in the file's arrays (format 2), plus nodes, viewframes, the header
+    # and the zip container
+    assert 36.0 <= memory['bytes_per_entry_disk'] < 42.0
     assert memory['bytes_per_entry_memory'] > 0.0
     assert memory['repeat_controller_rss_bytes'] > memory['map_resident_bytes'] > 0
 

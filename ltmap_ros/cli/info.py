@@ -50,6 +50,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def map_report(path: Path) -> tuple[dict[str, Any], LandmarkTree]:
     """Return the figures ``ltmap info`` reports for the map file at ``path``, and the tree.
 
+    ``nbytes`` (and each level's) is the payload the map has in the format this build writes
+    (:data:`ltmap_ros.core.mapfile.FORMAT_VERSION`), also for a file of an older format;
+    ``file_bytes`` is the file's size, ``format_version`` the format it is in.
+
     :raises MapFormatError: if the file is not a valid map.
     """
     from ltmap_ros.core.mapfile import read_header
@@ -80,9 +84,14 @@ def map_report(path: Path) -> tuple[dict[str, Any], LandmarkTree]:
 def format_report(report: dict[str, Any]) -> str:
     """Return the human-readable table of a :func:`map_report`."""
     config = report['config']
+    from ltmap_ros.core.mapfile import FORMAT_VERSION
+
+    old = report['format_version'] < FORMAT_VERSION
     lines = [
         f'map {report["path"]}: {report["file_bytes"]} bytes on disk, format version '
-        f'{report["format_version"]}, dimension {report["dimension"]}',
+        f'{report["format_version"]}'
+        + (f' (saved again, it is written in format {FORMAT_VERSION}: the payloads below)'
+           if old else '') + f', dimension {report["dimension"]}',
         f'gates: max_hamming {config["max_hamming"]} bits, max_angle '
         f'{math.degrees(config["max_angle"]):.3g} deg',
         f'tree rules: min_shared_view_fraction {config["min_shared_view_fraction"]:.3g}, '

@@ -18,8 +18,9 @@ read with ``allow_pickle=False``:
 - ``leaf_stamp`` (L,) float64 [s] and ``leaf_position`` (L, 3) float64 [m] per leaf (leaves in
   pre-order are the viewframes in teach order), NaN where unknown.
 
-An entry costs 36 bytes (4 of bearing, 32 of descriptor), a node 2 to 8 (2 for every map
-measured), a viewframe 32, a file about 4 KB of header and zip records.
+An entry costs 36 bytes (4 of bearing, 32 of descriptor), a node 2 to 8 (3 in every map
+measured: depth below 256, nodes of more than 255 entries), a viewframe 32, a file about 2.7 KB
+of JSON header, ``.npy`` headers and zip records.
 
 Format version 1 (written by ltmap_ros before format 2, still read; :func:`encode_tree` writes
 it on request): ``node_parent`` (M,) int32 (parent of each node, -1 for the root) and
