@@ -294,6 +294,7 @@ def test_teach_command_gives_the_same_map_as_the_session(tiny_bag, tmp_path):
 
     from ltmap_ros.bag.reader import BagReader
     from ltmap_ros.cli import main
+    from ltmap_ros.core import mapfile
     from ltmap_ros.core.tree import LandmarkTree
     from ltmap_ros.bag.frames import bag_frames
 
@@ -315,9 +316,14 @@ def test_teach_command_gives_the_same_map_as_the_session(tiny_bag, tmp_path):
         session.add_image(image, stamp, yaw, position)
     session.finish()
     assert session.tree.stats() == taught.stats()
+    # the file holds exactly the session's tree, its bearings octahedral-coded (format 2)
+    with np.load(out, allow_pickle=False) as npz:
+        for name, array in mapfile.file_arrays(session.tree).items():
+            np.testing.assert_array_equal(npz[name], array)
     for a, b in zip(session.tree.viewframes(), taught.viewframes()):
         np.testing.assert_array_equal(a.descriptors, b.descriptors)
-        np.testing.assert_allclose(a.bearings, b.bearings, atol=1e-6)   # float32 in the file
+        chord = np.linalg.norm(a.bearings - b.bearings, axis=1)
+        assert np.degrees(2.0 * np.arcsin(chord / 2.0)).max() <= mapfile.BEARING_MAX_ERROR_DEG
     first = taught.leaves()[0].position
     last = taught.leaves()[-1].position
     assert np.linalg.norm(first[:2]) < 0.3 and np.linalg.norm(last[:2] - [4.0, 0.0]) < 0.3
