@@ -16,7 +16,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 import json
 import math
 import os
@@ -43,27 +43,71 @@ def _percentile(values: list[float], q: float) -> float:
 class FrameCosts:
     """Per-frame times [s] of one pass, each frame beside bare ORB on the same image.
 
-    :param orb: (F,) bare ORB extraction per frame.
-    :param frame: (F,) the whole frame per frame.
+    Every time is taken on two clocks at once: wall time (``time.perf_counter``) and the CPU
+    time of the process (``time.process_time``, every thread, OpenCV's included). On a loaded
+    machine the wall time of a frame grows with whatever else runs; its CPU time much less.
+
+    :param orb: (F,) bare ORB extraction per frame, wall time.
+    :param frame: (F,) the whole frame per frame, wall time.
+    :param orb_cpu: (F,) bare ORB extraction per frame, CPU time.
+    :param frame_cpu: (F,) the whole frame per frame, CPU time.
     """
 
-    orb: list[float]
-    frame: list[float]
+    orb: list[float] = field(default_factory=list)
+    frame: list[float] = field(default_factory=list)
+    orb_cpu: list[float] = field(default_factory=list)
+    frame_cpu: list[float] = field(default_factory=list)
 
-    def summary(self) -> dict[str, float]:
-        """Return medians, p95 and max [ms] and the ratios against the median bare ORB."""
-        orb = statistics.median(self.orb)
-        return {'orb_ms': 1e3 * orb, 'median_ms': 1e3 * statistics.median(self.frame),
-                'p95_ms': 1e3 * _percentile(self.frame, 95.0),
-                'max_ms': 1e3 * max(self.frame),
-                'ratio': statistics.median(self.frame) / orb,
-                'p95_ratio': _percentile(self.frame, 95.0) / orb}
+    def time(self, baseline: Callable[[], Any], whole: Callable[[], Any]) -> None:
+        """Run ``baseline()`` then ``whole()`` and append their wall and CPU times."""
+        wall, cpu = time.perf_counter(), time.process_time()
+        baseline()
+        wall_middle, cpu_middle = time.perf_counter(), time.process_time()
+        whole()
+        wall_end, cpu_end = time.perf_counter(), time.process_time()
+        self.orb.append(wall_middle - wall)
+        self.orb_cpu.append(cpu_middle - cpu)
+        self.frame.append(wall_end - wall_middle)
+        self.frame_cpu.append(cpu_end - cpu_middle)
+
+    def summary(self, clock: str = 'wall') -> dict[str, float]:
+        """Return medians, p95 and max [ms] and the ratios against the median bare ORB.
+
+        :param clock: ``'wall'`` or ``'cpu'``.
+        """
+        if clock not in ('wall', 'cpu'):
+            raise ValueError(f"clock must be 'wall' or 'cpu', got {clock!r}")
+        orb_times, frames = (self.orb, self.frame) if clock == 'wall' else \
+            (self.orb_cpu, self.frame_cpu)
+        orb = statistics.median(orb_times)
+        return {'orb_ms': 1e3 * orb, 'median_ms': 1e3 * statistics.median(frames),
+                'p95_ms': 1e3 * _percentile(frames, 95.0),
+                'max_ms': 1e3 * max(frames),
+                'ratio': statistics.median(frames) / orb,
+                'p95_ratio': _percentile(frames, 95.0) / orb}
 
 
 def _fastest(passes: list[FrameCosts]) -> FrameCosts:
-    """Return per frame the fastest of several passes (the one least disturbed by the load)."""
-    return FrameCosts([min(values) for values in zip(*(p.orb for p in passes))],
-                      [min(values) for values in zip(*(p.frame for p in passes))])
+    """Return per frame and clock the fastest of several passes (the least disturbed one)."""
+    def least(name: str) -> list[float]:
+        return [min(values) for values in zip(*(getattr(p, name) for p in passes))]
+
+    return FrameCosts(least('orb'), least('frame'), least('orb_cpu'), least('frame_cpu'))
+
+
+def _frame_figures(teach: FrameCosts, repeat: FrameCosts, clock: str) -> dict[str, Any]:
+    """Return the ratios and milliseconds of the whole frames on one clock."""
+    taught, repeated = teach.summary(clock), repeat.summary(clock)
+    first = repeat.frame if clock == 'wall' else repeat.frame_cpu
+    return {
+        'teach_frame': taught['ratio'], 'repeat_frame': repeated['ratio'],
+        'repeat_frame_p95': repeated['p95_ratio'],
+        'ms': {'bare_orb_teach': taught['orb_ms'], 'teach_frame': taught['median_ms'],
+               'teach_frame_p95': taught['p95_ms'], 'bare_orb_repeat': repeated['orb_ms'],
+               'repeat_frame': repeated['median_ms'], 'repeat_frame_p95': repeated['p95_ms'],
+               'repeat_frame_max': repeated['max_ms'],
+               'repeat_first_frame': 1e3 * first[0]},
+    }
 
 
 def frame_costs(images: list[np.ndarray], yaws: list[float], repeat_images: list[np.ndarray],
@@ -79,46 +123,34 @@ def frame_costs(images: list[np.ndarray], yaws: list[float], repeat_images: list
     :param bare_orb: ``image -> anything``, the baseline.
     :param make_teach: returns a fresh ``TeachSession`` with an extractor.
     :param make_repeat: ``tree -> RepeatController`` (started, with an extractor).
-    :param passes: passes over all frames; per frame the fastest is kept.
-    :returns: the figures, and the map the first pass taught.
+    :param passes: passes over all frames; per frame and clock the fastest is kept.
+    :returns: the figures in wall time (``teach_frame``, ``repeat_frame``,
+        ``repeat_frame_p95``, ``ms``), the same in CPU time under ``cpu``, and the map the
+        first pass taught.
     """
     teach_passes, tree = [], None
     for _ in range(passes):
         session = make_teach()
-        costs = FrameCosts([], [])
+        costs = FrameCosts()
         for i, (image, yaw) in enumerate(zip(images, yaws)):
-            start = time.perf_counter()
-            bare_orb(image)
-            middle = time.perf_counter()
-            session.add_image(image, float(i), yaw)
-            costs.orb.append(middle - start)
-            costs.frame.append(time.perf_counter() - middle)
+            costs.time(lambda: bare_orb(image),
+                       lambda: session.add_image(image, float(i), yaw))
         session.finish()
         tree = session.tree if tree is None else tree
         teach_passes.append(costs)
     repeat_passes, states = [], []
     for _ in range(passes):
         controller = make_repeat(tree)
-        costs = FrameCosts([], [])
+        costs = FrameCosts()
         for i, (image, yaw) in enumerate(zip(repeat_images, repeat_yaws)):
-            start = time.perf_counter()
-            bare_orb(image)
-            middle = time.perf_counter()
-            controller.add_image(image, float(i), yaw)
-            costs.orb.append(middle - start)
-            costs.frame.append(time.perf_counter() - middle)
+            costs.time(lambda: bare_orb(image),
+                       lambda: controller.add_image(image, float(i), yaw))
         repeat_passes.append(costs)
         states.append(str(controller.state['state']))
-    fastest = _fastest(repeat_passes)
-    teach, repeat = _fastest(teach_passes).summary(), fastest.summary()
+    teach, repeat = _fastest(teach_passes), _fastest(repeat_passes)
     figures = {
-        'teach_frame': teach['ratio'], 'repeat_frame': repeat['ratio'],
-        'repeat_frame_p95': repeat['p95_ratio'],
-        'ms': {'bare_orb_teach': teach['orb_ms'], 'teach_frame': teach['median_ms'],
-               'teach_frame_p95': teach['p95_ms'], 'bare_orb_repeat': repeat['orb_ms'],
-               'repeat_frame': repeat['median_ms'], 'repeat_frame_p95': repeat['p95_ms'],
-               'repeat_frame_max': repeat['max_ms'],
-               'repeat_first_frame': 1e3 * fastest.frame[0]},
+        **_frame_figures(teach, repeat, 'wall'),
+        'cpu': _frame_figures(teach, repeat, 'cpu'),
         'teach_frames': len(images), 'repeat_frames': len(repeat_images),
         'repeat_final_state': states[0],
     }

@@ -6,6 +6,7 @@ import argparse
 import json
 import math
 from pathlib import Path
+import time
 
 import numpy as np
 import pytest
@@ -31,6 +32,15 @@ def test_bench_json_holds_frame_ratios_scaling_and_memory(tmp_path: Path) -> Non
         assert math.isfinite(frames[key]) and frames[key] > 0.0
     assert frames['repeat_frame_p95'] >= frames['repeat_frame']
     assert frames['ms']['repeat_frame_max'] >= frames['ms']['repeat_frame_p95']
+    # the same figures in CPU time, from the same passes
+    cpu = report['frame_ratios_cpu']
+    for key in ('teach_frame', 'repeat_frame', 'repeat_frame_p95'):
+        assert math.isfinite(cpu[key]) and cpu[key] > 0.0
+    assert cpu['repeat_frame_p95'] >= cpu['repeat_frame']
+    assert cpu['ms']['repeat_frame_max'] >= cpu['ms']['repeat_frame_p95']
+    assert cpu['ms']['bare_orb_repeat'] > 0.0 and cpu['map'] == frames['map']
+    assert set(report['ratios_cpu']) == set(report['ratios'])
+    assert report['ratios_cpu']['bare_orb'] == 1.0 and report['seconds_cpu']['extract'] > 0.0
     scaling = report['scaling']
     assert scaling['insert_ratio_10000_vs_100'] > 0.0
     assert scaling['localise_speedup_10000'] > 1.0
@@ -51,6 +61,27 @@ def test_frame_costs_keep_the_fastest_pass_per_frame() -> None:
     assert costs.orb == [1.0, 1.0] and costs.frame == [3.0, 5.0]
     summary = costs.summary()
     assert summary['ratio'] == 4.0 and summary['max_ms'] == 5000.0
+
+
+def test_frame_costs_time_both_clocks_and_summarise_either() -> None:
+    costs = FrameCosts()
+    spin_until = time.process_time() + 0.02
+
+    def spin() -> None:
+        while time.process_time() < spin_until:
+            pass
+
+    costs.time(spin, lambda: time.sleep(0.05))
+    assert costs.orb_cpu[0] >= 0.015 and costs.orb[0] >= costs.orb_cpu[0] - 0.005
+    assert costs.frame[0] >= 0.05 and costs.frame_cpu[0] < 0.5 * costs.frame[0]
+    costs = _fastest([FrameCosts([1.0, 1.0], [9.0, 9.0], [0.5, 0.5], [1.0, 4.0]),
+                      FrameCosts([1.0, 1.0], [9.0, 9.0], [0.5, 0.25], [2.0, 3.0])])
+    assert costs.orb_cpu == [0.5, 0.25] and costs.frame_cpu == [1.0, 3.0]
+    cpu, wall = costs.summary('cpu'), costs.summary('wall')
+    assert cpu['ratio'] == 2.0 / 0.375 and cpu['max_ms'] == 3000.0
+    assert wall['ratio'] == 9.0
+    with pytest.raises(ValueError):
+        costs.summary('thread')
 
 
 def test_command_latency_matches_commands_to_images_by_stamp() -> None:

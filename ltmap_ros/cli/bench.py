@@ -20,6 +20,12 @@ by localising; median and p95 over the frames, each frame timed right after bare
 image. Costs against the route length (``scaling``) and memory (``memory``) on synthetic
 corridor routes: see :mod:`ltmap_ros.benchmarks`.
 
+Two clocks, read in the same passes: the keys ``ratios``, ``seconds`` and ``frame_ratios`` are
+wall time (``time.perf_counter``); ``ratios_cpu``, ``seconds_cpu`` and ``frame_ratios_cpu``
+(same layout) the CPU time of the process (``time.process_time``: every thread, OpenCV's
+included). On a machine shared with other work the wall-time ratios move with the load (20-30 %
+between runs); the CPU-time ratios are the costs to compare between runs and branches.
+
 Through ROS (``--ros``, key ``ros``): a ``--ros-route-m`` route of the ``--seed`` world is
 recorded (``ltmap make-bag``, 640x640 camera at 2.5 Hz) and taught (``ltmap teach``); then the
 installed ``simulate`` (that world, the camera at ``--ros-rate``) and ``repeat`` (that map,
@@ -72,15 +78,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='--ros: camera rate of the simulator [Hz] (default 10)')
 
 
-def _median_per_call(function: Callable[[Any], Any], inputs: list[Any], repeats: int) -> float:
-    """Return the median over ``repeats`` passes of the mean time of one call [s]."""
-    passes = []
+def _median_per_call(function: Callable[[Any], Any], inputs: list[Any],
+                     repeats: int) -> tuple[float, float]:
+    """Return the median over ``repeats`` passes of the mean time of one call [s].
+
+    :returns: ``(wall, cpu)``: wall time (``time.perf_counter``) and CPU time of the process
+        (``time.process_time``), medians of the same passes' per-clock means.
+    """
+    walls, cpus = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        wall, cpu = time.perf_counter(), time.process_time()
         for item in inputs:
             function(item)
-        passes.append((time.perf_counter() - start) / max(len(inputs), 1))
-    return statistics.median(passes)
+        count = max(len(inputs), 1)
+        walls.append((time.perf_counter() - wall) / count)
+        cpus.append((time.process_time() - cpu) / count)
+    return statistics.median(walls), statistics.median(cpus)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -129,11 +142,17 @@ def run(args: argparse.Namespace) -> int:
     views = [extractor.extract(image, stamp=float(i)) for i, image in enumerate(images)]
     yaws = [pose.yaw for pose in poses]
 
-    figures: dict[str, float] = {}
-    figures['bare_orb'] = _median_per_call(lambda image: orb.detectAndCompute(image, mask),
-                                           images, args.repeats)
-    figures['render'] = _median_per_call(renderer.render, poses, args.repeats)
-    figures['extract'] = _median_per_call(extractor.extract, images, args.repeats)
+    figures: dict[str, float] = {}        # wall time [s]
+    cpu_figures: dict[str, float] = {}    # CPU time of the process [s], the same passes
+
+    def measure(key: str, function: Callable[[Any], Any], inputs: list[Any],
+                per: int = 1) -> None:
+        figures[key], cpu_figures[key] = (
+            value / per for value in _median_per_call(function, inputs, args.repeats))
+
+    measure('bare_orb', lambda image: orb.detectAndCompute(image, mask), images)
+    measure('render', renderer.render, poses)
+    measure('extract', extractor.extract, images)
 
     def teach_pass(_: Any) -> TeachSession:
         session = TeachSession(None, teach_params.tree_config(), teach_params.teach_config(),
@@ -143,7 +162,7 @@ def run(args: argparse.Namespace) -> int:
         session.finish()
         return session
 
-    figures['teach_step'] = _median_per_call(teach_pass, [None], args.repeats) / len(views)
+    measure('teach_step', teach_pass, [None], len(views))
     tree = teach_pass(None).tree
 
     def repeat_pass(_: Any) -> None:
@@ -154,7 +173,7 @@ def run(args: argparse.Namespace) -> int:
         for i, (view, yaw) in enumerate(zip(views, yaws)):
             controller.add_viewframe(view, float(i), yaw)
 
-    figures['repeat_step'] = _median_per_call(repeat_pass, [None], args.repeats) / len(views)
+    measure('repeat_step', repeat_pass, [None], len(views))
 
     navigator = Navigator(tree, repeat_params.navigator_config())
     aligned = [view.rotated(np.array([[np.cos(y), -np.sin(y), 0.0], [np.sin(y), np.cos(y), 0.0],
@@ -172,19 +191,18 @@ def run(args: argparse.Namespace) -> int:
                           if len(matches) >= navigator_config.min_matches else np.inf)
         return int(np.argmin(scores))
 
-    figures['localise_top_down'] = _median_per_call(navigator.localise, aligned, args.repeats)
-    figures['localise_linear_scan'] = _median_per_call(linear_scan, aligned, args.repeats)
+    measure('localise_top_down', navigator.localise, aligned)
+    measure('localise_linear_scan', linear_scan, aligned)
 
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / 'bench.ltmap'
-        figures['map_save'] = _median_per_call(lambda _: tree.save(path), [None], args.repeats)
-        figures['map_load'] = _median_per_call(lambda _: LandmarkTree.load(path), [None],
-                                               args.repeats)
+        measure('map_save', lambda _: tree.save(path), [None])
+        measure('map_load', lambda _: LandmarkTree.load(path), [None])
     stats = tree.stats()
     report_extra = _whole_frame_figures(args, teach_params, repeat_params, camera, orb, mask)
     if args.ros:
         report_extra['ros'] = _ros_figures(args)
-    baseline = figures['bare_orb']
+    baseline, cpu_baseline = figures['bare_orb'], cpu_figures['bare_orb']
     rows = [
         ('bare_orb', 'bare ORB detectAndCompute (baseline)'),
         ('render', 'render one synthetic frame'),
@@ -198,10 +216,12 @@ def run(args: argparse.Namespace) -> int:
     ]
     print(f'map: {stats.viewframes} viewframes, {stats.entries} entries, depth {stats.depth}, '
           f'{stats.nbytes} bytes')
-    print(f'{"stage":52s} {"x bare ORB":>10s}')
+    print(f'{"stage":52s} {"x bare ORB":>10s} {"(CPU time)":>10s}')
     for key, label in rows:
-        print(f'{label:52s} {figures[key] / baseline:10.3f}')
-    print(f'(baseline measured here: {baseline * 1e3:.1f} ms per frame; ratios are the figures)')
+        print(f'{label:52s} {figures[key] / baseline:10.3f} '
+              f'{cpu_figures[key] / cpu_baseline:10.3f}')
+    print(f'(baseline measured here: {baseline * 1e3:.1f} ms per frame wall, '
+          f'{cpu_baseline * 1e3:.1f} ms CPU; ratios are the figures)')
     _print_extra(report_extra)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
@@ -213,6 +233,8 @@ def run(args: argparse.Namespace) -> int:
                     'depth': stats.depth, 'nbytes': stats.nbytes},
             'ratios': {key: figures[key] / baseline for key, _ in rows},
             'seconds': figures,
+            'ratios_cpu': {key: cpu_figures[key] / cpu_baseline for key, _ in rows},
+            'seconds_cpu': cpu_figures,
             **report_extra,
         }
         args.json.write_text(json.dumps(report, indent=2) + '\n')
@@ -269,7 +291,11 @@ def _whole_frame_figures(args: argparse.Namespace, teach_params: Any, repeat_par
         make_teach, make_repeat, args.repeats)
     stats = taught.stats()
     frames['map'] = {'viewframes': stats.viewframes, 'entries': stats.entries}
-    extra: dict[str, Any] = {'frame_ratios': frames}
+    cpu = frames.pop('cpu')
+    extra: dict[str, Any] = {'frame_ratios': frames,
+                             'frame_ratios_cpu': {**cpu, 'map': frames['map'],
+                                                  'teach_frames': frames['teach_frames'],
+                                                  'repeat_frames': frames['repeat_frames']}}
     if args.scaling_viewframes > 0:
         scaling = benchmarks.scaling(teach_params.tree_config(),
                                      repeat_params.navigator_config(),
@@ -310,18 +336,20 @@ def _ros_figures(args: argparse.Namespace) -> dict[str, Any]:
 def _print_extra(extra: dict[str, Any]) -> None:
     """Print the whole-frame, scaling and memory figures."""
     frames = extra['frame_ratios']
-    ms = frames['ms']
     print(f'whole frames on a {frames["map"]["viewframes"]}-viewframe map '
-          f'({frames["teach_frames"]} teach, {frames["repeat_frames"]} repeat frames):')
-    print(f'{"teach frame (image in: ORB, compass, match, insert)":52s} '
-          f'{frames["teach_frame"]:10.3f}  ({ms["teach_frame"]:.1f} ms, bare ORB '
-          f'{ms["bare_orb_teach"]:.1f} ms)')
-    print(f'{"repeat frame (image in: ORB, compass, navigator)":52s} '
-          f'{frames["repeat_frame"]:10.3f}  ({ms["repeat_frame"]:.1f} ms, bare ORB '
-          f'{ms["bare_orb_repeat"]:.1f} ms)')
-    print(f'{"repeat frame p95":52s} {frames["repeat_frame_p95"]:10.3f}  '
-          f'({ms["repeat_frame_p95"]:.1f} ms; max {ms["repeat_frame_max"]:.1f} ms, first '
-          f'frame, localising, {ms["repeat_first_frame"]:.1f} ms)')
+          f'({frames["teach_frames"]} teach, {frames["repeat_frames"]} repeat frames), '
+          f'wall time and CPU time:')
+    for clock, figures in (('wall', frames), ('CPU ', extra['frame_ratios_cpu'])):
+        ms = figures['ms']
+        print(f'{"teach frame (image in: ORB, compass, match, insert)":52s} '
+              f'{figures["teach_frame"]:10.3f}  {clock} ({ms["teach_frame"]:.1f} ms, bare ORB '
+              f'{ms["bare_orb_teach"]:.1f} ms)')
+        print(f'{"repeat frame (image in: ORB, compass, navigator)":52s} '
+              f'{figures["repeat_frame"]:10.3f}  {clock} ({ms["repeat_frame"]:.1f} ms, '
+              f'bare ORB {ms["bare_orb_repeat"]:.1f} ms)')
+        print(f'{"repeat frame p95":52s} {figures["repeat_frame_p95"]:10.3f}  {clock} '
+              f'({ms["repeat_frame_p95"]:.1f} ms; max {ms["repeat_frame_max"]:.1f} ms, first '
+              f'frame, localising, {ms["repeat_first_frame"]:.1f} ms)')
     if 'ros' in extra:
         ros = extra['ros']
         print(f'through ROS (simulate + repeat, camera at {ros["rate_hz"]:g} Hz, '
