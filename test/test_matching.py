@@ -113,7 +113,8 @@ def test_an_index_subset_equals_the_index_of_the_subset(seed: int) -> None:
     subset, fresh = full.subset(keep), LandmarkIndex(query[keep], query_descriptors[keep])
     for name in ('bearings', 'words', 'order', 'azimuth', 'elevation', 'sorted_words'):
         np.testing.assert_array_equal(getattr(subset, name), getattr(fresh, name), name)
-    assert (subset.min_norm, subset.max_norm) == (fresh.min_norm, fresh.max_norm)
+    assert (subset.min_norm, subset.max_norm, subset.max_elevation) == \
+        (fresh.min_norm, fresh.max_norm, fresh.max_elevation)
     reference_index = LandmarkIndex(reference, reference_descriptors)
     for gate in (None, 2.0, 20.0):
         angle = None if gate is None else math.radians(gate)

@@ -213,6 +213,13 @@ def test_each_image_is_answered_at_once_by_a_command_carrying_its_stamp(
         assert (t.angular.x, t.angular.y, t.angular.z) == tuple(expected.angular)
         if index >= 1:
             assert state['state'] == 'following' and t.linear.x > 0.0, (state, t)
+        # ~/state: the images processed, and (node clock) the wait from the stamp to the
+        # start of processing; the clock stood still while processing
+        assert state['processed'] == index + 1
+        assert state['image_times']['processing_p99_ms'] == 0.0
+        if index == 0:
+            assert state['image_times']['wait_p50_ms'] == pytest.approx(
+                1e3 * clock - 1e-6 * image_stamp)
         clock += 0.4
     # the timer's commands carry the node clock, never an image's stamp
     timer = robot.command_at(clock)

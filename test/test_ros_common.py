@@ -302,3 +302,17 @@ def test_error_counter_counts_every_error_but_logs_throttled() -> None:
     every.record(ValueError('a'))
     every.record(ValueError('b'))
     assert logger.lines[-2:] == ['x failed (1 so far): a', 'x failed (2 so far): b']
+
+
+def test_image_times_keep_the_percentiles_of_the_last_images() -> None:
+    times = diagnostics.ImageTimes(window=100)
+    assert times.processed == 0 and all(math.isnan(v) for v in times.summary().values())
+    for i in range(150):       # the first 50 fall out of the window
+        times.add(wait_s=0.001 * i, processing_s=0.5 if i < 50 else 0.002)
+    summary = times.summary()
+    assert times.processed == 150
+    assert summary['wait_p50_ms'] == pytest.approx(99.5)
+    assert summary['wait_p99_ms'] == pytest.approx(148.01)
+    assert summary['processing_p50_ms'] == summary['processing_p99_ms'] == pytest.approx(2.0)
+    with pytest.raises(ValueError):
+        diagnostics.ImageTimes(window=0)

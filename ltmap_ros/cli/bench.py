@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 import statistics
 import sys
@@ -76,6 +77,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='--ros: length of the taught route [m] (default 30)')
     parser.add_argument('--ros-rate', type=float, default=10.0,
                         help='--ros: camera rate of the simulator [Hz] (default 10)')
+    parser.add_argument('--ros-busy-cores', type=int, default=0,
+                        help='--ros: keep this many cores busy (python busy loops) while '
+                             'measuring (default 0)')
 
 
 def _median_per_call(function: Callable[[Any], Any], inputs: list[Any],
@@ -244,8 +248,6 @@ def run(args: argparse.Namespace) -> int:
 def _whole_frame_figures(args: argparse.Namespace, teach_params: Any, repeat_params: Any,
                          camera: Any, orb: Any, mask: Any) -> dict[str, Any]:
     """Return ``frame_ratios`` and, unless switched off, ``scaling`` and ``memory``."""
-    import math
-
     import numpy as np
 
     from ltmap_ros import benchmarks
@@ -330,7 +332,7 @@ def _ros_figures(args: argparse.Namespace) -> dict[str, Any]:
         return measure_command_latency(LatencyRun(
             route_map, bag / 'camera.yaml', args.seed, 'random', args.ros_route_m,
             rate_hz=args.ros_rate, seconds=args.ros_seconds,
-            log_dir=Path(folder) / 'logs'), say)
+            log_dir=Path(folder) / 'logs', busy_cores=args.ros_busy_cores), say)
 
 
 def _print_extra(extra: dict[str, Any]) -> None:
@@ -356,7 +358,18 @@ def _print_extra(extra: dict[str, Any]) -> None:
               f'{ros["images"]} images in {ros["seconds"]:.0f} s): image stamp to /cmd_vel '
               f'p50 {ros["p50_ms"]:.1f} ms, p99 {ros["p99_ms"]:.1f} ms (max '
               f'{ros["max_ms"]:.0f} ms); {100 * ros["answered_fraction"]:.1f} % of the images '
-              f'answered; repeat {ros["final_state"]}')
+              f'answered; repeat {ros["final_state"]}; {ros.get("busy_cores", 0)} cores kept '
+              f'busy')
+        node = ros.get('node', {})
+        if node:
+            times = {key: math.nan if value is None else value
+                     for key, value in node.get('image_times', {}).items()}
+            print(f'  repeat node: {node["images"]} images received, {node["processed"]} '
+                  f'processed; from the stamp to the start of processing p50 '
+                  f'{times.get("wait_p50_ms", math.nan):.1f} / p99 '
+                  f'{times.get("wait_p99_ms", math.nan):.1f} ms, processing p50 '
+                  f'{times.get("processing_p50_ms", math.nan):.1f} / p99 '
+                  f'{times.get("processing_p99_ms", math.nan):.1f} ms')
     if 'scaling' in extra:
         scaling, memory = extra['scaling'], extra['memory']
         print(f'scaling (synthetic routes, {scaling["synthetic_map"]["viewframes"]} viewframes):')

@@ -65,17 +65,22 @@ def _words(descriptors: np.ndarray) -> np.ndarray:
 
 
 def _block_distances(query_words: np.ndarray, reference_words: np.ndarray) -> np.ndarray:
-    """Return the (n, m) uint16 Hamming distances of two word sets given word by word.
+    """Return the (n, m) Hamming distances of two word sets given word by word.
 
     :param query_words: (W, n) uint64, word ``k`` of every query descriptor in row ``k``.
     :param reference_words: (W, m) uint64.
-    :returns: the distances over the W words.
+    :returns: the distances over the W words: uint8 for up to 3 words (at most 192 bits
+        differ, and the narrower sums are faster), uint16 otherwise.
     """
-    n, m = query_words.shape[1], reference_words.shape[1]
-    total = np.zeros((n, m), dtype=np.uint16)
+    words, n, m = query_words.shape[0], query_words.shape[1], reference_words.shape[1]
+    total = np.zeros((n, m), dtype=np.uint8 if words <= 3 else np.uint16)
+    if words == 0:
+        return total
     scratch = np.empty((n, m), dtype=np.uint64)
+    np.bitwise_xor(query_words[0][:, None], reference_words[0][None, :], out=scratch)
+    np.bitwise_count(scratch, out=total)
     counts = np.empty((n, m), dtype=np.uint8)
-    for k in range(query_words.shape[0]):
+    for k in range(1, words):
         np.bitwise_xor(query_words[k][:, None], reference_words[k][None, :], out=scratch)
         np.bitwise_count(scratch, out=counts)
         total += counts
@@ -218,7 +223,7 @@ class LandmarkIndex:
     """
 
     __slots__ = ('bearings', 'words', 'order', 'azimuth', 'elevation', 'sorted_words',
-                 'min_norm', 'max_norm')
+                 'min_norm', 'max_norm', 'max_elevation')
 
     def __init__(self, bearings: np.ndarray, descriptors: np.ndarray) -> None:
         bearings = np.asarray(bearings, dtype=np.float64).reshape(-1, 3)
@@ -237,6 +242,7 @@ class LandmarkIndex:
         norms = np.sqrt(np.einsum('ij,ij->i', bearings, bearings))
         self.min_norm = float(norms.min()) if norms.size else 1.0
         self.max_norm = float(norms.max()) if norms.size else 1.0
+        self.max_elevation = _max_elevation(self.elevation)
 
     @classmethod
     def of(cls, viewframe: Viewframe) -> LandmarkIndex:
@@ -268,11 +274,17 @@ class LandmarkIndex:
         norms = np.sqrt(np.einsum('ij,ij->i', index.bearings, index.bearings))
         index.min_norm = float(norms.min()) if norms.size else 1.0
         index.max_norm = float(norms.max()) if norms.size else 1.0
+        index.max_elevation = _max_elevation(index.elevation)
         return index
 
     def __len__(self) -> int:
         """Return the number of landmarks N."""
         return int(self.order.shape[0])
+
+
+def _max_elevation(elevation: np.ndarray) -> float:
+    """Return the largest absolute elevation [rad] of a set (0 for an empty one)."""
+    return float(np.max(np.abs(elevation))) if elevation.size else 0.0
 
 
 def _candidate_gate(query: LandmarkIndex, reference: LandmarkIndex, max_angle: float) -> float:
@@ -291,15 +303,22 @@ def _candidate_gate(query: LandmarkIndex, reference: LandmarkIndex, max_angle: f
     return min(math.pi, math.acos(min(1.0, max(-1.0, threshold / scale))) + _ANGLE_MARGIN)
 
 
-def _azimuth_half_width(elevation: np.ndarray, gate: float) -> np.ndarray:
+def _azimuth_half_width(elevation: np.ndarray, gate: float,
+                        other_elevation: float = math.pi / 2.0) -> np.ndarray:
     """Return the largest azimuth difference [rad] of a bearing within ``gate`` of each one.
 
     From the haversine formula, ``hav(angle) >= cos(e1) cos(e2) hav(azimuth difference)``, and
-    the other bearing's elevation is at most ``|e1| + gate`` in magnitude. ``pi`` where every
-    azimuth can be within the gate (near the poles).
+    the other bearing's elevation is at most ``|e1| + gate`` in magnitude, and at most
+    ``other_elevation`` (the largest magnitude in the other set). ``pi`` where every azimuth can
+    be within the gate (near the poles).
+
+    :param elevation: (N,) elevations of one set [rad].
+    :param gate: angular gate [rad].
+    :param other_elevation: largest absolute elevation in the other set [rad].
     """
     half = math.sin(gate / 2.0)
-    lowest = np.cos(np.minimum(np.abs(elevation) + gate, math.pi / 2.0))
+    bound = min(other_elevation + _ANGLE_MARGIN, math.pi / 2.0)
+    lowest = np.cos(np.minimum(np.abs(elevation) + gate, bound))
     product = np.cos(elevation) * lowest
     ratio = np.divide(half, np.sqrt(np.maximum(product, 0.0)),
                       out=np.full(elevation.shape, 2.0), where=product > 0.0)
@@ -379,7 +398,7 @@ def gated_pairs(query: LandmarkIndex, reference: LandmarkIndex, max_hamming: int
             return q.astype(np.intp), r.astype(np.intp), d
         inside = _row_dots(query.bearings[q], reference.bearings[r]) >= _cos_gate(max_angle)
         return q[inside].astype(np.intp), r[inside].astype(np.intp), d[inside]
-    half_width = _azimuth_half_width(query.elevation, gate)
+    half_width = _azimuth_half_width(query.elevation, gate, reference.max_elevation)
     fraction = float(np.mean(np.minimum(half_width / math.pi, 1.0)))
     if fraction * m < 4.0 or fraction < _SPARSE_FRACTION:
         rows, columns, distances = _listed_candidates(query, reference, half_width, gate,
@@ -451,7 +470,7 @@ def _blocked_candidates(query: LandmarkIndex, reference: LandmarkIndex, half_wid
                 rows, columns = np.divmod(flat, r1 - r0)
                 rows_found.append(rows + q0)
                 columns_found.append(columns + r0)
-                distances_found.append(distances.reshape(-1)[flat])
+                distances_found.append(distances.reshape(-1)[flat].astype(np.uint16))
     if not rows_found:
         empty = np.zeros(0, dtype=np.intp)
         return empty, empty.copy(), np.zeros(0, dtype=np.uint16)

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import json
 import os
 from pathlib import Path
+import subprocess
+import sys
 import threading
 import time
 from typing import Any, Callable, cast
@@ -43,6 +45,8 @@ class LatencyRun:
     :param settle_s: images of the last ``settle_s`` [s] are not counted (their answers may
         still be on the way).
     :param repeat_overrides: extra repeat parameters.
+    :param busy_cores: this many busy loops (``python -c 'while True: pass'``, at the
+        default priority) run for the whole measurement: a machine with that many cores taken.
     """
 
     map_path: Path
@@ -56,6 +60,7 @@ class LatencyRun:
     startup_s: float = 120.0
     settle_s: float = 1.0
     repeat_overrides: tuple[tuple[str, Any], ...] = ()
+    busy_cores: int = 0
 
 
 class _Probe:
@@ -117,7 +122,10 @@ def measure_command_latency(run: LatencyRun,
     :returns: ``rate_hz``, ``p50_ms``, ``p99_ms``, ``answered_fraction``, ``max_ms``,
         ``images``, ``answered``, ``seconds`` (of images counted), ``final_state`` (the repeat
         node's state at the end), ``reception_timestamps`` (True if every receive time is the
-        middleware's).
+        middleware's), ``busy_cores``, and from the repeat node's ``~/state``: ``node``
+        (``images`` it received and ``processed`` from the first answer to the end, and
+        ``image_times``: p50 / p99 [ms] of the wait from an image's stamp to the start of its
+        processing and of the processing itself, over its last 200 images).
     :raises RuntimeError: if a node exits early or no image is answered within ``startup_s``.
     """
     say = progress or (lambda _: None)
@@ -125,6 +133,8 @@ def measure_command_latency(run: LatencyRun,
         ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST'), ('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4'),
         ('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp'))}
     os.environ.update(env)    # the probe in this process joins the same graph
+    busy = [subprocess.Popen([sys.executable, '-c', 'while True: pass'])
+            for _ in range(run.busy_cores)]
     probe = _Probe()
     group = ProcessGroup(Path(run.log_dir), env)
     try:
@@ -164,6 +174,8 @@ def measure_command_latency(run: LatencyRun,
                                    f'{run.log_dir}')
             time.sleep(0.1)
             first = first_answer()
+        with probe.lock:
+            at_first = dict(probe.state)
         say(f'first answer; counting images for {run.seconds:g} s')
         end = time.monotonic() + run.seconds
         while time.monotonic() < end:
@@ -191,9 +203,17 @@ def measure_command_latency(run: LatencyRun,
     finally:
         group.stop_all()
         probe.close()
+        for process in busy:
+            process.kill()
+            process.wait()
     figures.update({'rate_hz': float(run.rate_hz), 'seconds': 1e-9 * (last - first),
                     'final_state': state.get('state'),
-                    'reception_timestamps': clock_receipts == 0})
+                    'reception_timestamps': clock_receipts == 0,
+                    'busy_cores': run.busy_cores,
+                    'node': {'images': state.get('images', 0) - at_first.get('images', 0),
+                             'processed': state.get('processed', 0) -
+                             at_first.get('processed', 0),
+                             'image_times': state.get('image_times', {})}})
     return figures
 
 

@@ -37,7 +37,7 @@ from ltmap_ros.repeat import (controller_from_parameters, REPEAT_NODE_NAME, Repe
 from ltmap_ros.ros.checks import checked_topic
 from ltmap_ros.ros.conversions import (camera_size, image_to_gray, imu_yaw, json_message,
                                        make_twist, odometry_yaw, time_ns)
-from ltmap_ros.ros.diagnostics import ErrorCounter, flat_values
+from ltmap_ros.ros.diagnostics import ErrorCounter, flat_values, ImageTimes
 from ltmap_ros.ros.parameters import NodeParameters
 from ltmap_ros.ros.qos import command_qos, latched_qos, sensor_qos
 from ltmap_ros.ros.runner import run_node
@@ -115,6 +115,7 @@ class RepeatNode(Node):
         self._stamp_faults = ErrorCounter(self.get_logger(), 'checking stamps')
         self._images = 0
         self._commands = 0
+        self._times = ImageTimes()
         # an image waits for the compass reading of its own stamp, at most until the next
         # image (a yaw from another instant, while turning, is a heading error)
         # (image), stamps that jump, repeat or come from another clock are counted and
@@ -217,6 +218,7 @@ class RepeatNode(Node):
                 'image ignored'))
             return
         was = self._controller.state['state']
+        started = self._now()
         try:
             step = self._controller.add_image(gray, received, yaw)
         except Exception as error:  # noqa: BLE001 - count it, keep going
@@ -224,8 +226,7 @@ class RepeatNode(Node):
             return
         self._last_image_time = received
         self._stale = False
-        if step.state == 'following':
-            self._publish_homing(step.homing_base)
+        # the answer first: homing, ~/state and /diagnostics can wait
         if self._controller.running:
             self._publish_command(limited_command(self._controller.command_at(received),
                                                   self._controller.config), image_stamp)
@@ -233,6 +234,9 @@ class RepeatNode(Node):
             self._publish_command(VelocityCommand.zero(), image_stamp)
             self.get_logger().info(f'{step.state} (target {step.target}, goal {step.goal}, '
                                    f'similarity {step.similarity:.3g})')
+        self._times.add(started - 1e-9 * time_ns(image_stamp), self._now() - started)
+        if step.state == 'following':
+            self._publish_homing(step.homing_base)
         self._publish_state()
 
     # ------------------------------------------------------------------- commands
@@ -365,6 +369,7 @@ class RepeatNode(Node):
                 'direction': params.direction, 'running': self._controller.running,
                 'stale': self._stale, 'last_image_time': self._last_image_time,
                 'images': self._images, 'commands': self._commands,
+                'processed': self._times.processed, 'image_times': self._times.summary(),
                 'bad_images': self._bad_images.count, 'bad_compass': self._bad_compass.count,
                 'stamp_faults': dict(self._pairing.events),
                 'unknown_parameters': list(self._params.unknown),
