@@ -83,14 +83,21 @@ class StampPairing(Generic[T]):
     :param clock_offset: largest distance of an image stamp from the newest compass stamp
         that is not another clock [s]; None: no check.
     :param on_event: ``on_event(kind, text)`` for every counted event (e.g. a warning).
-    :raises ConfigError: for a negative wait, jump or offset, or an empty history.
+    :param supersede_lag: for a controller, which answers the newest image: an image that a
+        newer image releases (``max_wait``) before its own reading came is dropped instead of
+        released, counted in :attr:`superseded`, while the compass is merely late (its newest
+        reading at most ``supersede_lag`` older than the image) [s]. A compass that has stopped
+        (readings further behind) does not hold the images up: they are released as without
+        it. None: every image is released.
+    :raises ConfigError: for a negative wait, jump, offset or lag, or an empty history.
     """
 
     def __init__(self, max_wait: float | None = 0.5, history: int = 1000,
                  max_jump: float | None = None, clock_offset: float | None = None,
-                 on_event: Callable[[str, str], None] | None = None) -> None:
+                 on_event: Callable[[str, str], None] | None = None,
+                 supersede_lag: float | None = None) -> None:
         for name, value in (('max_wait', max_wait), ('max_jump', max_jump),
-                            ('clock_offset', clock_offset)):
+                            ('clock_offset', clock_offset), ('supersede_lag', supersede_lag)):
             if value is not None and not (math.isfinite(value) and value >= 0.0):
                 raise ConfigError(f'pairing {name} is {value} s; allowed: >= 0, or None')
         if history < 1:
@@ -98,7 +105,9 @@ class StampPairing(Generic[T]):
         self._max_wait_ns = _ns(max_wait)
         self._jump_ns = _ns(max_jump)
         self._offset_ns = _ns(clock_offset)
+        self._supersede_ns = _ns(supersede_lag)
         self._on_event = on_event
+        self.superseded = 0
         self._stamps: deque[int] = deque(maxlen=history)
         self._samples: deque[CompassSample] = deque(maxlen=history)
         self._pending: deque[tuple[int, T]] = deque()
@@ -182,9 +191,14 @@ class StampPairing(Generic[T]):
             return out + [(item, None)]
         self._pending.append((stamp_ns, item))
         newest = self._stamps[-1] if self._stamps else None
-        wait = self._max_wait_ns
+        wait, lag = self._max_wait_ns, self._supersede_ns
+
+        def superseded(stamp: int) -> bool:      # released by this image, the compass late
+            return lag is not None and newest is not None and newest < stamp <= newest + lag
+
         return out + self._release(lambda stamp: (newest is not None and stamp <= newest)
-                                   or (wait is not None and stamp_ns - stamp > wait))
+                                   or (wait is not None and stamp_ns - stamp > wait),
+                                   superseded)
 
     def flush(self) -> list[tuple[T, CompassSample | None]]:
         """Release every waiting image with the best reading there is (shutdown, save)."""
@@ -227,10 +241,19 @@ class StampPairing(Generic[T]):
             out.append((item, sample))
         return out
 
-    def _release(self, ready: Callable[[int], bool]) -> list[tuple[T, CompassSample | None]]:
+    def _release(self, ready: Callable[[int], bool],
+                 superseded: Callable[[int], bool] | None = None
+                 ) -> list[tuple[T, CompassSample | None]]:
+        """Release the waiting images from the oldest while ``ready(stamp)``.
+
+        :param superseded: ``superseded(stamp)``: drop that image instead (counted).
+        """
         out = []
         while self._pending and ready(self._pending[0][0]):
             stamp, item = self._pending.popleft()
+            if superseded is not None and superseded(stamp):
+                self.superseded += 1
+                continue
             out.append((item, self.latest(stamp)))
         return out
 

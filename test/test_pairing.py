@@ -55,3 +55,36 @@ def test_pairing_keeps_only_the_history_it_is_given() -> None:
     assert pairing.readings == 3
     assert pairing.latest(5) is None            # readings 0 and 10 were forgotten
     assert pairing.latest(25).stamp_ns == 20
+
+
+def test_an_image_superseded_while_the_compass_is_late_is_dropped_not_released() -> None:
+    ms = 1_000_000
+
+    def sample(t_ms: int) -> CompassSample:
+        return CompassSample(t_ms * ms, yaw=t_ms / 1000.0, position=None)
+
+    pairing: StampPairing[str] = StampPairing(max_wait=0.0, supersede_lag=0.25)
+    pairing.add_compass(sample(0))
+    assert pairing.add_image(100 * ms, 'a') == []
+    # b arrives before a's reading: a is stale (the compass is only 100 ms behind it)
+    assert pairing.add_image(200 * ms, 'b') == [] and pairing.superseded == 1
+    assert pairing.waiting == 1
+    assert [(item, s.stamp_ns) for item, s in pairing.add_compass(sample(200))] == \
+        [('b', 200 * ms)]
+    # a reading that came in time releases its image as always
+    pairing.add_compass(sample(300))
+    assert [item for item, _ in pairing.add_image(300 * ms, 'c')] == ['c']
+    # the compass stopped (last reading 300 ms): images 700 ms and more behind are released
+    # by the next image, with the last reading, as without the rule
+    assert pairing.add_image(1000 * ms, 'd') == []
+    released = pairing.add_image(1100 * ms, 'e')
+    assert [(item, s.stamp_ns) for item, s in released] == [('d', 300 * ms)]
+    assert pairing.superseded == 1
+    # without the rule the stale image is released (and processed)
+    plain: StampPairing[str] = StampPairing(max_wait=0.0)
+    plain.add_compass(sample(0))
+    plain.add_image(100 * ms, 'a')
+    assert [(item, s.stamp_ns) for item, s in plain.add_image(200 * ms, 'b')] == [('a', 0)]
+    assert plain.superseded == 0
+    with pytest.raises(ConfigError):
+        StampPairing(supersede_lag=-0.1)

@@ -365,7 +365,7 @@ def _print_extra(extra: dict[str, Any]) -> None:
             times = {key: math.nan if value is None else value
                      for key, value in node.get('image_times', {}).items()}
             print(f'  repeat node: {node["images"]} images received, {node["processed"]} '
-                  f'processed; from the stamp to the start of processing p50 '
+                  f'processed, {node.get("superseded", 0)} superseded; from the stamp to the start of processing p50 '
                   f'{times.get("wait_p50_ms", math.nan):.1f} / p99 '
                   f'{times.get("wait_p99_ms", math.nan):.1f} ms, processing p50 '
                   f'{times.get("processing_p50_ms", math.nan):.1f} / p99 '

@@ -123,7 +123,8 @@ def measure_command_latency(run: LatencyRun,
         ``images``, ``answered``, ``seconds`` (of images counted), ``final_state`` (the repeat
         node's state at the end), ``reception_timestamps`` (True if every receive time is the
         middleware's), ``busy_cores``, and from the repeat node's ``~/state``: ``node``
-        (``images`` it received and ``processed`` from the first answer to the end, and
+        (``images`` it received, ``processed`` and ``superseded`` (dropped: a newer image
+        overtook it) from the first answer to the end, and
         ``image_times``: p50 / p99 [ms] of the wait from an image's stamp to the start of its
         processing and of the processing itself, over its last 200 images).
     :raises RuntimeError: if a node exits early or no image is answered within ``startup_s``.
@@ -213,6 +214,8 @@ def measure_command_latency(run: LatencyRun,
                     'node': {'images': state.get('images', 0) - at_first.get('images', 0),
                              'processed': state.get('processed', 0) -
                              at_first.get('processed', 0),
+                             'superseded': state.get('superseded', 0) -
+                             at_first.get('superseded', 0),
                              'image_times': state.get('image_times', {})}})
     return figures
 

@@ -4,7 +4,11 @@ A thin shell over :class:`ltmap_ros.repeat.RepeatController`, the class ``ltmap 
 runs: loads ``map_path`` (pruned by ``prune_level`` / ``max_entries``), turns every camera image
 (and the compass: ``/odom`` or ``/imu`` yaw) into a velocity command. Each processed image is
 answered at once on ``/cmd_vel`` (TwistStamped or Twist) while running, a TwistStamped carrying
-that image's header stamp (latency = receive time minus the stamp). A timer at
+that image's header stamp (latency = receive time minus the stamp). It answers the newest
+image: the image subscription keeps one (best effort by default), and an image that a newer one
+overtook while its compass reading was merely late is dropped, not processed (``superseded`` in
+``~/state``, beside ``processed`` and ``image_times``: p50 / p99 of the wait from an image's
+stamp to its processing and of the processing, over the last 200 images). A timer at
 ``control_rate`` also publishes ``/cmd_vel``, stamped with the node clock: the latest command while
 following, zero on arrival, when lost, after ``~/stop``, and once the last image is older than
 ``image_timeout``; on shutdown (SIGINT/SIGTERM) one last zero, whose delivery it awaits for at
@@ -90,6 +94,10 @@ class RepeatNode(Node):
     # at once; a subscriber in another process acknowledges it on the writer's next heartbeat,
     # which Fast DDS sends every 3 s by default (measured: 2.6-3.0 s; in-process: at once).
     STOP_DELIVERY_S = 3.5
+    # An image overtaken by a newer one before its compass reading came is dropped while the
+    # compass is less than this late [s] (StampPairing supersede_lag); a compass further
+    # behind (stopped) does not hold the images up.
+    SUPERSEDE_LAG_S = 0.25
 
     def __init__(self, node_name: str = REPEAT_NODE_NAME, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
@@ -120,9 +128,11 @@ class RepeatNode(Node):
         # image (a yaw from another instant, while turning, is a heading error)
         # (image), stamps that jump, repeat or come from another clock are counted and
         # recovered from (StampPairing)
+        # a controller answers the newest image: one that a newer image overtook while its
+        # compass reading was merely late is dropped (counted: superseded), not processed
         self._pairing: StampPairing[tuple[Any, float]] = StampPairing(
             max_wait=0.0, max_jump=params.stamp_jump_s, clock_offset=params.clock_offset_s,
-            on_event=self._on_stamp_fault)
+            on_event=self._on_stamp_fault, supersede_lag=self.SUPERSEDE_LAG_S)
         self._stale = True
         self._was_running = False
         self._diagnosed = -math.inf
@@ -369,7 +379,8 @@ class RepeatNode(Node):
                 'direction': params.direction, 'running': self._controller.running,
                 'stale': self._stale, 'last_image_time': self._last_image_time,
                 'images': self._images, 'commands': self._commands,
-                'processed': self._times.processed, 'image_times': self._times.summary(),
+                'processed': self._times.processed, 'superseded': self._pairing.superseded,
+                'image_times': self._times.summary(),
                 'bad_images': self._bad_images.count, 'bad_compass': self._bad_compass.count,
                 'stamp_faults': dict(self._pairing.events),
                 'unknown_parameters': list(self._params.unknown),
