@@ -182,6 +182,14 @@ def test_bench_ros_matches_each_image_with_the_command_that_answers_it(
     assert figures['answered'] >= 0.5 * figures['images'], figures
     assert 0.0 < figures['p50_ms'] <= figures['p99_ms'] <= figures['max_ms'] < 5000.0, figures
     assert figures['reception_timestamps'], figures
+    # the node's side: every answered image was processed (the first one perhaps before the
+    # state the count starts from), and it timed them
+    node = figures['node']
+    assert figures['answered'] - 1 <= node['processed'] <= node['images'] + 1, figures
+    times = node['image_times']
+    assert 0.0 < times['processing_p50_ms'] <= times['processing_p99_ms'] < 5000.0, figures
+    assert 0.0 <= times['wait_p50_ms'] <= times['wait_p99_ms'] < 5000.0, figures
+    assert figures['busy_cores'] == 0 and node['superseded'] <= node['images']
 
 
 def test_prune_level_from_the_parameter_file_is_what_the_node_follows(

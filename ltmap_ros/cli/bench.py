@@ -6,7 +6,7 @@ the same ORB settings), so the numbers mean the same on a fast and a slow machin
 
     ltmap bench [--seed S] [--frames N] [--repeats R] [--json FILE]
                 [--frame-route-m M] [--frame-spacing-m D] [--scaling-viewframes V]
-                [--ros [--ros-seconds T] [--ros-route-m M] [--ros-rate HZ]]
+                [--ros [--ros-seconds T] [--ros-route-m M] [--ros-rate HZ] [--ros-busy-cores N]]
 
 Stages: rendering the synthetic world (the simulator must be cheaper than what it feeds), ORB
 landmark extraction with bearings, one teach step (match against the last viewframe, acquire,
@@ -365,7 +365,8 @@ def _print_extra(extra: dict[str, Any]) -> None:
             times = {key: math.nan if value is None else value
                      for key, value in node.get('image_times', {}).items()}
             print(f'  repeat node: {node["images"]} images received, {node["processed"]} '
-                  f'processed, {node.get("superseded", 0)} superseded; from the stamp to the start of processing p50 '
+                  f'processed, {node.get("superseded", 0)} superseded; from the stamp to '
+                  f'the start of processing p50 '
                   f'{times.get("wait_p50_ms", math.nan):.1f} / p99 '
                   f'{times.get("wait_p99_ms", math.nan):.1f} ms, processing p50 '
                   f'{times.get("processing_p50_ms", math.nan):.1f} / p99 '
