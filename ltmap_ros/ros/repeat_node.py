@@ -4,7 +4,11 @@ A thin shell over :class:`ltmap_ros.repeat.RepeatController`, the class ``ltmap 
 runs: loads ``map_path`` (pruned by ``prune_level`` / ``max_entries``), turns every camera image
 (and the compass: ``/odom`` or ``/imu`` yaw) into a velocity command. Each processed image is
 answered at once on ``/cmd_vel`` (TwistStamped or Twist) while running, a TwistStamped carrying
-that image's header stamp (latency = receive time minus the stamp). A timer at
+that image's header stamp (latency = receive time minus the stamp). It answers the newest
+image: the image subscription keeps one (best effort by default), and an image that a newer one
+overtook while its compass reading was merely late is dropped, not processed (``superseded`` in
+``~/state``, beside ``processed`` and ``image_times``: p50 / p99 of the wait from an image's
+stamp to its processing and of the processing, over the last 200 images). A timer at
 ``control_rate`` also publishes ``/cmd_vel``, stamped with the node clock: the latest command while
 following, zero on arrival, when lost, after ``~/stop``, and once the last image is older than
 ``image_timeout``; on shutdown (SIGINT/SIGTERM) one last zero, whose delivery it awaits for at
@@ -37,7 +41,7 @@ from ltmap_ros.repeat import (controller_from_parameters, REPEAT_NODE_NAME, Repe
 from ltmap_ros.ros.checks import checked_topic
 from ltmap_ros.ros.conversions import (camera_size, image_to_gray, imu_yaw, json_message,
                                        make_twist, odometry_yaw, time_ns)
-from ltmap_ros.ros.diagnostics import ErrorCounter, flat_values
+from ltmap_ros.ros.diagnostics import ErrorCounter, flat_values, ImageTimes
 from ltmap_ros.ros.parameters import NodeParameters
 from ltmap_ros.ros.qos import command_qos, latched_qos, sensor_qos
 from ltmap_ros.ros.runner import run_node
@@ -90,6 +94,10 @@ class RepeatNode(Node):
     # at once; a subscriber in another process acknowledges it on the writer's next heartbeat,
     # which Fast DDS sends every 3 s by default (measured: 2.6-3.0 s; in-process: at once).
     STOP_DELIVERY_S = 3.5
+    # An image overtaken by a newer one before its compass reading came is dropped while the
+    # compass is less than this late [s] (StampPairing supersede_lag); a compass further
+    # behind (stopped) does not hold the images up.
+    SUPERSEDE_LAG_S = 0.25
 
     def __init__(self, node_name: str = REPEAT_NODE_NAME, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
@@ -115,13 +123,16 @@ class RepeatNode(Node):
         self._stamp_faults = ErrorCounter(self.get_logger(), 'checking stamps')
         self._images = 0
         self._commands = 0
+        self._times = ImageTimes()
         # an image waits for the compass reading of its own stamp, at most until the next
         # image (a yaw from another instant, while turning, is a heading error)
         # (image), stamps that jump, repeat or come from another clock are counted and
         # recovered from (StampPairing)
+        # a controller answers the newest image: one that a newer image overtook while its
+        # compass reading was merely late is dropped (counted: superseded), not processed
         self._pairing: StampPairing[tuple[Any, float]] = StampPairing(
             max_wait=0.0, max_jump=params.stamp_jump_s, clock_offset=params.clock_offset_s,
-            on_event=self._on_stamp_fault)
+            on_event=self._on_stamp_fault, supersede_lag=self.SUPERSEDE_LAG_S)
         self._stale = True
         self._was_running = False
         self._diagnosed = -math.inf
@@ -217,6 +228,7 @@ class RepeatNode(Node):
                 'image ignored'))
             return
         was = self._controller.state['state']
+        started = self._now()
         try:
             step = self._controller.add_image(gray, received, yaw)
         except Exception as error:  # noqa: BLE001 - count it, keep going
@@ -224,8 +236,7 @@ class RepeatNode(Node):
             return
         self._last_image_time = received
         self._stale = False
-        if step.state == 'following':
-            self._publish_homing(step.homing_base)
+        # the answer first: homing, ~/state and /diagnostics can wait
         if self._controller.running:
             self._publish_command(limited_command(self._controller.command_at(received),
                                                   self._controller.config), image_stamp)
@@ -233,6 +244,9 @@ class RepeatNode(Node):
             self._publish_command(VelocityCommand.zero(), image_stamp)
             self.get_logger().info(f'{step.state} (target {step.target}, goal {step.goal}, '
                                    f'similarity {step.similarity:.3g})')
+        self._times.add(started - 1e-9 * time_ns(image_stamp), self._now() - started)
+        if step.state == 'following':
+            self._publish_homing(step.homing_base)
         self._publish_state()
 
     # ------------------------------------------------------------------- commands
@@ -365,6 +379,8 @@ class RepeatNode(Node):
                 'direction': params.direction, 'running': self._controller.running,
                 'stale': self._stale, 'last_image_time': self._last_image_time,
                 'images': self._images, 'commands': self._commands,
+                'processed': self._times.processed, 'superseded': self._pairing.superseded,
+                'image_times': self._times.summary(),
                 'bad_images': self._bad_images.count, 'bad_compass': self._bad_compass.count,
                 'stamp_faults': dict(self._pairing.events),
                 'unknown_parameters': list(self._params.unknown),
