@@ -21,18 +21,10 @@ from typing import Any
 import numpy as np
 
 from ltmap_ros.core.errors import ConfigError
+from ltmap_ros.synth.indoor import check_pair as _check_pair, FloorPlan, IndoorConfig
 from ltmap_ros.synth.route import check_range, make_route, Route, RouteConfig
 
 SKY = -1  # landmark id of skyline features (they belong to no board)
-
-
-def _check_pair(name: str, pair: tuple[float, float], low: float, high: float = math.inf) -> None:
-    if not (isinstance(pair, tuple) and len(pair) == 2):
-        raise ConfigError(f'{name} must be a (min, max) pair, got {pair!r}')
-    check_range(f'{name}[0]', pair[0], low, high)
-    check_range(f'{name}[1]', pair[1], low, high)
-    if pair[0] > pair[1]:
-        raise ConfigError(f'{name} must have min <= max, got {pair!r}')
 
 
 @dataclass(frozen=True)
@@ -68,6 +60,9 @@ class BoardBand:
                               f'{self.kind!r}')
 
 
+WORLD_KINDS = ('street', 'indoor')
+
+
 def _default_bands() -> tuple[BoardBand, ...]:
     return (
         BoardBand(45.0, (2.0, 8.0), (1.0, 2.4), (1.0, 2.2), (0.0, 1.2)),
@@ -76,6 +71,15 @@ def _default_bands() -> tuple[BoardBand, ...]:
         BoardBand(25.0, (8.0, 25.0), (2.0, 5.0), (2.0, 4.0), (0.0, 2.0), face_route=True),
         BoardBand(12.0, (25.0, 70.0), (6.0, 14.0), (6.0, 16.0), (0.0, 0.0), face_route=True,
                   kind='facade'),
+    )
+
+
+def _indoor_bands() -> tuple[BoardBand, ...]:
+    # furniture: cabinets, shelves and posters on stands, and pillars in the halls
+    return (
+        BoardBand(30.0, (1.5, 5.7), (0.5, 1.6), (0.6, 2.0), (0.0, 0.6), face_route=True),
+        BoardBand(8.0, (1.8, 5.7), (0.3, 0.5), (2.5, 3.5), (0.0, 0.0), face_route=True,
+                  kind='post'),
     )
 
 
@@ -106,6 +110,12 @@ class WorldConfig:
     :param ground_tile_texels: side of the (repeating) ground texture tile [texels]
     :param haze_gray: gray the ground fades to towards the horizon [-]
     :param haze_distance_m: distance at which the ground is 63 % haze [m]
+    :param kind: ``'street'`` (boards of ``bands`` along the route, a skyline of buildings) or
+        ``'indoor'`` (walls of ``indoor``'s floor plan; ``bands`` is the furniture between the
+        route and the walls; see :mod:`ltmap_ros.synth.indoor`)
+    :param indoor: the floor plan of the indoor kind (unused by the street)
+    :param skyline_buildings: draw the skyline's buildings (their corners and windows are
+        features at infinity); without them the sky is plain and featureless
     """
 
     bands: tuple[BoardBand, ...] = field(default_factory=_default_bands)
@@ -129,8 +139,16 @@ class WorldConfig:
     ground_tile_texels: int = 512
     haze_gray: float = 165.0
     haze_distance_m: float = 45.0
+    kind: str = 'street'
+    indoor: IndoorConfig = field(default_factory=IndoorConfig)
+    skyline_buildings: bool = True
 
     def __post_init__(self) -> None:
+        if self.kind not in WORLD_KINDS:
+            raise ConfigError(f'world kind must be one of {WORLD_KINDS}, got {self.kind!r}')
+        if not isinstance(self.indoor, IndoorConfig):
+            raise ConfigError(f'WorldConfig.indoor must be an IndoorConfig, got '
+                              f'{self.indoor!r}')
         if not self.bands or not all(isinstance(b, BoardBand) for b in self.bands):
             raise ConfigError('WorldConfig.bands must be a non-empty tuple of BoardBand')
         check_range('margin_m', self.margin_m, 0.0, 1000.0)
@@ -158,6 +176,22 @@ class WorldConfig:
         check_range('haze_distance_m', self.haze_distance_m, 0.0, 1e6, low_open=True)
 
 
+def world_config(kind: str = 'street') -> WorldConfig:
+    """Return the contents of a world kind.
+
+    :param kind: ``'street'`` (the default :class:`WorldConfig`: boards, posts and facades at
+        every range, a skyline) or ``'indoor'`` (corridors and halls with walls 1.5-6 m from
+        the route, furniture, a plain sky and no skyline: no landmark at infinity, few far)
+    :raises ConfigError: for another kind
+    """
+    if kind == 'street':
+        return WorldConfig()
+    if kind == 'indoor':
+        return WorldConfig(bands=_indoor_bands(), margin_m=IndoorConfig().end_wall_m,
+                           route_clearance_m=1.2, kind='indoor', skyline_buildings=False)
+    raise ConfigError(f'world kind must be one of {WORLD_KINDS}, got {kind!r}')
+
+
 @dataclass(frozen=True, eq=False)
 class Board:
     """A flat, double-sided, textured rectangle standing upright.
@@ -171,7 +205,7 @@ class Board:
     :param axis_u: (3,) horizontal unit vector along the width
     :param width: [m]
     :param height: [m]
-    :param kind: ``'board'``, ``'post'`` or ``'facade'``
+    :param kind: ``'board'``, ``'post'``, ``'facade'`` or ``'wall'`` (an indoor wall panel)
     :param textures: (front, back): each a tuple of mip levels, uint8, level 0 the finest
     :param features: (front, back): (k, 2) ``(s, v)`` [m] of the blob centres on that side,
         in the front side's board coordinates
@@ -370,6 +404,7 @@ class World:
         self.seed = int(seed)
         streams = [np.random.default_rng(s)
                    for s in np.random.SeedSequence([self.seed, 0x5EED]).spawn(3)]
+        self.floor_plan: FloorPlan | None = None  # the indoor kind's (set by _make_indoor)
         self.boards: list[Board] = self._make_boards(streams[0])
         self.skyline: Skyline = self._make_skyline(streams[1])
         self.ground: Ground = self._make_ground(streams[2])
@@ -392,6 +427,8 @@ class World:
     # ---------------------------------------------------------------- boards
 
     def _make_boards(self, rng: np.random.Generator) -> list[Board]:
+        if self.config.kind == 'indoor':
+            return self._make_indoor(rng)
         config = self.config
         route = self.route
         margin = config.margin_m
@@ -425,6 +462,57 @@ class World:
                 center = np.array([xy[0], xy[1], bottom + height / 2])
                 # the front normal points along `facing`: axis_u is it turned by -90 deg
                 axis_u = np.array([math.sin(facing), -math.cos(facing), 0.0])
+                boards.append(self._make_board(rng, len(boards), center, axis_u, width,
+                                               height, band.kind))
+                placed += 1
+        return boards
+
+    def _make_indoor(self, rng: np.random.Generator) -> list[Board]:
+        """Return the walls of the floor plan, then the furniture of ``bands`` inside them."""
+        config = self.config
+        route = self.route
+        plan = FloorPlan(route, config.indoor, rng, config.route_clearance_m)
+        self.floor_plan = plan
+        boards: list[Board] = []
+        for panel in plan.panels:
+            along = panel.b - panel.a
+            width = float(np.linalg.norm(along))
+            axis_u = np.array([along[0] / width, along[1] / width, 0.0])
+            middle = (panel.a + panel.b) / 2
+            if np.dot(np.cross([0.0, 0.0, 1.0], axis_u)[:2], panel.toward - middle) < 0:
+                axis_u = -axis_u  # the front faces the route
+            center = np.array([middle[0], middle[1], panel.height_m / 2])
+            boards.append(self._make_board(rng, len(boards), center, axis_u, width,
+                                           panel.height_m, 'wall'))
+        margin = config.margin_m
+        gap = config.indoor.furniture_wall_gap_m
+        span = route.length + 2 * margin
+        for band in config.bands:
+            count = int(round(band.count_per_100m * span / 100.0))
+            placed = 0
+            for _ in range(20 * count):
+                if placed >= count:
+                    break
+                s = rng.uniform(-margin, route.length + margin)
+                side = 1.0 if rng.random() < 0.5 else -1.0
+                lateral = rng.uniform(*band.distance_m)
+                xy = plan.offset(s, side, lateral)
+                width = rng.uniform(*band.width_m)
+                height = rng.uniform(*band.height_m)
+                bottom = rng.uniform(*band.bottom_m)
+                foot = route.xy_at(s, extrapolate=True)
+                facing = math.atan2(foot[1] - xy[1], foot[0] - xy[0])
+                if band.face_route:
+                    facing += rng.uniform(-math.pi / 4, math.pi / 4)
+                else:
+                    facing = rng.uniform(-math.pi, math.pi)
+                axis_u = np.array([math.sin(facing), -math.cos(facing), 0.0])
+                ends = np.array([xy + width / 2 * axis_u[:2], xy - width / 2 * axis_u[:2]])
+                if lateral > float(plan.wall_distance(s, side)[0]) - gap \
+                        or not plan.inside(ends, gap).all() \
+                        or plan.footprint_clearance(ends[0], ends[1]) < config.route_clearance_m:
+                    continue
+                center = np.array([xy[0], xy[1], bottom + height / 2])
                 boards.append(self._make_board(rng, len(boards), center, axis_u, width,
                                                height, band.kind))
                 placed += 1
@@ -471,7 +559,7 @@ class World:
         highest_row = horizon_row
         azimuth = rng.uniform(0.0, 2 * math.pi)
         end = azimuth + 2 * math.pi - config.building_gap[0]
-        while True:
+        while config.skyline_buildings:
             width = rng.uniform(*config.building_width)
             if azimuth + width > end:
                 break
