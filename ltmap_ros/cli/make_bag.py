@@ -15,6 +15,7 @@ import time
 from typing import TextIO
 
 ROUTE_CHOICES = ('random', 'straight', 's_curve')
+WORLD_CHOICES = ('street', 'indoor')  # synth.world.WORLD_KINDS, without importing numpy
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -28,6 +29,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'CSV/YAML file of x, y waypoints [m] (default random)')
     parser.add_argument('--length-m', type=float, default=100.0,
                         help='route length [m] (default 100)')
+    parser.add_argument('--world', choices=WORLD_CHOICES, default='street',
+                        help='world kind: street (boards at every range, a skyline) or indoor '
+                             '(corridors and halls, walls 1.5-6 m away, no skyline); '
+                             'default street')
     parser.add_argument('--rate', type=float, default=10.0, metavar='HZ',
                         help='camera rate [Hz] (default 10)')
     parser.add_argument('--state-rate', type=float, default=50.0, metavar='HZ',
@@ -107,14 +112,16 @@ def run(args: argparse.Namespace) -> int:
         route_file=str(route_file) if route_file else None, length_m=args.length_m,
         rate_hz=args.rate, state_rate_hz=args.state_rate, speed_m_s=args.speed,
         compressed=args.compressed, compression=args.compression, camera_scale=args.scale,
-        max_frames=args.frames, noise_std=args.noise, blur_sigma_px=args.blur)
+        max_frames=args.frames, noise_std=args.noise, blur_sigma_px=args.blur,
+        world=args.world)
     camera = args.camera if args.camera is not None else default_camera_yaml()
     progress = None if args.quiet else ProgressBar(sys.stderr, f'make-bag {args.out.name}:')
     summary = write_synthetic_bag(args.out, config, camera, progress)
     report = {'bag': str(summary.path), 'frames': summary.frames, 'topics': summary.counts,
               'duration_s': round(summary.duration_s, 6),
               'route_length_m': round(summary.route_length_m, 6),
-              'distance_m': round(summary.distance_m, 6), 'seed': args.seed}
+              'distance_m': round(summary.distance_m, 6), 'seed': args.seed,
+              'world': args.world}
     if args.json:
         print(json.dumps(report, indent=2))
     else:

@@ -5,7 +5,8 @@ One run::
     ltmap repeat-sim --map route.ltmap --seed S [--reverse] [--json FILE] [--out PNG]
                      [--prune-level K | --entries-fraction F]
 
-``S`` is the seed ``ltmap make-bag`` was given: it fixes the world and the route. The robot
+``S`` is the seed ``ltmap make-bag`` was given: it fixes the world and the route (``--world
+street|indoor`` the world kind, as given to make-bag). The robot
 starts at the route's start (or its end with ``--reverse``, heading for the start) and is driven
 by the same :class:`~ltmap_ros.repeat.RepeatController` as the ``repeat`` node.
 
@@ -18,7 +19,10 @@ forwards and in reverse, whole, pruned to ``--entries-fraction`` of its entries 
 ``--prune-levels``; it writes ``results.json`` and ``table.md`` into the work folder. ``-t``
 overrides a teach parameter of the batch's maps. The JSON of a run (``--json``, and each
 element of ``results.json``) also gives the repeated map's ``prune_level``, ``map_bytes``,
-``route_length_m``, ``bytes_per_100m``, ``depth`` and ``flat_entries``.
+``route_length_m``, ``bytes_per_100m``, ``depth`` and ``flat_entries``, the ``world`` kind,
+and ``landmark_range_m``: the true range distribution (``p10``, ``p50``, ``p90`` of the finite
+ranges [m], ``sky_fraction``, ``ground_fraction``, ``count``) of the whole taught map's
+landmarks, every viewframe's cast from its taught position into the world.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from pathlib import Path
 import sys
 from typing import Any
 
+from ltmap_ros.cli.make_bag import WORLD_CHOICES
 from ltmap_ros.core.errors import ConfigError
 
 
@@ -60,6 +65,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='route length given to make-bag [m] (default 100)')
     parser.add_argument('--route', default='random',
                         help='route kind given to make-bag (random, straight, s_curve)')
+    parser.add_argument('--world', choices=WORLD_CHOICES, default='street',
+                        help='world kind given to make-bag (street or indoor; default street)')
     parser.add_argument('--rate', type=float, default=5.0,
                         help='camera and control rate of the simulation [Hz] (default 5)')
     parser.add_argument('--start-offset', type=float, default=0.0,
@@ -113,7 +120,7 @@ def batch_config(args: argparse.Namespace) -> Any:
     if any(level < 1 for level in levels):
         raise ConfigError(f'--prune-levels {args.prune_levels!r}: levels are >= 1')
     return BatchConfig(
-        length_m=args.length_m, route=args.route, bag_rate=args.bag_rate,
+        length_m=args.length_m, route=args.route, world=args.world, bag_rate=args.bag_rate,
         bag_speed=args.bag_speed, teach_params=args.teach_params,
         teach_overrides=list(args.teach_overrides), params=args.params,
         overrides=parse_overrides(args.overrides), prune_level=args.prune_level,
@@ -146,7 +153,8 @@ def run(args: argparse.Namespace) -> int:
                        progress=not args.quiet and sys.stderr.isatty(), localise=args.localise,
                        start_at=args.start_at,
                        odom_yaw_offset=math.radians(args.odom_yaw_offset_deg),
-                       kidnap_at=args.kidnap_at_m, kidnap_by=args.kidnap_by_m)
+                       kidnap_at=args.kidnap_at_m, kidnap_by=args.kidnap_by_m,
+                       world_kind=args.world)
     print(f'repeat-sim: {"arrived" if summary["arrived"] else "NOT arrived"} '
           f'({summary["state"]}), goal error {summary["goal_error_m"]:.2f} m, mean deviation '
           f'{summary["mean_path_deviation_m"]:.2f} m, lateral RMS {summary["lateral_rms_m"]:.2f} '

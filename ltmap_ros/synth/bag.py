@@ -47,6 +47,8 @@ class SyntheticBagConfig:
     :param camera_height_m: camera centre above ``base_link`` [m]
     :param image_topic: topic of the images
     :param frame_id: ``header.frame_id`` of the images
+    :param world: world kind, ``'street'`` or ``'indoor'`` (:func:`ltmap_ros.synth.world.
+        world_config`; ``ltmap repeat-sim --world`` takes the same one)
     """
 
     seed: int = 0
@@ -67,9 +69,13 @@ class SyntheticBagConfig:
     camera_height_m: float = 0.8
     image_topic: str = '/camera/image_raw'
     frame_id: str = 'camera'
+    world: str = 'street'
 
     def __post_init__(self) -> None:
         from ltmap_ros.synth.route import ROUTE_KINDS, check_range
+        from ltmap_ros.synth.world import WORLD_KINDS
+        if self.world not in WORLD_KINDS:
+            raise ConfigError(f'world kind must be one of {WORLD_KINDS}, got {self.world!r}')
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ConfigError(f'seed must be an integer >= 0, got {self.seed!r}')
         if self.route_kind not in ROUTE_KINDS:
@@ -165,7 +171,7 @@ def write_synthetic_bag(out: str | Path, config: SyntheticBagConfig,
     from ltmap_ros.bag import messages
     from ltmap_ros.synth.render import Renderer, RenderOptions
     from ltmap_ros.synth.route import RouteConfig, load_route
-    from ltmap_ros.synth.world import World
+    from ltmap_ros.synth.world import World, world_config
     from ltmap_ros.vision.camera import camera_to_dict, load_camera
 
     out = Path(out)
@@ -179,9 +185,9 @@ def write_synthetic_bag(out: str | Path, config: SyntheticBagConfig,
         route = load_route(config.route_file)
         if route.length > config.length_m:
             route = load_route(config.route_file, length_m=config.length_m)
-        world = World.from_seed(config.seed, route=route)
+        world = World.from_seed(config.seed, world_config(config.world), route=route)
     else:
-        world = World.from_seed(config.seed, route_config=RouteConfig(
+        world = World.from_seed(config.seed, world_config(config.world), RouteConfig(
             kind=config.route_kind, length_m=config.length_m))
     route = world.route
     renderer = Renderer(world, camera, RenderOptions(
@@ -196,7 +202,8 @@ def write_synthetic_bag(out: str | Path, config: SyntheticBagConfig,
     image_type = messages.COMPRESSED_IMAGE if config.compressed else messages.IMAGE
     custom = {'ltmap_ros.synthetic.seed': str(config.seed),
               'ltmap_ros.synthetic.route': config.route_file or config.route_kind,
-              'ltmap_ros.synthetic.length_m': f'{route.length:.6f}'}
+              'ltmap_ros.synthetic.length_m': f'{route.length:.6f}',
+              'ltmap_ros.synthetic.world': config.world}
     base_ns = config.start_time_ns
 
     def pose_and_motion(t: float) -> tuple[Any, float, float, float]:

@@ -48,6 +48,7 @@ class BatchConfig:
 
     :param length_m: route length of the bags [m].
     :param route: route kind of the bags (``random``, ``straight``, ``s_curve``).
+    :param world: world kind of the bags and the repeats (``street``, ``indoor``).
     :param bag_rate: camera rate of the bags [Hz] (None: make-bag's default).
     :param bag_speed: cruising speed of the bags [m/s] (None: make-bag's default).
     :param teach_params: teach parameter file (None: the package's config/teach.yaml).
@@ -71,6 +72,7 @@ class BatchConfig:
 
     length_m: float = 100.0
     route: str = 'random'
+    world: str = 'street'
     bag_rate: float | None = None
     bag_speed: float | None = None
     teach_params: Path | None = None
@@ -122,7 +124,8 @@ def make_bag(bag: Path, seed: int, config: BatchConfig) -> None:
     if config.bag_speed is not None:
         options['speed_m_s'] = config.bag_speed
     write_synthetic_bag(bag, SyntheticBagConfig(seed=seed, route_kind=config.route,
-                                                length_m=config.length_m, **options),
+                                                length_m=config.length_m, world=config.world,
+                                                **options),
                         default_camera_yaml())
 
 
@@ -176,7 +179,8 @@ def _seed_job(job: tuple[int, str, BatchConfig]) -> list[dict[str, Any]]:
                            config.start_yaw, config.time_factor,
                            workdir / f'run_{seed}_{slug}.png', start_at=config.start_at,
                            odom_yaw_offset=config.odom_yaw_offset,
-                           kidnap_at=config.kidnap_at, kidnap_by=config.kidnap_by)
+                           kidnap_at=config.kidnap_at, kidnap_by=config.kidnap_by,
+                           world_kind=config.world)
         summary.update({'variant': name, 'prepare_s': prepared})
         results.append(summary)
         print(f'seed {seed} {name}: {"arrived" if summary["arrived"] else "FAILED"} '

@@ -448,12 +448,16 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
              out_png: Path | None = None, progress: bool = False,
              localise: bool = False, start_at: float | None = None,
              odom_yaw_offset: float = 0.0, kidnap_at: float | None = None,
-             kidnap_by: float = 10.0) -> dict[str, Any]:
+             kidnap_by: float = 10.0, world_kind: str = 'street') -> dict[str, Any]:
     """Run one closed-loop repeat of a map in the world of ``seed``; return the JSON summary.
 
     The summary holds ``arrived``, ``goal_error_m``, ``mean_path_deviation_m``, ``frames``,
-    ``lost_frames`` (see :class:`RepeatSimResult`) and the map's
-    size (``viewframes``, ``entries``, ``entries_fraction`` of the loaded map).
+    ``lost_frames`` (see :class:`RepeatSimResult`), the map's
+    size (``viewframes``, ``entries``, ``entries_fraction`` of the loaded map), and
+    ``landmark_range_m``: the true range distribution of the whole taught map's landmarks
+    (every viewframe's, cast from its taught position into the world:
+    :func:`ltmap_ros.synth.ranges.range_summary`; it assumes the map was taught with the
+    bag's odometry or IMU compass, whose frame is the world's).
 
     :param localise: let the navigator localise the robot; otherwise (and unless the
         parameters name a ``start``) it is told it starts at the route's first viewframe (the
@@ -464,6 +468,7 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
         run's [rad] (see :class:`RepeatSimConfig`).
     :param kidnap_at: teleport the robot once it has driven this far [m] ...
     :param kidnap_by: ... this far along the route [m] (see :class:`RepeatSimConfig`).
+    :param world_kind: world kind given to make-bag (``'street'``, ``'indoor'``).
     """
     import dataclasses
 
@@ -473,9 +478,10 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
     from ltmap_ros.params import load_parameters
     from ltmap_ros.repeat import controller_from_parameters, REPEAT_NODE_NAME, RepeatParameters
     from ltmap_ros.synth.kinematics import DifferentialDrive, DriveLimits, Holonomic3D
+    from ltmap_ros.synth.ranges import map_landmark_ranges, range_summary
     from ltmap_ros.synth.render import Renderer, RenderOptions
     from ltmap_ros.synth.route import RouteConfig
-    from ltmap_ros.synth.world import World
+    from ltmap_ros.synth.world import World, world_config
     from ltmap_ros.vision.camera import load_camera
 
     values = dict(overrides or {})
@@ -498,7 +504,8 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
         localise = True
     if not localise and params.start < 0:
         params = dataclasses.replace(params, start=len(tree) - 1 if reverse else 0)
-    world = World.from_seed(seed, route_config=RouteConfig(kind=route_kind, length_m=length_m))
+    world = World.from_seed(seed, world_config(world_kind),
+                            RouteConfig(kind=route_kind, length_m=length_m))
     params = dataclasses.replace(params,
                                  camera_yaml=str(params.resolve_camera_yaml(map_path.parent)))
     camera_model = load_camera(params.camera_yaml)
@@ -531,7 +538,7 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
         print('', file=sys.stderr)
     stats = tree.stats()
     summary = result.summary()
-    summary.update({'seed': seed, 'reverse': reverse, 'start_at': start_at,
+    summary.update({'seed': seed, 'world': world_kind, 'reverse': reverse, 'start_at': start_at,
                     'localisations': int(controller.localised_count),
                     'odom_yaw_offset_deg': math.degrees(odom_yaw_offset),
                     'start_offset_m': start_offset, 'start_yaw_deg': math.degrees(start_yaw),
@@ -541,6 +548,8 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
                     'depth': int(stats.depth), 'budget_strategy': params.budget_strategy,
                     'wall_time_s': time.perf_counter() - started})
     summary.update(repeated_map_report(tree, full, params.prune_level))
+    summary['landmark_range_m'] = range_summary(*map_landmark_ranges(
+        full, world, RenderOptions().camera_offset_m[2]))
     if out_png is not None:
         Path(out_png).parent.mkdir(parents=True, exist_ok=True)
         leaves = np.array([leaf.position[:2] for leaf in tree.leaves()
