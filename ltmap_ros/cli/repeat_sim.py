@@ -100,6 +100,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     batch.add_argument('--prune-levels', default=None, metavar='K,K',
                        help='batch mode: also repeat the map pruned to each of these tree '
                             "levels, both ways (e.g. '2,3')")
+    batch.add_argument('--whole-only', action='store_true',
+                       help='batch mode: repeat only the whole map, forwards and in reverse '
+                            '(no --entries-fraction or --prune-levels variant)')
     batch.add_argument('--bag-rate', type=float, default=None,
                        help='batch mode: --rate given to make-bag [Hz]')
     batch.add_argument('--bag-speed', type=float, default=None,
@@ -119,6 +122,8 @@ def batch_config(args: argparse.Namespace) -> Any:
     levels = tuple(parse_seeds(args.prune_levels)) if args.prune_levels else ()
     if any(level < 1 for level in levels):
         raise ConfigError(f'--prune-levels {args.prune_levels!r}: levels are >= 1')
+    if args.whole_only and levels:
+        raise ConfigError('--whole-only repeats the whole map only: drop --prune-levels')
     return BatchConfig(
         length_m=args.length_m, route=args.route, world=args.world, bag_rate=args.bag_rate,
         bag_speed=args.bag_speed, teach_params=args.teach_params,
@@ -129,7 +134,7 @@ def batch_config(args: argparse.Namespace) -> Any:
         start_offset=args.start_offset, start_yaw=math.radians(args.start_yaw_deg),
         time_factor=args.time_factor, start_at=args.start_at,
         odom_yaw_offset=math.radians(args.odom_yaw_offset_deg), kidnap_at=args.kidnap_at_m,
-        kidnap_by=args.kidnap_by_m)
+        kidnap_by=args.kidnap_by_m, whole_only=args.whole_only)
 
 
 def run(args: argparse.Namespace) -> int:

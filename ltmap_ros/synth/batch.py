@@ -27,9 +27,13 @@ VARIANTS = (('forward', False, None), ('forward, pruned', False, 'fraction'),
 def variants(config: BatchConfig) -> list[tuple[str, bool, str | int | None]]:
     """Return the runs of a seed: :data:`VARIANTS`, then each of ``config.prune_levels``.
 
+    With ``config.whole_only`` only the whole map, forwards and in reverse.
+
     :returns: ``(name, reverse, pruned)``; ``pruned`` is None (whole map), ``'fraction'`` or
         a prune level.
     """
+    if config.whole_only:
+        return [variant for variant in VARIANTS if variant[2] is None]
     levels = [(f'{way}, level {level}', way == 'reverse', level)
               for level in config.prune_levels for way in ('forward', 'reverse')]
     return list(VARIANTS) + levels
@@ -68,6 +72,7 @@ class BatchConfig:
         [rad].
     :param kidnap_at: teleport the robot once it has driven this far [m] (None: never) ...
     :param kidnap_by: ... this far along the route [m].
+    :param whole_only: repeat only the whole map (forwards and in reverse), no pruned variant.
     """
 
     length_m: float = 100.0
@@ -91,6 +96,7 @@ class BatchConfig:
     odom_yaw_offset: float = 0.0
     kidnap_at: float | None = None
     kidnap_by: float = 10.0
+    whole_only: bool = False
 
 
 def parse_seeds(text: str) -> list[int]:
