@@ -20,6 +20,10 @@
     route_kind: random
     # Route length [m]. (float, [1.0, 10000.0], read-only)
     route_length_m: 100.0
+    # World kind: street (boards at every range, a skyline) or indoor (corridors and halls, walls
+    # 1.5-6 m from the route, no skyline); as `ltmap make-bag --world`. (string, one of
+    # street|indoor, read-only)
+    world: street
     # Camera model YAML; '' uses the package's config/camera_catadioptric.yaml. (string, read-only)
     camera_yaml: ''
     # Where the robot starts: route_start or route_end (looking along the route as it was driven

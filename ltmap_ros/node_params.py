@@ -18,6 +18,7 @@ from ltmap_ros.core.errors import ConfigError
 from ltmap_ros.params import parameter, RELIABILITIES, validate_fields
 from ltmap_ros.synth.closed_loop import DRIVES, START_MODES
 from ltmap_ros.synth.route import ROUTE_KINDS
+from ltmap_ros.synth.world import WORLD_KINDS
 
 SIMULATE_NODE_NAME = 'simulate'
 REPLAY_NODE_NAME = 'replay'
@@ -38,6 +39,10 @@ class SimulateParameters:
         's_curve.', choices=ROUTE_KINDS, runtime='never')
     route_length_m: float = parameter(
         100.0, 'Route length.', unit='m', low=1.0, high=10000.0, runtime='never')
+    world: str = parameter(
+        'street', 'World kind: street (boards at every range, a skyline) or indoor (corridors '
+        'and halls, walls 1.5-6 m from the route, no skyline); as `ltmap make-bag --world`.',
+        choices=WORLD_KINDS, runtime='never')
     camera_yaml: str = parameter(
         '', "Camera model YAML; '' uses the package's config/camera_catadioptric.yaml.",
         runtime='never')

@@ -54,7 +54,7 @@ def test_path_deviation_is_the_mean_distance_to_the_reference() -> None:
     ('length_m', 1.0), ('camera_scale', 0.0), ('camera_scale', 1.5), ('rate_hz', 0.5),
     ('prune_level', -2), ('keep_fraction', 0.0), ('goal_tolerance_m', -1.0),
     ('domain_id', 233), ('time_factor', math.nan), ('seed', -1), ('budget_fraction', 1.5),
-    ('budget_fraction', -0.1),
+    ('budget_fraction', -0.1), ('world', 'cave'),
 ])
 def test_config_refuses_values_out_of_range(field: str, value: object) -> None:
     with pytest.raises(ConfigError, match=field):

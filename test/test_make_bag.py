@@ -11,7 +11,7 @@ import pytest
 
 from ltmap_ros.bag.reader import BagReader
 from ltmap_ros.cli import main
-from ltmap_ros.cli.make_bag import ProgressBar
+from ltmap_ros.cli.make_bag import ProgressBar, WORLD_CHOICES
 from ltmap_ros.param_files import default_camera_yaml
 
 SMALL = ['--route', 'straight', '--length-m', '1.5', '--rate', '4', '--state-rate', '10',
@@ -65,6 +65,31 @@ def test_make_bag_compressed_and_route_file(tmp_path: Path,
     assert info['topics']['/camera/image_raw']['type'] == 'sensor_msgs/msg/CompressedImage'
     assert main(['make-bag', '--out', str(tmp_path / 'other'), '--route', 'nowhere.csv']) == 1
     assert 'neither' in capsys.readouterr().err
+
+
+def test_make_bag_indoor_world(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    import numpy as np
+    import yaml
+
+    from ltmap_ros.bag.messages import image_from_message
+    from ltmap_ros.synth.world import WORLD_KINDS
+
+    assert WORLD_CHOICES == WORLD_KINDS
+    first = {}
+    for world in ('street', 'indoor'):
+        out = tmp_path / world
+        made = run_json(capsys, ['make-bag', '--out', str(out), '--seed', '3', '--json',
+                                 '--world', world] + SMALL)
+        assert made['world'] == world
+        assert yaml.safe_load((out / 'synthetic.yaml').read_text())['world'] == world
+        with BagReader(out) as reader:
+            message = next(m for m in reader.messages() if m.topic == '/camera/image_raw')
+            first[world] = image_from_message(message, message.type)
+    assert first['street'].shape == first['indoor'].shape
+    assert np.mean(first['street'] != first['indoor']) > 0.2   # another scene, not noise
+    with pytest.raises(SystemExit) as refused:
+        main(['make-bag', '--out', str(tmp_path / 'cave'), '--world', 'cave'])
+    assert refused.value.code == 2 and 'invalid choice' in capsys.readouterr().err
 
 
 def test_bag_info_on_the_shared_bags(shared_data: Path, capsys: pytest.CaptureFixture) -> None:

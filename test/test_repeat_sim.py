@@ -16,7 +16,7 @@ from ltmap_ros.cli import main
 from ltmap_ros.core.errors import ConfigError
 from ltmap_ros.core.tree import LandmarkTree
 from ltmap_ros.repeat import controller_from_parameters, RepeatParameters
-from ltmap_ros.synth.batch import BatchConfig, parse_seeds, run_batch, table
+from ltmap_ros.synth.batch import BatchConfig, parse_seeds, run_batch, table, variants
 from ltmap_ros.synth.repeat_sim import (LateralError, plot_run, RepeatSimConfig,
                                         RepeatSimulation, start_pose)
 from ltmap_ros.synth.route import Route
@@ -28,19 +28,18 @@ LENGTH = 8.0
 SMALL = {'orb_n_features': 300, 'orb_edge_threshold': 15, 'orb_patch_size': 15}
 
 
-@pytest.fixture(scope='module')
-def small_world(tmp_path_factory):
+def taught_world(folder: Path, kind: str = 'street') -> dict:
     """Return a straight 8 m route, a half-size copy of the default camera, and a taught map."""
     from ltmap_ros.synth.render import Renderer, RenderOptions
     from ltmap_ros.synth.route import RouteConfig
-    from ltmap_ros.synth.world import World
+    from ltmap_ros.synth.world import World, world_config
     from ltmap_ros.vision.camera import load_camera
 
-    folder = tmp_path_factory.mktemp('repeat_sim')
     camera = load_camera(REPO / 'config' / 'camera_catadioptric.yaml').scaled(0.5)
     camera_yaml = folder / 'camera.yaml'
     camera_yaml.write_text(yaml.safe_dump(camera.to_dict()))
-    world = World.from_seed(SEED, route_config=RouteConfig(kind='straight', length_m=LENGTH))
+    world = World.from_seed(SEED, world_config(kind),
+                            RouteConfig(kind='straight', length_m=LENGTH))
     renderer = Renderer(world, camera, RenderOptions())
     teach = TeachParameters(camera_yaml=str(camera_yaml), **SMALL)
     session = TeachSession.from_parameters(teach)
@@ -51,6 +50,12 @@ def small_world(tmp_path_factory):
     return {'folder': folder, 'world': world, 'renderer': renderer,
             'camera_yaml': camera_yaml, 'map': folder / 'route.ltmap',
             'extractor': session.extractor}
+
+
+@pytest.fixture(scope='module')
+def small_world(tmp_path_factory):
+    """Return the street's straight 8 m route, a small camera and a taught map."""
+    return taught_world(tmp_path_factory.mktemp('repeat_sim'))
 
 
 def run_once(small_world, reverse: bool, **overrides):
@@ -127,6 +132,32 @@ def test_repeat_sim_command_writes_json_and_png(small_world, tmp_path):
     assert summary['route_length_m'] == pytest.approx(LENGTH, abs=0.25)
     assert summary['bytes_per_100m'] == pytest.approx(
         100.0 * stats.nbytes / summary['route_length_m'])
+    ranges = summary['landmark_range_m']
+    assert summary['world'] == 'street' and ranges['count'] == summary['flat_entries']
+    assert 0.0 < ranges['p10'] <= ranges['p50'] <= ranges['p90']
+    assert 0.0 < ranges['sky_fraction'] < 1.0   # the street's skyline is at infinity
+
+
+def test_repeat_sim_in_the_indoor_world(tmp_path):
+    indoor = taught_world(tmp_path, 'indoor')
+    out_json = tmp_path / 'indoor.json'
+    argv = ['repeat-sim', '--map', str(indoor['map']), '--seed', str(SEED), '--route',
+            'straight', '--length-m', str(LENGTH), '--json', str(out_json), '--quiet',
+            *[f'-p{name}:={value}' for name, value in SMALL.items()]]
+    assert main(argv + ['--world', 'indoor']) == 0
+    summary = json.loads(out_json.read_text())
+    assert summary['world'] == 'indoor' and summary['arrived']
+    ranges = summary['landmark_range_m']
+    assert ranges['sky_fraction'] < 0.02 and ranges['p90'] < 8.0   # walls close all round
+    # the same rays cast into the street of the same seed meet other surroundings
+    from ltmap_ros.synth.ranges import map_landmark_ranges, range_summary
+    from ltmap_ros.synth.route import RouteConfig
+    from ltmap_ros.synth.world import World
+
+    street = World.from_seed(SEED, route_config=RouteConfig(kind='straight', length_m=LENGTH))
+    elsewhere = range_summary(*map_landmark_ranges(LandmarkTree.load(indoor['map']), street))
+    assert elsewhere['count'] == ranges['count']
+    assert elsewhere['sky_fraction'] > 0.1 or elsewhere['p90'] > 2 * ranges['p90']
 
 
 def test_pruned_run_reports_the_map_fraction(small_world, tmp_path):
@@ -260,3 +291,10 @@ def test_batch_table_orders_levels_numerically():
 def test_prune_levels_is_batch_only_and_checked(small_world):
     assert main(['repeat-sim', '--map', str(small_world['map']), '--prune-levels', '2']) == 1
     assert main(['repeat-sim', '--seeds', '0', '--prune-levels', '0,2']) == 1
+    assert main(['repeat-sim', '--seeds', '0', '--whole-only', '--prune-levels', '2']) == 1
+
+
+def test_whole_only_batches_repeat_the_whole_map_both_ways():
+    assert [name for name, _, _ in variants(BatchConfig(whole_only=True))] == [
+        'forward', 'reverse']
+    assert len(variants(BatchConfig(prune_levels=(2,)))) == 6

@@ -135,6 +135,17 @@ def test_start_poses_follow_the_route() -> None:
         start_pose(route, 'middle')
 
 
+def test_the_world_parameter_builds_that_world_kind(small_camera: Path) -> None:
+    for kind in ('street', 'indoor'):
+        config = from_mapping(SimulateParameters, _values(small_camera, world=kind,
+                                                          route_length_m=10.0))
+        _, world = build_simulator(config)
+        assert world.config.kind == kind
+        assert ('wall' in world.summary()['boards']) == (kind == 'indoor')
+    with pytest.raises(ConfigError, match='world'):
+        from_mapping(SimulateParameters, _values(small_camera, world='cave'))
+
+
 # ------------------------------------------------------------------ the node over DDS
 
 def test_publishes_image_odom_imu_state_that_match_the_renderer(

@@ -11,6 +11,8 @@ import os
 from pathlib import Path
 import sys
 
+from ltmap_ros.cli.make_bag import WORLD_CHOICES
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register the options of ``ltmap demo``."""
@@ -19,6 +21,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'out/demo; its old demo files are replaced)')
     parser.add_argument('--seed', type=int, default=None,
                         help='world and route seed (default 1)')
+    parser.add_argument('--world', choices=WORLD_CHOICES, default=None,
+                        help='world kind: street (default) or indoor')
     parser.add_argument('--length-m', type=float, default=None,
                         help='route length [m] (default 15; 8 with --quick)')
     parser.add_argument('--scale', type=float, default=None,
@@ -68,7 +72,8 @@ def run(args: argparse.Namespace) -> int:
     from ltmap_ros.demo import DemoConfig, format_summary, run_demo, write_json
 
     overrides = {name: value for name, value in (
-        ('seed', args.seed), ('length_m', args.length_m), ('camera_scale', args.scale),
+        ('seed', args.seed), ('world', args.world), ('length_m', args.length_m),
+        ('camera_scale', args.scale),
         ('rate_hz', args.rate), ('prune_level', args.prune_level),
         ('keep_fraction', args.keep_fraction), ('budget_fraction', args.budget_fraction))
         if value is not None}

@@ -18,6 +18,7 @@ class DemoConfig:
     """What the demo drives, and its deadlines.
 
     :param seed: world and route seed (``ltmap make-bag --seed``), >= 0.
+    :param world: world kind (``ltmap make-bag --world``): ``street`` or ``indoor``.
     :param length_m: route length [m], in [2, 1000].
     :param camera_scale: the default catadioptric camera (640x640) is resized by this, in
         (0, 1]; 0.5 renders 320x320 images.
@@ -46,6 +47,7 @@ class DemoConfig:
     """
 
     seed: int = 1
+    world: str = 'street'
     length_m: float = 15.0
     camera_scale: float = 0.5
     rate_hz: float = 5.0
@@ -76,6 +78,7 @@ class DemoConfig:
                       'turn_allowance_s', 'startup_timeout_s', 'stop_timeout_s',
                       'progress_period_s')}
         check('seed', isinstance(self.seed, int) and self.seed >= 0, 'an integer >= 0')
+        check('world', self.world in ('street', 'indoor'), 'street or indoor')
         check('length_m', finite['length_m'] and 2.0 <= self.length_m <= 1000.0, '[2, 1000] m')
         check('camera_scale', finite['camera_scale'] and 0.0 < self.camera_scale <= 1.0,
               '(0, 1]')

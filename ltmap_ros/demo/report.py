@@ -93,12 +93,14 @@ def leaf_positions(tree: Any) -> np.ndarray:
     return np.array(rows, dtype=np.float64).reshape(-1, 2)
 
 
-def world_board_positions(seed: int, length_m: float) -> np.ndarray:
+def world_board_positions(seed: int, length_m: float, world_kind: str = 'street'
+                          ) -> np.ndarray:
     """Return the (B, 2) board centres [m] of the demo's synthetic world (for the picture)."""
     from ltmap_ros.synth.route import RouteConfig
-    from ltmap_ros.synth.world import World
+    from ltmap_ros.synth.world import World, world_config
 
-    world = World.from_seed(seed, route_config=RouteConfig(kind='random', length_m=length_m))
+    world = World.from_seed(seed, world_config(world_kind),
+                            RouteConfig(kind='random', length_m=length_m))
     return np.array([board.center[:2] for board in world.boards],
                     dtype=np.float64).reshape(-1, 2)
 

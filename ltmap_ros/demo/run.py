@@ -146,7 +146,8 @@ class Demo:
                  f'{c.camera_scale:g} at {c.rate_hz:g} Hz -> {bag}')
         summary = write_synthetic_bag(bag, SyntheticBagConfig(
             seed=c.seed, route_kind='random', length_m=c.length_m, rate_hz=c.rate_hz,
-            speed_m_s=c.speed_m_s, camera_scale=c.camera_scale), default_camera_yaml())
+            speed_m_s=c.speed_m_s, camera_scale=c.camera_scale, world=c.world),
+            default_camera_yaml())
         self._phase('make_bag', started)
         result = {'path': str(bag), 'frames': summary.frames, 'topics': dict(summary.counts),
                   'duration_s': round(summary.duration_s, 3),
@@ -390,6 +391,7 @@ class Demo:
         observer.track_odometry()
         simulate = group.start('simulate', ros_args(config_file('simulate.yaml'), {
             'seed': c.seed, 'route_kind': 'random', 'route_length_m': float(c.length_m),
+            'world': c.world,
             'camera_yaml': str(camera_yaml), 'start': 'route_start',
             'rate': float(c.rate_hz), 'stamped_cmd_vel': True,
             'image_reliability': 'best_effort'}))
@@ -426,7 +428,8 @@ class Demo:
         full_tree, tree = trees
         prune, taught = self.summary['prune'], self._taught
 
-        boards = world_board_positions(self.config.seed, self.config.length_m)
+        boards = world_board_positions(self.config.seed, self.config.length_m,
+                                       self.config.world)
         paths = {'forward': observer.odom.path('forward'), 'home': observer.odom.path('home')}
         overview = save_demo_figure(
             self.out / 'demo.png', taught=taught, repeated=paths,

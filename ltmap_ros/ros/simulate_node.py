@@ -43,10 +43,10 @@ def build_simulator(config: SimulateParameters) -> tuple[ClosedLoopSimulator, An
     """
     from ltmap_ros.synth.render import Renderer, RenderOptions
     from ltmap_ros.synth.route import RouteConfig
-    from ltmap_ros.synth.world import World
+    from ltmap_ros.synth.world import World, world_config
     from ltmap_ros.vision.camera import load_camera
 
-    world = World.from_seed(config.seed, route_config=RouteConfig(
+    world = World.from_seed(config.seed, world_config(config.world), RouteConfig(
         kind=config.route_kind, length_m=config.route_length_m))
     camera = load_camera(config.camera_path())
     options = RenderOptions(noise_std=config.noise_std, blur_sigma_px=config.blur_sigma_px,

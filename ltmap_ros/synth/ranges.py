@@ -142,3 +142,42 @@ def range_histogram(ranges: np.ndarray,
         out[name] = round(float(np.sum((ranges >= low) & (ranges < high))) / total, 4)
     out['inf'] = round(float(np.sum(np.isinf(ranges))) / total, 4)
     return out
+
+
+def map_ranges_report(map_path: str, seed: int, world_kind: str = 'street',
+                      length_m: float = 100.0, route_kind: str = 'random',
+                      camera_height_m: float = 0.8) -> dict[str, Any]:
+    """Return :func:`range_summary` and :func:`range_histogram` of a taught map's landmarks.
+
+    :param map_path: the map (.ltmap), taught from ``ltmap make-bag --seed SEED --world KIND``
+    :param seed: the bag's seed
+    :param world_kind: the bag's world kind
+    :param length_m: the bag's route length [m]
+    :param route_kind: the bag's route kind
+    :param camera_height_m: the bag's camera height [m]
+    """
+    from ltmap_ros.core.tree import LandmarkTree
+    from ltmap_ros.synth.route import RouteConfig
+    from ltmap_ros.synth.world import world_config
+
+    world = World.from_seed(seed, world_config(world_kind),
+                            RouteConfig(kind=route_kind, length_m=length_m))
+    ranges, labels = map_landmark_ranges(LandmarkTree.load(map_path), world, camera_height_m)
+    return {'map': str(map_path), 'seed': seed, 'world': world_kind,
+            'landmark_range_m': range_summary(ranges, labels),
+            'histogram': range_histogram(ranges)}
+
+
+if __name__ == '__main__':  # python -m ltmap_ros.synth.ranges MAP --seed S [--world indoor]
+    import argparse
+    import json
+
+    parser = argparse.ArgumentParser(description=map_ranges_report.__doc__.split('\n')[0])
+    parser.add_argument('map', help='the taught map (.ltmap)')
+    parser.add_argument('--seed', type=int, required=True, help='seed given to make-bag')
+    parser.add_argument('--world', default='street', help='world kind given to make-bag')
+    parser.add_argument('--length-m', type=float, default=100.0, help='route length [m]')
+    parser.add_argument('--route', default='random', help='route kind given to make-bag')
+    arguments = parser.parse_args()
+    print(json.dumps(map_ranges_report(arguments.map, arguments.seed, arguments.world,
+                                       arguments.length_m, arguments.route), indent=2))
