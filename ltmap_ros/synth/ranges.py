@@ -172,7 +172,8 @@ if __name__ == '__main__':  # python -m ltmap_ros.synth.ranges MAP --seed S [--w
     import argparse
     import json
 
-    parser = argparse.ArgumentParser(description=map_ranges_report.__doc__.split('\n')[0])
+    parser = argparse.ArgumentParser(
+        description="The true range distribution of a taught map's landmarks.")
     parser.add_argument('map', help='the taught map (.ltmap)')
     parser.add_argument('--seed', type=int, required=True, help='seed given to make-bag')
     parser.add_argument('--world', default='street', help='world kind given to make-bag')
