@@ -16,7 +16,8 @@ from ltmap_ros.cli import main
 from ltmap_ros.core.errors import ConfigError
 from ltmap_ros.core.tree import LandmarkTree
 from ltmap_ros.repeat import controller_from_parameters, RepeatParameters
-from ltmap_ros.synth.batch import BatchConfig, parse_seeds, run_batch, table, variants
+from ltmap_ros.synth.batch import (BatchConfig, map_table, parse_seeds, run_batch, table,
+                                   variants)
 from ltmap_ros.synth.repeat_sim import (LateralError, plot_run, RepeatSimConfig,
                                         RepeatSimulation, start_pose)
 from ltmap_ros.synth.route import Route
@@ -292,6 +293,22 @@ def test_prune_levels_is_batch_only_and_checked(small_world):
     assert main(['repeat-sim', '--map', str(small_world['map']), '--prune-levels', '2']) == 1
     assert main(['repeat-sim', '--seeds', '0', '--prune-levels', '0,2']) == 1
     assert main(['repeat-sim', '--seeds', '0', '--whole-only', '--prune-levels', '2']) == 1
+
+
+def test_map_table_summarises_map_sizes_and_landmark_ranges():
+    def run(seed, variant, entries, p50, sky):
+        return {'seed': seed, 'variant': variant, 'viewframes': 10, 'entries': entries,
+                'flat_entries': 1000, 'depth': seed + 3, 'bytes_per_100m': 2.0e6,
+                'landmark_range_m': {'p10': 1.0, 'p50': p50, 'p90': 9.0, 'sky_fraction': sky}}
+
+    runs = [run(0, 'forward', 900, 3.0, 0.1), run(1, 'forward', 700, 5.0, 0.3),
+            run(0, 'reverse', 900, 3.0, 0.1)]
+    lines = map_table(runs).splitlines()
+    assert lines[2] == ('| forward | 2 | 10 | 800 | 80.0 % | 4 / 4 | 2000 | 1.0 / 4.0 / 9.0 '
+                        '| 20.0 % |')
+    assert lines[3].startswith('| reverse | 1 | 10 | 900 | 90.0 % | 3 / 3 |')
+    assert map_table([{'seed': 0, 'variant': 'forward'}]).splitlines()[2] == \
+        '| forward | 1 |  |  |  |  |  |  |  |'
 
 
 def test_whole_only_batches_repeat_the_whole_map_both_ways():

@@ -257,6 +257,42 @@ def table(results: list[dict[str, Any]], radius: float) -> str:
     return text
 
 
+def map_table(results: list[dict[str, Any]]) -> str:
+    """Return the Markdown table of the repeated maps and their landmarks' true ranges.
+
+    One row per variant: the repeated map's mean viewframes and entries, its entries as a part
+    of a flat list of its viewframes, its depth, its payload per 100 m of route, and the range
+    distribution of the whole taught map's landmarks (``landmark_range_m``: the median over
+    the seeds of each percentile, the mean sky fraction). Blank where the results lack them.
+    """
+    import numpy as np
+
+    def mean(runs: list[dict[str, Any]], key: str, scale: float = 1.0) -> str:
+        values = [r[key] * scale for r in runs if r.get(key) is not None]
+        return f'{np.mean(values):.0f}' if values else ''
+
+    lines = ['| run | seeds | viewframes (mean) | entries (mean) | of a flat list (mean) | '
+             'depth (median / max) | payload per 100 m [kB] (mean) | landmark range p10 / '
+             'p50 / p90 [m] (median) | landmarks at infinity (mean) |',
+             '|---|---|---|---|---|---|---|---|---|']
+    for name in sorted({r['variant'] for r in results if 'variant' in r}, key=_variant_order):
+        runs = [r for r in results if r.get('variant') == name]
+        flat = [r['entries'] / r['flat_entries'] for r in runs if r.get('flat_entries')]
+        depth = [r['depth'] for r in runs if r.get('depth') is not None]
+        ranges = [r['landmark_range_m'] for r in runs if r.get('landmark_range_m')]
+        percentiles = ' / '.join(
+            f'{np.median(values):.1f}' if values else '-' for values in
+            ([x[key] for x in ranges if x.get(key) is not None] for key in ('p10', 'p50', 'p90')))
+        sky = [x['sky_fraction'] for x in ranges if x.get('sky_fraction') is not None]
+        lines.append(
+            f'| {name} | {len(runs)} | {mean(runs, "viewframes")} | {mean(runs, "entries")} | '
+            + (f'{100 * np.mean(flat):.1f} %' if flat else '') + ' | '
+            + (f'{np.median(depth):.0f} / {np.max(depth)}' if depth else '') + ' | '
+            + f'{mean(runs, "bytes_per_100m", 1e-3)} | ' + (percentiles if ranges else '')
+            + ' | ' + (f'{100 * np.mean(sky):.1f} %' if sky else '') + ' |')
+    return '\n'.join(lines) + '\n'
+
+
 def run_batch(seeds: list[int], workdir: Path, config: BatchConfig, jobs: int = 1) -> int:
     """Run ``config`` for every seed, ``jobs`` seeds in parallel; return 0.
 
@@ -277,6 +313,9 @@ def run_batch(seeds: list[int], workdir: Path, config: BatchConfig, jobs: int = 
                                               encoding='utf-8')
         done = len({r['seed'] for r in results})
         text = table(results, 0.5)
+        text += '\nThe repeated maps (world: ' + ', '.join(sorted(
+            {str(r.get('world', 'street')) for r in results if 'variant' in r})) + '):\n\n'
+        text += map_table(results)
         text += (f'\n{done} of {len(seeds)} seeds, {time.perf_counter() - started:.0f} s '
                  'wall time.\n')
         (workdir / 'table.md').write_text(text, encoding='utf-8')
