@@ -156,7 +156,8 @@ def test_indoor_world_has_nothing_at_infinity_and_everything_near(
         assert world.skyline.features.shape == (0, 2)
         on_board = world.feature_points[world.feature_landmark >= 0]
         _, lateral = world.route.project(on_board[:, :2])
-        assert lateral.max() <= IndoorConfig().hall_m[1] + 0.01
+        plan = IndoorConfig()   # the farthest point: an end wall's corner in a hall
+        assert lateral.max() <= math.hypot(plan.hall_m[1], plan.end_wall_m) + 0.01
         furniture = [b for b in world.boards if b.kind != 'wall']
         inside = world.floor_plan.inside(
             np.array([c[:2] for b in furniture for c in b.corners()[:2]]), 0.0)
