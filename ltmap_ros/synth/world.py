@@ -1,7 +1,9 @@
 """The synthetic world the catadioptric renderer draws, all made from one seed.
 
 Textured boards and posts near and far along a route, a skyline panorama at infinity, and a
-ground plane.
+ground plane: the ``street`` kind (the default). The ``indoor`` kind (``world_config('indoor')``,
+:mod:`ltmap_ros.synth.indoor`) puts walls 1.5-6 m from the same route instead, with furniture
+and a plain sky (no skyline).
 
 Every corner of every texture patch has a known 3-D position (or, for the skyline, a known
 direction), so an ORB keypoint can be checked against the ground truth. Sizes in metres, angles
