@@ -27,9 +27,13 @@ VARIANTS = (('forward', False, None), ('forward, pruned', False, 'fraction'),
 def variants(config: BatchConfig) -> list[tuple[str, bool, str | int | None]]:
     """Return the runs of a seed: :data:`VARIANTS`, then each of ``config.prune_levels``.
 
+    With ``config.whole_only`` only the whole map, forwards and in reverse.
+
     :returns: ``(name, reverse, pruned)``; ``pruned`` is None (whole map), ``'fraction'`` or
         a prune level.
     """
+    if config.whole_only:
+        return [variant for variant in VARIANTS if variant[2] is None]
     levels = [(f'{way}, level {level}', way == 'reverse', level)
               for level in config.prune_levels for way in ('forward', 'reverse')]
     return list(VARIANTS) + levels
@@ -48,6 +52,7 @@ class BatchConfig:
 
     :param length_m: route length of the bags [m].
     :param route: route kind of the bags (``random``, ``straight``, ``s_curve``).
+    :param world: world kind of the bags and the repeats (``street``, ``indoor``).
     :param bag_rate: camera rate of the bags [Hz] (None: make-bag's default).
     :param bag_speed: cruising speed of the bags [m/s] (None: make-bag's default).
     :param teach_params: teach parameter file (None: the package's config/teach.yaml).
@@ -71,10 +76,12 @@ class BatchConfig:
     :param cpu_slowdown: real time: multiply the measured cost by this.
     :param busy_policy: real time: ``'drop'`` or ``'latest'`` (see
         :class:`~ltmap_ros.synth.repeat_sim.RepeatSimConfig`).
+    :param whole_only: repeat only the whole map (forwards and in reverse), no pruned variant.
     """
 
     length_m: float = 100.0
     route: str = 'random'
+    world: str = 'street'
     bag_rate: float | None = None
     bag_speed: float | None = None
     teach_params: Path | None = None
@@ -96,6 +103,7 @@ class BatchConfig:
     real_time: bool = False
     cpu_slowdown: float = 1.0
     busy_policy: str = 'drop'
+    whole_only: bool = False
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -129,7 +137,8 @@ def make_bag(bag: Path, seed: int, config: BatchConfig) -> None:
     if config.bag_speed is not None:
         options['speed_m_s'] = config.bag_speed
     write_synthetic_bag(bag, SyntheticBagConfig(seed=seed, route_kind=config.route,
-                                                length_m=config.length_m, **options),
+                                                length_m=config.length_m, world=config.world,
+                                                **options),
                         default_camera_yaml())
 
 
@@ -185,7 +194,8 @@ def _seed_job(job: tuple[int, str, BatchConfig]) -> list[dict[str, Any]]:
                            odom_yaw_offset=config.odom_yaw_offset,
                            kidnap_at=config.kidnap_at, kidnap_by=config.kidnap_by,
                            real_time=config.real_time, cpu_slowdown=config.cpu_slowdown,
-                           busy_policy=config.busy_policy)
+                           busy_policy=config.busy_policy,
+                           world_kind=config.world)
         summary.update({'variant': name, 'prepare_s': prepared})
         results.append(summary)
         print(f'seed {seed} {name}: {"arrived" if summary["arrived"] else "FAILED"} '
@@ -294,6 +304,42 @@ def table(results: list[dict[str, Any]], radius: float) -> str:
     return text
 
 
+def map_table(results: list[dict[str, Any]]) -> str:
+    """Return the Markdown table of the repeated maps and their landmarks' true ranges.
+
+    One row per variant: the repeated map's mean viewframes and entries, its entries as a part
+    of a flat list of its viewframes, its depth, its payload per 100 m of route, and the range
+    distribution of the whole taught map's landmarks (``landmark_range_m``: the median over
+    the seeds of each percentile, the mean sky fraction). Blank where the results lack them.
+    """
+    import numpy as np
+
+    def mean(runs: list[dict[str, Any]], key: str, scale: float = 1.0) -> str:
+        values = [r[key] * scale for r in runs if r.get(key) is not None]
+        return f'{np.mean(values):.0f}' if values else ''
+
+    lines = ['| run | seeds | viewframes (mean) | entries (mean) | of a flat list (mean) | '
+             'depth (median / max) | payload per 100 m [kB] (mean) | landmark range p10 / '
+             'p50 / p90 [m] (median) | landmarks at infinity (mean) |',
+             '|---|---|---|---|---|---|---|---|---|']
+    for name in sorted({r['variant'] for r in results if 'variant' in r}, key=_variant_order):
+        runs = [r for r in results if r.get('variant') == name]
+        flat = [r['entries'] / r['flat_entries'] for r in runs if r.get('flat_entries')]
+        depth = [r['depth'] for r in runs if r.get('depth') is not None]
+        ranges = [r['landmark_range_m'] for r in runs if r.get('landmark_range_m')]
+        percentiles = ' / '.join(
+            f'{np.median(values):.1f}' if values else '-' for values in
+            ([x[key] for x in ranges if x.get(key) is not None] for key in ('p10', 'p50', 'p90')))
+        sky = [x['sky_fraction'] for x in ranges if x.get('sky_fraction') is not None]
+        lines.append(
+            f'| {name} | {len(runs)} | {mean(runs, "viewframes")} | {mean(runs, "entries")} | '
+            + (f'{100 * np.mean(flat):.1f} %' if flat else '') + ' | '
+            + (f'{np.median(depth):.0f} / {np.max(depth)}' if depth else '') + ' | '
+            + f'{mean(runs, "bytes_per_100m", 1e-3)} | ' + (percentiles if ranges else '')
+            + ' | ' + (f'{100 * np.mean(sky):.1f} %' if sky else '') + ' |')
+    return '\n'.join(lines) + '\n'
+
+
 def run_batch(seeds: list[int], workdir: Path, config: BatchConfig, jobs: int = 1) -> int:
     """Run ``config`` for every seed, ``jobs`` seeds in parallel; return 0.
 
@@ -316,6 +362,9 @@ def run_batch(seeds: list[int], workdir: Path, config: BatchConfig, jobs: int = 
         text = table(results, 0.5)
         timing = real_time_table(results)
         text += f'\nReal time (simulated clock):\n\n{timing}' if timing else ''
+        text += '\nThe repeated maps (world: ' + ', '.join(sorted(
+            {str(r.get('world', 'street')) for r in results if 'variant' in r})) + '):\n\n'
+        text += map_table(results)
         text += (f'\n{done} of {len(seeds)} seeds, {time.perf_counter() - started:.0f} s '
                  'wall time.\n')
         (workdir / 'table.md').write_text(text, encoding='utf-8')
