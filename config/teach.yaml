@@ -106,6 +106,14 @@ teach:
     # viewframe (start and goal). Stored in the map, so repeat honours it too. False: the paper.
     # (bool, read-only)
     tree_prune_keeps_ends: false
+    # Tree: a second bearing gate for landmarks with (nearly) identical descriptors: a tracked
+    # landmark keeps its first descriptor, so it stays one element of the tree while its bearing
+    # drifts up to this far (used when larger than tree_max_angle_deg). 0: off, the paper [deg].
+    # (float, [0.0, 180.0], read-only)
+    tree_identity_max_angle_deg: 0.0
+    # Tree: largest descriptor distance of the identity gate (0: identical descriptors, what
+    # tracking gives). At most tree_max_hamming [bits]. (int, [0, 256], read-only)
+    tree_identity_max_hamming: 0
     # Track landmarks through every frame: largest bearing change of one landmark between
     # consecutive frames (a tracked landmark keeps the descriptor of its first sighting). 0: no
     # tracking [deg]. (float, [0.0, 180.0], read-only)

@@ -412,6 +412,15 @@ class TeachParameters(CameraInputParameters):
         False, 'Tree: pruning by level (prune_level, budget_strategy: levels) keeps the whole '
         'first and last viewframe (start and goal). Stored in the map, so repeat honours it '
         'too. False: the paper.', runtime='never')
+    tree_identity_max_angle_deg: float = parameter(
+        0.0, 'Tree: a second bearing gate for landmarks with (nearly) identical descriptors: '
+        'a tracked landmark keeps its first descriptor, so it stays one element of the tree '
+        'while its bearing drifts up to this far (used when larger than tree_max_angle_deg). '
+        '0: off, the paper.', unit='deg', low=0.0, high=180.0, runtime='never')
+    tree_identity_max_hamming: int = parameter(
+        0, 'Tree: largest descriptor distance of the identity gate (0: identical '
+        'descriptors, what tracking gives). At most tree_max_hamming.', unit='bits', low=0,
+        high=256, runtime='never')
     track_max_angle_deg: float = parameter(
         0.0, 'Track landmarks through every frame: largest bearing change of one landmark '
         'between consecutive frames (a tracked landmark keeps the descriptor of its first '
@@ -463,7 +472,9 @@ class TeachParameters(CameraInputParameters):
                           max_angle=math.radians(self.tree_max_angle_deg),
                           min_shared_view_fraction=self.tree_min_shared_view_fraction,
                           push_down_fraction=self.tree_push_down_fraction,
-                          prune_keeps_ends=self.tree_prune_keeps_ends)
+                          prune_keeps_ends=self.tree_prune_keeps_ends,
+                          identity_max_angle=math.radians(self.tree_identity_max_angle_deg),
+                          identity_max_hamming=self.tree_identity_max_hamming)
 
 
 TEACH_NODE_NAME = 'teach'

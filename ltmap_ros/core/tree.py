@@ -18,7 +18,7 @@ from ltmap_ros.core import budget as _budget
 from ltmap_ros.core.budget import BUDGET_STRATEGIES as BUDGET_STRATEGIES  # noqa: F401
 from ltmap_ros.core.budget import MIXED_THIN_FACTOR as MIXED_THIN_FACTOR  # noqa: F401
 from ltmap_ros.core.errors import ConfigError, ViewframeError
-from ltmap_ros.core.matching import LandmarkIndex, match_indexed
+from ltmap_ros.core.matching import LandmarkIndex, match_indexed, Matches
 from ltmap_ros.core.viewframe import DESCRIPTOR_BYTES, Viewframe
 
 
@@ -65,6 +65,20 @@ class TreeConfig:
         into; any other overlap splits it, adding a level above its whole subtree). Each
         push-down costs ``(children - 1) * unshared`` duplicated entries, and lets the new
         viewframe reach the nodes of its predecessor, with which it shares most.
+    :param identity_max_angle: a second, looser angular gate [rad] for landmarks whose
+        descriptors are (nearly) *identical* (at most ``identity_max_hamming`` bits apart),
+        in ``[0, pi]``. Default 0: off (the paper: one gate for all). Teach-time tracking
+        (``track_max_angle``) gives every sighting of a tracked landmark the descriptor of its
+        first sighting, so identical descriptors are the track's identity: a landmark
+        followed from one viewframe to the next is the same element although its bearing
+        drifted more than ``max_angle`` (mid-range landmarks move a few degrees between
+        viewframes 0.6 m apart). Landmarks the first gate did not pair are matched again,
+        mutual nearest, within this gate and ``identity_max_hamming``; a shared entry keeps
+        the bearing it was first stored with, up to this angle from where later viewframes
+        see it. Used only when larger than ``max_angle``.
+    :param identity_max_hamming: largest Hamming distance [bits] of the identity gate, in
+        ``[0, max_hamming]``. Default 0: identical descriptors only (untracked ORB
+        descriptors of one landmark in two frames are almost never identical).
     :param prune_keeps_ends: pruning by level (:meth:`LandmarkTree.prune`) keeps the whole
         paths of the first and the last viewframe (the route's start and goal, both goals of
         a repeat: forward and home). Default False: the paper (every node deeper than the
@@ -81,6 +95,8 @@ class TreeConfig:
     min_shared_view_fraction: float = 0.0
     push_down_fraction: float = 1.0
     prune_keeps_ends: bool = False
+    identity_max_angle: float = 0.0
+    identity_max_hamming: int = 0
 
     def __post_init__(self) -> None:
         if not _is_integer(self.max_hamming) or not 0 <= self.max_hamming <= 8 * DESCRIPTOR_BYTES:
@@ -110,6 +126,22 @@ class TreeConfig:
             raise ConfigError(f'TreeConfig.prune_keeps_ends must be a bool, got '
                               f'{self.prune_keeps_ends!r}')
         object.__setattr__(self, 'prune_keeps_ends', bool(self.prune_keeps_ends))
+        if not _is_real(self.identity_max_angle) or \
+                not 0.0 <= float(self.identity_max_angle) <= math.pi:
+            raise ConfigError(f'TreeConfig.identity_max_angle must be an angle in [0, pi] rad, '
+                              f'got {self.identity_max_angle!r}')
+        if not _is_integer(self.identity_max_hamming) or \
+                not 0 <= self.identity_max_hamming <= self.max_hamming:
+            raise ConfigError(f'TreeConfig.identity_max_hamming must be an integer in '
+                              f'[0, max_hamming = {self.max_hamming}] bits, got '
+                              f'{self.identity_max_hamming!r}')
+        object.__setattr__(self, 'identity_max_angle', float(self.identity_max_angle))
+        object.__setattr__(self, 'identity_max_hamming', int(self.identity_max_hamming))
+
+    @property
+    def uses_identity_gate(self) -> bool:
+        """Return whether the identity gate is on (looser than ``max_angle``)."""
+        return self.identity_max_angle > self.max_angle
 
     @property
     def max_angle_deg(self) -> float:
@@ -122,21 +154,24 @@ class TreeConfig:
                 'dimension': self.dimension,
                 'min_shared_view_fraction': self.min_shared_view_fraction,
                 'push_down_fraction': self.push_down_fraction,
-                'prune_keeps_ends': self.prune_keeps_ends}
+                'prune_keeps_ends': self.prune_keeps_ends,
+                'identity_max_angle': self.identity_max_angle,
+                'identity_max_hamming': self.identity_max_hamming}
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> TreeConfig:
         """Return the configuration written by :meth:`to_dict`.
 
         :param values: keys ``max_hamming``, ``max_angle`` [rad], ``dimension``,
-            ``min_shared_view_fraction``, ``push_down_fraction``, ``prune_keeps_ends``;
-            missing keys take their
+            ``min_shared_view_fraction``, ``push_down_fraction``, ``prune_keeps_ends``,
+            ``identity_max_angle`` [rad], ``identity_max_hamming``; missing keys take their
             defaults (maps written before these options existed were built as the paper, the
             defaults).
         :raises ConfigError: on an unknown key or a value out of range.
         """
         known = {'max_hamming', 'max_angle', 'dimension', 'min_shared_view_fraction',
-                 'push_down_fraction', 'prune_keeps_ends'}
+                 'push_down_fraction', 'prune_keeps_ends', 'identity_max_angle',
+                 'identity_max_hamming'}
         unknown = sorted(set(values) - known)
         if unknown:
             raise ConfigError(f'unknown TreeConfig keys {unknown}; known: {sorted(known)}')
@@ -618,8 +653,7 @@ class LandmarkTree:
             if latest is None:  # only the root of an empty tree has no latest child
                 leaf = current._append(TreeNode(bearings, descriptors))
                 break
-            matches = match_indexed(query, self._node_index(latest, used), config.max_hamming,
-                                    config.max_angle)
+            matches = self._shared(query, self._node_index(latest, used))
             if len(matches) == 0 or \
                     len(matches) < config.min_shared_view_fraction * len(bearings):
                 # no shared elements (or too small a part of the view, the rule of
@@ -676,6 +710,32 @@ class LandmarkTree:
         self._node_indexes = used
         self._changed()
         return self._leaf_count - 1
+
+    def _shared(self, query: LandmarkIndex, reference: LandmarkIndex) -> Matches:
+        """Return the same elements of the view and a node (see :class:`TreeConfig`).
+
+        The paper's gate first; with the identity gate on, the landmarks it left unpaired on
+        both sides are matched again within ``identity_max_angle`` and
+        ``identity_max_hamming``. Pairs ordered by query index.
+        """
+        config = self._config
+        matches = match_indexed(query, reference, config.max_hamming, config.max_angle)
+        if not config.uses_identity_gate or len(matches) in (len(query), len(reference)):
+            return matches
+        query_left = np.ones(len(query), dtype=bool)
+        query_left[matches.query] = False
+        reference_left = np.ones(len(reference), dtype=bool)
+        reference_left[matches.reference] = False
+        more = match_indexed(query.subset(query_left), reference.subset(reference_left),
+                             config.identity_max_hamming, config.identity_max_angle)
+        if not len(more):
+            return matches
+        query_rows = np.concatenate([matches.query, np.flatnonzero(query_left)[more.query]])
+        order = np.argsort(query_rows, kind='stable')
+        reference_rows = np.concatenate([matches.reference,
+                                         np.flatnonzero(reference_left)[more.reference]])
+        return Matches(query_rows[order], reference_rows[order],
+                       np.concatenate([matches.distance, more.distance])[order])
 
     @staticmethod
     def _push_down(node: TreeNode, shared: np.ndarray) -> None:

@@ -247,6 +247,43 @@ def table(results: list[dict[str, Any]], radius: float) -> str:
     return text
 
 
+def _cell(value: float | None, form: str) -> str:
+    return 'inf' if value is None else format(value, form)
+
+
+def maps_table(results: list[dict[str, Any]]) -> str:
+    """Return the Markdown table of the seeds' whole maps: shape, ranges per depth, levels.
+
+    One row per seed, from its whole-map forward run (``map_ranges`` of
+    :func:`~ltmap_ros.synth.repeat_sim.simulate`); empty when no run carries them. "inf" is
+    a median that is the sky (infinitely far).
+    """
+    rows = {}
+    for result in results:
+        if result.get('variant') == 'forward' and 'map_ranges' in result:
+            rows[result['seed']] = result
+    if not rows:
+        return ''
+    lines = ['| seed | depth | viewframes | entries | of flat | median range depth <= 2 / '
+             'leaves [m] | ratio | median range per depth [m] (sky %) | '
+             'entries kept per level [%] |',
+             '|---|---|---|---|---|---|---|---|---|']
+    for seed in sorted(rows):
+        run = rows[seed]
+        ranges = run['map_ranges']
+        per_depth = ', '.join(
+            f'{_cell(median, ".1f")} ({100 * sky:.0f})' for median, sky in
+            zip(ranges['range_median_by_depth_m'], ranges['range_sky_fraction_by_depth']))
+        levels = ', '.join(f'{100 * f:.1f}' for f in ranges['level_entries_fraction'])
+        shared = run['entries'] / run['flat_entries'] if run.get('flat_entries') else 1.0
+        lines.append(
+            f'| {seed} | {run["depth"]} | {run["viewframes"]} | {run["entries"]} | '
+            f'{100 * shared:.0f} % | {_cell(ranges["range_median_upper_m"], ".1f")} / '
+            f'{_cell(ranges["range_median_leaves_m"], ".1f")} | '
+            f'{_cell(ranges["range_ratio"], ".2f")} | {per_depth} | {levels} |')
+    return '\n'.join(lines) + '\n'
+
+
 def run_batch(seeds: list[int], workdir: Path, config: BatchConfig, jobs: int = 1) -> int:
     """Run ``config`` for every seed, ``jobs`` seeds in parallel; return 0.
 
@@ -267,6 +304,9 @@ def run_batch(seeds: list[int], workdir: Path, config: BatchConfig, jobs: int = 
                                               encoding='utf-8')
         done = len({r['seed'] for r in results})
         text = table(results, 0.5)
+        maps = maps_table(results)
+        if maps:
+            text += '\nWhole maps (ground-truth range of the stored entries):\n\n' + maps
         text += (f'\n{done} of {len(seeds)} seeds, {time.perf_counter() - started:.0f} s '
                  'wall time.\n')
         (workdir / 'table.md').write_text(text, encoding='utf-8')

@@ -440,6 +440,29 @@ def plot_run(route: Any, result: RepeatSimResult, path_png: Any, title: str = ''
     plt.close(figure)
 
 
+_MAP_RANGES: dict[tuple[str, int, int, int, float, str], dict[str, Any]] = {}
+
+
+def _map_ranges(map_path: Path, full: Any, world: Any, route_kind: str) -> dict[str, Any]:
+    """Return :func:`~ltmap_ros.synth.entry_ranges.depth_range_report` of the map file's tree.
+
+    Computed once per map file and world in a process (a batch repeats each map several
+    times). The camera height is the synthetic bags' (the teach run's camera).
+    """
+    from ltmap_ros.synth.bag import SyntheticBagConfig
+    from ltmap_ros.synth.entry_ranges import depth_range_report
+
+    stat = Path(map_path).stat()
+    key = (str(Path(map_path).resolve()), stat.st_mtime_ns, stat.st_size, world.seed,
+           float(world.route.length), route_kind)
+    report = _MAP_RANGES.get(key)
+    if report is None:
+        report = depth_range_report(full, world, SyntheticBagConfig().camera_height_m)
+        _MAP_RANGES.clear()
+        _MAP_RANGES[key] = report
+    return dict(report)
+
+
 def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path | None = None,
              overrides: dict[str, Any] | None = None, prune_level: int | None = None,
              entries_fraction: float | None = None, camera: str | None = None,
@@ -452,8 +475,11 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
     """Run one closed-loop repeat of a map in the world of ``seed``; return the JSON summary.
 
     The summary holds ``arrived``, ``goal_error_m``, ``mean_path_deviation_m``, ``frames``,
-    ``lost_frames`` (see :class:`RepeatSimResult`) and the map's
-    size (``viewframes``, ``entries``, ``entries_fraction`` of the loaded map).
+    ``lost_frames`` (see :class:`RepeatSimResult`), the map's
+    size (``viewframes``, ``entries``, ``entries_fraction`` of the loaded map) and, under
+    ``map_ranges``, where the map file's whole tree stores far and near landmarks and what each
+    prune level keeps (:func:`~ltmap_ros.synth.entry_ranges.depth_range_report`, with the
+    world's ground truth).
 
     :param localise: let the navigator localise the robot; otherwise (and unless the
         parameters name a ``start``) it is told it starts at the route's first viewframe (the
@@ -541,6 +567,7 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
                     'depth': int(stats.depth), 'budget_strategy': params.budget_strategy,
                     'wall_time_s': time.perf_counter() - started})
     summary.update(repeated_map_report(tree, full, params.prune_level))
+    summary['map_ranges'] = _map_ranges(map_path, full, world, route_kind)
     if out_png is not None:
         Path(out_png).parent.mkdir(parents=True, exist_ok=True)
         leaves = np.array([leaf.position[:2] for leaf in tree.leaves()
