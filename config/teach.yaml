@@ -121,6 +121,9 @@ teach:
     # Largest descriptor distance between consecutive sightings of a tracked landmark [bits]. (int,
     # [0, 256], read-only)
     track_max_hamming: 50
+    # A tracked landmark missed in up to this many consecutive frames keeps its track when seen
+    # again (0: a track ends at its first miss) [frames]. (int, [0, 100], read-only)
+    track_max_gap: 0
     # Store only landmarks tracked through at least this many frames (needs track_max_angle_deg >
     # 0; frames are decided that many frames late). 1: all. (int, [1, 1000], read-only)
     min_track_frames: 1

@@ -312,6 +312,9 @@ class TeachConfig:
         descriptor").
     :param track_max_hamming: largest descriptor distance [bits] between two consecutive
         sightings of a tracked landmark.
+    :param track_max_gap: a track missed in up to this many consecutive frames goes on when
+        its landmark is seen again (0: a track ends at its first miss; see
+        :class:`~ltmap_ros.vision.tracking.LandmarkTracker`).
     :param min_track_frames: landmarks seen in fewer frames than this (counted over the whole
         track, up to ``min_track_frames - 1`` frames after the one taught) are not stored:
         they are not repeatable. 1 keeps all. Frames are decided that many frames late
@@ -328,6 +331,7 @@ class TeachConfig:
     budget_strategy: str = 'mixed'
     track_max_angle: float = 0.0
     track_max_hamming: int = 50
+    track_max_gap: int = 0
     min_track_frames: int = 1
 
     def __post_init__(self) -> None:
@@ -336,6 +340,8 @@ class TeachConfig:
         if not 0 <= self.track_max_hamming <= 256:
             raise ConfigError(f'track_max_hamming is {self.track_max_hamming}; allowed '
                               '[0, 256] bits')
+        if self.track_max_gap < 0:
+            raise ConfigError(f'track_max_gap is {self.track_max_gap}; allowed >= 0 frames')
         if self.min_track_frames < 1:
             raise ConfigError(f'min_track_frames is {self.min_track_frames}; allowed >= 1')
         if self.min_track_frames > 1 and self.track_max_angle <= 0.0:
@@ -428,6 +434,10 @@ class TeachParameters(CameraInputParameters):
     track_max_hamming: int = parameter(
         50, 'Largest descriptor distance between consecutive sightings of a tracked '
         'landmark.', unit='bits', low=0, high=256, runtime='never')
+    track_max_gap: int = parameter(
+        0, 'A tracked landmark missed in up to this many consecutive frames keeps its track '
+        'when seen again (0: a track ends at its first miss).', unit='frames', low=0,
+        high=100, runtime='never')
     min_track_frames: int = parameter(
         1, 'Store only landmarks tracked through at least this many frames (needs '
         'track_max_angle_deg > 0; frames are decided that many frames late). 1: all.',
@@ -462,6 +472,7 @@ class TeachParameters(CameraInputParameters):
                            budget_strategy=self.budget_strategy,
                            track_max_angle=math.radians(self.track_max_angle_deg),
                            track_max_hamming=self.track_max_hamming,
+                           track_max_gap=self.track_max_gap,
                            min_track_frames=self.min_track_frames)
 
     def tree_config(self) -> Any:
@@ -532,7 +543,8 @@ class TeachSession:
             from ltmap_ros.vision.tracking import LandmarkTracker
 
             self._tracker = LandmarkTracker(self.config.track_max_angle,
-                                            self.config.track_max_hamming)
+                                            self.config.track_max_hamming,
+                                            self.config.track_max_gap)
         # tracked frames waiting min_track_frames - 1 frames for their track counts:
         # (aligned view with track descriptors, track ids, frame, yaw, landmarks)
         self._delayed: deque[tuple[Viewframe, np.ndarray, int, float, int]] = deque()

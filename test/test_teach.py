@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 import sys
 
+from hypothesis import given, settings, strategies as st
 import numpy as np
 import pytest
 
@@ -454,3 +455,63 @@ def test_tracking_configuration_is_checked():
     tree = params.tree_config()
     assert (tree.min_shared_view_fraction, tree.push_down_fraction, tree.prune_keeps_ends) == \
         (0.1, 0.7, True)
+
+
+def _gappy_views(seen: list[list[bool]], seed: int = 4):
+    """Return views of 20 landmarks drifting 0.5 deg a frame; ``seen[k][i]``: in frame k."""
+    from ltmap_ros.core.viewframe import Viewframe
+
+    rng = np.random.default_rng(seed)
+    base = rng.integers(0, 256, (20, 32), dtype=np.uint8)
+    views = []
+    for k, mask in enumerate(seen):
+        azimuths = np.arange(20)[mask] * 0.3 + math.radians(0.5) * k
+        bearings = np.stack([np.cos(azimuths), np.sin(azimuths), np.zeros(len(azimuths))], 1)
+        views.append(Viewframe(bearings, base[mask]))
+    return views
+
+
+def test_a_track_missed_in_a_few_frames_keeps_its_identity_with_a_gap():
+    from ltmap_ros.vision.tracking import LandmarkTracker
+
+    seen = [[True] * 20 for _ in range(8)]
+    for k in (2, 3):          # landmark 0 missed in frames 2-3 (a gap of 2)
+        seen[k][0] = False
+    for k in (2, 3, 4):       # landmark 1 missed in frames 2-4 (a gap of 3)
+        seen[k][1] = False
+    views = _gappy_views(seen)
+    first_ids = {}
+    for gap in (0, 2, 3):
+        tracker = LandmarkTracker(math.radians(3.0), 50, gap)
+        ids = [tracker.add(view)[1] for view in views]
+        first_ids[gap] = ids[0]
+        last = ids[-1]
+        assert len(set(last.tolist())) == 20
+        assert last[0] == ids[0][0] if gap >= 2 else last[0] != ids[0][0]
+        assert last[1] == ids[0][1] if gap >= 3 else last[1] != ids[0][1]
+        np.testing.assert_array_equal(last[2:], ids[0][2:])  # never missed: one track each
+        assert tracker.seen(last[:1])[0] == (6 if gap >= 2 else 4)
+    with pytest.raises(ValueError, match='max_gap'):
+        LandmarkTracker(0.1, 50, -1)
+
+
+@settings(max_examples=40, deadline=None, derandomize=True)
+@given(st.integers(0, 2 ** 16), st.integers(0, 3),
+       st.lists(st.lists(st.booleans(), min_size=20, max_size=20), min_size=2, max_size=10))
+def test_bridged_tracks_never_swap_identities(seed, gap, seen):
+    """Whatever is missed, a track is one landmark, and gaps up to max_gap keep it one track."""
+    from ltmap_ros.vision.tracking import LandmarkTracker
+
+    views = _gappy_views(seen, seed)
+    tracker = LandmarkTracker(math.radians(3.0), 50, gap)
+    owner: dict[int, int] = {}
+    tracks_of: dict[int, set[int]] = {}
+    for k, view in enumerate(views):
+        _, ids = tracker.add(view)
+        for landmark, track in zip(np.flatnonzero(seen[k]).tolist(), ids.tolist()):
+            assert owner.setdefault(track, landmark) == landmark
+            tracks_of.setdefault(landmark, set()).add(track)
+    for landmark, tracks in tracks_of.items():
+        frames = [k for k in range(len(seen)) if seen[k][landmark]]
+        breaks = sum(1 for a, b in zip(frames, frames[1:]) if b - a - 1 > gap)
+        assert len(tracks) == breaks + 1

@@ -582,3 +582,49 @@ def test_strict_mixed_and_landmark_budgets_refuse_without_changing_the_map():
             tree.fit_budget(0, strict=True, strategy=strategy)
         for name, array in tree.to_arrays().items():
             np.testing.assert_array_equal(array, before[name])
+
+
+# ----------------------------------------------------------------- the identity gate
+
+def _moved(view: Viewframe, angle: float, flip_bits: int = 0) -> Viewframe:
+    """Return ``view`` turned about z by ``angle`` [rad], ``flip_bits`` bits of each flipped."""
+    c, s = math.cos(angle), math.sin(angle)
+    bearings = view.bearings @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]).T
+    descriptors = view.descriptors.copy()
+    for bit in range(flip_bits):
+        descriptors[:, bit // 8] ^= np.uint8(1 << (bit % 8))
+    return Viewframe(bearings, descriptors)
+
+
+def test_identity_gate_shares_identical_descriptors_beyond_the_gate_only():
+    rng = np.random.default_rng(5)
+    azimuths = np.linspace(0.0, 2 * math.pi, 30, endpoint=False)
+    first = Viewframe(np.stack([np.cos(azimuths), np.sin(azimuths), np.zeros(30)], 1),
+                      rng.integers(0, 256, (30, 32), dtype=np.uint8))
+    turned = math.radians(5.0)  # beyond the 2 deg gate, inside an 8 deg identity gate
+    cases = [({}, 0, 30), ({'identity_max_angle': math.radians(8.0)}, 0, 0),
+             ({'identity_max_angle': math.radians(8.0)}, 1, 30),
+             ({'identity_max_angle': math.radians(8.0), 'identity_max_hamming': 1}, 1, 0),
+             ({'identity_max_angle': math.radians(4.0)}, 0, 30)]
+    for rules, flipped, own in cases:
+        tree = LandmarkTree(TreeConfig(**rules))
+        tree.insert(first)
+        tree.insert(_moved(first, turned, flipped))
+        assert len(tree.leaves()[-1]) == own, (rules, flipped)
+        assert len(tree) == 2
+        if own == 0:  # shared: the second path holds the first sighting's bearings
+            np.testing.assert_allclose(tree.viewframe(1).bearings, first.bearings, atol=1e-6)
+
+
+def test_identity_gate_configuration_is_checked_and_stored():
+    with pytest.raises(ConfigError, match='identity_max_angle'):
+        TreeConfig(identity_max_angle=-0.1)
+    with pytest.raises(ConfigError, match='identity_max_hamming'):
+        TreeConfig(max_hamming=20, identity_max_hamming=21)
+    config = TreeConfig(identity_max_angle=math.radians(8.0), identity_max_hamming=2)
+    assert config.uses_identity_gate
+    assert not TreeConfig(identity_max_angle=math.radians(1.0)).uses_identity_gate
+    assert TreeConfig.from_dict(config.to_dict()) == config
+    old = {key: value for key, value in TreeConfig().to_dict().items()
+           if not key.startswith('identity')}
+    assert TreeConfig.from_dict(old) == TreeConfig()  # maps written before the option

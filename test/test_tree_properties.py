@@ -444,3 +444,72 @@ def test_pruning_that_keeps_the_ends_keeps_start_and_goal_whole(scenario, rules)
         in_place = tree.copy()
         assert in_place.prune(level) == mapping
         assert in_place.stats() == pruned.stats()
+
+
+# ----------------------------------------------------------------- the identity gate
+
+IDENTITY_GATE = 4.0 * GATE  # wider than every move of World.view (at most 3 gates)
+
+
+def assert_comes_back_within_identity_gate(world: World, tree: LandmarkTree,
+                                           inserted: list[Viewframe], hamming: int) -> None:
+    """Each path holds the view's landmarks; beyond the gate only (nearly) identical ones."""
+    for k, original in enumerate(inserted):
+        got = tree.viewframe(k)
+        got_ids, original_ids = world.identify(got.descriptors), world.identify(
+            original.descriptors)
+        assert sorted(got_ids.tolist()) == sorted(original_ids.tolist())
+        order = {int(i): n for n, i in enumerate(original_ids)}
+        pairs = np.array([order[int(i)] for i in got_ids], dtype=np.intp)
+        cosines = np.sum(got.bearings * original.bearings[pairs], axis=1)
+        distances = np.bitwise_count(got.descriptors ^ original.descriptors[pairs]).sum(axis=1)
+        assert np.all(cosines >= math.cos(IDENTITY_GATE) - 1e-6)
+        beyond = cosines < math.cos(GATE) - 1e-6
+        assert np.all(distances[beyond] <= hamming)
+        assert np.all(distances <= MAX_HAMMING)
+
+
+@SETTINGS
+@given(scenarios(), wide_rules, st.sampled_from([0, 3, 12]))
+def test_identity_gate_keeps_every_viewframe_and_shares_only_identical_beyond_the_gate(
+        scenario, rules, hamming):
+    world, tree, inserted = teach(*scenario, identity_max_angle=IDENTITY_GATE,
+                                  identity_max_hamming=hamming, **rules)
+    assert_comes_back_within_identity_gate(world, tree, inserted, hamming)
+    assert [leaf.stamp for leaf in tree.leaves()] == [float(k) for k in range(len(inserted))]
+    assert_stats_recount(tree)
+    for level in range(1, tree.stats().depth + 1):
+        pruned, mapping = tree.pruned_with_mapping(level)
+        assert_stats_recount(pruned)
+        assert mapping == sorted(mapping) and set(mapping) == set(range(len(pruned)))
+
+
+@SETTINGS
+@given(scenarios(), st.sampled_from([0.0, 0.5, 1.0]))
+def test_an_identity_gate_not_wider_than_the_gate_is_the_paper(scenario, fraction):
+    """identity_max_angle <= max_angle changes nothing: the same arrays as without it."""
+    _, tree, _ = teach(*scenario, identity_max_angle=fraction * GATE, identity_max_hamming=5)
+    _, paper, _ = teach(*scenario)
+    mine, theirs = tree.to_arrays(), paper.to_arrays()
+    for key in theirs:
+        np.testing.assert_array_equal(mine[key], theirs[key])
+
+
+@SETTINGS
+@given(scenarios())
+def test_the_identity_gate_shares_at_least_as_much_with_the_previous_viewframe(scenario):
+    """Against the latest leaf, the second pass only adds pairs: the new leaf never grows."""
+    seed, dimension, views = scenario
+    world = World(seed, dimension)
+    for k in range(1, len(views)):
+        # two viewframes only: the second is compared with the first leaf, nothing else
+        pair = [world.view(ids, moves, stamp=float(n)) for n, (ids, moves) in
+                enumerate(views[k - 1:k + 1])]
+        sizes = []
+        for identity in (0.0, IDENTITY_GATE):
+            tree = LandmarkTree(TreeConfig(max_hamming=MAX_HAMMING, max_angle=GATE,
+                                           dimension=dimension, identity_max_angle=identity))
+            for viewframe in pair:
+                tree.insert(viewframe)
+            sizes.append(len(tree.leaves()[-1]))
+        assert sizes[1] <= sizes[0]

@@ -24,13 +24,27 @@ class LandmarkTracker:
     :param max_angle: largest bearing change [rad] of a landmark between consecutive frames
         (the frames must be in one common, compass-aligned frame).
     :param max_hamming: largest descriptor distance [bits] between consecutive sightings.
+    :param max_gap: a track missed in up to this many frames in a row goes on when the
+        landmark is seen again (0: a track ends at its first miss). ORB re-detects a landmark
+        in the next frame about two times in three, so most tracks end at a single miss;
+        bridging short gaps keeps one identity for the landmarks that come back. The landmark
+        is paired with the last sighting of a missed track, mutual nearest within
+        ``max_angle`` and ``max_hamming``, after the pairs with the previous frame.
     """
 
-    def __init__(self, max_angle: float, max_hamming: int) -> None:
+    def __init__(self, max_angle: float, max_hamming: int, max_gap: int = 0) -> None:
+        if int(max_gap) < 0:
+            raise ValueError(f'max_gap must be >= 0 frames, got {max_gap!r}')
         self.max_angle = float(max_angle)
         self.max_hamming = int(max_hamming)
+        self.max_gap = int(max_gap)
         # last frame: bearings, descriptors as seen, track ids, the tracks' first descriptors
         self._previous: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        # tracks missed in the last frame (at most max_gap frames ago): their last sighting's
+        # bearings, descriptors, track ids, first descriptors, and the frame it was in
+        self._missed: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None \
+            = None
+        self._frame = 0
         self._next_id = 0
         self._counts: dict[int, int] = {}
 
@@ -44,19 +58,59 @@ class LandmarkTracker:
         count = len(view)
         ids = np.full(count, -1, dtype=np.int64)
         canonical = np.array(view.descriptors, copy=True)
-        if self._previous is not None and count:
-            bearings, descriptors, previous_ids, previous_canonical = self._previous
+        previous = self._previous
+        if previous is not None and count:
+            bearings, descriptors, previous_ids, previous_canonical = previous
             matches = match_landmarks(view.bearings, view.descriptors, bearings, descriptors,
                                       self.max_hamming, self.max_angle)
             ids[matches.query] = previous_ids[matches.reference]
             canonical[matches.query] = previous_canonical[matches.reference]
+        if self.max_gap and self._missed is not None and count:
+            self._bridge(view, ids, canonical)
         new = ids < 0
         ids[new] = np.arange(self._next_id, self._next_id + int(new.sum()))
         self._next_id += int(new.sum())
         for track in ids.tolist():
             self._counts[track] = self._counts.get(track, 0) + 1
+        if self.max_gap:
+            self._remember_missed(ids)
         self._previous = (view.bearings, view.descriptors, ids, canonical)
+        self._frame += 1
         return Viewframe(view.bearings, canonical, view.stamp, view.position), ids
+
+    def _bridge(self, view: Viewframe, ids: np.ndarray, canonical: np.ndarray) -> None:
+        """Pair the still unpaired landmarks of ``view`` with missed tracks (in place)."""
+        assert self._missed is not None
+        bearings, descriptors, missed_ids, missed_canonical, _ = self._missed
+        free = np.flatnonzero(ids < 0)
+        if not len(free) or not len(missed_ids):
+            return
+        matches = match_landmarks(view.bearings[free], view.descriptors[free], bearings,
+                                  descriptors, self.max_hamming, self.max_angle)
+        rows = free[matches.query]
+        ids[rows] = missed_ids[matches.reference]
+        canonical[rows] = missed_canonical[matches.reference]
+
+    def _remember_missed(self, ids: np.ndarray) -> None:
+        """Update the missed tracks after a frame whose landmarks carry ``ids``."""
+        parts = []
+        if self._missed is not None:
+            parts.append(self._missed)
+        if self._previous is not None:
+            bearings, descriptors, previous_ids, previous_canonical = self._previous
+            parts.append((bearings, descriptors, previous_ids, previous_canonical,
+                          np.full(len(previous_ids), self._frame - 1, dtype=np.int64)))
+        if not parts:
+            return
+        bearings = np.concatenate([part[0] for part in parts])
+        descriptors = np.concatenate([part[1] for part in parts])
+        track_ids = np.concatenate([part[2] for part in parts])
+        first = np.concatenate([part[3] for part in parts])
+        frames = np.concatenate([part[4] for part in parts])
+        # missed now: not seen in this frame, last seen at most max_gap frames before it
+        keep = ~np.isin(track_ids, ids) & (frames >= self._frame - self.max_gap)
+        self._missed = (bearings[keep], descriptors[keep], track_ids[keep], first[keep],
+                        frames[keep])
 
     def seen(self, ids: np.ndarray) -> np.ndarray:
         """Return in how many frames each track in ``ids`` was seen so far ((N,) int64)."""
@@ -66,10 +120,13 @@ class LandmarkTracker:
     def forget(self, ids: np.ndarray, keep: set[int]) -> None:
         """Drop the counts of the tracks in ``ids`` that are not alive and not in ``keep``.
 
-        A track is alive while the last frame saw it; callers keep the ids of frames they still
+        A track is alive while the last frame saw it, or while it may still be bridged
+        (missed for at most ``max_gap`` frames); callers keep the ids of frames they still
         need to count.
         """
         alive = set() if self._previous is None else set(self._previous[2].tolist())
+        if self._missed is not None:
+            alive.update(self._missed[2].tolist())
         for track in ids.tolist():
             if track not in alive and track not in keep:
                 self._counts.pop(track, None)
