@@ -127,6 +127,15 @@ def test_repeat_sim_command_writes_json_and_png(small_world, tmp_path):
     assert summary['route_length_m'] == pytest.approx(LENGTH, abs=0.25)
     assert summary['bytes_per_100m'] == pytest.approx(
         100.0 * stats.nbytes / summary['route_length_m'])
+    # where the map stores far and near landmarks (ground truth of the world)
+    ranges = summary['map_ranges']
+    assert sum(ranges['range_entries_by_depth']) == stats.entries
+    assert len(ranges['range_median_by_depth_m']) == stats.depth
+    assert ranges['level_entries_fraction'][-1] == 1.0
+    assert ranges['level_entries_fraction'] == sorted(ranges['level_entries_fraction'])
+    assert all(0.0 <= f <= 1.0 for f in ranges['range_sky_fraction_by_depth'])
+    finite = [m for m in ranges['range_median_finite_by_depth_m'] if m is not None]
+    assert finite and all(0.5 < m < 200.0 for m in finite)  # boards around an 8 m route
 
 
 def test_pruned_run_reports_the_map_fraction(small_world, tmp_path):
@@ -243,6 +252,10 @@ def test_batch_runs_the_level_pruned_variants(small_world, tmp_path):
     assert rows == ['forward', 'forward, pruned', 'forward, level 1', 'reverse',
                     'reverse, pruned', 'reverse, level 1']
     assert (tmp_path / f'run_{SEED}_reverse_level1.png').exists()
+    text = (tmp_path / 'table.md').read_text()
+    maps = text[text.index('Whole maps'):].splitlines()
+    row = [line for line in maps if line.startswith(f'| {SEED} |')]
+    assert len(row) == 1 and f'| {tree.stats().depth} | {len(tree)} |' in row[0]
 
 
 def test_batch_table_orders_levels_numerically():

@@ -61,13 +61,13 @@ def ray_ranges(world: Any, origins: np.ndarray, directions: np.ndarray) -> np.nd
         d = directions[start:start + _CHUNK]
         offset = centers[None, :, :] - o[:, None, :]            # (n, B, 3)
         across = d @ normals.T                                   # (n, B)
-        with np.errstate(divide='ignore', invalid='ignore'):
+        with np.errstate(divide='ignore', invalid='ignore', over='ignore'):
             t = np.einsum('nbk,bk->nb', offset, normals) / across
-        point = o[:, None, :] + t[..., None] * d[:, None, :] - centers[None, :, :]
-        s = np.einsum('nbk,bk->nb', point, axes)
-        v = point[..., 2]
-        hit = (np.abs(across) > 1e-12) & (t > 0) & (np.abs(s) <= half_width) & \
-            (np.abs(v) <= half_height)
+            point = o[:, None, :] + t[..., None] * d[:, None, :] - centers[None, :, :]
+            s = np.einsum('nbk,bk->nb', point, axes)
+            v = point[..., 2]
+            hit = (np.abs(across) > 1e-12) & (t > 0) & (np.abs(s) <= half_width) & \
+                (np.abs(v) <= half_height)
         nearest = np.where(hit, t, np.inf).min(axis=1)
         ranges[start:start + _CHUNK] = np.minimum(ranges[start:start + _CHUNK], nearest)
     return ranges
