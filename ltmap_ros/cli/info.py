@@ -87,7 +87,9 @@ def format_report(report: dict[str, Any]) -> str:
         f'{math.degrees(config["max_angle"]):.3g} deg',
         f'tree rules: min_shared_view_fraction {config["min_shared_view_fraction"]:.3g}, '
         f'push_down_fraction {config["push_down_fraction"]:.3g}, prune_keeps_ends '
-        f'{str(config["prune_keeps_ends"]).lower()}',
+        f'{str(config["prune_keeps_ends"]).lower()}, identity gate '
+        f'{math.degrees(config.get("identity_max_angle", 0.0)):.3g} deg / '
+        f'{config.get("identity_max_hamming", 0)} bits',
         f'viewframes {report["viewframes"]}, entries {report["entries"]}, edges '
         f'{report["edges"]}, depth {report["depth"]}, payload {report["nbytes"]} bytes',
         f'flat list of the viewframes: {report["flat_entries"]} entries (the tree holds '
