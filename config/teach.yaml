@@ -115,6 +115,14 @@ teach:
     # viewframe (start and goal). Stored in the map, so repeat honours it too. False: the paper.
     # (bool, read-only)
     tree_prune_keeps_ends: false
+    # Tree: a second bearing gate for landmarks with (nearly) identical descriptors: a tracked
+    # landmark keeps its first descriptor, so it stays one element of the tree while its bearing
+    # drifts up to this far (used when larger than tree_max_angle_deg). 0: off, the paper [deg].
+    # (float, [0.0, 180.0], read-only)
+    tree_identity_max_angle_deg: 0.0
+    # Tree: largest descriptor distance of the identity gate (0: identical descriptors, what
+    # tracking gives). At most tree_max_hamming [bits]. (int, [0, 256], read-only)
+    tree_identity_max_hamming: 0
     # Track landmarks through every frame: largest bearing change of one landmark between
     # consecutive frames (a tracked landmark keeps the descriptor of its first sighting). 0: no
     # tracking [deg]. (float, [0.0, 180.0], read-only)
@@ -122,6 +130,9 @@ teach:
     # Largest descriptor distance between consecutive sightings of a tracked landmark [bits]. (int,
     # [0, 256], read-only)
     track_max_hamming: 50
+    # A tracked landmark missed in up to this many consecutive frames keeps its track when seen
+    # again (0: a track ends at its first miss) [frames]. (int, [0, 100], read-only)
+    track_max_gap: 0
     # Store only landmarks tracked through at least this many frames (needs track_max_angle_deg >
     # 0; frames are decided that many frames late). 1: all. (int, [1, 1000], read-only)
     min_track_frames: 1

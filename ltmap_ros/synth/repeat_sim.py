@@ -680,6 +680,29 @@ def plot_run(route: Any, result: RepeatSimResult, path_png: Any, title: str = ''
     plt.close(figure)
 
 
+_MAP_RANGES: dict[tuple[str, int, int, int, float, str], dict[str, Any]] = {}
+
+
+def _map_ranges(map_path: Path, full: Any, world: Any, route_kind: str) -> dict[str, Any]:
+    """Return :func:`~ltmap_ros.synth.entry_ranges.depth_range_report` of the map file's tree.
+
+    Computed once per map file and world in a process (a batch repeats each map several
+    times). The camera height is the synthetic bags' (the teach run's camera).
+    """
+    from ltmap_ros.synth.bag import SyntheticBagConfig
+    from ltmap_ros.synth.entry_ranges import depth_range_report
+
+    stat = Path(map_path).stat()
+    key = (str(Path(map_path).resolve()), stat.st_mtime_ns, stat.st_size, world.seed,
+           float(world.route.length), f'{route_kind}/{world.config.kind}')
+    report = _MAP_RANGES.get(key)
+    if report is None:
+        report = depth_range_report(full, world, SyntheticBagConfig().camera_height_m)
+        _MAP_RANGES.clear()
+        _MAP_RANGES[key] = report
+    return dict(report)
+
+
 def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path | None = None,
              overrides: dict[str, Any] | None = None, prune_level: int | None = None,
              entries_fraction: float | None = None, camera: str | None = None,
@@ -698,7 +721,10 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
     ``landmark_range_m``: the true range distribution of the whole taught map's landmarks
     (every viewframe's, cast from its taught position into the world:
     :func:`ltmap_ros.synth.ranges.range_summary`; it assumes the map was taught with the
-    bag's odometry or IMU compass, whose frame is the world's).
+    bag's odometry or IMU compass, whose frame is the world's), and, under
+    ``map_ranges``, where the map file's whole tree stores far and near landmarks and what each
+    prune level keeps (:func:`~ltmap_ros.synth.entry_ranges.depth_range_report`, with the
+    world's ground truth).
 
     :param localise: let the navigator localise the robot; otherwise (and unless the
         parameters name a ``start``) it is told it starts at the route's first viewframe (the
@@ -795,6 +821,7 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
     summary.update(repeated_map_report(tree, full, params.prune_level))
     summary['landmark_range_m'] = range_summary(*map_landmark_ranges(
         full, world, RenderOptions().camera_offset_m[2]))
+    summary['map_ranges'] = _map_ranges(map_path, full, world, route_kind)
     if out_png is not None:
         Path(out_png).parent.mkdir(parents=True, exist_ok=True)
         leaves = np.array([leaf.position[:2] for leaf in tree.leaves()
