@@ -19,7 +19,8 @@ from ltmap_ros.paper import evaluate as ev
 from ltmap_ros.paper.simulation import Scenario
 
 LEVEL_KEYS = {'prune_level', 'runs', 'success_rate', 'median_goal_error', 'p95_goal_error',
-              'mean_path_deviation', 'viewframes', 'entries', 'edges', 'entries_fraction'}
+              'mean_path_deviation', 'max_path_deviation', 'median_corner_cut',
+              'max_corner_cut', 'viewframes', 'entries', 'edges', 'entries_fraction'}
 SMALL = ['--landmarks', '90', '--box', '60', '--waypoints', '3']
 
 
@@ -46,6 +47,12 @@ def test_summary_has_exactly_the_documented_layout() -> None:
         assert level['p95_goal_error'] >= level['median_goal_error'] >= 0.0
         assert all(isinstance(level[key], float) for key in LEVEL_KEYS
                    - {'prune_level', 'runs'})
+    for position, level in enumerate(summary['levels']):
+        runs = [r.levels[position] for r in results]
+        assert level['max_path_deviation'] == max(r.max_path_deviation for r in runs)
+        assert level['max_path_deviation'] >= level['mean_path_deviation']
+        assert level['max_corner_cut'] == max(r.max_corner_cut for r in runs)
+        assert level['max_corner_cut'] >= level['median_corner_cut'] >= 0.0
     full, pruned = summary['levels']
     assert full['entries_fraction'] == 1.0
     assert full['entries'] == pytest.approx(sum(r.full_entries for r in results) / 2)
@@ -112,6 +119,12 @@ def test_cli_dim3_defaults_switch_to_the_papers_3d_scenario() -> None:
     assert config.prune_levels == ev.PaperParameters().prune_levels
     config = evaluate_cli.build_config(parser.parse_args(['--tree-max-angle-deg', '7.5']))
     assert config.tree.max_angle == pytest.approx(math.radians(7.5))
+    assert config.learning.acquire_at_waypoints == ev.PaperParameters().acquire_at_waypoints
+    for text, value in (('false', False), ('True', True), ('0', False), ('on', True)):
+        config = evaluate_cli.build_config(parser.parse_args(['--acquire-at-waypoints', text]))
+        assert config.learning.acquire_at_waypoints is value
+    with pytest.raises(SystemExit):
+        parser.parse_args(['--acquire-at-waypoints', 'maybe'])
 
 
 def test_ltmap_evaluate_writes_report_pictures_and_json(tmp_path: Path,

@@ -177,6 +177,47 @@ def test_distances_to_polyline() -> None:
                                [math.hypot(5.0, 2.0)])
 
 
+def test_nearest_segments_name_the_segment_of_the_nearest_point() -> None:
+    points = np.array([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [10.0, 10.0, 0.0]])
+    positions = np.array([[5.0, 2.0, 0.0], [12.0, 5.0, 0.0], [-1.0, 0.0, 0.0]])
+    distances, segment = paper.nearest_segments(positions, points)
+    np.testing.assert_allclose(distances, [2.0, 2.0, 1.0])
+    np.testing.assert_array_equal(segment, [0, 1, 0])
+
+
+def test_corner_cuts_measure_how_far_the_path_stays_from_each_corner() -> None:
+    # An L with its corner at (10, 0), then a second corner at (10, 10).
+    points = np.array([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [10.0, 10.0, 0.0],
+                       [20.0, 10.0, 0.0]])
+    through = paper.sample_polyline(points, 0.5)
+    np.testing.assert_allclose(paper.corner_cuts(through, points), [0.0, 0.0], atol=1e-9)
+    # Turning 5 units early at the first corner: the nearest position is the chord's middle.
+    early = paper.sample_polyline(np.array([[0.0, 0.0, 0.0], [5.0, 0.0, 0.0],
+                                            [10.0, 5.0, 0.0], [10.0, 10.0, 0.0],
+                                            [20.0, 10.0, 0.0]]), 0.01)
+    cuts = paper.corner_cuts(early, points)
+    assert cuts[0] == pytest.approx(math.hypot(2.5, 2.5), abs=0.02)
+    assert cuts[1] == pytest.approx(0.0, abs=0.02)
+    # A leg that crosses near the corner does not hide the cut: positions nearer to another
+    # segment than to the corner's two are not counted.
+    crossing = np.concatenate([early, [[10.5, 0.0, 0.0]]])
+    far = np.array([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [10.0, 10.0, 0.0], [10.5, -20.0, 0.0],
+                    [10.5, 20.0, 0.0]])
+    assert paper.corner_cuts(crossing, far)[0] == pytest.approx(math.hypot(2.5, 2.5),
+                                                                abs=0.02)
+    assert paper.corner_cuts(early, points[:2]).shape == (0,)
+
+
+def test_a_hairpin_turned_short_is_cut_by_the_missed_tip() -> None:
+    # Turning back 4 units before a hairpin's tip misses the tip by 4, although the path never
+    # strays more than 0.4 from the taught one: the cut is not the path deviation.
+    points = np.array([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    short = paper.sample_polyline(np.array([[0.0, 0.0, 0.0], [6.0, 0.0, 0.0],
+                                            [0.0, 1.0, 0.0]]), 0.01)
+    assert paper.corner_cuts(short, points)[0] == pytest.approx(4.0, abs=0.01)
+    assert paper.distances_to_polyline(short, points).max() < 0.45
+
+
 # ------------------------------------------------------------------ learning walk
 
 def _teach(dim: int = 2, seed: int = 11, noise: bool = True,
@@ -216,9 +257,23 @@ def test_a_lower_acquisition_threshold_acquires_more_viewframes() -> None:
     assert counts[0] > counts[1]
 
 
+def test_acquire_at_waypoints_puts_a_viewframe_on_every_turn() -> None:
+    by_similarity = _teach(learning=paper.LearningConfig(), seed=21)[3]
+    at_turns = _teach(learning=paper.LearningConfig(acquire_at_waypoints=True), seed=21)[3]
+    inner = at_turns.path[1:-1]
+    assert inner.shape[0] == 1
+
+    def nearest(teaching) -> np.ndarray:
+        return np.linalg.norm(teaching.positions[None, :, :] - teaching.path[1:-1, None, :],
+                              axis=2).min(axis=1)
+    assert np.all(nearest(at_turns) <= 0.5 + 1e-9)     # the reading nearest to the turn
+    assert nearest(by_similarity).max() > 0.5          # similarity alone misses a turn
+    assert len(at_turns.viewframes) <= len(by_similarity.viewframes) + inner.shape[0]
+
+
 def test_learning_config_validation() -> None:
     for bad in ({'step': 0.0}, {'acquisition_threshold': 0.0}, {'huber_b': -1.0},
-                {'max_hamming': 300}, {'max_angle': 4.0}):
+                {'max_hamming': 300}, {'max_angle': 4.0}, {'acquire_at_waypoints': 1}):
         with pytest.raises(ConfigError):
             paper.LearningConfig(**bad)
     for bad in ({'step': -1.0}, {'step_budget_factor': 0.0}, {'success_radius': 0.0},

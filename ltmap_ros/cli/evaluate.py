@@ -38,6 +38,15 @@ def _levels(text: str) -> tuple[int | None, ...]:
     return tuple(levels)
 
 
+def _boolean(text: str) -> bool:
+    value = text.strip().lower()
+    if value in ('true', 'yes', 'on', '1'):
+        return True
+    if value in ('false', 'no', 'off', '0'):
+        return False
+    raise argparse.ArgumentTypeError(f'expected true or false, got {text!r}')
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register the options of ``ltmap evaluate`` (defaults: the paper's 2D scenario)."""
     from ltmap_ros.paper.evaluate import PaperParameters
@@ -89,7 +98,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     tune = parser.add_argument_group('tuning parameters (defaults: the values tuned on seeds '
                                      '< 9000)')
     for name, meta in tuned.describe().items():
-        tune.add_argument('--' + name.replace('_', '-'), dest=name, type=meta['type'],
+        kind = _boolean if meta['type'] is bool else meta['type']
+        tune.add_argument('--' + name.replace('_', '-'), dest=name, type=kind,
                           default=None, help=f"{meta['help']} (default: {meta['default']})")
 
 

@@ -96,6 +96,9 @@ class LevelResult:
     :param steps: moves made.
     :param final_state: the navigator's last state.
     :param seconds: wall time of the run [s].
+    :param max_path_deviation: largest distance of a robot position to the taught path.
+    :param max_corner_cut: the largest corner cut of the run (see
+        :func:`~ltmap_ros.paper.simulation.corner_cuts`).
     :param trajectory: (T, 3) positions, or ``None`` when not kept.
     """
 
@@ -109,6 +112,8 @@ class LevelResult:
     steps: int
     final_state: str
     seconds: float
+    max_path_deviation: float = 0.0
+    max_corner_cut: float = 0.0
     trajectory: np.ndarray | None = None
 
 
@@ -159,7 +164,8 @@ def _run(config: EvaluationConfig, seed: int, code: int, level: int | None, tree
                    teaching.path, None if config.localise else 0)
     return LevelResult(level, stats.viewframes, stats.entries, stats.edges, run.success,
                        run.goal_error, run.mean_path_deviation, run.steps, run.final_state,
-                       time.perf_counter() - start, run.trajectory if keep else None)
+                       time.perf_counter() - start, run.max_path_deviation, run.max_corner_cut,
+                       run.trajectory if keep else None)
 
 
 def run_seed(config: EvaluationConfig, seed: int) -> SeedResult:
@@ -304,6 +310,7 @@ def _level_summary(runs: Sequence[LevelResult], full_entries: Sequence[int],
                    level: int | None) -> dict:
     errors = np.array([r.goal_error for r in runs])
     entries = np.array([r.entries for r in runs], dtype=np.float64)
+    cuts = np.array([r.max_corner_cut for r in runs])
     return {
         'prune_level': level,
         'runs': len(runs),
@@ -311,6 +318,9 @@ def _level_summary(runs: Sequence[LevelResult], full_entries: Sequence[int],
         'median_goal_error': float(np.median(errors)),
         'p95_goal_error': float(np.percentile(errors, 95)),
         'mean_path_deviation': float(np.mean([r.mean_path_deviation for r in runs])),
+        'max_path_deviation': float(np.max([r.max_path_deviation for r in runs])),
+        'median_corner_cut': float(np.median(cuts)),
+        'max_corner_cut': float(np.max(cuts)),
         'viewframes': float(np.mean([r.viewframes for r in runs])),
         'entries': float(np.mean(entries)),
         'edges': float(np.mean([r.edges for r in runs])),
@@ -321,7 +331,10 @@ def _level_summary(runs: Sequence[LevelResult], full_entries: Sequence[int],
 def summarise(config: EvaluationConfig, results: Sequence[SeedResult]) -> dict:
     """Return the ``--json`` summary: scenario, one entry per level, the flat baseline.
 
-    Means are over seeds; ``entries_fraction`` is relative to the same seed's full tree.
+    Means are over seeds; ``entries_fraction`` is relative to the same seed's full tree;
+    ``max_path_deviation`` is the largest distance of any run's position to its taught path;
+    ``median_corner_cut`` / ``max_corner_cut`` are the median and the largest over the runs
+    of each run's largest corner cut (:func:`~ltmap_ros.paper.simulation.corner_cuts`).
     """
     full_entries = [r.full_entries for r in results]
     levels = []
@@ -379,12 +392,15 @@ class PaperParameters:
     acquisition_threshold: float = _p(
         0.004, 'learning walk (2D): acquire a viewframe when the similarity to the last one '
         'exceeds this')
+    acquire_at_waypoints: bool = _p(
+        True, 'learning walk: also acquire a viewframe where the route turns (at each inner '
+        'waypoint)')
     acquisition_threshold_3d: float = _p(
         0.008, 'the same in 3D, where two noise axes double the similarity noise floor')
     huber_b: float = _p(0.05, 'Pseudo-Huber b of the similarity [chord]')
     homing_max_angle_deg: float = _p(
         30.0, 'angular gate of the matches used for similarity and homing [deg]')
-    arrival_threshold: float = _p(0.01, 'navigator: a target counts as reached below this')
+    arrival_threshold: float = _p(0.0025, 'navigator: a target counts as reached below this')
     goal_threshold: float = _p(0.002, 'navigator: the goal counts as reached below this')
     advance_patience: int = _p(3, 'navigator: frames without progress before moving on')
     goal_patience: int = _p(12, 'navigator: final-approach stall frames before arriving')
@@ -393,7 +409,7 @@ class PaperParameters:
     min_matches: int = _p(8, 'navigator: fewer matches make a weak frame')
     max_weak_frames: int = _p(10, 'navigator: consecutive weak frames before lost')
     lookahead: int = _p(1, 'navigator: viewframes beyond the target tested for skipping')
-    skip_margin: float = _p(1.0, 'navigator: skip when similarity < margin * target')
+    skip_margin: float = _p(0.5, 'navigator: skip when similarity < margin * target')
     localise_max_angle_deg: float = _p(20.0, 'navigator: localisation gate [deg]')
     prune_levels: tuple[int | None, ...] = (None, 5, 3)
 
@@ -423,7 +439,8 @@ class PaperParameters:
         threshold = self.acquisition_threshold_3d if dim == 3 else self.acquisition_threshold
         learning = LearningConfig(step=step, acquisition_threshold=threshold,
                                   huber_b=self.huber_b, max_hamming=self.max_hamming,
-                                  max_angle=gate)
+                                  max_angle=gate,
+                                  acquire_at_waypoints=self.acquire_at_waypoints)
         navigator = replace(
             PAPER_NAVIGATOR, max_hamming=self.max_hamming, homing_max_angle=gate,
             huber_b=self.huber_b,
@@ -447,14 +464,17 @@ def _level_name(level: int | None) -> str:
 def format_table(summary: dict) -> str:
     """Return the summary's levels and flat baseline as a Markdown table."""
     lines = ['| map | runs | success | median goal error | p95 goal error | mean path '
-             'deviation | viewframes | entries | edges | entries fraction |',
-             '|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|']
+             'deviation | max path deviation | corner cut median / max | viewframes | entries '
+             '| edges | entries fraction |',
+             '|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|']
     for level in summary['levels']:
         name = 'full tree' if level['prune_level'] is None else f"level {level['prune_level']}"
         lines.append(
             f"| {name} | {level['runs']} | {100.0 * level['success_rate']:.1f} %"
             f" | {level['median_goal_error']:.2f} | {level['p95_goal_error']:.2f}"
-            f" | {level['mean_path_deviation']:.2f} | {level['viewframes']:.1f}"
+            f" | {level['mean_path_deviation']:.2f} | {level['max_path_deviation']:.1f}"
+            f" | {level['median_corner_cut']:.1f} / {level['max_corner_cut']:.1f}"
+            f" | {level['viewframes']:.1f}"
             f" | {level['entries']:.0f} | {level['edges']:.1f}"
             f" | {100.0 * level['entries_fraction']:.1f} % |")
     flat = summary['flat_baseline']
@@ -463,7 +483,7 @@ def format_table(summary: dict) -> str:
         runs = str(summary['levels'][0]['runs'])
         fraction = f"{100.0 * flat['entries'] / full['entries']:.1f} %" if full else ''
         lines.append(f"| flat snapshot list | {runs} | {100.0 * flat['success_rate']:.1f} % "
-                     f"| | | | | {flat['entries']:.0f} | | {fraction} |")
+                     f"| | | | | | | {flat['entries']:.0f} | | {fraction} |")
     return '\n'.join(lines)
 
 

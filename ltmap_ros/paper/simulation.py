@@ -28,13 +28,18 @@ _MIN_LANDMARK_DISTANCE = 1e-9
 # The tree and navigator settings of the paper's simulation, every field written out: the
 # core defaults are the camera robot's (the teach/repeat node parameters) and must never
 # change what ``ltmap evaluate`` computes. Dimension-specific values are set by the callers.
+# arrival_threshold 0.0025 (just above the similarity noise floor at a viewframe, about 0.0022:
+# a target counts as reached 3-4 units before it; 0.01 was reached 35-40 units before, so the
+# robot homed on a viewframe that far ahead and cut every corner) and skip_margin 0.5 (skip only
+# to a viewframe that matches clearly better: at a hairpin the next viewframe, on the way back,
+# looks as near as the tip) make the robot follow the taught path (docs/evaluation.md).
 PAPER_TREE = TreeConfig(max_hamming=50, max_angle=math.radians(5.0), dimension=2)
 PAPER_NAVIGATOR = NavigatorConfig(
-    max_hamming=40, homing_max_angle=math.radians(30.0), huber_b=0.05, arrival_threshold=0.01,
+    max_hamming=40, homing_max_angle=math.radians(30.0), huber_b=0.05, arrival_threshold=0.0025,
     goal_threshold=0.002, arrival_min_match_fraction=0.0, advance_patience=3, goal_patience=5,
     goal_stall_needs_circling=False, min_improvement=0.02, circling_resultant=0.5,
     goal_own_entries=True, min_matches=8, max_weak_frames=10, lookahead=3, recover_patience=0,
-    recover_window=8, skip_margin=1.0, localise_max_angle=math.radians(20.0),
+    recover_window=8, skip_margin=0.5, localise_max_angle=math.radians(20.0),
     localise_min_fraction=0.3, localise_beam_width=8, relocalise_frames=0,
     relocalise_fraction=0.15, relocalise_drop=0.5)
 
@@ -337,6 +342,31 @@ def sample_polyline(points: np.ndarray, step: float) -> np.ndarray:
     return out
 
 
+def nearest_segments(positions: np.ndarray, points: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Return the distance of every position to the polyline and the segment nearest to it.
+
+    :param positions: (T, 3).
+    :param points: (K, 3) polyline vertices, K >= 1.
+    :returns: ((T,) distances, (T,) index of the nearest segment ``points[i] -> points[i+1]``,
+        the first on a tie; 0 when ``K == 1``).
+    """
+    positions = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if points.shape[0] == 1:
+        return (np.linalg.norm(positions - points[0], axis=1),
+                np.zeros(positions.shape[0], dtype=np.intp))
+    a = points[:-1][None, :, :]
+    ab = np.diff(points, axis=0)[None, :, :]
+    ap = positions[:, None, :] - a
+    denominator = np.maximum((ab * ab).sum(axis=2), 1e-300)
+    t = np.clip((ap * ab).sum(axis=2) / denominator, 0.0, 1.0)
+    closest = a + t[:, :, None] * ab
+    distances = np.linalg.norm(positions[:, None, :] - closest, axis=2)
+    segment = np.argmin(distances, axis=1)
+    return distances[np.arange(positions.shape[0]), segment], segment
+
+
 def distances_to_polyline(positions: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Return the distance of every position to the polyline through ``points``.
 
@@ -344,17 +374,35 @@ def distances_to_polyline(positions: np.ndarray, points: np.ndarray) -> np.ndarr
     :param points: (K, 3) polyline vertices, K >= 1.
     :returns: (T,) distances.
     """
+    return nearest_segments(positions, points)[0]
+
+
+def corner_cuts(positions: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Return by how much a repeated path cuts (or overshoots) each corner of the taught one.
+
+    The cut at an inner vertex ``points[k]`` (a corner, where segments ``k - 1`` and ``k``
+    meet) is the distance from the vertex to the nearest repeated position among those whose
+    nearest taught segment is one of these two: a path that turns early passes inside the
+    corner at this distance, one that follows the corner passes through it (0 up to the noise
+    and the step). Positions nearer to another part of the route (where it crosses itself)
+    are not counted; when no position belongs to the corner's two segments, every position
+    is.
+
+    :param positions: (T, 3) repeated positions, T >= 1.
+    :param points: (K, 3) taught polyline vertices.
+    :returns: (max(K - 2, 0),) cuts, in route order.
+    """
     positions = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    if points.shape[0] == 1:
-        return np.linalg.norm(positions - points[0], axis=1)
-    a = points[:-1][None, :, :]
-    ab = np.diff(points, axis=0)[None, :, :]
-    ap = positions[:, None, :] - a
-    denominator = np.maximum((ab * ab).sum(axis=2), 1e-300)
-    t = np.clip((ap * ab).sum(axis=2) / denominator, 0.0, 1.0)
-    closest = a + t[:, :, None] * ab
-    return np.linalg.norm(positions[:, None, :] - closest, axis=2).min(axis=1)
+    if points.shape[0] < 3 or positions.shape[0] == 0:
+        return np.zeros(max(points.shape[0] - 2, 0))
+    _, segment = nearest_segments(positions, points)
+    cuts = np.zeros(points.shape[0] - 2)
+    for k in range(1, points.shape[0] - 1):
+        near = (segment == k - 1) | (segment == k)
+        chosen = positions[near] if np.any(near) else positions
+        cuts[k - 1] = float(np.linalg.norm(chosen - points[k], axis=1).min())
+    return cuts
 
 
 # --------------------------------------------------------------------------------------------
@@ -373,6 +421,11 @@ class LearningConfig:
     :param max_angle: angular gate of those matches [rad] in (0, pi], or ``None``: pairs whose
         bearings differ by more are left out of the similarity (they are outliers or
         mismatches; without the gate the outliers set a noise floor that hides displacement).
+    :param acquire_at_waypoints: also acquire a viewframe at the reading nearest to every
+        inner waypoint (where the taught route turns), as a teacher that knows where it turned
+        would. By similarity alone the nearest viewframe can lie half an acquisition spacing
+        (5-10 units) from the turn, and a robot homing from viewframe to viewframe then cuts
+        the corner by that much however well it follows them.
     """
 
     step: float = 1.0
@@ -380,6 +433,7 @@ class LearningConfig:
     huber_b: float = 0.05
     max_hamming: int = 40
     max_angle: float | None = math.radians(30.0)
+    acquire_at_waypoints: bool = False
 
     def __post_init__(self) -> None:
         _check(math.isfinite(self.step) and self.step > 0.0, f'step must be > 0, got {self.step}')
@@ -391,6 +445,8 @@ class LearningConfig:
                f'max_hamming must be in [0, {8 * DESCRIPTOR_BYTES}], got {self.max_hamming}')
         _check(self.max_angle is None or 0.0 < self.max_angle <= math.pi,
                f'max_angle must be None or in (0, pi] rad, got {self.max_angle}')
+        _check(isinstance(self.acquire_at_waypoints, bool),
+               f'acquire_at_waypoints must be True or False, got {self.acquire_at_waypoints!r}')
 
 
 def view_similarity(reference: Viewframe, current: Viewframe, max_hamming: int,
@@ -465,7 +521,8 @@ def learning_walk(world: World, sensor: BearingSensor, tree_config: TreeConfig,
     """Walk the route, acquire viewframes by similarity and insert them into a new tree.
 
     A viewframe is acquired at the start, whenever the similarity of the current reading to the
-    last acquired viewframe exceeds ``learning.acquisition_threshold``, and at the goal.
+    last acquired viewframe exceeds ``learning.acquisition_threshold``, at the goal and, with
+    ``learning.acquire_at_waypoints``, at the reading nearest to each inner waypoint.
 
     :param world: landmarks and waypoints.
     :param sensor: the sensor (its noise applies while teaching too).
@@ -474,6 +531,11 @@ def learning_walk(world: World, sensor: BearingSensor, tree_config: TreeConfig,
     :param rng: randomness of the sensor.
     """
     route = sample_polyline(world.waypoints, learning.step)
+    turns: set[int] = set()
+    if learning.acquire_at_waypoints and world.waypoints.shape[0] > 2:
+        # The readings are every ``step`` of arc length: the one nearest to each inner vertex.
+        arc = np.cumsum(np.linalg.norm(np.diff(world.waypoints, axis=0), axis=1))[:-1]
+        turns = {int(i) for i in np.clip(np.rint(arc / learning.step), 0, route.shape[0] - 1)}
     tree = LandmarkTree(tree_config)
     acquired: list[Viewframe] = []
     # Pair landmarks by identity (cheap) when that is what descriptor matching would do.
@@ -482,7 +544,7 @@ def learning_walk(world: World, sensor: BearingSensor, tree_config: TreeConfig,
     for step, position in enumerate(route):
         view, index = sensor.observe_indexed(position, rng, stamp=float(step))
         last = step == route.shape[0] - 1
-        if acquired and not last:
+        if acquired and not last and step not in turns:
             if by_identity:
                 cost = indexed_similarity(acquired[-1], last_index, view, index,
                                           learning.huber_b, learning.max_angle)
@@ -569,6 +631,9 @@ class NavigationRun:
     :param goal_error: distance from the final position to the taught goal.
     :param success: ended within the success radius of the taught goal.
     :param mean_path_deviation: mean distance of the trajectory's positions to the taught path.
+    :param max_path_deviation: largest distance of a trajectory position to the taught path.
+    :param max_corner_cut: largest of the taught path's :func:`corner_cuts` (0 without a
+        corner).
     """
 
     trajectory: np.ndarray
@@ -577,6 +642,8 @@ class NavigationRun:
     goal_error: float
     success: bool
     mean_path_deviation: float
+    max_path_deviation: float = 0.0
+    max_corner_cut: float = 0.0
 
 
 def navigate(tree: LandmarkTree, navigator_config: NavigatorConfig, sensor: BearingSensor,
@@ -623,9 +690,11 @@ def navigate(tree: LandmarkTree, navigator_config: NavigatorConfig, sensor: Bear
         trajectory.append(position.copy())
     path = np.array(trajectory)
     goal_error = float(np.linalg.norm(position - np.asarray(goal_position).reshape(3)))
-    deviation = float(distances_to_polyline(path, taught_path).mean())
+    deviation = distances_to_polyline(path, taught_path)
+    cuts = corner_cuts(path, taught_path)
     return NavigationRun(path, state, steps, goal_error, goal_error <= run.success_radius,
-                         deviation)
+                         float(deviation.mean()), float(deviation.max()),
+                         float(cuts.max()) if cuts.size else 0.0)
 
 
 # --------------------------------------------------------------------------------------------
