@@ -333,6 +333,31 @@ def test_navigation_repeats_the_route_to_the_goal(dim: int, steering: str) -> No
     assert result.mean_path_deviation < 5.0
 
 
+def test_the_paper_settings_follow_a_sharp_corner_the_old_ones_cut() -> None:
+    # A 40 deg corner at (50, -40). The old settings (arrival_threshold 0.01, skip_margin 1.0,
+    # viewframes by similarity only) counted a viewframe as reached 35-40 units before it and
+    # turned that early; the paper settings now reach each viewframe and keep one at the turn.
+    rng = np.random.default_rng(22)
+    landmarks = np.zeros((300, 3))
+    landmarks[:, :2] = rng.uniform(-80.0, 80.0, size=(300, 2))
+    waypoints = np.array([[-60.0, -40.0, 0.0], [50.0, -40.0, 0.0], [-20.0, 20.0, 0.0]])
+    world = paper.World(landmarks, paper.random_descriptors(300, rng), waypoints, 2)
+    sensor = paper.BearingSensor(world, 5.0, 0.05)
+    runs = {}
+    for name, params in (('new', PaperParameters()),
+                         ('old', PaperParameters(arrival_threshold=0.01, skip_margin=1.0,
+                                                 acquire_at_waypoints=False))):
+        tree, learning, navigator = params.configs(2)
+        teaching = paper.learning_walk(world, sensor, tree, learning, np.random.default_rng(23))
+        runs[name] = paper.navigate(teaching.tree, navigator, sensor, paper.RunConfig(),
+                                    np.random.default_rng(24), world.start, teaching.goal,
+                                    teaching.path)
+        assert runs[name].success
+    assert runs['new'].max_corner_cut < 2.0 < 10.0 < runs['old'].max_corner_cut
+    assert runs['new'].mean_path_deviation < 0.5 * runs['old'].mean_path_deviation
+    assert runs['new'].max_path_deviation < runs['old'].max_path_deviation
+
+
 def test_a_run_that_never_arrives_stops_at_the_budget_and_fails() -> None:
     _, world, sensor, teaching = _teach(seed=15)
     # Far away and without a step budget to come back: the run ends where it stopped.

@@ -579,7 +579,8 @@ def write_plots(config: EvaluationConfig, results: Sequence[SeedResult], out_dir
                 f'{name}: {level.viewframes} viewframes, {level.entries} entries '
                 f'({100 * fraction:.1f} %), {level.edges} edges\n'
                 f'goal error {level.goal_error:.2f}, mean deviation '
-                f'{level.mean_path_deviation:.2f}', level.trajectory, positions, level.success))
+                f'{level.mean_path_deviation:.2f}, corner cut {level.max_corner_cut:.1f}',
+                level.trajectory, positions, level.success))
         if config.scenario.dim == 2:
             plot_runs_2d(world.landmarks, world.waypoints, teaching.path, panels,
                          out_dir / 'fig7_runs_2d.png',
