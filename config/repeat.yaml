@@ -216,6 +216,14 @@ repeat:
     # Navigator: localisation descends into a tree node when this fraction of its landmarks match.
     # (float, [0.0, 1.0], restart)
     nav_localise_min_fraction: 0.3
+    # Navigator: localisation also finds the heading of the compass frame against the map's (a vote
+    # over the azimuth differences of descriptor matches, refined on the localised viewframe) and
+    # turns the compass by it: the repeat need not share the teach run's odometry frame. (bool,
+    # restart)
+    nav_localise_heading: true
+    # Navigator: heading corrections up to this are ignored (the compass stays as it is) [deg].
+    # (float, [0.1, 180.0], restart)
+    nav_localise_heading_tolerance_deg: 10.0
     # Navigator: partial root-to-node paths kept per tree level while localising. (int, [1,
     # 100000], restart)
     nav_localise_beam_width: 8

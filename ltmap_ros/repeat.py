@@ -318,6 +318,12 @@ class RepeatController:
         return 0 if self._navigator is None else self._navigator.localisations
 
     @property
+    def heading_corrections(self) -> int:
+        """Return how often a localisation turned the compass frame since :meth:`start`."""
+        return 0 if self._navigator is None else int(
+            getattr(self._navigator, 'heading_corrections', 0))
+
+    @property
     def running(self) -> bool:
         """Return True between :meth:`start` and arrival, lost, or :meth:`stop`."""
         return self._running
@@ -356,6 +362,11 @@ class RepeatController:
                               len(view))
         aligned, used_yaw, _ = self.compass.align(view, yaw, self._references())
         step = self._navigator.step(aligned)
+        correction = float(getattr(step, 'heading_correction', 0.0))
+        if correction:
+            # The localisation found the compass frame turned against the map's.
+            self.compass.correct(correction)
+            used_yaw = self.compass.yaw
         self._state = str(step.state)
         self._target = int(step.target)
         self._goal = int(step.goal)
@@ -614,6 +625,14 @@ class RepeatParameters(CameraInputParameters):
     nav_localise_min_fraction: float = parameter(
         0.3, 'Navigator: localisation descends into a tree node when this fraction of its '
         'landmarks match.', low=0.0, high=1.0, runtime='restart')
+    nav_localise_heading: bool = parameter(
+        True, 'Navigator: localisation also finds the heading of the compass frame against '
+        "the map's (a vote over the azimuth differences of descriptor matches, refined on the "
+        'localised viewframe) and turns the compass by it: the repeat need not share the '
+        "teach run's odometry frame.", runtime='restart')
+    nav_localise_heading_tolerance_deg: float = parameter(
+        10.0, 'Navigator: heading corrections up to this are ignored (the compass stays as '
+        'it is).', unit='deg', low=0.1, high=180.0, runtime='restart')
     nav_localise_beam_width: int = parameter(
         8, 'Navigator: partial root-to-node paths kept per tree level while localising.',
         low=1, high=100000, runtime='restart')

@@ -207,6 +207,7 @@ class Compass:
     def __init__(self, config: CompassConfig) -> None:
         self.config = config
         self._yaw = 0.0          # last yaw used [rad], map_from_base
+        self._offset = 0.0       # odometry/imu: map_from_odom yaw [rad] (see correct)
         self._estimator: Any = None   # the visual compass, made on first use
 
     @property
@@ -214,9 +215,28 @@ class Compass:
         """Return the last yaw used [rad] (map_from_base = Rz(yaw))."""
         return self._yaw
 
+    @property
+    def offset(self) -> float:
+        """Return the yaw [rad] added to odometry/IMU yaws (map_from_odom; 0 until corrected)."""
+        return self._offset
+
     def reset(self, yaw: float = 0.0) -> None:
-        """Forget the visual compass's state; the next estimate starts from ``yaw`` [rad]."""
+        """Forget the visual compass's state and any correction; start from ``yaw`` [rad]."""
         self._yaw = float(yaw)
+        self._offset = 0.0
+
+    def correct(self, delta: float) -> None:
+        """Turn the map frame of the following views by ``delta`` [rad] (counter-clockwise).
+
+        The navigator found the views, as this compass aligned them, turned against the map
+        (:attr:`ltmap_ros.core.navigator.NavigationStep.heading_correction`): the odometry
+        (IMU) frame is not the teach run's. Odometry/IMU: ``delta`` is added to every yaw from
+        now on (:attr:`offset`); visual: to the last yaw, which the next estimate (against the
+        target viewframe, in the map frame) replaces anyway.
+        """
+        self._yaw = float(wrap_angle(self._yaw + float(delta)))
+        if self.config.mode != 'visual':
+            self._offset = float(wrap_angle(self._offset + float(delta)))
 
     def needs_yaw(self) -> bool:
         """Return True if :meth:`align` needs a yaw from odometry or an IMU."""
@@ -240,13 +260,15 @@ class Compass:
             if yaw is None or not math.isfinite(yaw):
                 raise LtmapError(f'compass {mode!r} needs a yaw for every image; none was given '
                                  f'(is the {mode} topic published?)')
-            self._yaw, fresh = float(yaw), True
+            self._yaw = float(yaw) if self._offset == 0.0 else \
+                float(wrap_angle(float(yaw) + self._offset))
+            fresh = True
         elif mode == 'visual':
             estimate = self._visual_yaw(view, references or [])
             if estimate is not None:
                 self._yaw, fresh = estimate, True
         else:
-            self._yaw, fresh = 0.0, True
+            self._yaw, fresh = self._offset, True
         if self._yaw == 0.0:
             return view, 0.0, fresh
         return view.rotated(yaw_rotation(self._yaw)), self._yaw, fresh

@@ -66,9 +66,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='lateral offset of the start from the route [m], left positive')
     parser.add_argument('--start-yaw-deg', type=float, default=0.0,
                         help='heading offset of the start from the route direction [deg]')
-    parser.add_argument('--start-at', type=float, default=None, metavar='FRACTION',
+    parser.add_argument('--start-at', default=None, metavar='FRACTION',
                         help='start at this fraction of the route, in [0, 1], not told where '
-                             '(the robot localises; implies --localise)')
+                             '(the robot localises; implies --localise); batch mode also '
+                             "'random': a fraction drawn from each seed and direction")
     parser.add_argument('--odom-yaw-offset-deg', type=float, default=0.0,
                         help="turn the repeat run's odometry frame by this against the teach "
                              "run's [deg] (use -p compass:=visual)")
@@ -93,6 +94,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     batch.add_argument('--prune-levels', default=None, metavar='K,K',
                        help='batch mode: also repeat the map pruned to each of these tree '
                             "levels, both ways (e.g. '2,3')")
+    batch.add_argument('--maps', choices=('both', 'whole', 'pruned'), default='both',
+                       help='batch mode: repeat the whole maps, the pruned ones, or both')
     batch.add_argument('--bag-rate', type=float, default=None,
                        help='batch mode: --rate given to make-bag [Hz]')
     batch.add_argument('--bag-speed', type=float, default=None,
@@ -102,6 +105,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     batch.add_argument('-t', '--teach-set', dest='teach_overrides', action='append',
                        default=[], metavar='NAME:=VALUE',
                        help='batch mode: override a teach parameter; repeatable')
+
+
+def start_at(text: str | None, batch: bool = False) -> float | None:
+    """Return the fraction of ``--start-at`` (None for none, and for batch mode's 'random').
+
+    :raises ConfigError: if it is neither a number nor (in batch mode) 'random'.
+    """
+    if text is None or (batch and text == 'random'):
+        return None
+    try:
+        return float(text)
+    except ValueError as error:
+        raise ConfigError(f'--start-at {text!r}: a fraction of the route in [0, 1]'
+                          + (" or 'random'" if batch else ' (random is for --seeds)')) \
+            from error
 
 
 def batch_config(args: argparse.Namespace) -> Any:
@@ -120,7 +138,8 @@ def batch_config(args: argparse.Namespace) -> Any:
         entries_fraction=args.entries_fraction or 0.35, prune_levels=levels,
         camera=args.camera, rate=args.rate,
         start_offset=args.start_offset, start_yaw=math.radians(args.start_yaw_deg),
-        time_factor=args.time_factor, start_at=args.start_at,
+        time_factor=args.time_factor, start_at=start_at(args.start_at, batch=True),
+        random_start=args.start_at == 'random', maps=args.maps,
         odom_yaw_offset=math.radians(args.odom_yaw_offset_deg), kidnap_at=args.kidnap_at_m,
         kidnap_by=args.kidnap_by_m)
 
@@ -144,7 +163,7 @@ def run(args: argparse.Namespace) -> int:
                        args.camera, args.length_m, args.route, args.rate, args.start_offset,
                        math.radians(args.start_yaw_deg), args.time_factor, args.out,
                        progress=not args.quiet and sys.stderr.isatty(), localise=args.localise,
-                       start_at=args.start_at,
+                       start_at=start_at(args.start_at),
                        odom_yaw_offset=math.radians(args.odom_yaw_offset_deg),
                        kidnap_at=args.kidnap_at_m, kidnap_by=args.kidnap_by_m)
     print(f'repeat-sim: {"arrived" if summary["arrived"] else "NOT arrived"} '

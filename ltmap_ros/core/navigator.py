@@ -6,16 +6,18 @@ the goal, and say when the route is lost. Pure numpy.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 import math
 from typing import Callable
 
 import numpy as np
 
+from ltmap_ros.core.angles import yaw_rotation
 from ltmap_ros.core.errors import ConfigError, NavigationError
-from ltmap_ros.core.homing import pseudo_huber, secant_homing
-from ltmap_ros.core.matching import (gated_pairs, LandmarkIndex, match_indexed,
-                                     mutual_nearest_pairs)
+from ltmap_ros.core.homing import estimate_rotation, pseudo_huber, RotationConfig, secant_homing
+from ltmap_ros.core.matching import (gated_pairs, hamming_distances, LandmarkIndex,
+                                     match_indexed, mutual_nearest_pairs)
 from ltmap_ros.core.tree import LandmarkTree, TreeNode
 from ltmap_ros.core.viewframe import DESCRIPTOR_BYTES, Viewframe
 
@@ -24,6 +26,15 @@ from ltmap_ros.core.viewframe import DESCRIPTOR_BYTES, Viewframe
 _LOCALISE_SAMPLE = 16
 #: ... and this many of the best of them.
 _LOCALISE_CANDIDATES = 32
+#: The heading vote (``localise_heading``) compares the view with at most this many of those
+#: sampled entries (evenly strided on larger maps) ...
+_HEADING_SAMPLE = 4096
+#: ... in azimuth-difference bins of this width [rad], summed over three neighbouring bins ...
+_HEADING_BIN = math.radians(5.0)
+#: ... keeping pairs whose elevations differ by at most this [rad] (a yaw keeps elevations).
+_HEADING_ELEVATION = math.radians(5.0)
+#: The heading found is refined by a robust yaw fit on the localised viewframe's matches.
+_HEADING_REFINE = RotationConfig(inlier_angle=math.radians(3.0), iterations=200)
 
 IDLE = 'idle'
 LOCALISING = 'localising'
@@ -127,6 +138,17 @@ class NavigatorConfig:
         the node alone, keeps a small node (a single landmark, one outlier) from cutting off
         the right branch.
     :param localise_beam_width: most partial root-to-node paths kept per tree level; >= 1.
+    :param localise_heading: localisation also searches the heading: the views may come in a
+        compass frame turned against the map's (another odometry frame than the teach run's,
+        a visual compass that has not aligned yet). A vote over the azimuth differences of the
+        descriptor matches with a sample of every viewframe's entries proposes a heading; the
+        view turned by it is localised too and the better-scoring of the two localisations is
+        kept; the heading is refined by a robust yaw fit on the localised viewframe's matches.
+        When the correction exceeds ``localise_heading_tolerance``, the step carries it
+        (:attr:`NavigationStep.heading_correction`) and the caller turns the following views
+        by it. False: views are trusted to be in the map frame (the paper's simulation).
+    :param localise_heading_tolerance: corrections up to this are ignored [rad], in [0, pi]
+        (the localisation gate tolerates them; the views stay exactly as given).
     :param relocalise_frames: while following, a frame in which no viewframe of the window
         (target and lookahead) has ``relocalise_fraction`` of its entries matched is "stray":
         no homing from it; after this many consecutive stray frames the robot is nowhere near
@@ -163,6 +185,8 @@ class NavigatorConfig:
     localise_max_angle: float = math.radians(20.0)
     localise_min_fraction: float = 0.3
     localise_beam_width: int = 8
+    localise_heading: bool = True
+    localise_heading_tolerance: float = math.radians(10.0)
     relocalise_frames: int = 2
     relocalise_fraction: float = 0.15
     relocalise_drop: float = 0.5
@@ -227,6 +251,12 @@ class NavigatorConfig:
                  f'relocalise_fraction must be in [0, 1], got {self.relocalise_fraction}')
         _require(_is_real(self.relocalise_drop) and 0.0 < self.relocalise_drop <= 1.0,
                  f'relocalise_drop must be in (0, 1], got {self.relocalise_drop}')
+        _require(isinstance(self.localise_heading, bool),
+                 f'localise_heading must be True or False, got {self.localise_heading!r}')
+        _require(_is_real(self.localise_heading_tolerance) and
+                 0.0 <= self.localise_heading_tolerance <= math.pi,
+                 f'localise_heading_tolerance must be in [0, pi] rad, got '
+                 f'{self.localise_heading_tolerance}')
         _require(_is_int(self.localise_beam_width) and self.localise_beam_width >= 1,
                  f'localise_beam_width must be an integer >= 1, got {self.localise_beam_width}')
 
@@ -253,6 +283,11 @@ class NavigationStep:
     :param pairs: the matched bearings ``(stored, seen)``, two (M, 3) arrays in the map frame,
         that ``homing`` was computed from (None when not following or nothing to home on).
     :param next_pairs: the same for ``next_homing`` (None when it is zeros).
+    :param heading_correction: [rad] non-zero on the frame a localisation found the views
+        turned against the map (``localise_heading``): this frame was used turned by it
+        (``Rz(heading_correction) @ bearing``, so ``homing`` and ``pairs`` are in the map
+        frame), and the caller must turn the views it hands in from now on by it as well
+        (add it to its compass yaw).
     """
 
     state: str
@@ -264,6 +299,7 @@ class NavigationStep:
     next_homing: np.ndarray = field(default_factory=lambda: np.zeros(3))
     pairs: tuple[np.ndarray, np.ndarray] | None = None
     next_pairs: tuple[np.ndarray, np.ndarray] | None = None
+    heading_correction: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -413,6 +449,7 @@ class Navigator:
         self._localised_nodes = 0
         self._localised: int | None = None
         self._localisations = 0
+        self._heading_corrections = 0
         self._stray_frames = 0
         self._steady_fraction = 1.0
         self._last_similarity = math.inf
@@ -461,6 +498,11 @@ class Navigator:
     def localisations(self) -> int:
         """Return how often :meth:`step` localised the robot (the first time and after)."""
         return self._localisations
+
+    @property
+    def heading_corrections(self) -> int:
+        """Return how many localisations of :meth:`step` corrected the heading of the views."""
+        return self._heading_corrections
 
     @property
     def localised_nodes(self) -> int:
@@ -619,6 +661,11 @@ class Navigator:
         """
         if self._tree.revision != self._revision:
             raise NavigationError('the map changed while navigating: make a new Navigator')
+        index, value, _ = self._localise_scored(current)
+        return index, value
+
+    def _localise_scored(self, current: Viewframe) -> tuple[int | None, float, float]:
+        """Return :meth:`localise`'s ``(index, similarity)`` and the winner's truncated score."""
         best: tuple[float, int, float] | None = None
         memo: dict[int, _Pairs] = {}
         candidates = self._candidate_leaves(current, memo)
@@ -632,8 +679,106 @@ class Navigator:
                 best = (score, index, value)
         self._localised_nodes = len(memo)
         if best is None:
-            return None, math.inf
-        return best[1], best[2]
+            return None, math.inf, math.inf
+        return best[1], best[2], best[0]
+
+    def heading_vote(self, current: Viewframe) -> float | None:
+        """Return the heading [rad] that turns ``current`` into the map frame, by a vote.
+
+        Every descriptor match (within ``max_hamming``, elevations within 5 deg) of the view
+        with the sampled entries of every viewframe (those of the localisation vote, at most
+        ``_HEADING_SAMPLE`` of them) votes for the azimuth difference ``stored - seen``; the
+        peak of the histogram (5 deg bins, three summed) is refined by the circular mean of
+        the votes within one and a half bins of its centre. Where the robot is, many
+        viewframes see the same landmarks at the same turn; elsewhere the votes spread.
+
+        :param current: the view, in any frame turned about z against the map's.
+        :returns: ``h`` with ``map bearing ~= Rz(h) @ current bearing``, in (-pi, pi], or None
+            when fewer than ``min_matches`` votes make the peak.
+        """
+        index, _ = self._sampled_entries()
+        stride = max(1, -(-len(index) // _HEADING_SAMPLE))
+        rows = np.arange(0, len(index), stride)
+        stored = index.bearings[rows]
+        words = np.ascontiguousarray(index.words[rows])
+        distances = hamming_distances(current.descriptors, words.view(np.uint8))
+        query, reference = np.nonzero(distances <= self._config.max_hamming)
+        seen = current.bearings[query]
+        stored = stored[reference]
+        elevation = np.abs(np.arcsin(np.clip(seen[:, 2], -1.0, 1.0)) -
+                           np.arcsin(np.clip(stored[:, 2], -1.0, 1.0)))
+        keep = elevation <= _HEADING_ELEVATION
+        seen, stored = seen[keep], stored[keep]
+        turn = np.arctan2(stored[:, 1], stored[:, 0]) - np.arctan2(seen[:, 1], seen[:, 0])
+        turn = np.mod(turn + math.pi, 2.0 * math.pi) - math.pi
+        bins = int(round(2.0 * math.pi / _HEADING_BIN))
+        counts = np.bincount(np.floor((turn + math.pi) / (2.0 * math.pi) * bins)
+                             .astype(np.intp) % bins, minlength=bins)
+        summed = counts + np.roll(counts, 1) + np.roll(counts, -1)
+        peak = int(np.argmax(summed)) if summed.size else 0
+        if not summed.size or summed[peak] < self._config.min_matches:
+            return None
+        centre = (peak + 0.5) * 2.0 * math.pi / bins - math.pi
+        offset = np.mod(turn - centre + math.pi, 2.0 * math.pi) - math.pi
+        near = np.abs(offset) <= 1.5 * _HEADING_BIN
+        return float(centre + math.atan2(float(np.sum(np.sin(offset[near]))),
+                                         float(np.sum(np.cos(offset[near])))))
+
+    def _refined_heading(self, current: Viewframe, index: int) -> float:
+        """Return the yaw [rad] that best aligns ``current`` with viewframe ``index`` (0: none).
+
+        A robust planar fit (:func:`~ltmap_ros.core.homing.estimate_rotation`, 3 deg inliers)
+        on the view's matches with the viewframe within the localisation gate; 0 when fewer
+        than ``min_matches`` pairs agree.
+        """
+        reference = self._tree.viewframe(index)
+        matches = match_indexed(self._current_index(current), LandmarkIndex.of(reference),
+                                self._config.max_hamming, self._config.localise_max_angle)
+        if len(matches) < self._config.min_matches:
+            return 0.0
+        estimate = estimate_rotation(reference.bearings[matches.reference],
+                                     current.bearings[matches.query], planar=True,
+                                     config=_HEADING_REFINE)
+        if not estimate.valid or estimate.inlier_count < self._config.min_matches:
+            return 0.0
+        return float(estimate.yaw)
+
+    def localise_heading(self, current: Viewframe) -> tuple[int | None, float, float]:
+        """Return :meth:`localise` of ``current`` allowing for a turned compass frame.
+
+        Without ``localise_heading`` this is :meth:`localise` with a correction of 0.
+        Otherwise the view is also localised turned by :meth:`heading_vote`'s heading (when
+        that is beyond ``localise_heading_tolerance``); the localisation with the lower
+        truncated score wins, and its heading is refined against the localised viewframe
+        (:meth:`_refined_heading`). A total correction within the tolerance is dropped: the
+        plain localisation of the view as given is returned.
+
+        :param current: the view, in the caller's compass frame.
+        :returns: ``(index, similarity, correction)``: the view turned by ``Rz(correction)``
+            is in the map frame; ``index`` None when neither localisation found a viewframe.
+        """
+        if self._tree.revision != self._revision:
+            raise NavigationError('the map changed while navigating: make a new Navigator')
+        config = self._config
+        index, value, score = self._localise_scored(current)
+        if not config.localise_heading:
+            return index, value, 0.0
+        plain = (index, value, 0.0)
+        correction = 0.0
+        vote = self.heading_vote(current)
+        if vote is not None and abs(vote) > config.localise_heading_tolerance:
+            turned = current.rotated(yaw_rotation(vote))
+            other = self._localise_scored(turned)
+            if other[0] is not None and (index is None or other[2] < score):
+                (index, value, score), correction = other, vote
+        if index is None or correction == 0.0:
+            return index, value, 0.0
+        turned = current.rotated(yaw_rotation(correction))
+        correction = float(np.mod(correction + self._refined_heading(turned, index) + math.pi,
+                                  2.0 * math.pi) - math.pi)
+        if abs(correction) <= config.localise_heading_tolerance:
+            return plain
+        return index, value, correction
 
     def localise_exhaustive(self, current: Viewframe) -> tuple[int | None, float]:
         """Return :meth:`localise`'s pick had the search pruned nothing: every leaf scored.
@@ -771,20 +916,31 @@ class Navigator:
         if self._state in (ARRIVED, LOST):
             return NavigationStep(self._state, self._target, self._goal, np.zeros(3),
                                   self._last_similarity, 0)
-        config = self._config
+        correction = 0.0
         if self._target < 0:
-            index, value = self.localise(current)
+            index, value, correction = self.localise_heading(current)
             if index is None:
                 self._state = LOCALISING
                 self._last_similarity = value
                 return self._weak(None)
             self._localised = index
             self._localisations += 1
+            if correction:
+                current = current.rotated(yaw_rotation(correction))
+                self._heading_corrections += 1
             if self._beyond(index, self._goal):
                 index = self._goal
             self._target = index
             self._state = FOLLOWING
         self._state = FOLLOWING
+        result = self._follow(current)
+        if correction:
+            return dataclasses.replace(result, heading_correction=correction)
+        return result
+
+    def _follow(self, current: Viewframe) -> NavigationStep:
+        """Return the step of a frame while following (the target is known)."""
+        config = self._config
 
         window = [self._target]
         while len(window) <= config.lookahead and window[-1] != self._goal:

@@ -35,7 +35,8 @@ PAPER_NAVIGATOR = NavigatorConfig(
     goal_stall_needs_circling=False, min_improvement=0.02, circling_resultant=0.5,
     goal_own_entries=True, min_matches=8, max_weak_frames=10, lookahead=3, recover_patience=0,
     recover_window=8, skip_margin=1.0, localise_max_angle=math.radians(20.0),
-    localise_min_fraction=0.3, localise_beam_width=8, relocalise_frames=0,
+    localise_min_fraction=0.3, localise_beam_width=8, localise_heading=False,
+    relocalise_frames=0,
     relocalise_fraction=0.15, relocalise_drop=0.5)
 
 

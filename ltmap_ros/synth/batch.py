@@ -24,15 +24,35 @@ VARIANTS = (('forward', False, None), ('forward, pruned', False, 'fraction'),
             ('reverse', True, None), ('reverse, pruned', True, 'fraction'))
 
 
+#: ``BatchConfig.maps``: which of :data:`VARIANTS` run.
+MAPS = ('both', 'whole', 'pruned')
+
+
 def variants(config: BatchConfig) -> list[tuple[str, bool, str | int | None]]:
     """Return the runs of a seed: :data:`VARIANTS`, then each of ``config.prune_levels``.
+
+    ``config.maps`` ``whole`` keeps only the whole-map variants, ``pruned`` only the
+    fraction-pruned ones.
 
     :returns: ``(name, reverse, pruned)``; ``pruned`` is None (whole map), ``'fraction'`` or
         a prune level.
     """
     levels = [(f'{way}, level {level}', way == 'reverse', level)
               for level in config.prune_levels for way in ('forward', 'reverse')]
-    return list(VARIANTS) + levels
+    kept = [v for v in VARIANTS if config.maps == 'both' or
+            (v[2] is None) == (config.maps == 'whole')]
+    return kept + levels
+
+
+def start_fraction(seed: int, reverse: bool) -> float:
+    """Return the random start point of ``--start-at random``: a fraction of the route.
+
+    Uniform in [0, 1), drawn from the seed and the direction (whole and pruned maps of a seed
+    and direction start at the same point).
+    """
+    import numpy as np
+
+    return float(np.random.default_rng([seed, int(reverse), 11]).uniform(0.0, 1.0))
 
 
 def _variant_order(name: str) -> tuple[bool, int]:
@@ -63,6 +83,10 @@ class BatchConfig:
     :param start_yaw: heading offset of the start from the route direction [rad].
     :param time_factor: give up after this times the route time at full speed.
     :param start_at: start at this fraction of the route and localise (None: at its start).
+    :param random_start: start at a random fraction of the route instead, per seed and
+        direction (:func:`start_fraction`), and localise.
+    :param maps: which variants run: ``both`` (whole and pruned maps), ``whole`` or
+        ``pruned`` (see :func:`variants`).
     :param odom_yaw_offset: the repeat runs' odometry frame turned against the teach run's
         [rad].
     :param kidnap_at: teleport the robot once it has driven this far [m] (None: never) ...
@@ -89,6 +113,14 @@ class BatchConfig:
     odom_yaw_offset: float = 0.0
     kidnap_at: float | None = None
     kidnap_by: float = 10.0
+    random_start: bool = False
+    maps: str = 'both'
+
+    def __post_init__(self) -> None:
+        if self.maps not in MAPS:
+            raise ConfigError(f'maps is {self.maps!r}; allowed: {"|".join(MAPS)}')
+        if self.random_start and self.start_at is not None:
+            raise ConfigError('random_start and start_at exclude each other')
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -174,7 +206,9 @@ def _seed_job(job: tuple[int, str, BatchConfig]) -> list[dict[str, Any]]:
                            config.camera,
                            config.length_m, config.route, config.rate, config.start_offset,
                            config.start_yaw, config.time_factor,
-                           workdir / f'run_{seed}_{slug}.png', start_at=config.start_at,
+                           workdir / f'run_{seed}_{slug}.png',
+                           start_at=start_fraction(seed, reverse) if config.random_start
+                           else config.start_at,
                            odom_yaw_offset=config.odom_yaw_offset,
                            kidnap_at=config.kidnap_at, kidnap_by=config.kidnap_by)
         summary.update({'variant': name, 'prepare_s': prepared})
@@ -194,7 +228,7 @@ def _lateral_cells(runs: list[dict[str, Any]]) -> str:
     import numpy as np
 
     if not all('lateral_rms_m' in r for r in runs):
-        return ' | | | | | '
+        return ' | | | | | | '
     rms = np.array([r['lateral_rms_m'] for r in runs])
     peak = np.array([r['lateral_max_m'] for r in runs])
     p95 = np.array([r['lateral_p95_m'] for r in runs])
@@ -203,12 +237,71 @@ def _lateral_cells(runs: list[dict[str, Any]]) -> str:
                     r['recovered_after_m'] <= 5.0)
     tried = [r for r in runs if r.get('localised_frames') is not None or
              r.get('start_at') is not None]
-    localised = sum(1 for r in tried if r.get('localised_frames') is not None and
-                    r['localised_frames'] <= 3 and r.get('localise_error_m') is not None and
-                    r['localise_error_m'] <= 1.0)
+    localised = sum(1 for r in tried if localised_within(r))
+    kidnapped = [r['kidnap'] for r in runs if r.get('kidnap')]
+    handled = sum(1 for k in kidnapped if kidnap_handled(k))
     return (f'{np.median(rms):.2f} / {np.max(rms):.2f} | {np.median(peak):.2f} / '
             f'{np.max(peak):.2f} | {np.median(p95):.2f} | {held}/{len(runs)} | '
-            f'{recovered}/{len(runs)} | ' + (f'{localised}/{len(tried)}' if tried else ''))
+            f'{recovered}/{len(runs)} | ' + (f'{localised}/{len(tried)}' if tried else '')
+            + ' | ' + (f'{handled}/{len(kidnapped)}' if kidnapped else ''))
+
+
+def kidnap_handled(kidnap: dict[str, Any], frames: int = 3) -> bool:
+    """Return whether a kidnapped robot said it was lost or relocalised within ``frames``.
+
+    ... and never drove on the old belief: no frame with a non-zero command towards a target
+    more than 3 m away (``blind_frames`` 0).
+    """
+    noticed = [kidnap.get(key) for key in ('said_lost_frames', 'relocalised_frames')]
+    return any(n is not None and n <= frames for n in noticed) and \
+        kidnap.get('blind_frames', 1) == 0
+
+
+def localised_within(run: dict[str, Any], frames: int = 3, radius: float = 1.0) -> bool:
+    """Return whether a run localised itself within ``frames`` and ``radius`` [m]."""
+    return run.get('localised_frames') is not None and run['localised_frames'] <= frames and \
+        run.get('localise_error_m') is not None and run['localise_error_m'] <= radius
+
+
+def scenario_lines(results: list[dict[str, Any]], radius: float) -> list[str]:
+    """Return one line per variant with the figures the scenario targets ask for.
+
+    Start offsets (``recovered_after_m`` <= 5 m), start anywhere (localised within 3 frames and
+    1 m *and* arrived; the fractions started at), a turned odometry frame (the compass offset
+    the localisation found), a kidnap (:func:`kidnap_handled`, and arrived).
+    """
+    import numpy as np
+
+    lines = []
+    for name in sorted({r['variant'] for r in results if 'variant' in r}, key=_variant_order):
+        runs = [r for r in results if r.get('variant') == name]
+        arrived = [r['arrived'] and r['goal_error_m'] <= radius for r in runs]
+        parts = []
+        if any(r.get('start_offset_m') or r.get('start_yaw_deg') for r in runs):
+            back = [r.get('recovered_after_m') for r in runs]
+            done = [b for b in back if b is not None and b <= 5.0]
+            parts.append(f'back within 0.15 m after <= 5 m {len(done)}/{len(runs)} (median '
+                         f'{np.median(done) if done else float("nan"):.2f} m)')
+        starts = [r['start_at'] for r in runs if r.get('start_at') is not None]
+        if starts:
+            both = sum(1 for r, ok in zip(runs, arrived) if ok and localised_within(r))
+            parts.append(f'start at {min(starts):.2f}-{max(starts):.2f} of the route: '
+                         f'localised within 1 m in <= 3 frames and arrived {both}/{len(runs)}')
+        if any(r.get('odom_yaw_offset_deg') for r in runs):
+            offsets = [r['compass_offset_deg'] for r in runs if 'compass_offset_deg' in r]
+            if offsets:
+                parts.append(f'compass turned by {min(offsets):.1f} to {max(offsets):.1f} deg')
+        kidnapped = [(r, ok) for r, ok in zip(runs, arrived) if r.get('kidnap')]
+        if kidnapped:
+            handled = sum(1 for r, ok in kidnapped if kidnap_handled(r['kidnap']))
+            blind = [r['kidnap'].get('blind_frames', 0) for r, _ in kidnapped]
+            parts.append(f'kidnap noticed or relocalised within 3 frames with no blind frame '
+                         f'{handled}/{len(kidnapped)}, and arrived '
+                         f'{sum(1 for r, ok in kidnapped if ok and kidnap_handled(r["kidnap"]))}'
+                         f'/{len(kidnapped)} (blind frames max {max(blind)})')
+        if parts:
+            lines.append(f'- {name}: arrived {sum(arrived)}/{len(runs)}; ' + '; '.join(parts))
+    return lines
 
 
 def table(results: list[dict[str, Any]], radius: float) -> str:
@@ -218,8 +311,8 @@ def table(results: list[dict[str, Any]], radius: float) -> str:
              'viewframes | lost frames | lateral RMS [m] (median / worst) | '
              'lateral max [m] (median / worst) | lateral p95 [m] (median) | '
              'RMS <= 0.15 m and max <= 0.5 m | back within 0.15 m after <= 5 m | '
-             'localised in <= 3 frames, <= 1 m |' % radius,
-             '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|']
+             'localised in <= 3 frames, <= 1 m | kidnap noticed in <= 3 frames, 0 blind |'
+             % radius, '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|']
     import numpy as np
 
     for name in sorted({r['variant'] for r in results if 'variant' in r}, key=_variant_order):
@@ -240,6 +333,9 @@ def table(results: list[dict[str, Any]], radius: float) -> str:
               (r['arrived'] and r['goal_error_m'] <= radius)]
     errors = [f'seed {r["seed"]}: {r["error"]}' for r in results if 'error' in r]
     text = '\n'.join(lines) + '\n'
+    scenarios = scenario_lines(results, radius)
+    if scenarios:
+        text += '\n' + '\n'.join(scenarios) + '\n'
     if failed:
         text += '\nNot arrived: ' + '; '.join(failed) + '\n'
     if errors:
