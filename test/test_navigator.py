@@ -9,6 +9,7 @@ import zlib
 import numpy as np
 import pytest
 
+from ltmap_ros.core.angles import yaw_rotation
 from ltmap_ros.core.errors import ConfigError, NavigationError
 from ltmap_ros.core.homing import similarity
 from ltmap_ros.core.matching import match_viewframes
@@ -401,6 +402,74 @@ def test_localise_then_follow_forward_and_reverse(taught: Taught) -> None:
     assert np.linalg.norm(run.end - taught.home) < GOAL_RADIUS
 
 
+def _wrapped(angle: float) -> float:
+    return math.atan2(math.sin(angle), math.cos(angle))
+
+
+@pytest.mark.parametrize('turn_deg', [90.0, -135.0, 30.0, 180.0])
+def test_localisation_finds_the_heading_of_a_turned_compass_frame(
+        taught: Taught, turn_deg: float) -> None:
+    # The views come in a compass frame turned by ``turn`` against the map's (another
+    # odometry frame): the vote and the refinement find the turn back, and the localisation of
+    # the view turned by it is right.
+    turn = math.radians(turn_deg)
+    middle = 9
+    view = taught.world.view(taught.places[middle])
+    turned = view.rotated(yaw_rotation(-turn))
+    navigator = Navigator(taught.tree, NAV)
+    vote = navigator.heading_vote(turned)
+    assert vote is not None and abs(_wrapped(vote - turn)) < math.radians(5.0)
+    index, value, correction = navigator.localise_heading(turned)
+    assert index is not None and abs(index - middle) <= 1 and math.isfinite(value)
+    assert abs(_wrapped(correction - turn)) < math.radians(1.5)
+    # Without the search, the turned view is not localised where it was taken.
+    plain = Navigator(taught.tree, replace(NAV, localise_heading=False))
+    index, _, correction = plain.localise_heading(turned)
+    assert correction == 0.0 and (index is None or abs(index - middle) > 1)
+
+
+def test_heading_within_the_tolerance_changes_nothing(taught: Taught) -> None:
+    navigator = Navigator(taught.tree, NAV)
+    for middle in (3, 9, 15):
+        view = taught.world.view(taught.places[middle])
+        for small in (0.0, math.radians(6.0)):
+            turned = view.rotated(yaw_rotation(small))
+            index, value, correction = navigator.localise_heading(turned)
+            assert correction == 0.0
+            assert (index, value) == navigator.localise(turned)
+
+
+def test_follow_with_a_turned_compass_frame(taught: Taught) -> None:
+    # Start anywhere in a compass frame turned by 90 deg: the first step localises, corrects
+    # the heading once (the caller turns the following views by it) and the robot arrives.
+    turn = math.radians(90.0)
+    middle = 9
+    navigator = Navigator(taught.tree, NAV)
+    position = taught.places[middle] + np.array([0.5, -0.4, 0.0])
+    applied = -turn                        # the caller's compass: off by the turn
+    corrections = []
+    for _ in range(400):
+        step = navigator.step(taught.world.view(position).rotated(yaw_rotation(applied)))
+        if step.heading_correction:
+            corrections.append(step.heading_correction)
+            applied += step.heading_correction
+        if step.state in ('arrived', 'lost'):
+            break
+        if np.any(step.homing):
+            homing = step.homing.copy()
+            homing[2] = 0.0
+            position = position + STEP * homing / np.linalg.norm(homing)
+    assert len(corrections) == 1 and navigator.heading_corrections == 1
+    assert abs(_wrapped(applied)) < math.radians(1.5)
+    assert step.state == 'arrived'
+    assert np.linalg.norm(position - taught.goal) < GOAL_RADIUS
+    # The same views without the search: never where it should be.
+    blind = Navigator(taught.tree, replace(NAV, localise_heading=False))
+    first = blind.step(taught.world.view(taught.places[middle]).rotated(yaw_rotation(-turn)))
+    assert first.heading_correction == 0.0
+    assert first.state == 'localising' or abs(first.target - middle) > 2
+
+
 # ---------------------------------------------------------------- weak frames, lost ------
 
 def unrelated_view(seed: int, count: int = 100) -> Viewframe:
@@ -501,7 +570,8 @@ def test_a_changed_map_is_refused() -> None:
     ('min_improvement', 1.0), ('circling_resultant', 1.5), ('goal_own_entries', 1),
     ('min_matches', 0), ('max_weak_frames', 0), ('lookahead', -1), ('skip_margin', 0.0),
     ('skip_margin', 1.5), ('localise_max_angle', 0.0), ('localise_min_fraction', 1.5),
-    ('localise_beam_width', 0)])
+    ('localise_beam_width', 0), ('localise_heading', 1),
+    ('localise_heading_tolerance', -0.1), ('localise_heading_tolerance', 4.0)])
 def test_config_validation(field: str, value: object) -> None:
     with pytest.raises(ConfigError, match=field):
         NavigatorConfig(**{field: value})

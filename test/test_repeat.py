@@ -216,6 +216,68 @@ def test_a_kidnapped_robot_stops_relocalises_and_goes_on(world, route):
         RepeatParameters(nav_relocalise_fraction=1.5)
 
 
+def drive_turned(controller: RepeatController, world: PointWorld, pose: np.ndarray,
+                 turn: float, frames: int = 400) -> tuple[np.ndarray, list]:
+    """Close the loop as :func:`drive`, the odometry yaw turned by ``turn`` [rad]."""
+    steps = []
+    for k in range(frames):
+        odometry = math.atan2(math.sin(pose[2] + turn), math.cos(pose[2] + turn))
+        step = controller.add_viewframe(world.view(*pose), DT * k, odometry)
+        steps.append(step)
+        if step.state in ('arrived', 'lost'):
+            break
+        command = controller.command_at(DT * k)
+        pose = unicycle(pose, float(command.linear[0]), float(command.angular[2]), DT)
+    return pose, steps
+
+
+@pytest.mark.parametrize('turn_deg', [90.0, -150.0])
+def test_start_anywhere_with_another_odometry_frame(world, route, turn_deg):
+    # The repeat's odometry frame is turned against the teach run's: the first frame
+    # localises, finds the turn, and the compass adds it to every odometry yaw from then on.
+    turn = math.radians(turn_deg)
+    controller = RepeatController(route, NAV, RepeatConfig(image_timeout=1.0),
+                                  compass=CompassConfig(mode='odometry'))
+    controller.start()
+    pose, steps = drive_turned(controller, world, np.array([-2.0, 0.3, 0.2]), turn)
+    assert steps[0].state == 'following' and controller.localised_count == 1
+    assert controller.heading_corrections == 1
+    error = controller.compass.offset + turn
+    assert abs(math.atan2(math.sin(error), math.cos(error))) < math.radians(1.5)
+    assert abs(steps[0].yaw - 0.2) < math.radians(1.5)      # the map-frame yaw, at once
+    assert steps[-1].state == 'arrived' and math.hypot(pose[0] - 8.0, pose[1]) < 0.5
+    # off: the same start never gets there (lost, or not at the goal)
+    config = RepeatParameters(nav_localise_heading=False).navigator_config()
+    blind = RepeatController(route, config, RepeatConfig(image_timeout=1.0),
+                             compass=CompassConfig(mode='odometry'))
+    blind.start()
+    end, steps = drive_turned(blind, world, np.array([-2.0, 0.3, 0.2]), turn)
+    assert blind.heading_corrections == 0
+    assert steps[-1].state != 'arrived' or math.hypot(end[0] - 8.0, end[1]) >= 0.5
+
+
+def test_compass_correction_turns_every_later_yaw():
+    from ltmap_ros.core.viewframe import Viewframe
+    from ltmap_ros.teach import Compass
+
+    view = Viewframe(np.array([[1.0, 0.0, 0.0]]), np.zeros((1, 32), dtype=np.uint8))
+    compass = Compass(CompassConfig(mode='odometry'))
+    assert compass.align(view, 0.25)[1] == 0.25 and compass.offset == 0.0
+    compass.correct(-1.0)
+    assert compass.offset == pytest.approx(-1.0) and compass.yaw == pytest.approx(-0.75)
+    aligned, yaw, fresh = compass.align(view, 3.0)
+    assert fresh and yaw == pytest.approx(2.0)
+    np.testing.assert_allclose(aligned.bearings[0], [math.cos(2.0), math.sin(2.0), 0.0])
+    compass.correct(5.0)               # wrapped into (-pi, pi]
+    assert -math.pi < compass.offset <= math.pi
+    assert compass.offset == pytest.approx(4.0 - 2.0 * math.pi)
+    compass.reset()
+    assert compass.offset == 0.0 and compass.align(view, 0.5)[1] == 0.5
+    visual = Compass(CompassConfig(mode='visual'))
+    visual.correct(0.5)                # visual: the last yaw only (the next estimate rules)
+    assert visual.offset == 0.0 and visual.yaw == pytest.approx(0.5)
+
+
 # ------------------------------------------------------------------ controller states
 
 def test_zero_before_start_after_stop_and_when_images_are_stale(world, route):

@@ -16,7 +16,8 @@ from ltmap_ros.cli import main
 from ltmap_ros.core.errors import ConfigError
 from ltmap_ros.core.tree import LandmarkTree
 from ltmap_ros.repeat import controller_from_parameters, RepeatParameters
-from ltmap_ros.synth.batch import BatchConfig, parse_seeds, run_batch, table
+from ltmap_ros.synth.batch import (BatchConfig, kidnap_handled, parse_seeds, run_batch,
+                                   start_fraction, table, variants)
 from ltmap_ros.synth.repeat_sim import (LateralError, plot_run, RepeatSimConfig,
                                         RepeatSimulation, start_pose)
 from ltmap_ros.synth.route import Route
@@ -173,13 +174,45 @@ def test_batch_table_has_the_lateral_columns():
     text = table(runs, 0.5)
     assert 'lateral RMS [m]' in text.splitlines()[0]
     row = [line for line in text.splitlines() if line.startswith('| forward |')][0]
-    assert '| 0.10 / 0.20 | 0.30 / 0.60 | 0.10 | 1/3 | 0/3 |  |' in row
+    assert '| 0.10 / 0.20 | 0.30 / 0.60 | 0.10 | 1/3 | 0/3 |  |  |' in row
     for run, recovered, frames, error in zip(runs, (1.0, 6.0, None), (1, 4, None),
                                              (0.3, 0.2, None)):
         run.update({'recovered_after_m': recovered, 'start_at': 0.5, 'localised_frames': frames,
                     'localise_error_m': error})
     row = [line for line in table(runs, 0.5).splitlines() if line.startswith('| forward |')][0]
-    assert row.endswith('| 1/3 | 1/3 | 1/3 |')
+    assert row.endswith('| 1/3 | 1/3 | 1/3 |  |')
+    for run, kidnap in zip(runs, (
+            {'said_lost_frames': 2, 'relocalised_frames': 3, 'blind_frames': 0},
+            {'said_lost_frames': None, 'relocalised_frames': 5, 'blind_frames': 0},
+            {'said_lost_frames': 1, 'relocalised_frames': 2, 'blind_frames': 1})):
+        run['kidnap'] = kidnap
+    assert [kidnap_handled(r['kidnap']) for r in runs] == [True, False, False]
+    text = table(runs, 0.5)
+    row = [line for line in text.splitlines() if line.startswith('| forward |')][0]
+    assert row.endswith('| 1/3 | 1/3 | 1/3 | 1/3 |')
+    # the scenario line: start at 0.5 localised and arrived in 1/3, kidnap handled 1/3
+    line = [line for line in text.splitlines() if line.startswith('- forward:')][0]
+    assert 'arrived 3/3' in line and 'localised within 1 m in <= 3 frames and arrived 1/3' \
+        in line
+    assert 'no blind frame 1/3, and arrived 1/3 (blind frames max 1)' in line
+
+
+def test_batch_random_starts_and_map_choice():
+    fractions = {(seed, reverse): start_fraction(seed, reverse) for seed in range(20)
+                 for reverse in (False, True)}
+    assert all(0.0 <= f < 1.0 for f in fractions.values())
+    assert len(set(fractions.values())) == 40                  # per seed and direction
+    assert start_fraction(3, True) == fractions[(3, True)]      # from the seed: repeatable
+    assert min(fractions.values()) < 0.25 and max(fractions.values()) > 0.75
+    names = [v[0] for v in variants(BatchConfig(maps='whole'))]
+    assert names == ['forward', 'reverse']
+    assert [v[0] for v in variants(BatchConfig(maps='pruned', prune_levels=(2,)))] == [
+        'forward, pruned', 'reverse, pruned', 'forward, level 2', 'reverse, level 2']
+    assert len(variants(BatchConfig())) == 4
+    with pytest.raises(ConfigError):
+        BatchConfig(maps='some')
+    with pytest.raises(ConfigError):
+        BatchConfig(random_start=True, start_at=0.5)
 
 
 def test_start_anywhere_and_a_kidnap_report_in_the_rendered_world(small_world, tmp_path):
@@ -193,6 +226,14 @@ def test_start_anywhere_and_a_kidnap_report_in_the_rendered_world(small_world, t
     assert summary['localised_frames'] is not None and summary['localised_frames'] <= 3
     assert summary['localise_error_m'] <= 1.0
     assert summary['kidnap'] is None
+    assert summary['heading_corrections'] == 0 and summary['compass_offset_deg'] == 0.0
+    # the repeat's odometry frame turned by 90 deg: the localisation turns the compass back
+    main(common + ['--start-at', '0.4', '--odom-yaw-offset-deg', '90'])
+    summary = json.loads(out_json.read_text())
+    assert summary['arrived'] and summary['localised_frames'] <= 3, summary
+    assert summary['localise_error_m'] <= 1.0
+    assert summary['heading_corrections'] == 1
+    assert abs(summary['compass_offset_deg'] + 90.0) < 2.0
     # a kidnap is reported (here 4 m along an 8 m route: 28 % of the entries still match,
     # so it is not "stray"; the 10 m kidnap of the camera world is measured in the notes)
     main(common + ['--kidnap-at-m', '1.0', '--kidnap-by-m', '4.0'])
@@ -260,3 +301,14 @@ def test_batch_table_orders_levels_numerically():
 def test_prune_levels_is_batch_only_and_checked(small_world):
     assert main(['repeat-sim', '--map', str(small_world['map']), '--prune-levels', '2']) == 1
     assert main(['repeat-sim', '--seeds', '0', '--prune-levels', '0,2']) == 1
+
+
+def test_start_at_option():
+    from ltmap_ros.cli.repeat_sim import start_at
+
+    assert start_at(None) is None and start_at('0.3') == 0.3
+    assert start_at('random', batch=True) is None
+    with pytest.raises(ConfigError, match='random is for --seeds'):
+        start_at('random')
+    with pytest.raises(ConfigError):
+        start_at('half', batch=True)

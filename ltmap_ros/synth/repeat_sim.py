@@ -158,8 +158,10 @@ class RepeatSimResult:
         frame at the new place), ``said_lost_frames`` (frames until the controller said it did
         not know where it was: state localising or lost; None if never),
         ``relocalised_frames`` (frames until it localised again; None if never),
-        ``relocalise_error_m``, ``blind_frames`` (frames after the kidnap with a non-zero
-        command while its target lay more than 3 m away: driving on a wrong belief).
+        ``relocalise_error_m``, ``blind_frames`` (frames after the kidnap, before it
+        relocalised, with a non-zero command while its target lay more than 3 m away: driving
+        on a wrong belief; after the relocalisation the target is its own again, and on a
+        pruned map viewframes can be 3-4 m apart).
     """
 
     arrived: bool
@@ -288,7 +290,8 @@ class RepeatSimulation:
             if state in ('arrived', 'lost'):
                 break
             command = self.controller.command_at(now)
-            if kidnap is not None and not command.is_zero and self.viewframes_xy is not None \
+            if kidnap is not None and kidnap['relocalised_frames'] is None and \
+                    not command.is_zero and self.viewframes_xy is not None \
                     and 0 <= step.target < len(self.viewframes_xy) and np.linalg.norm(
                         self.viewframes_xy[step.target] - np.asarray(pose.position[:2])) > 3.0:
                 kidnap['blind_frames'] += 1
