@@ -202,6 +202,10 @@ repeat:
     # route), localise again; no motion until it knows. 0: off [frames]. (int, [0, 100000],
     # restart)
     nav_relocalise_frames: 2
+    # Navigator: while following, a view of which fewer than this fraction of the landmarks match
+    # the previous view is a jump (the robot was moved): it localises again on that frame. Driving,
+    # consecutive views share about half or more. 0: off. (float, [0.0, 1.0], restart)
+    nav_relocalise_continuity: 0.25
     # Navigator: matched fraction of a viewframe below which a frame counts towards
     # nav_relocalise_frames (if it also dropped by nav_relocalise_drop). (float, [0.0, 1.0],
     # restart)

@@ -318,6 +318,11 @@ class RepeatController:
         return 0 if self._navigator is None else self._navigator.localisations
 
     @property
+    def jumps(self) -> int:
+        """Return how often the views jumped (the robot was moved) since :meth:`start`."""
+        return 0 if self._navigator is None else int(getattr(self._navigator, 'jumps', 0))
+
+    @property
     def heading_corrections(self) -> int:
         """Return how often a localisation turned the compass frame since :meth:`start`."""
         return 0 if self._navigator is None else int(
@@ -610,6 +615,11 @@ class RepeatParameters(CameraInputParameters):
         'target has nav_relocalise_fraction of its landmarks matched (the robot was moved, '
         'or is far off the route), localise again; no motion until it knows. 0: off.',
         unit='frames', low=0, high=100000, runtime='restart')
+    nav_relocalise_continuity: float = parameter(
+        0.25, 'Navigator: while following, a view of which fewer than this fraction of the '
+        'landmarks match the previous view is a jump (the robot was moved): it localises '
+        'again on that frame. Driving, consecutive views share about half or more. 0: off.',
+        low=0.0, high=1.0, runtime='restart')
     nav_relocalise_fraction: float = parameter(
         0.15, 'Navigator: matched fraction of a viewframe below which a frame counts towards '
         'nav_relocalise_frames (if it also dropped by nav_relocalise_drop).', low=0.0,

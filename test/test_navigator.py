@@ -482,8 +482,12 @@ def unrelated_view(seed: int, count: int = 100) -> Viewframe:
     return Viewframe(bearings, descriptors)
 
 
-def test_lost_after_max_weak_frames_while_following(taught: Taught) -> None:
-    navigator = Navigator(taught.tree, NAV, start=0)
+@pytest.mark.parametrize('continuity', [0.0, NAV.relocalise_continuity])
+def test_lost_after_max_weak_frames_while_following(taught: Taught, continuity: float) -> None:
+    # With the continuity rule, the unrelated views are a jump: localising instead of
+    # following, and lost after as many weak frames.
+    navigator = Navigator(taught.tree, replace(NAV, relocalise_continuity=continuity),
+                          start=0)
     assert navigator.step(taught.world.view(taught.home)).state == 'following'
     # Weak frames short of the limit, then a good frame: the count starts again.
     for view in [Viewframe.empty()] * (NAV.max_weak_frames - 1):
@@ -493,12 +497,41 @@ def test_lost_after_max_weak_frames_while_following(taught: Taught) -> None:
     assert navigator.step(taught.world.view(taught.home)).state == 'following'
     for k in range(NAV.max_weak_frames):
         result = navigator.step(unrelated_view(k))
-        expected = 'lost' if k == NAV.max_weak_frames - 1 else 'following'
+        expected = 'lost' if k == NAV.max_weak_frames - 1 else \
+            'localising' if continuity else 'following'
         assert result.state == expected
         assert not np.any(result.homing)
     # Lost is final, even when the view is good again.
     result = navigator.step(taught.world.view(taught.home))
     assert result.state == 'lost' and not np.any(result.homing)
+
+
+def test_a_jump_along_the_route_relocalises_on_that_frame() -> None:
+    # Landmarks among the route (within 25 units): driving from home, then moved 16 units
+    # along the route, the first view there shares too few landmarks with the last one within
+    # the gate, and the navigator localises again at once.
+    taught = teach(BearingWorld(seed=7, count=300, half_width=25.0), L_ROUTE)
+    count = 0
+    for continuity in (NAV.relocalise_continuity, 0.0):
+        config = replace(NAV, relocalise_continuity=continuity, relocalise_frames=0)
+        navigator = Navigator(taught.tree, config, start=0)
+        position = taught.home.copy()
+        for _ in range(6):
+            step = navigator.step(taught.world.view(position))
+            assert step.state == 'following' and np.any(step.homing)
+            position = position + STEP * step.homing / np.linalg.norm(step.homing)
+        assert navigator.jumps == 0 and navigator.localisations == 0
+        far = 7                                     # 21 units along, 16 from the robot
+        step = navigator.step(taught.world.view(taught.places[far]))
+        if continuity:
+            assert navigator.jumps == 1 and navigator.localisations == 1
+            assert step.state == 'following' and abs(step.target - far) <= 1
+            assert abs(navigator.localised - far) <= 1
+            count += 1
+        else:
+            assert navigator.jumps == 0 and navigator.localisations == 0
+            assert step.target <= far - 2         # homing on a viewframe behind
+    assert count == 1
 
 
 def test_localising_until_lost_on_an_unrelated_view(taught: Taught) -> None:
@@ -571,7 +604,8 @@ def test_a_changed_map_is_refused() -> None:
     ('min_matches', 0), ('max_weak_frames', 0), ('lookahead', -1), ('skip_margin', 0.0),
     ('skip_margin', 1.5), ('localise_max_angle', 0.0), ('localise_min_fraction', 1.5),
     ('localise_beam_width', 0), ('localise_heading', 1),
-    ('localise_heading_tolerance', -0.1), ('localise_heading_tolerance', 4.0)])
+    ('localise_heading_tolerance', -0.1), ('localise_heading_tolerance', 4.0),
+    ('relocalise_continuity', -0.1), ('relocalise_continuity', 1.5)])
 def test_config_validation(field: str, value: object) -> None:
     with pytest.raises(ConfigError, match=field):
         NavigatorConfig(**{field: value})

@@ -154,6 +154,15 @@ class NavigatorConfig:
         no homing from it; after this many consecutive stray frames the robot is nowhere near
         its target (moved, kidnapped) and localises again ('localising', no homing until it
         knows). 0 switches the rule off; >= 0.
+    :param relocalise_continuity: while following, a view of which fewer than this fraction
+        of the landmarks match the previous view (within ``localise_max_angle`` and
+        ``max_hamming``; counted against the smaller of the two views) is a jump: the robot
+        was moved (kidnapped, or the images skipped far ahead), and it localises again on
+        that very frame. Consecutive frames of a driving robot share about half of their
+        landmarks or more (the views are compass-aligned, so turning does not count); a view
+        10 m further on shares a tenth. A stretch where the map is thin cannot trigger it,
+        which the matched fraction of ``relocalise_frames`` can barely tell from a kidnap.
+        0 switches the rule off; in [0, 1].
     :param relocalise_fraction: matched fraction of a viewframe's entries below which a frame
         is stray, in [0, 1] ...
     :param relocalise_drop: ... provided it also fell below this times the fraction of the
@@ -188,6 +197,7 @@ class NavigatorConfig:
     localise_heading: bool = True
     localise_heading_tolerance: float = math.radians(10.0)
     relocalise_frames: int = 2
+    relocalise_continuity: float = 0.25
     relocalise_fraction: float = 0.15
     relocalise_drop: float = 0.5
 
@@ -247,6 +257,9 @@ class NavigatorConfig:
         _require(_is_int(self.relocalise_frames) and self.relocalise_frames >= 0,
                  f'relocalise_frames must be an integer >= 0 [frames], got '
                  f'{self.relocalise_frames}')
+        _require(_is_real(self.relocalise_continuity) and
+                 0.0 <= self.relocalise_continuity <= 1.0,
+                 f'relocalise_continuity must be in [0, 1], got {self.relocalise_continuity}')
         _require(_is_real(self.relocalise_fraction) and 0.0 <= self.relocalise_fraction <= 1.0,
                  f'relocalise_fraction must be in [0, 1], got {self.relocalise_fraction}')
         _require(_is_real(self.relocalise_drop) and 0.0 < self.relocalise_drop <= 1.0,
@@ -381,6 +394,8 @@ class Navigator:
 
     - weak frame: if no candidate has ``min_matches`` matches, the frame gives no homing;
       ``max_weak_frames`` consecutive weak frames -> ``lost`` (a good frame resets the count);
+    - jump (``relocalise_continuity``): the view shares too few landmarks with the previous
+      one: the robot was moved; it localises again on this frame;
     - stray frame (``relocalise_frames``): no candidate has ``relocalise_fraction`` of its
       entries matched, and the best fraction fell below ``relocalise_drop`` times the last
       steady one: no homing; after ``relocalise_frames`` in a row the robot localises again
@@ -450,6 +465,8 @@ class Navigator:
         self._localised: int | None = None
         self._localisations = 0
         self._heading_corrections = 0
+        self._jumps = 0
+        self._previous: tuple[Viewframe, LandmarkIndex] | None = None
         self._stray_frames = 0
         self._steady_fraction = 1.0
         self._last_similarity = math.inf
@@ -498,6 +515,11 @@ class Navigator:
     def localisations(self) -> int:
         """Return how often :meth:`step` localised the robot (the first time and after)."""
         return self._localisations
+
+    @property
+    def jumps(self) -> int:
+        """Return how often :meth:`step` saw the views jump (``relocalise_continuity``)."""
+        return self._jumps
 
     @property
     def heading_corrections(self) -> int:
@@ -917,6 +939,11 @@ class Navigator:
             return NavigationStep(self._state, self._target, self._goal, np.zeros(3),
                                   self._last_similarity, 0)
         correction = 0.0
+        if self._jumped(current):
+            # The view has little in common with the last one: moved, localise again now.
+            self._jumps += 1
+            self._stray_frames = 0
+            self._set_target(-1)
         if self._target < 0:
             index, value, correction = self.localise_heading(current)
             if index is None:
@@ -928,15 +955,36 @@ class Navigator:
             if correction:
                 current = current.rotated(yaw_rotation(correction))
                 self._heading_corrections += 1
+                self._previous = None
             if self._beyond(index, self._goal):
                 index = self._goal
             self._target = index
             self._state = FOLLOWING
         self._state = FOLLOWING
+        if self._config.relocalise_continuity:
+            self._previous = (current, self._current_index(current))
         result = self._follow(current)
         if correction:
             return dataclasses.replace(result, heading_correction=correction)
         return result
+
+    def _jumped(self, current: Viewframe) -> bool:
+        """Return whether ``current`` breaks the continuity of the views while following.
+
+        See ``relocalise_continuity``: fewer than that fraction of the smaller of this and
+        the previous view (the last one of a following frame) match each other.
+        """
+        config = self._config
+        previous = self._previous
+        if not config.relocalise_continuity or previous is None or self._target < 0 or \
+                self._state != FOLLOWING:
+            return False
+        size = min(len(current), len(previous[0]))
+        if size < config.min_matches:
+            return False
+        matches = match_indexed(self._current_index(current), previous[1], config.max_hamming,
+                                config.localise_max_angle)
+        return len(matches) < config.relocalise_continuity * size
 
     def _follow(self, current: Viewframe) -> NavigationStep:
         """Return the step of a frame while following (the target is known)."""

@@ -36,8 +36,7 @@ PAPER_NAVIGATOR = NavigatorConfig(
     goal_own_entries=True, min_matches=8, max_weak_frames=10, lookahead=3, recover_patience=0,
     recover_window=8, skip_margin=1.0, localise_max_angle=math.radians(20.0),
     localise_min_fraction=0.3, localise_beam_width=8, localise_heading=False,
-    relocalise_frames=0,
-    relocalise_fraction=0.15, relocalise_drop=0.5)
+    relocalise_frames=0, relocalise_continuity=0.0, relocalise_fraction=0.15, relocalise_drop=0.5)
 
 
 def _check(condition: bool, message: str) -> None:
