@@ -428,6 +428,19 @@ def test_localisation_finds_the_heading_of_a_turned_compass_frame(
     assert correction == 0.0 and (index is None or abs(index - middle) > 1)
 
 
+def test_heading_votes_are_separate_peaks_strongest_first(taught: Taught) -> None:
+    navigator = Navigator(taught.tree, NAV)
+    view = taught.world.view(taught.places[12]).rotated(yaw_rotation(-1.0))
+    votes = navigator.heading_votes(view, 3)
+    assert 1 <= len(votes) <= 3 and abs(_wrapped(votes[0] - 1.0)) < math.radians(5.0)
+    assert navigator.heading_vote(view) == votes[0]
+    assert navigator.heading_votes(view, 1) == votes[:1]
+    for i, a in enumerate(votes):
+        for b in votes[i + 1:]:
+            assert abs(_wrapped(a - b)) >= math.radians(20.0)
+    assert navigator.heading_votes(unrelated_view(3)) == []
+
+
 def test_heading_within_the_tolerance_changes_nothing(taught: Taught) -> None:
     navigator = Navigator(taught.tree, NAV)
     for middle in (3, 9, 15):

@@ -31,8 +31,11 @@ _LOCALISE_CANDIDATES = 32
 _HEADING_SAMPLE = 4096
 #: ... in azimuth-difference bins of this width [rad], summed over three neighbouring bins ...
 _HEADING_BIN = math.radians(5.0)
-#: ... keeping pairs whose elevations differ by at most this [rad] (a yaw keeps elevations).
+#: ... keeping pairs whose elevations differ by at most this [rad] (a yaw keeps elevations);
 _HEADING_ELEVATION = math.radians(5.0)
+#: the localisation tries this many of the histogram's peaks, at least this far apart [rad].
+_HEADING_PEAKS = 3
+_HEADING_SEPARATION = math.radians(20.0)
 #: The heading found is refined by a robust yaw fit on the localised viewframe's matches.
 _HEADING_REFINE = RotationConfig(inlier_angle=math.radians(3.0), iterations=200)
 
@@ -707,16 +710,28 @@ class Navigator:
     def heading_vote(self, current: Viewframe) -> float | None:
         """Return the heading [rad] that turns ``current`` into the map frame, by a vote.
 
+        The strongest of :meth:`heading_votes`, or None when there is none.
+        """
+        votes = self.heading_votes(current, 1)
+        return votes[0] if votes else None
+
+    def heading_votes(self, current: Viewframe, count: int = _HEADING_PEAKS) -> list[float]:
+        """Return up to ``count`` candidate headings [rad] of ``current``, strongest first.
+
         Every descriptor match (within ``max_hamming``, elevations within 5 deg) of the view
         with the sampled entries of every viewframe (those of the localisation vote, at most
         ``_HEADING_SAMPLE`` of them) votes for the azimuth difference ``stored - seen``; the
-        peak of the histogram (5 deg bins, three summed) is refined by the circular mean of
-        the votes within one and a half bins of its centre. Where the robot is, many
-        viewframes see the same landmarks at the same turn; elsewhere the votes spread.
+        peaks of the histogram (5 deg bins, three summed) are refined by the circular mean of
+        the votes within one and a half bins of their centres, and a refined peak less than
+        20 deg from a stronger one is dropped. Where the robot is, many viewframes see the
+        same landmarks at the same turn; elsewhere the votes spread, but repeated structure
+        can make a false peak (seed 2 at 95 %: the strongest 44 deg off), which is why
+        :meth:`localise_heading` tries several.
 
         :param current: the view, in any frame turned about z against the map's.
-        :returns: ``h`` with ``map bearing ~= Rz(h) @ current bearing``, in (-pi, pi], or None
-            when fewer than ``min_matches`` votes make the peak.
+        :param count: most headings returned, >= 1.
+        :returns: headings ``h`` with ``map bearing ~= Rz(h) @ current bearing``, in
+            (-pi, pi]; peaks of fewer than ``min_matches`` votes are left out.
         """
         index, _ = self._sampled_entries()
         stride = max(1, -(-len(index) // _HEADING_SAMPLE))
@@ -737,14 +752,20 @@ class Navigator:
         counts = np.bincount(np.floor((turn + math.pi) / (2.0 * math.pi) * bins)
                              .astype(np.intp) % bins, minlength=bins)
         summed = counts + np.roll(counts, 1) + np.roll(counts, -1)
-        peak = int(np.argmax(summed)) if summed.size else 0
-        if not summed.size or summed[peak] < self._config.min_matches:
-            return None
-        centre = (peak + 0.5) * 2.0 * math.pi / bins - math.pi
-        offset = np.mod(turn - centre + math.pi, 2.0 * math.pi) - math.pi
-        near = np.abs(offset) <= 1.5 * _HEADING_BIN
-        return float(centre + math.atan2(float(np.sum(np.sin(offset[near]))),
-                                         float(np.sum(np.cos(offset[near])))))
+        headings: list[float] = []
+        for peak in np.argsort(-summed, kind='stable'):
+            if len(headings) >= count or summed[peak] < self._config.min_matches:
+                break
+            centre = (int(peak) + 0.5) * 2.0 * math.pi / bins - math.pi
+            offset = np.mod(turn - centre + math.pi, 2.0 * math.pi) - math.pi
+            near = np.abs(offset) <= 1.5 * _HEADING_BIN
+            heading = math.remainder(centre + math.atan2(float(np.sum(np.sin(offset[near]))),
+                                                         float(np.sum(np.cos(offset[near])))),
+                                     2.0 * math.pi)
+            if all(abs(math.remainder(heading - h, 2.0 * math.pi)) >= _HEADING_SEPARATION
+                   for h in headings):
+                headings.append(float(heading))
+        return headings
 
     def _refined_heading(self, current: Viewframe, index: int) -> float:
         """Return the yaw [rad] that best aligns ``current`` with viewframe ``index`` (0: none).
@@ -769,8 +790,8 @@ class Navigator:
         """Return :meth:`localise` of ``current`` allowing for a turned compass frame.
 
         Without ``localise_heading`` this is :meth:`localise` with a correction of 0.
-        Otherwise the view is also localised turned by :meth:`heading_vote`'s heading (when
-        that is beyond ``localise_heading_tolerance``); the localisation with the lower
+        Otherwise the view is also localised turned by each of :meth:`heading_votes`'s
+        headings beyond ``localise_heading_tolerance``; the localisation with the lowest
         truncated score wins, and its heading is refined against the localised viewframe
         (:meth:`_refined_heading`). A total correction within the tolerance is dropped: the
         plain localisation of the view as given is returned.
@@ -787,8 +808,9 @@ class Navigator:
             return index, value, 0.0
         plain = (index, value, 0.0)
         correction = 0.0
-        vote = self.heading_vote(current)
-        if vote is not None and abs(vote) > config.localise_heading_tolerance:
+        for vote in self.heading_votes(current):
+            if abs(vote) <= config.localise_heading_tolerance:
+                continue
             turned = current.rotated(yaw_rotation(vote))
             other = self._localise_scored(turned)
             if other[0] is not None and (index is None or other[2] < score):
