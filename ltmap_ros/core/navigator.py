@@ -144,9 +144,10 @@ class NavigatorConfig:
     :param localise_heading: localisation also searches the heading: the views may come in a
         compass frame turned against the map's (another odometry frame than the teach run's,
         a visual compass that has not aligned yet). A vote over the azimuth differences of the
-        descriptor matches with a sample of every viewframe's entries proposes a heading; the
-        view turned by it is localised too and the better-scoring of the two localisations is
-        kept; the heading is refined by a robust yaw fit on the localised viewframe's matches.
+        descriptor matches with a sample of every viewframe's entries proposes headings; the
+        view turned by each of the strongest three is localised too and the best-scoring
+        localisation is kept; its heading is refined by a robust yaw fit on the localised
+        viewframe's matches.
         When the correction exceeds ``localise_heading_tolerance``, the step carries it
         (:attr:`NavigationStep.heading_correction`) and the caller turns the following views
         by it. False: views are trusted to be in the map frame (the paper's simulation).
