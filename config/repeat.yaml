@@ -211,6 +211,10 @@ repeat:
     # route), localise again; no motion until it knows. 0: off [frames]. (int, [0, 100000],
     # restart)
     nav_relocalise_frames: 2
+    # Navigator: while following, a view of which fewer than this fraction of the landmarks match
+    # the previous view is a jump (the robot was moved): it localises again on that frame. Driving,
+    # consecutive views share about half or more. 0: off. (float, [0.0, 1.0], restart)
+    nav_relocalise_continuity: 0.25
     # Navigator: matched fraction of a viewframe below which a frame counts towards
     # nav_relocalise_frames (if it also dropped by nav_relocalise_drop). (float, [0.0, 1.0],
     # restart)
@@ -225,6 +229,14 @@ repeat:
     # Navigator: localisation descends into a tree node when this fraction of its landmarks match.
     # (float, [0.0, 1.0], restart)
     nav_localise_min_fraction: 0.3
+    # Navigator: localisation also finds the heading of the compass frame against the map's (a vote
+    # over the azimuth differences of descriptor matches, refined on the localised viewframe) and
+    # turns the compass by it: the repeat need not share the teach run's odometry frame. (bool,
+    # restart)
+    nav_localise_heading: true
+    # Navigator: heading corrections up to this are ignored (the compass stays as it is) [deg].
+    # (float, [0.1, 180.0], restart)
+    nav_localise_heading_tolerance_deg: 10.0
     # Navigator: partial root-to-node paths kept per tree level while localising. (int, [1,
     # 100000], restart)
     nav_localise_beam_width: 8

@@ -318,6 +318,17 @@ class RepeatController:
         return 0 if self._navigator is None else self._navigator.localisations
 
     @property
+    def jumps(self) -> int:
+        """Return how often the views jumped (the robot was moved) since :meth:`start`."""
+        return 0 if self._navigator is None else int(getattr(self._navigator, 'jumps', 0))
+
+    @property
+    def heading_corrections(self) -> int:
+        """Return how often a localisation turned the compass frame since :meth:`start`."""
+        return 0 if self._navigator is None else int(
+            getattr(self._navigator, 'heading_corrections', 0))
+
+    @property
     def running(self) -> bool:
         """Return True between :meth:`start` and arrival, lost, or :meth:`stop`."""
         return self._running
@@ -356,6 +367,11 @@ class RepeatController:
                               len(view))
         aligned, used_yaw, _ = self.compass.align(view, yaw, self._references())
         step = self._navigator.step(aligned)
+        correction = float(getattr(step, 'heading_correction', 0.0))
+        if correction:
+            # The localisation found the compass frame turned against the map's.
+            self.compass.correct(correction)
+            used_yaw = self.compass.yaw
         self._state = str(step.state)
         self._target = int(step.target)
         self._goal = int(step.goal)
@@ -599,6 +615,11 @@ class RepeatParameters(CameraInputParameters):
         'target has nav_relocalise_fraction of its landmarks matched (the robot was moved, '
         'or is far off the route), localise again; no motion until it knows. 0: off.',
         unit='frames', low=0, high=100000, runtime='restart')
+    nav_relocalise_continuity: float = parameter(
+        0.25, 'Navigator: while following, a view of which fewer than this fraction of the '
+        'landmarks match the previous view is a jump (the robot was moved): it localises '
+        'again on that frame. Driving, consecutive views share about half or more. 0: off.',
+        low=0.0, high=1.0, runtime='restart')
     nav_relocalise_fraction: float = parameter(
         0.15, 'Navigator: matched fraction of a viewframe below which a frame counts towards '
         'nav_relocalise_frames (if it also dropped by nav_relocalise_drop).', low=0.0,
@@ -614,6 +635,14 @@ class RepeatParameters(CameraInputParameters):
     nav_localise_min_fraction: float = parameter(
         0.3, 'Navigator: localisation descends into a tree node when this fraction of its '
         'landmarks match.', low=0.0, high=1.0, runtime='restart')
+    nav_localise_heading: bool = parameter(
+        True, 'Navigator: localisation also finds the heading of the compass frame against '
+        "the map's (a vote over the azimuth differences of descriptor matches, refined on the "
+        'localised viewframe) and turns the compass by it: the repeat need not share the '
+        "teach run's odometry frame.", runtime='restart')
+    nav_localise_heading_tolerance_deg: float = parameter(
+        10.0, 'Navigator: heading corrections up to this are ignored (the compass stays as '
+        'it is).', unit='deg', low=0.1, high=180.0, runtime='restart')
     nav_localise_beam_width: int = parameter(
         8, 'Navigator: partial root-to-node paths kept per tree level while localising.',
         low=1, high=100000, runtime='restart')

@@ -9,6 +9,7 @@ import zlib
 import numpy as np
 import pytest
 
+from ltmap_ros.core.angles import yaw_rotation
 from ltmap_ros.core.errors import ConfigError, NavigationError
 from ltmap_ros.core.homing import similarity
 from ltmap_ros.core.matching import match_viewframes
@@ -401,6 +402,87 @@ def test_localise_then_follow_forward_and_reverse(taught: Taught) -> None:
     assert np.linalg.norm(run.end - taught.home) < GOAL_RADIUS
 
 
+def _wrapped(angle: float) -> float:
+    return math.atan2(math.sin(angle), math.cos(angle))
+
+
+@pytest.mark.parametrize('turn_deg', [90.0, -135.0, 30.0, 180.0])
+def test_localisation_finds_the_heading_of_a_turned_compass_frame(
+        taught: Taught, turn_deg: float) -> None:
+    # The views come in a compass frame turned by ``turn`` against the map's (another
+    # odometry frame): the vote and the refinement find the turn back, and the localisation of
+    # the view turned by it is right.
+    turn = math.radians(turn_deg)
+    middle = 9
+    view = taught.world.view(taught.places[middle])
+    turned = view.rotated(yaw_rotation(-turn))
+    navigator = Navigator(taught.tree, NAV)
+    vote = navigator.heading_vote(turned)
+    assert vote is not None and abs(_wrapped(vote - turn)) < math.radians(5.0)
+    index, value, correction = navigator.localise_heading(turned)
+    assert index is not None and abs(index - middle) <= 1 and math.isfinite(value)
+    assert abs(_wrapped(correction - turn)) < math.radians(1.5)
+    # Without the search, the turned view is not localised where it was taken.
+    plain = Navigator(taught.tree, replace(NAV, localise_heading=False))
+    index, _, correction = plain.localise_heading(turned)
+    assert correction == 0.0 and (index is None or abs(index - middle) > 1)
+
+
+def test_heading_votes_are_separate_peaks_strongest_first(taught: Taught) -> None:
+    navigator = Navigator(taught.tree, NAV)
+    view = taught.world.view(taught.places[12]).rotated(yaw_rotation(-1.0))
+    votes = navigator.heading_votes(view, 3)
+    assert 1 <= len(votes) <= 3 and abs(_wrapped(votes[0] - 1.0)) < math.radians(5.0)
+    assert navigator.heading_vote(view) == votes[0]
+    assert navigator.heading_votes(view, 1) == votes[:1]
+    for i, a in enumerate(votes):
+        for b in votes[i + 1:]:
+            assert abs(_wrapped(a - b)) >= math.radians(20.0)
+    assert navigator.heading_votes(unrelated_view(3)) == []
+
+
+def test_heading_within_the_tolerance_changes_nothing(taught: Taught) -> None:
+    navigator = Navigator(taught.tree, NAV)
+    for middle in (3, 9, 15):
+        view = taught.world.view(taught.places[middle])
+        for small in (0.0, math.radians(6.0)):
+            turned = view.rotated(yaw_rotation(small))
+            index, value, correction = navigator.localise_heading(turned)
+            assert correction == 0.0
+            assert (index, value) == navigator.localise(turned)
+
+
+def test_follow_with_a_turned_compass_frame(taught: Taught) -> None:
+    # Start anywhere in a compass frame turned by 90 deg: the first step localises, corrects
+    # the heading once (the caller turns the following views by it) and the robot arrives.
+    turn = math.radians(90.0)
+    middle = 9
+    navigator = Navigator(taught.tree, NAV)
+    position = taught.places[middle] + np.array([0.5, -0.4, 0.0])
+    applied = -turn                        # the caller's compass: off by the turn
+    corrections = []
+    for _ in range(400):
+        step = navigator.step(taught.world.view(position).rotated(yaw_rotation(applied)))
+        if step.heading_correction:
+            corrections.append(step.heading_correction)
+            applied += step.heading_correction
+        if step.state in ('arrived', 'lost'):
+            break
+        if np.any(step.homing):
+            homing = step.homing.copy()
+            homing[2] = 0.0
+            position = position + STEP * homing / np.linalg.norm(homing)
+    assert len(corrections) == 1 and navigator.heading_corrections == 1
+    assert abs(_wrapped(applied)) < math.radians(1.5)
+    assert step.state == 'arrived'
+    assert np.linalg.norm(position - taught.goal) < GOAL_RADIUS
+    # The same views without the search: never where it should be.
+    blind = Navigator(taught.tree, replace(NAV, localise_heading=False))
+    first = blind.step(taught.world.view(taught.places[middle]).rotated(yaw_rotation(-turn)))
+    assert first.heading_correction == 0.0
+    assert first.state == 'localising' or abs(first.target - middle) > 2
+
+
 # ---------------------------------------------------------------- weak frames, lost ------
 
 def unrelated_view(seed: int, count: int = 100) -> Viewframe:
@@ -413,8 +495,12 @@ def unrelated_view(seed: int, count: int = 100) -> Viewframe:
     return Viewframe(bearings, descriptors)
 
 
-def test_lost_after_max_weak_frames_while_following(taught: Taught) -> None:
-    navigator = Navigator(taught.tree, NAV, start=0)
+@pytest.mark.parametrize('continuity', [0.0, NAV.relocalise_continuity])
+def test_lost_after_max_weak_frames_while_following(taught: Taught, continuity: float) -> None:
+    # With the continuity rule, the unrelated views are a jump: localising instead of
+    # following, and lost after as many weak frames.
+    navigator = Navigator(taught.tree, replace(NAV, relocalise_continuity=continuity),
+                          start=0)
     assert navigator.step(taught.world.view(taught.home)).state == 'following'
     # Weak frames short of the limit, then a good frame: the count starts again.
     for view in [Viewframe.empty()] * (NAV.max_weak_frames - 1):
@@ -424,12 +510,41 @@ def test_lost_after_max_weak_frames_while_following(taught: Taught) -> None:
     assert navigator.step(taught.world.view(taught.home)).state == 'following'
     for k in range(NAV.max_weak_frames):
         result = navigator.step(unrelated_view(k))
-        expected = 'lost' if k == NAV.max_weak_frames - 1 else 'following'
+        expected = 'lost' if k == NAV.max_weak_frames - 1 else \
+            'localising' if continuity else 'following'
         assert result.state == expected
         assert not np.any(result.homing)
     # Lost is final, even when the view is good again.
     result = navigator.step(taught.world.view(taught.home))
     assert result.state == 'lost' and not np.any(result.homing)
+
+
+def test_a_jump_along_the_route_relocalises_on_that_frame() -> None:
+    # Landmarks among the route (within 25 units): driving from home, then moved 16 units
+    # along the route, the first view there shares too few landmarks with the last one within
+    # the gate, and the navigator localises again at once.
+    taught = teach(BearingWorld(seed=7, count=300, half_width=25.0), L_ROUTE)
+    count = 0
+    for continuity in (NAV.relocalise_continuity, 0.0):
+        config = replace(NAV, relocalise_continuity=continuity, relocalise_frames=0)
+        navigator = Navigator(taught.tree, config, start=0)
+        position = taught.home.copy()
+        for _ in range(6):
+            step = navigator.step(taught.world.view(position))
+            assert step.state == 'following' and np.any(step.homing)
+            position = position + STEP * step.homing / np.linalg.norm(step.homing)
+        assert navigator.jumps == 0 and navigator.localisations == 0
+        far = 7                                     # 21 units along, 16 from the robot
+        step = navigator.step(taught.world.view(taught.places[far]))
+        if continuity:
+            assert navigator.jumps == 1 and navigator.localisations == 1
+            assert step.state == 'following' and abs(step.target - far) <= 1
+            assert abs(navigator.localised - far) <= 1
+            count += 1
+        else:
+            assert navigator.jumps == 0 and navigator.localisations == 0
+            assert step.target <= far - 2         # homing on a viewframe behind
+    assert count == 1
 
 
 def test_localising_until_lost_on_an_unrelated_view(taught: Taught) -> None:
@@ -501,7 +616,9 @@ def test_a_changed_map_is_refused() -> None:
     ('min_improvement', 1.0), ('circling_resultant', 1.5), ('goal_own_entries', 1),
     ('min_matches', 0), ('max_weak_frames', 0), ('lookahead', -1), ('skip_margin', 0.0),
     ('skip_margin', 1.5), ('localise_max_angle', 0.0), ('localise_min_fraction', 1.5),
-    ('localise_beam_width', 0)])
+    ('localise_beam_width', 0), ('localise_heading', 1),
+    ('localise_heading_tolerance', -0.1), ('localise_heading_tolerance', 4.0),
+    ('relocalise_continuity', -0.1), ('relocalise_continuity', 1.5)])
 def test_config_validation(field: str, value: object) -> None:
     with pytest.raises(ConfigError, match=field):
         NavigatorConfig(**{field: value})

@@ -6,16 +6,18 @@ the goal, and say when the route is lost. Pure numpy.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 import math
 from typing import Callable
 
 import numpy as np
 
+from ltmap_ros.core.angles import yaw_rotation
 from ltmap_ros.core.errors import ConfigError, NavigationError
-from ltmap_ros.core.homing import pseudo_huber, secant_homing
-from ltmap_ros.core.matching import (gated_pairs, LandmarkIndex, match_indexed,
-                                     mutual_nearest_pairs)
+from ltmap_ros.core.homing import estimate_rotation, pseudo_huber, RotationConfig, secant_homing
+from ltmap_ros.core.matching import (gated_pairs, hamming_distances, LandmarkIndex,
+                                     match_indexed, mutual_nearest_pairs)
 from ltmap_ros.core.tree import LandmarkTree, TreeNode
 from ltmap_ros.core.viewframe import DESCRIPTOR_BYTES, Viewframe
 
@@ -24,6 +26,18 @@ from ltmap_ros.core.viewframe import DESCRIPTOR_BYTES, Viewframe
 _LOCALISE_SAMPLE = 16
 #: ... and this many of the best of them.
 _LOCALISE_CANDIDATES = 32
+#: The heading vote (``localise_heading``) compares the view with at most this many of those
+#: sampled entries (evenly strided on larger maps) ...
+_HEADING_SAMPLE = 4096
+#: ... in azimuth-difference bins of this width [rad], summed over three neighbouring bins ...
+_HEADING_BIN = math.radians(5.0)
+#: ... keeping pairs whose elevations differ by at most this [rad] (a yaw keeps elevations);
+_HEADING_ELEVATION = math.radians(5.0)
+#: the localisation tries this many of the histogram's peaks, at least this far apart [rad].
+_HEADING_PEAKS = 3
+_HEADING_SEPARATION = math.radians(20.0)
+#: The heading found is refined by a robust yaw fit on the localised viewframe's matches.
+_HEADING_REFINE = RotationConfig(inlier_angle=math.radians(3.0), iterations=200)
 
 IDLE = 'idle'
 LOCALISING = 'localising'
@@ -127,11 +141,32 @@ class NavigatorConfig:
         the node alone, keeps a small node (a single landmark, one outlier) from cutting off
         the right branch.
     :param localise_beam_width: most partial root-to-node paths kept per tree level; >= 1.
+    :param localise_heading: localisation also searches the heading: the views may come in a
+        compass frame turned against the map's (another odometry frame than the teach run's,
+        a visual compass that has not aligned yet). A vote over the azimuth differences of the
+        descriptor matches with a sample of every viewframe's entries proposes headings; the
+        view turned by each of the strongest three is localised too and the best-scoring
+        localisation is kept; its heading is refined by a robust yaw fit on the localised
+        viewframe's matches.
+        When the correction exceeds ``localise_heading_tolerance``, the step carries it
+        (:attr:`NavigationStep.heading_correction`) and the caller turns the following views
+        by it. False: views are trusted to be in the map frame (the paper's simulation).
+    :param localise_heading_tolerance: corrections up to this are ignored [rad], in [0, pi]
+        (the localisation gate tolerates them; the views stay exactly as given).
     :param relocalise_frames: while following, a frame in which no viewframe of the window
         (target and lookahead) has ``relocalise_fraction`` of its entries matched is "stray":
         no homing from it; after this many consecutive stray frames the robot is nowhere near
         its target (moved, kidnapped) and localises again ('localising', no homing until it
         knows). 0 switches the rule off; >= 0.
+    :param relocalise_continuity: while following, a view of which fewer than this fraction
+        of the landmarks match the previous view (within ``localise_max_angle`` and
+        ``max_hamming``; counted against the smaller of the two views) is a jump: the robot
+        was moved (kidnapped, or the images skipped far ahead), and it localises again on
+        that very frame. Consecutive frames of a driving robot share about half of their
+        landmarks or more (the views are compass-aligned, so turning does not count); a view
+        10 m further on shares a tenth. A stretch where the map is thin cannot trigger it,
+        which the matched fraction of ``relocalise_frames`` can barely tell from a kidnap.
+        0 switches the rule off; in [0, 1].
     :param relocalise_fraction: matched fraction of a viewframe's entries below which a frame
         is stray, in [0, 1] ...
     :param relocalise_drop: ... provided it also fell below this times the fraction of the
@@ -163,7 +198,10 @@ class NavigatorConfig:
     localise_max_angle: float = math.radians(20.0)
     localise_min_fraction: float = 0.3
     localise_beam_width: int = 8
+    localise_heading: bool = True
+    localise_heading_tolerance: float = math.radians(10.0)
     relocalise_frames: int = 2
+    relocalise_continuity: float = 0.25
     relocalise_fraction: float = 0.15
     relocalise_drop: float = 0.5
 
@@ -223,10 +261,19 @@ class NavigatorConfig:
         _require(_is_int(self.relocalise_frames) and self.relocalise_frames >= 0,
                  f'relocalise_frames must be an integer >= 0 [frames], got '
                  f'{self.relocalise_frames}')
+        _require(_is_real(self.relocalise_continuity) and
+                 0.0 <= self.relocalise_continuity <= 1.0,
+                 f'relocalise_continuity must be in [0, 1], got {self.relocalise_continuity}')
         _require(_is_real(self.relocalise_fraction) and 0.0 <= self.relocalise_fraction <= 1.0,
                  f'relocalise_fraction must be in [0, 1], got {self.relocalise_fraction}')
         _require(_is_real(self.relocalise_drop) and 0.0 < self.relocalise_drop <= 1.0,
                  f'relocalise_drop must be in (0, 1], got {self.relocalise_drop}')
+        _require(isinstance(self.localise_heading, bool),
+                 f'localise_heading must be True or False, got {self.localise_heading!r}')
+        _require(_is_real(self.localise_heading_tolerance) and
+                 0.0 <= self.localise_heading_tolerance <= math.pi,
+                 f'localise_heading_tolerance must be in [0, pi] rad, got '
+                 f'{self.localise_heading_tolerance}')
         _require(_is_int(self.localise_beam_width) and self.localise_beam_width >= 1,
                  f'localise_beam_width must be an integer >= 1, got {self.localise_beam_width}')
 
@@ -253,6 +300,11 @@ class NavigationStep:
     :param pairs: the matched bearings ``(stored, seen)``, two (M, 3) arrays in the map frame,
         that ``homing`` was computed from (None when not following or nothing to home on).
     :param next_pairs: the same for ``next_homing`` (None when it is zeros).
+    :param heading_correction: [rad] non-zero on the frame a localisation found the views
+        turned against the map (``localise_heading``): this frame was used turned by it
+        (``Rz(heading_correction) @ bearing``, so ``homing`` and ``pairs`` are in the map
+        frame), and the caller must turn the views it hands in from now on by it as well
+        (add it to its compass yaw).
     """
 
     state: str
@@ -264,6 +316,7 @@ class NavigationStep:
     next_homing: np.ndarray = field(default_factory=lambda: np.zeros(3))
     pairs: tuple[np.ndarray, np.ndarray] | None = None
     next_pairs: tuple[np.ndarray, np.ndarray] | None = None
+    heading_correction: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -345,6 +398,8 @@ class Navigator:
 
     - weak frame: if no candidate has ``min_matches`` matches, the frame gives no homing;
       ``max_weak_frames`` consecutive weak frames -> ``lost`` (a good frame resets the count);
+    - jump (``relocalise_continuity``): the view shares too few landmarks with the previous
+      one: the robot was moved; it localises again on this frame;
     - stray frame (``relocalise_frames``): no candidate has ``relocalise_fraction`` of its
       entries matched, and the best fraction fell below ``relocalise_drop`` times the last
       steady one: no homing; after ``relocalise_frames`` in a row the robot localises again
@@ -413,6 +468,9 @@ class Navigator:
         self._localised_nodes = 0
         self._localised: int | None = None
         self._localisations = 0
+        self._heading_corrections = 0
+        self._jumps = 0
+        self._previous: tuple[Viewframe, LandmarkIndex] | None = None
         self._stray_frames = 0
         self._steady_fraction = 1.0
         self._last_similarity = math.inf
@@ -461,6 +519,16 @@ class Navigator:
     def localisations(self) -> int:
         """Return how often :meth:`step` localised the robot (the first time and after)."""
         return self._localisations
+
+    @property
+    def jumps(self) -> int:
+        """Return how often :meth:`step` saw the views jump (``relocalise_continuity``)."""
+        return self._jumps
+
+    @property
+    def heading_corrections(self) -> int:
+        """Return how many localisations of :meth:`step` corrected the heading of the views."""
+        return self._heading_corrections
 
     @property
     def localised_nodes(self) -> int:
@@ -619,6 +687,11 @@ class Navigator:
         """
         if self._tree.revision != self._revision:
             raise NavigationError('the map changed while navigating: make a new Navigator')
+        index, value, _ = self._localise_scored(current)
+        return index, value
+
+    def _localise_scored(self, current: Viewframe) -> tuple[int | None, float, float]:
+        """Return :meth:`localise`'s ``(index, similarity)`` and the winner's truncated score."""
         best: tuple[float, int, float] | None = None
         memo: dict[int, _Pairs] = {}
         candidates = self._candidate_leaves(current, memo)
@@ -632,8 +705,125 @@ class Navigator:
                 best = (score, index, value)
         self._localised_nodes = len(memo)
         if best is None:
-            return None, math.inf
-        return best[1], best[2]
+            return None, math.inf, math.inf
+        return best[1], best[2], best[0]
+
+    def heading_vote(self, current: Viewframe) -> float | None:
+        """Return the heading [rad] that turns ``current`` into the map frame, by a vote.
+
+        The strongest of :meth:`heading_votes`, or None when there is none.
+        """
+        votes = self.heading_votes(current, 1)
+        return votes[0] if votes else None
+
+    def heading_votes(self, current: Viewframe, count: int = _HEADING_PEAKS) -> list[float]:
+        """Return up to ``count`` candidate headings [rad] of ``current``, strongest first.
+
+        Every descriptor match (within ``max_hamming``, elevations within 5 deg) of the view
+        with the sampled entries of every viewframe (those of the localisation vote, at most
+        ``_HEADING_SAMPLE`` of them) votes for the azimuth difference ``stored - seen``; the
+        peaks of the histogram (5 deg bins, three summed) are refined by the circular mean of
+        the votes within one and a half bins of their centres, and a refined peak less than
+        20 deg from a stronger one is dropped. Where the robot is, many viewframes see the
+        same landmarks at the same turn; elsewhere the votes spread, but repeated structure
+        can make a false peak (seed 2 at 95 %: the strongest 44 deg off), which is why
+        :meth:`localise_heading` tries several.
+
+        :param current: the view, in any frame turned about z against the map's.
+        :param count: most headings returned, >= 1.
+        :returns: headings ``h`` with ``map bearing ~= Rz(h) @ current bearing``, in
+            (-pi, pi]; peaks of fewer than ``min_matches`` votes are left out.
+        """
+        index, _ = self._sampled_entries()
+        stride = max(1, -(-len(index) // _HEADING_SAMPLE))
+        rows = np.arange(0, len(index), stride)
+        stored = index.bearings[rows]
+        words = np.ascontiguousarray(index.words[rows])
+        distances = hamming_distances(current.descriptors, words.view(np.uint8))
+        query, reference = np.nonzero(distances <= self._config.max_hamming)
+        seen = current.bearings[query]
+        stored = stored[reference]
+        elevation = np.abs(np.arcsin(np.clip(seen[:, 2], -1.0, 1.0)) -
+                           np.arcsin(np.clip(stored[:, 2], -1.0, 1.0)))
+        keep = elevation <= _HEADING_ELEVATION
+        seen, stored = seen[keep], stored[keep]
+        turn = np.arctan2(stored[:, 1], stored[:, 0]) - np.arctan2(seen[:, 1], seen[:, 0])
+        turn = np.mod(turn + math.pi, 2.0 * math.pi) - math.pi
+        bins = int(round(2.0 * math.pi / _HEADING_BIN))
+        counts = np.bincount(np.floor((turn + math.pi) / (2.0 * math.pi) * bins)
+                             .astype(np.intp) % bins, minlength=bins)
+        summed = counts + np.roll(counts, 1) + np.roll(counts, -1)
+        headings: list[float] = []
+        for peak in np.argsort(-summed, kind='stable'):
+            if len(headings) >= count or summed[peak] < self._config.min_matches:
+                break
+            centre = (int(peak) + 0.5) * 2.0 * math.pi / bins - math.pi
+            offset = np.mod(turn - centre + math.pi, 2.0 * math.pi) - math.pi
+            near = np.abs(offset) <= 1.5 * _HEADING_BIN
+            heading = math.remainder(centre + math.atan2(float(np.sum(np.sin(offset[near]))),
+                                                         float(np.sum(np.cos(offset[near])))),
+                                     2.0 * math.pi)
+            if all(abs(math.remainder(heading - h, 2.0 * math.pi)) >= _HEADING_SEPARATION
+                   for h in headings):
+                headings.append(float(heading))
+        return headings
+
+    def _refined_heading(self, current: Viewframe, index: int) -> float:
+        """Return the yaw [rad] that best aligns ``current`` with viewframe ``index`` (0: none).
+
+        A robust planar fit (:func:`~ltmap_ros.core.homing.estimate_rotation`, 3 deg inliers)
+        on the view's matches with the viewframe within the localisation gate; 0 when fewer
+        than ``min_matches`` pairs agree.
+        """
+        reference = self._tree.viewframe(index)
+        matches = match_indexed(self._current_index(current), LandmarkIndex.of(reference),
+                                self._config.max_hamming, self._config.localise_max_angle)
+        if len(matches) < self._config.min_matches:
+            return 0.0
+        estimate = estimate_rotation(reference.bearings[matches.reference],
+                                     current.bearings[matches.query], planar=True,
+                                     config=_HEADING_REFINE)
+        if not estimate.valid or estimate.inlier_count < self._config.min_matches:
+            return 0.0
+        return float(estimate.yaw)
+
+    def localise_heading(self, current: Viewframe) -> tuple[int | None, float, float]:
+        """Return :meth:`localise` of ``current`` allowing for a turned compass frame.
+
+        Without ``localise_heading`` this is :meth:`localise` with a correction of 0.
+        Otherwise the view is also localised turned by each of :meth:`heading_votes`'s
+        headings beyond ``localise_heading_tolerance``; the localisation with the lowest
+        truncated score wins, and its heading is refined against the localised viewframe
+        (:meth:`_refined_heading`). A total correction within the tolerance is dropped: the
+        plain localisation of the view as given is returned.
+
+        :param current: the view, in the caller's compass frame.
+        :returns: ``(index, similarity, correction)``: the view turned by ``Rz(correction)``
+            is in the map frame; ``index`` None when neither localisation found a viewframe.
+        """
+        if self._tree.revision != self._revision:
+            raise NavigationError('the map changed while navigating: make a new Navigator')
+        config = self._config
+        index, value, score = self._localise_scored(current)
+        if not config.localise_heading:
+            return index, value, 0.0
+        plain = (index, value, 0.0)
+        correction = 0.0
+        for vote in self.heading_votes(current):
+            if abs(vote) <= config.localise_heading_tolerance:
+                continue
+            turned = current.rotated(yaw_rotation(vote))
+            other = self._localise_scored(turned)
+            if other[0] is not None and (index is None or other[2] < score):
+                (index, value, score), correction = other, vote
+        if index is None or correction == 0.0:
+            return index, value, 0.0
+        turned = current.rotated(yaw_rotation(correction))
+        correction = float(np.mod(correction + self._refined_heading(turned, index) + math.pi,
+                                  2.0 * math.pi) - math.pi)
+        if abs(correction) <= config.localise_heading_tolerance:
+            return plain
+        return index, value, correction
 
     def localise_exhaustive(self, current: Viewframe) -> tuple[int | None, float]:
         """Return :meth:`localise`'s pick had the search pruned nothing: every leaf scored.
@@ -771,20 +961,57 @@ class Navigator:
         if self._state in (ARRIVED, LOST):
             return NavigationStep(self._state, self._target, self._goal, np.zeros(3),
                                   self._last_similarity, 0)
-        config = self._config
+        correction = 0.0
+        if self._jumped(current):
+            # The view has little in common with the last one: moved, localise again now.
+            self._jumps += 1
+            self._stray_frames = 0
+            self._set_target(-1)
         if self._target < 0:
-            index, value = self.localise(current)
+            index, value, correction = self.localise_heading(current)
             if index is None:
                 self._state = LOCALISING
                 self._last_similarity = value
                 return self._weak(None)
             self._localised = index
             self._localisations += 1
+            if correction:
+                current = current.rotated(yaw_rotation(correction))
+                self._heading_corrections += 1
+                self._previous = None
             if self._beyond(index, self._goal):
                 index = self._goal
             self._target = index
             self._state = FOLLOWING
         self._state = FOLLOWING
+        if self._config.relocalise_continuity:
+            self._previous = (current, self._current_index(current))
+        result = self._follow(current)
+        if correction:
+            return dataclasses.replace(result, heading_correction=correction)
+        return result
+
+    def _jumped(self, current: Viewframe) -> bool:
+        """Return whether ``current`` breaks the continuity of the views while following.
+
+        See ``relocalise_continuity``: fewer than that fraction of the smaller of this and
+        the previous view (the last one of a following frame) match each other.
+        """
+        config = self._config
+        previous = self._previous
+        if not config.relocalise_continuity or previous is None or self._target < 0 or \
+                self._state != FOLLOWING:
+            return False
+        size = min(len(current), len(previous[0]))
+        if size < config.min_matches:
+            return False
+        matches = match_indexed(self._current_index(current), previous[1], config.max_hamming,
+                                config.localise_max_angle)
+        return len(matches) < config.relocalise_continuity * size
+
+    def _follow(self, current: Viewframe) -> NavigationStep:
+        """Return the step of a frame while following (the target is known)."""
+        config = self._config
 
         window = [self._target]
         while len(window) <= config.lookahead and window[-1] != self._goal:

@@ -174,8 +174,10 @@ class RepeatSimResult:
         frame at the new place), ``said_lost_frames`` (frames until the controller said it did
         not know where it was: state localising or lost; None if never),
         ``relocalised_frames`` (frames until it localised again; None if never),
-        ``relocalise_error_m``, ``blind_frames`` (frames after the kidnap with a non-zero
-        command while its target lay more than 3 m away: driving on a wrong belief).
+        ``relocalise_error_m``, ``blind_frames`` (frames after the kidnap, before it
+        relocalised, with a non-zero command while its target lay more than 3 m away: driving
+        on a wrong belief; after the relocalisation the target is its own again, and on a
+        pruned map viewframes can be 3-4 m apart).
     :param real_time: the run charged the controller's cost in the simulated clock.
     :param frames_dropped: camera frames the controller never processed (real time: they
         arrived while it was busy).
@@ -525,7 +527,8 @@ class RepeatSimulation:
             self._judge_kidnap(run.kidnap, frame, step, pose, run.relocalised_before)
         if progress is not None:
             progress(frame, limit, step)
-        if run.kidnap is not None and run.state not in ('arrived', 'lost') and \
+        if run.kidnap is not None and run.kidnap['relocalised_frames'] is None and \
+                run.state not in ('arrived', 'lost') and \
                 not command.is_zero and self.viewframes_xy is not None \
                 and 0 <= step.target < len(self.viewframes_xy) and np.linalg.norm(
                     self.viewframes_xy[step.target] - np.asarray(pose.position[:2])) > 3.0:
@@ -811,6 +814,9 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
     summary = result.summary()
     summary.update({'seed': seed, 'world': world_kind, 'reverse': reverse, 'start_at': start_at,
                     'localisations': int(controller.localised_count),
+                    'heading_corrections': int(controller.heading_corrections),
+                    'jumps': int(controller.jumps),
+                    'compass_offset_deg': math.degrees(controller.compass.offset),
                     'odom_yaw_offset_deg': math.degrees(odom_yaw_offset),
                     'start_offset_m': start_offset, 'start_yaw_deg': math.degrees(start_yaw),
                     'viewframes': int(stats.viewframes),
