@@ -346,16 +346,14 @@ def kill_teach_while_saving(folder: Path, bag: Path, kills: int, seed: int = 0,
                                         'camera_yaml': str(bag / 'camera.yaml'),
                                         'image_topic': topic, 'image_reliability': 'reliable',
                                         **SMALL})
+            # the publisher and the subscription are never destroyed: destroying either while
+            # the background executor waits on it (a publisher's QoS event handlers are in its
+            # wait set) races: InvalidHandle in the spin thread, seen once for each
             publisher = helper.create_publisher(Image, topic, image_qos('reliable'))
             states = Collector(helper, String, '/teach/state', latched_qos())
-            try:
-                new = _teach_save_and_kill(ros, helper, save, publisher, states, args, folder,
-                                           messages[:count], rng.uniform(0.0, window_s),
-                                           f'teach_{k % 3}', result, attempt)
-            finally:
-                # the subscription is left alone: destroying it while the background
-                # executor waits on it races (InvalidHandle in the spin thread)
-                helper.destroy_publisher(publisher)
+            new = _teach_save_and_kill(ros, helper, save, publisher, states, args, folder,
+                                       messages[:count], rng.uniform(0.0, window_s),
+                                       f'teach_{k % 3}', result, attempt)
             if new is None:
                 continue
             leftovers = [f for f in folder.glob(f'.{path.name}.*') if f.is_file()]
