@@ -212,7 +212,12 @@ def test_each_image_is_answered_at_once_by_a_command_carrying_its_stamp(
         assert (t.linear.x, t.linear.y, t.linear.z) == tuple(expected.linear)
         assert (t.angular.x, t.angular.y, t.angular.z) == tuple(expected.angular)
         if index >= 1:
-            assert state['state'] == 'following' and t.linear.x > 0.0, (state, t)
+            # driven (moving or turning); the images are the taught ones, so the robot sits
+            # on its viewframes: since the map's bearings are quantised (format 2, < 0.0025
+            # deg) frame 1 of this route turns in place (angular 1.0, linear 0), frame 1
+            # drove forwards on the format 1 map
+            assert state['state'] == 'following' and (t.linear.x > 0.0 or
+                                                      abs(t.angular.z) > 0.0), (state, t)
         # ~/state: the images processed, and (node clock) the wait from the stamp to the
         # start of processing; the clock stood still while processing
         assert state['processed'] == index + 1
