@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 import math
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -83,6 +83,26 @@ def _indoor_bands() -> tuple[BoardBand, ...]:
         BoardBand(8.0, (1.8, 5.7), (0.3, 0.5), (2.5, 3.5), (0.0, 0.0), face_route=True,
                   kind='post'),
     )
+
+
+def _place_band(rng: np.random.Generator, band: Any, length: float, margin: float,
+                place: Callable[[float, float, float], bool]) -> None:
+    """Place one band's boards along a route: draw candidate spots until enough are placed.
+
+    The band's count per 100 m is taken over the route and ``margin`` [m] beyond each end; each
+    attempt draws the arc length ``s`` [m], the side (+1 left, -1 right) and the lateral
+    distance [m], in that order, and ``place(s, side, lateral)`` says whether a board stood
+    there; at most 20 attempts per board.
+    """
+    count = int(round(band.count_per_100m * (length + 2 * margin) / 100.0))
+    placed = 0
+    for _ in range(20 * count):
+        if placed >= count:
+            break
+        s = rng.uniform(-margin, length + margin)
+        side = 1.0 if rng.random() < 0.5 else -1.0
+        lateral = rng.uniform(*band.distance_m)
+        placed += place(s, side, lateral)
 
 
 @dataclass(frozen=True)
@@ -433,18 +453,9 @@ class World:
             return self._make_indoor(rng)
         config = self.config
         route = self.route
-        margin = config.margin_m
-        span = route.length + 2 * margin
         boards: list[Board] = []
         for band in config.bands:
-            count = int(round(band.count_per_100m * span / 100.0))
-            placed = 0
-            for _ in range(20 * count):
-                if placed >= count:
-                    break
-                s = rng.uniform(-margin, route.length + margin)
-                side = 1.0 if rng.random() < 0.5 else -1.0
-                lateral = rng.uniform(*band.distance_m)
+            def place(s: float, side: float, lateral: float, band: Any = band) -> bool:
                 foot = route.xy_at(s, extrapolate=True)
                 heading = route.heading_at(s)
                 normal = np.array([-math.sin(heading), math.cos(heading)])
@@ -460,13 +471,15 @@ class World:
                 # clearance: the board's footprint must stay off the route
                 _, distance = route.project(xy[None])
                 if distance[0] - width / 2 < config.route_clearance_m:
-                    continue
+                    return False
                 center = np.array([xy[0], xy[1], bottom + height / 2])
                 # the front normal points along `facing`: axis_u is it turned by -90 deg
                 axis_u = np.array([math.sin(facing), -math.cos(facing), 0.0])
                 boards.append(self._make_board(rng, len(boards), center, axis_u, width,
                                                height, band.kind))
-                placed += 1
+                return True
+
+            _place_band(rng, band, route.length, config.margin_m, place)
         return boards
 
     def _make_indoor(self, rng: np.random.Generator) -> list[Board]:
@@ -486,18 +499,9 @@ class World:
             center = np.array([middle[0], middle[1], panel.height_m / 2])
             boards.append(self._make_board(rng, len(boards), center, axis_u, width,
                                            panel.height_m, 'wall'))
-        margin = config.margin_m
         gap = config.indoor.furniture_wall_gap_m
-        span = route.length + 2 * margin
         for band in config.bands:
-            count = int(round(band.count_per_100m * span / 100.0))
-            placed = 0
-            for _ in range(20 * count):
-                if placed >= count:
-                    break
-                s = rng.uniform(-margin, route.length + margin)
-                side = 1.0 if rng.random() < 0.5 else -1.0
-                lateral = rng.uniform(*band.distance_m)
+            def place(s: float, side: float, lateral: float, band: Any = band) -> bool:
                 xy = plan.offset(s, side, lateral)
                 width = rng.uniform(*band.width_m)
                 height = rng.uniform(*band.height_m)
@@ -513,11 +517,13 @@ class World:
                 if lateral > float(plan.wall_distance(s, side)[0]) - gap \
                         or not plan.inside(ends, gap).all() \
                         or plan.footprint_clearance(ends[0], ends[1]) < config.route_clearance_m:
-                    continue
+                    return False
                 center = np.array([xy[0], xy[1], bottom + height / 2])
                 boards.append(self._make_board(rng, len(boards), center, axis_u, width,
                                                height, band.kind))
-                placed += 1
+                return True
+
+            _place_band(rng, band, route.length, config.margin_m, place)
         return boards
 
     def _make_board(self, rng: np.random.Generator, index: int, center: np.ndarray,
