@@ -16,8 +16,9 @@ from ltmap_ros.cli import main
 from ltmap_ros.core.errors import ConfigError
 from ltmap_ros.core.tree import LandmarkTree
 from ltmap_ros.repeat import controller_from_parameters, RepeatParameters
-from ltmap_ros.synth.batch import (BatchConfig, kidnap_handled, map_table, parse_seeds,
-                                   run_batch, start_fraction, table, variants)
+from ltmap_ros.synth.batch import (BatchConfig, DEFAULT_REPEAT, kidnap_handled, map_table,
+                                   parse_seeds, run_batch, simulate_options, start_fraction,
+                                   table, variants)
 from ltmap_ros.synth.repeat_sim import (LateralError, plot_run, RepeatSimConfig,
                                         RepeatSimulation, start_pose)
 from ltmap_ros.synth.route import Route
@@ -255,7 +256,9 @@ def test_batch_random_starts_and_map_choice():
     with pytest.raises(ConfigError):
         BatchConfig(maps='some')
     with pytest.raises(ConfigError):
-        BatchConfig(random_start=True, start_at=0.5)
+        BatchConfig(random_start=True, repeat=RepeatSimConfig(rate=5.0, start_at=0.5))
+    with pytest.raises(ConfigError):   # simulate takes no success radius: not silently kept
+        BatchConfig(repeat=RepeatSimConfig(rate=5.0, success_radius=1.0))
 
 
 def test_start_anywhere_and_a_kidnap_report_in_the_rendered_world(small_world, tmp_path):
@@ -309,7 +312,8 @@ def test_batch_runs_the_level_pruned_variants(small_world, tmp_path):
     (tmp_path / f'route_{SEED}.ltmap').write_bytes(small_world['map'].read_bytes())
     config = BatchConfig(length_m=LENGTH, route='straight', overrides=dict(SMALL),
                          camera=str(small_world['camera_yaml']), prune_levels=(level,),
-                         entries_fraction=0.5, time_factor=1.0)
+                         entries_fraction=0.5,
+                         repeat=RepeatSimConfig(rate=5.0, time_factor=1.0))
     assert run_batch([SEED], tmp_path, config) == 0
     results = json.loads((tmp_path / 'results.json').read_text())
     by_name = {r['variant']: r for r in results}
@@ -560,8 +564,8 @@ def test_repeat_sim_real_time_json_and_batch_pass_through(small_world, tmp_path,
     monkeypatch.setattr(repeat_sim, 'simulate', fake_simulate)
     (tmp_path / f'bag_{SEED}').mkdir()
     (tmp_path / f'route_{SEED}.ltmap').write_bytes(b'')
-    run_batch([SEED], tmp_path, BatchConfig(real_time=True, cpu_slowdown=5.0,
-                                            busy_policy='latest'))
+    run_batch([SEED], tmp_path, BatchConfig(repeat=RepeatSimConfig(
+        rate=5.0, real_time=True, cpu_slowdown=5.0, busy_policy='latest')))
     assert len(calls) == 4 and all(c['real_time'] and c['cpu_slowdown'] == 5.0 and
                                    c['busy_policy'] == 'latest' for c in calls)
     text = (tmp_path / 'table.md').read_text()
@@ -601,3 +605,36 @@ def test_start_at_option():
         start_at('random')
     with pytest.raises(ConfigError):
         start_at('half', batch=True)
+
+
+def test_a_single_run_and_every_batch_run_get_the_same_per_run_options():
+    import dataclasses
+    import inspect
+
+    from ltmap_ros.cli import build_parser
+    from ltmap_ros.cli.repeat_sim import batch_config, repeat_config
+    from ltmap_ros.synth.repeat_sim import simulate
+
+    options = ['--rate', '2.5', '--give-up-factor', '2', '--start-offset', '0.5',
+               '--start-yaw-deg', '30', '--start-at', '0.25', '--odom-yaw-offset-deg', '90',
+               '--kidnap-at-m', '3', '--kidnap-by-m', '-4', '--real-time', '--cpu-slowdown',
+               '2', '--busy-policy', 'latest']
+    args = build_parser().parse_args(['repeat-sim', '--seeds', '0', *options])
+    repeat = repeat_config(args)
+    assert batch_config(args).repeat == repeat
+    # every option set above differs from the batch's default, and each reached the config
+    changed = {f.name for f in dataclasses.fields(repeat)
+               if getattr(repeat, f.name) != getattr(DEFAULT_REPEAT, f.name)}
+    kept = {'min_time', 'success_radius'}        # simulate takes neither
+    assert changed == {f.name for f in dataclasses.fields(repeat)} - kept
+    assert repeat.start_yaw_offset == pytest.approx(np.radians(30.0))
+    # simulate takes every one of them, under its own name for the start yaw
+    passed = simulate_options(repeat)
+    assert set(passed) <= set(inspect.signature(simulate).parameters)
+    assert passed['start_yaw'] == repeat.start_yaw_offset and passed['rate'] == 2.5
+    assert len(passed) == len(changed)
+    # the default batch runs at simulate's default rate, as the CLI does
+    assert DEFAULT_REPEAT.rate == inspect.signature(simulate).parameters['rate'].default == \
+        build_parser().parse_args(['repeat-sim']).rate
+    assert batch_config(build_parser().parse_args(['repeat-sim', '--seeds', '0'])) == \
+        BatchConfig(entries_fraction=0.35)

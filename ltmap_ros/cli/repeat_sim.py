@@ -157,6 +157,23 @@ def start_at(text: str | None, batch: bool = False) -> float | None:
             from error
 
 
+def repeat_config(args: argparse.Namespace, batch: bool = False) -> Any:
+    """Return the :class:`~ltmap_ros.synth.repeat_sim.RepeatSimConfig` of the per-run options.
+
+    The same for a single run and for every run of a batch (``batch``: ``--start-at random``
+    gives no fraction here, see :func:`start_at`).
+    """
+    from ltmap_ros.synth.repeat_sim import RepeatSimConfig
+
+    return RepeatSimConfig(
+        rate=args.rate, time_factor=args.time_factor, start_offset=args.start_offset,
+        start_yaw_offset=math.radians(args.start_yaw_deg),
+        start_at=start_at(args.start_at, batch=batch),
+        odom_yaw_offset=math.radians(args.odom_yaw_offset_deg), kidnap_at=args.kidnap_at_m,
+        kidnap_by=args.kidnap_by_m, real_time=args.real_time, cpu_slowdown=args.cpu_slowdown,
+        busy_policy=args.busy_policy)
+
+
 def batch_config(args: argparse.Namespace) -> Any:
     """Return the :class:`~ltmap_ros.synth.batch.BatchConfig` of the batch-mode options."""
     from ltmap_ros.param_files import parse_overrides
@@ -173,14 +190,9 @@ def batch_config(args: argparse.Namespace) -> Any:
         teach_overrides=list(args.teach_overrides), params=args.params,
         overrides=parse_overrides(args.overrides), prune_level=args.prune_level,
         entries_fraction=args.entries_fraction or 0.35, prune_levels=levels,
-        camera=args.camera, rate=args.rate,
-        start_offset=args.start_offset, start_yaw=math.radians(args.start_yaw_deg),
-        time_factor=args.time_factor, start_at=start_at(args.start_at, batch=True),
+        camera=args.camera, repeat=repeat_config(args, batch=True),
         random_start=args.start_at == 'random',
-        maps='whole' if args.whole_only else args.maps,
-        odom_yaw_offset=math.radians(args.odom_yaw_offset_deg), kidnap_at=args.kidnap_at_m,
-        kidnap_by=args.kidnap_by_m, real_time=args.real_time, cpu_slowdown=args.cpu_slowdown,
-        busy_policy=args.busy_policy)
+        maps='whole' if args.whole_only else args.maps)
 
 
 def real_time_text(summary: dict[str, Any]) -> str:
@@ -198,6 +210,7 @@ def real_time_text(summary: dict[str, Any]) -> str:
 def run(args: argparse.Namespace) -> int:
     """Run ``ltmap repeat-sim``; return the exit code (0 when the robot arrived)."""
     from ltmap_ros.param_files import parse_overrides
+    from ltmap_ros.synth.batch import simulate_options
     from ltmap_ros.synth.repeat_sim import simulate
 
     if args.seeds is not None:
@@ -211,15 +224,9 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError('--prune-levels is for batch mode (--seeds); use --prune-level')
     summary = simulate(args.map, args.seed, args.reverse, args.params,
                        parse_overrides(args.overrides), args.prune_level, args.entries_fraction,
-                       args.camera, args.length_m, args.route, args.rate, args.start_offset,
-                       math.radians(args.start_yaw_deg), args.time_factor, args.out,
+                       args.camera, args.length_m, args.route, out_png=args.out,
                        progress=not args.quiet and sys.stderr.isatty(), localise=args.localise,
-                       start_at=start_at(args.start_at),
-                       odom_yaw_offset=math.radians(args.odom_yaw_offset_deg),
-                       kidnap_at=args.kidnap_at_m, kidnap_by=args.kidnap_by_m,
-                       real_time=args.real_time, cpu_slowdown=args.cpu_slowdown,
-                       busy_policy=args.busy_policy,
-                       world_kind=args.world)
+                       world_kind=args.world, **simulate_options(repeat_config(args)))
     print(f'repeat-sim: {"arrived" if summary["arrived"] else "NOT arrived"} '
           f'({summary["state"]}), goal error {summary["goal_error_m"]:.2f} m, mean deviation '
           f'{summary["mean_path_deviation_m"]:.2f} m, lateral RMS {summary["lateral_rms_m"]:.2f} '

@@ -10,6 +10,7 @@ Results go to ``WORKDIR/results.json`` (every run) and ``WORKDIR/table.md`` (the
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 import json
 import multiprocessing
@@ -19,6 +20,7 @@ import time
 from typing import Any
 
 from ltmap_ros.core.errors import ConfigError, LtmapError
+from ltmap_ros.synth.repeat_sim import RepeatSimConfig
 
 VARIANTS = (('forward', False, None), ('forward, pruned', False, 'fraction'),
             ('reverse', True, None), ('reverse, pruned', True, 'fraction'))
@@ -26,6 +28,15 @@ VARIANTS = (('forward', False, None), ('forward, pruned', False, 'fraction'),
 
 #: ``BatchConfig.maps``: which of :data:`VARIANTS` run.
 MAPS = ('both', 'whole', 'pruned')
+
+#: ``BatchConfig.repeat`` by default: :class:`~ltmap_ros.synth.repeat_sim.RepeatSimConfig`'s
+#: defaults at simulate's (and ``ltmap repeat-sim``'s) 5 Hz.
+DEFAULT_REPEAT = RepeatSimConfig(rate=5.0)
+
+#: The fields of RepeatSimConfig that :func:`~ltmap_ros.synth.repeat_sim.simulate` does not
+#: take (it keeps their defaults), and those it names differently.
+_NOT_SIMULATED = ('min_time', 'success_radius')
+_SIMULATE_NAMES = {'start_yaw_offset': 'start_yaw'}
 
 
 def variants(config: BatchConfig) -> list[tuple[str, bool, str | int | None]]:
@@ -62,6 +73,22 @@ def _variant_order(name: str) -> tuple[bool, int]:
     return name.startswith('reverse'), rank
 
 
+def _by_variant(results: list[dict[str, Any]]) -> list[tuple[str, list[dict[str, Any]]]]:
+    """Return the runs of each variant (results without one left out), in table row order."""
+    names = sorted({r['variant'] for r in results if 'variant' in r}, key=_variant_order)
+    return [(name, [r for r in results if r.get('variant') == name]) for name in names]
+
+
+def _markdown(columns: list[str], rows: list[str]) -> str:
+    """Return a Markdown table: the header of ``columns``, its rule line, then ``rows``.
+
+    :param columns: the header cells.
+    :param rows: the body lines, each a whole ``| ... |`` row.
+    """
+    header = '| ' + ' | '.join(columns) + ' |'
+    return '\n'.join([header, '|' + '---|' * len(columns), *rows]) + '\n'
+
+
 @dataclass(frozen=True)
 class BatchConfig:
     """What every seed of a batch does (the ``ltmap repeat-sim`` batch-mode options).
@@ -79,23 +106,14 @@ class BatchConfig:
     :param entries_fraction: the pruned variants: fraction of the map's entries kept, (0, 1].
     :param prune_levels: also run the map pruned to each of these levels (>= 1), both ways.
     :param camera: camera YAML of the repeat (None: the bag's camera.yaml).
-    :param rate: camera and control rate of the repeat simulation [Hz].
-    :param start_offset: lateral offset of the start from the route [m], left positive.
-    :param start_yaw: heading offset of the start from the route direction [rad].
-    :param time_factor: give up after this times the route time at full speed.
-    :param start_at: start at this fraction of the route and localise (None: at its start).
-    :param random_start: start at a random fraction of the route instead, per seed and
-        direction (:func:`start_fraction`), and localise.
+    :param repeat: how every run is simulated (rate, give-up factor, start, odometry offset,
+        kidnap, real time: :class:`~ltmap_ros.synth.repeat_sim.RepeatSimConfig`, handed to
+        :func:`~ltmap_ros.synth.repeat_sim.simulate` by :func:`simulate_options`). Its
+        ``min_time`` and ``success_radius`` stay at their defaults (simulate takes neither).
+    :param random_start: start at a random fraction of the route instead of
+        ``repeat.start_at``, per seed and direction (:func:`start_fraction`), and localise.
     :param maps: which variants run: ``both`` (whole and pruned maps), ``whole`` or
         ``pruned`` (see :func:`variants`).
-    :param odom_yaw_offset: the repeat runs' odometry frame turned against the teach run's
-        [rad].
-    :param kidnap_at: teleport the robot once it has driven this far [m] (None: never) ...
-    :param kidnap_by: ... this far along the route [m].
-    :param real_time: charge the controller's cost as latency in the simulated clock.
-    :param cpu_slowdown: real time: multiply the measured cost by this.
-    :param busy_policy: real time: ``'drop'`` or ``'latest'`` (see
-        :class:`~ltmap_ros.synth.repeat_sim.RepeatSimConfig`).
     """
 
     length_m: float = 100.0
@@ -111,25 +129,31 @@ class BatchConfig:
     entries_fraction: float = 0.35
     prune_levels: tuple[int, ...] = ()
     camera: str | None = None
-    rate: float = 5.0
-    start_offset: float = 0.0
-    start_yaw: float = 0.0
-    time_factor: float = 3.0
-    start_at: float | None = None
-    odom_yaw_offset: float = 0.0
-    kidnap_at: float | None = None
-    kidnap_by: float = 10.0
-    real_time: bool = False
-    cpu_slowdown: float = 1.0
-    busy_policy: str = 'drop'
+    repeat: RepeatSimConfig = DEFAULT_REPEAT
     random_start: bool = False
     maps: str = 'both'
 
     def __post_init__(self) -> None:
         if self.maps not in MAPS:
             raise ConfigError(f'maps is {self.maps!r}; allowed: {"|".join(MAPS)}')
-        if self.random_start and self.start_at is not None:
+        if self.random_start and self.repeat.start_at is not None:
             raise ConfigError('random_start and start_at exclude each other')
+        for name in _NOT_SIMULATED:
+            if getattr(self.repeat, name) != getattr(DEFAULT_REPEAT, name):
+                raise ConfigError(f'repeat.{name} is {getattr(self.repeat, name)}: the batch '
+                                  f'runs keep the default {getattr(DEFAULT_REPEAT, name)}')
+
+
+def simulate_options(repeat: RepeatSimConfig) -> dict[str, Any]:
+    """Return ``repeat`` as keyword arguments of :func:`~ltmap_ros.synth.repeat_sim.simulate`.
+
+    Every field of :class:`~ltmap_ros.synth.repeat_sim.RepeatSimConfig` but ``min_time`` and
+    ``success_radius`` (simulate keeps their defaults), under simulate's name for it
+    (``start_yaw_offset`` is ``start_yaw``); a new field reaches the batch and the CLI's single
+    run without a change here.
+    """
+    return {_SIMULATE_NAMES.get(option.name, option.name): getattr(repeat, option.name)
+            for option in dataclasses.fields(repeat) if option.name not in _NOT_SIMULATED}
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -211,19 +235,14 @@ def _seed_job(job: tuple[int, str, BatchConfig]) -> list[dict[str, Any]]:
     for name, reverse, pruned in variants(config):
         slug = name.replace(', ', '_').replace(' ', '')
         level = pruned if isinstance(pruned, int) else config.prune_level if pruned else None
+        options = simulate_options(config.repeat)
+        if config.random_start:
+            options['start_at'] = start_fraction(seed, reverse)
         summary = simulate(map_path, seed, reverse, config.params, config.overrides, level,
                            config.entries_fraction if pruned == 'fraction' else None,
-                           config.camera,
-                           config.length_m, config.route, config.rate, config.start_offset,
-                           config.start_yaw, config.time_factor,
-                           workdir / f'run_{seed}_{slug}.png',
-                           start_at=start_fraction(seed, reverse) if config.random_start
-                           else config.start_at,
-                           odom_yaw_offset=config.odom_yaw_offset,
-                           kidnap_at=config.kidnap_at, kidnap_by=config.kidnap_by,
-                           real_time=config.real_time, cpu_slowdown=config.cpu_slowdown,
-                           busy_policy=config.busy_policy,
-                           world_kind=config.world)
+                           config.camera, config.length_m, config.route,
+                           out_png=workdir / f'run_{seed}_{slug}.png', world_kind=config.world,
+                           **options)
         summary.update({'variant': name, 'prepare_s': prepared})
         results.append(summary)
         print(f'seed {seed} {name}: {"arrived" if summary["arrived"] else "FAILED"} '
@@ -253,12 +272,8 @@ def real_time_table(results: list[dict[str, Any]]) -> str:
     timed = [r for r in results if r.get('real_time')]
     if not timed:
         return ''
-    lines = ['| run | seeds | frames dropped (mean) | answered (mean / worst) | '
-             'latency p50 [ms] (median) | latency p99 [ms] (median / worst) | '
-             'controller CPU p50 [ms] (median) | CPU slowdown |',
-             '|---|---|---|---|---|---|---|---|']
-    for name in sorted({r['variant'] for r in timed if 'variant' in r}, key=_variant_order):
-        runs = [r for r in timed if r.get('variant') == name]
+    lines = []
+    for name, runs in _by_variant(timed):
         answered = np.array([r['answered_fraction'] for r in runs])
         p50 = [r['latency_p50_ms'] for r in runs if r['latency_p50_ms'] is not None]
         p99 = [r['latency_p99_ms'] for r in runs if r['latency_p99_ms'] is not None]
@@ -271,7 +286,9 @@ def real_time_table(results: list[dict[str, Any]]) -> str:
             + (f'{np.median(p99):.0f} / {np.max(p99):.0f}' if p99 else '') + ' | '
             + (f'{np.median(cpu):.0f}' if cpu else '') + ' | '
             + ', '.join(sorted({f'{r["cpu_slowdown"]:g}' for r in runs})) + ' |')
-    return '\n'.join(lines) + '\n'
+    return _markdown(['run', 'seeds', 'frames dropped (mean)', 'answered (mean / worst)',
+                      'latency p50 [ms] (median)', 'latency p99 [ms] (median / worst)',
+                      'controller CPU p50 [ms] (median)', 'CPU slowdown'], lines)
 
 
 def _lateral_cells(runs: list[dict[str, Any]]) -> str:
@@ -324,8 +341,7 @@ def scenario_lines(results: list[dict[str, Any]], radius: float) -> list[str]:
     import numpy as np
 
     lines = []
-    for name in sorted({r['variant'] for r in results if 'variant' in r}, key=_variant_order):
-        runs = [r for r in results if r.get('variant') == name]
+    for name, runs in _by_variant(results):
         arrived = [r['arrived'] and r['goal_error_m'] <= radius for r in runs]
         parts = []
         if any(r.get('start_offset_m') or r.get('start_yaw_deg') for r in runs):
@@ -357,19 +373,10 @@ def scenario_lines(results: list[dict[str, Any]], radius: float) -> list[str]:
 
 def table(results: list[dict[str, Any]], radius: float) -> str:
     """Return the Markdown summary table of a batch (one row per variant)."""
-    lines = ['| run | seeds | arrived (goal error <= %.1f m) | median goal error [m] | '
-             'p90 goal error [m] | mean path deviation [m] | map entries kept | '
-             'viewframes | lost frames | lateral RMS [m] (median / worst) | '
-             'lateral max [m] (median / worst) | lateral p95 [m] (median) | '
-             'RMS <= 0.15 m and max <= 0.5 m | back within 0.15 m after <= 5 m | '
-             'localised in <= 3 frames, <= 1 m | kidnap noticed in <= 3 frames, 0 blind |'
-             % radius, '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|']
     import numpy as np
 
-    for name in sorted({r['variant'] for r in results if 'variant' in r}, key=_variant_order):
-        runs = [r for r in results if r.get('variant') == name]
-        if not runs:
-            continue
+    lines = []
+    for name, runs in _by_variant(results):
         ok = [r for r in runs if r['arrived'] and r['goal_error_m'] <= radius]
         errors = np.array([r['goal_error_m'] for r in runs])
         lines.append(
@@ -383,7 +390,13 @@ def table(results: list[dict[str, Any]], radius: float) -> str:
               for r in results if 'variant' in r and not
               (r['arrived'] and r['goal_error_m'] <= radius)]
     errors = [f'seed {r["seed"]}: {r["error"]}' for r in results if 'error' in r]
-    text = '\n'.join(lines) + '\n'
+    text = _markdown([
+        'run', 'seeds', f'arrived (goal error <= {radius:.1f} m)', 'median goal error [m]',
+        'p90 goal error [m]', 'mean path deviation [m]', 'map entries kept', 'viewframes',
+        'lost frames', 'lateral RMS [m] (median / worst)', 'lateral max [m] (median / worst)',
+        'lateral p95 [m] (median)', 'RMS <= 0.15 m and max <= 0.5 m',
+        'back within 0.15 m after <= 5 m', 'localised in <= 3 frames, <= 1 m',
+        'kidnap noticed in <= 3 frames, 0 blind'], lines)
     scenarios = scenario_lines(results, radius)
     if scenarios:
         text += '\n' + '\n'.join(scenarios) + '\n'
@@ -408,12 +421,8 @@ def map_table(results: list[dict[str, Any]]) -> str:
         values = [r[key] * scale for r in runs if r.get(key) is not None]
         return f'{np.mean(values):.0f}' if values else ''
 
-    lines = ['| run | seeds | viewframes (mean) | entries (mean) | of a flat list (mean) | '
-             'depth (median / max) | payload per 100 m [kB] (mean) | landmark range p10 / '
-             'p50 / p90 [m] (median) | landmarks at infinity (mean) |',
-             '|---|---|---|---|---|---|---|---|---|']
-    for name in sorted({r['variant'] for r in results if 'variant' in r}, key=_variant_order):
-        runs = [r for r in results if r.get('variant') == name]
+    lines = []
+    for name, runs in _by_variant(results):
         flat = [r['entries'] / r['flat_entries'] for r in runs if r.get('flat_entries')]
         depth = [r['depth'] for r in runs if r.get('depth') is not None]
         ranges = [r['landmark_range_m'] for r in runs if r.get('landmark_range_m')]
@@ -427,7 +436,11 @@ def map_table(results: list[dict[str, Any]]) -> str:
             + (f'{np.median(depth):.0f} / {np.max(depth)}' if depth else '') + ' | '
             + f'{mean(runs, "bytes_per_100m", 1e-3)} | ' + (percentiles if ranges else '')
             + ' | ' + (f'{100 * np.mean(sky):.1f} %' if sky else '') + ' |')
-    return '\n'.join(lines) + '\n'
+    return _markdown(['run', 'seeds', 'viewframes (mean)', 'entries (mean)',
+                      'of a flat list (mean)', 'depth (median / max)',
+                      'payload per 100 m [kB] (mean)',
+                      'landmark range p10 / p50 / p90 [m] (median)',
+                      'landmarks at infinity (mean)'], lines)
 
 
 def _cell(value: float | None, form: str) -> str:
@@ -447,10 +460,7 @@ def maps_table(results: list[dict[str, Any]]) -> str:
             rows[result['seed']] = result
     if not rows:
         return ''
-    lines = ['| seed | depth | viewframes | entries | of flat | median range depth <= 2 / '
-             'leaves [m] | ratio | median range per depth [m] (sky %) | '
-             'entries kept per level [%] |',
-             '|---|---|---|---|---|---|---|---|---|']
+    lines = []
     for seed in sorted(rows):
         run = rows[seed]
         ranges = run['map_ranges']
@@ -464,7 +474,10 @@ def maps_table(results: list[dict[str, Any]]) -> str:
             f'{100 * shared:.0f} % | {_cell(ranges["range_median_upper_m"], ".1f")} / '
             f'{_cell(ranges["range_median_leaves_m"], ".1f")} | '
             f'{_cell(ranges["range_ratio"], ".2f")} | {per_depth} | {levels} |')
-    return '\n'.join(lines) + '\n'
+    return _markdown(['seed', 'depth', 'viewframes', 'entries', 'of flat',
+                      'median range depth <= 2 / leaves [m]', 'ratio',
+                      'median range per depth [m] (sky %)', 'entries kept per level [%]'],
+                     lines)
 
 
 def run_batch(seeds: list[int], workdir: Path, config: BatchConfig, jobs: int = 1) -> int:
