@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import json
+from pathlib import Path
 import sys
-from typing import Sequence
+from typing import Any, Sequence
 
 from ltmap_ros.core.errors import LtmapError
 
@@ -43,6 +45,16 @@ class OneLineParser(argparse.ArgumentParser):
 def one_line(text: object) -> str:
     """Return ``text`` with every run of white space (newlines too) made one space."""
     return ' '.join(str(text).split())
+
+
+def write_json(path: Path, document: Any) -> None:
+    """Write ``document`` to ``path`` as the ``--json FILE`` of a subcommand, making its folder.
+
+    :param path: the file; its parent folders are made as needed.
+    :param document: anything :func:`json.dumps` takes; written indented by 2, newline-ended.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(document, indent=2) + '\n', encoding='utf-8')
 
 
 def build_parser() -> argparse.ArgumentParser:

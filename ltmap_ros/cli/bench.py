@@ -37,13 +37,14 @@ with the ``/cmd_vel`` that answers it: p50 and p99 latency, and the fraction of 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from pathlib import Path
 import statistics
 import sys
 import time
 from typing import Any, Callable
+
+from ltmap_ros.cli import write_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -228,7 +229,6 @@ def run(args: argparse.Namespace) -> int:
           f'{cpu_baseline * 1e3:.1f} ms CPU; ratios are the figures)')
     _print_extra(report_extra)
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
         report = {
             'baseline': 'bare_orb',
             'frames': args.frames,
@@ -241,7 +241,7 @@ def run(args: argparse.Namespace) -> int:
             'seconds_cpu': cpu_figures,
             **report_extra,
         }
-        args.json.write_text(json.dumps(report, indent=2) + '\n')
+        write_json(args.json, report)
     return 0
 
 

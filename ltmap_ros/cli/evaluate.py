@@ -8,12 +8,13 @@ fields, Fig. 6 tree, Fig. 7 2D runs or Fig. 9 3D runs, Fig. 8 accuracy/memory), 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from pathlib import Path
 import shlex
 import sys
 import time
+
+from ltmap_ros.cli import write_json
 
 
 def _levels(text: str) -> tuple[int | None, ...]:
@@ -146,8 +147,7 @@ def run(args: argparse.Namespace) -> int:
     report = write_report(config, results, summary, args.out, command, seconds,
                           jobs=args.jobs, plots=not args.no_plots)
     if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(summary, indent=2) + '\n')
+        write_json(args.json, summary)
     print(format_table(summary))
     print(f'report: {report}' + (f', summary: {args.json}' if args.json else ''))
     return 0

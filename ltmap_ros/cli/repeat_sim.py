@@ -34,12 +34,12 @@ controller is busy are dropped; the JSON then reports ``frames_dropped``,
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from pathlib import Path
 import sys
 from typing import Any
 
+from ltmap_ros.cli import write_json
 from ltmap_ros.cli.make_bag import WORLD_CHOICES
 from ltmap_ros.core.errors import ConfigError
 
@@ -239,6 +239,5 @@ def run(args: argparse.Namespace) -> int:
           + ('' if summary['kidnap'] is None else f', kidnap: {summary["kidnap"]}')
           + ('' if not summary['real_time'] else real_time_text(summary)))
     if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(summary, indent=2) + '\n', encoding='utf-8')
+        write_json(args.json, summary)
     return 0 if summary['arrived'] else 3

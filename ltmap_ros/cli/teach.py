@@ -9,11 +9,11 @@ order, pairs every image with the latest compass message before it, and feeds th
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 import sys
 from typing import Any
 
+from ltmap_ros.cli import write_json
 from ltmap_ros.core.errors import ConfigError
 
 
@@ -89,6 +89,5 @@ def run(args: argparse.Namespace) -> int:
           f'{summary["entries"]} entries, depth {summary["depth"]}, {summary["bytes"]} bytes '
           f'-> {out}')
     if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(summary, indent=2) + '\n', encoding='utf-8')
+        write_json(args.json, summary)
     return 0
