@@ -138,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
 
     images = [renderer.render(pose).image for pose in poses]
     orb_config = teach_params.orb_config()
-    orb = cv2.ORB_create(nfeatures=orb_config.n_features, scaleFactor=orb_config.scale_factor,
+    orb = cv2.ORB.create(nfeatures=orb_config.n_features, scaleFactor=orb_config.scale_factor,
                          nlevels=orb_config.n_levels, edgeThreshold=orb_config.edge_threshold,
                          fastThreshold=orb_config.fast_threshold,
                          patchSize=orb_config.patch_size)

@@ -101,6 +101,7 @@ class Scenario:
         2D: 500 landmarks in ``[-200, 200]^2``, 15 waypoints; 3D: 100 landmarks in
         ``[-100, 100]^3``, 8 waypoints; both with noise variance 5 deg^2 and 5 % outliers.
         """
+        base: dict[str, object]
         if dim == 3:
             base = {'dim': 3, 'landmarks': 100, 'box': 100.0, 'waypoints': 8}
         else:

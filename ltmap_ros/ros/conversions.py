@@ -168,8 +168,9 @@ def imu_yaw(msg: Any) -> float:
 
 # ------------------------------------------------------------------------------- velocities
 
-def make_twist(linear: Sequence[float], angular: Sequence[float], stamped: bool = False,
-               stamp: TimeMsg | None = None, frame_id: str = 'base_link') -> Twist | TwistStamped:
+def make_twist(linear: Sequence[float] | np.ndarray, angular: Sequence[float] | np.ndarray,
+               stamped: bool = False, stamp: TimeMsg | None = None,
+               frame_id: str = 'base_link') -> Twist | TwistStamped:
     """Build a velocity command.
 
     :param linear: (3,) linear velocity [m/s] in ``base_link``.

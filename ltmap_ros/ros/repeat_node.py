@@ -130,7 +130,7 @@ class RepeatNode(Node):
         # recovered from (StampPairing)
         # a controller answers the newest image: one that a newer image overtook while its
         # compass reading was merely late is dropped (counted: superseded), not processed
-        self._pairing: StampPairing[tuple[Any, float]] = StampPairing(
+        self._pairing: StampPairing[tuple[Any, float, Any]] = StampPairing(
             max_wait=0.0, max_jump=params.stamp_jump_s, clock_offset=params.clock_offset_s,
             on_event=self._on_stamp_fault, supersede_lag=self.SUPERSEDE_LAG_S)
         self._stale = True

@@ -22,8 +22,12 @@ from typing import Any
 from ltmap_ros.core.errors import ConfigError, LtmapError
 from ltmap_ros.synth.repeat_sim import RepeatSimConfig
 
-VARIANTS = (('forward', False, None), ('forward, pruned', False, 'fraction'),
-            ('reverse', True, None), ('reverse, pruned', True, 'fraction'))
+#: A run of a seed: ``(name, reverse, pruned)`` (see :func:`variants`).
+Variant = tuple[str, bool, str | int | None]
+
+VARIANTS: tuple[Variant, ...] = (
+    ('forward', False, None), ('forward, pruned', False, 'fraction'),
+    ('reverse', True, None), ('reverse, pruned', True, 'fraction'))
 
 
 #: ``BatchConfig.maps``: which of :data:`VARIANTS` run.
@@ -39,7 +43,7 @@ _NOT_SIMULATED = ('min_time', 'success_radius')
 _SIMULATE_NAMES = {'start_yaw_offset': 'start_yaw'}
 
 
-def variants(config: BatchConfig) -> list[tuple[str, bool, str | int | None]]:
+def variants(config: BatchConfig) -> list[Variant]:
     """Return the runs of a seed: :data:`VARIANTS`, then each of ``config.prune_levels``.
 
     ``config.maps`` ``whole`` keeps only the whole-map variants, ``pruned`` only the
@@ -48,8 +52,8 @@ def variants(config: BatchConfig) -> list[tuple[str, bool, str | int | None]]:
     :returns: ``(name, reverse, pruned)``; ``pruned`` is None (whole map), ``'fraction'`` or
         a prune level.
     """
-    levels = [(f'{way}, level {level}', way == 'reverse', level)
-              for level in config.prune_levels for way in ('forward', 'reverse')]
+    levels: list[Variant] = [(f'{way}, level {level}', way == 'reverse', level)
+                             for level in config.prune_levels for way in ('forward', 'reverse')]
     kept = [v for v in VARIANTS if config.maps == 'both' or
             (v[2] is None) == (config.maps == 'whole')]
     return kept + levels
@@ -389,7 +393,7 @@ def table(results: list[dict[str, Any]], radius: float) -> str:
     failed = [f'seed {r["seed"]} {r["variant"]} ({r["state"]}, {r["goal_error_m"]:.2f} m)'
               for r in results if 'variant' in r and not
               (r['arrived'] and r['goal_error_m'] <= radius)]
-    errors = [f'seed {r["seed"]}: {r["error"]}' for r in results if 'error' in r]
+    broken = [f'seed {r["seed"]}: {r["error"]}' for r in results if 'error' in r]
     text = _markdown([
         'run', 'seeds', f'arrived (goal error <= {radius:.1f} m)', 'median goal error [m]',
         'p90 goal error [m]', 'mean path deviation [m]', 'map entries kept', 'viewframes',
@@ -402,8 +406,8 @@ def table(results: list[dict[str, Any]], radius: float) -> str:
         text += '\n' + '\n'.join(scenarios) + '\n'
     if failed:
         text += '\nNot arrived: ' + '; '.join(failed) + '\n'
-    if errors:
-        text += '\nErrors: ' + '; '.join(errors) + '\n'
+    if broken:
+        text += '\nErrors: ' + '; '.join(broken) + '\n'
     return text
 
 

@@ -164,18 +164,18 @@ class Pose:
         :param yaw: heading about +z [rad]
         :param z: height [m]
         """
-        return cls((x, y, z), rotation_from_rpy(0.0, 0.0, yaw))
+        return cls(np.array((x, y, z), dtype=float), rotation_from_rpy(0.0, 0.0, yaw))
 
     @classmethod
     def from_rpy(cls, x: float, y: float, z: float, roll: float, pitch: float,
                  yaw: float) -> Pose:
         """Return a pose from position [m] and roll, pitch, yaw [rad]."""
-        return cls((x, y, z), rotation_from_rpy(roll, pitch, yaw))
+        return cls(np.array((x, y, z), dtype=float), rotation_from_rpy(roll, pitch, yaw))
 
     @classmethod
     def from_quaternion(cls, position: Sequence[float], quaternion: Sequence[float]) -> Pose:
         """Return a pose from a position [m] and a quaternion ``(x, y, z, w)``."""
-        return cls(position, rotation_from_quaternion(quaternion))
+        return cls(np.array(position, dtype=float), rotation_from_quaternion(quaternion))
 
     @classmethod
     def coerce(cls, value: Any) -> Pose:
@@ -330,6 +330,12 @@ class DriveLimits:
         _check_limit('max_angular_accel', self.max_angular_accel, True)
 
 
+def _triple(vector: np.ndarray) -> tuple[float, float, float]:
+    """Return a (3,) vector as a tuple of three floats."""
+    x, y, z = (float(value) for value in vector)
+    return x, y, z
+
+
 def _limit_norm(vector: np.ndarray, limit: float) -> np.ndarray:
     norm = float(np.linalg.norm(vector))
     return vector * (limit / norm) if norm > limit else vector
@@ -393,7 +399,7 @@ class DifferentialDrive:
             radius = v / w
             x += radius * (math.sin(yaw + dtheta) - math.sin(yaw))
             y -= radius * (math.cos(yaw + dtheta) - math.cos(yaw))
-        self.pose = Pose.planar(x, y, wrap_angle(yaw + dtheta), z=self.pose.z)
+        self.pose = Pose.planar(x, y, float(wrap_angle(yaw + dtheta)), z=self.pose.z)
         return self.pose
 
     @property
@@ -439,4 +445,4 @@ class Holonomic3D:
     @property
     def twist(self) -> Twist:
         """The velocity applied in the last step, in ``base_link``."""
-        return Twist(tuple(self.linear), tuple(self.angular))
+        return Twist(_triple(self.linear), _triple(self.angular))

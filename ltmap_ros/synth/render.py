@@ -355,7 +355,8 @@ class Renderer:
         self._ground_dx = (base[ground, 0] * per_height).astype(np.float32)
         self._ground_dy = (base[ground, 1] * per_height).astype(np.float32)
         self._ground_rho = np.hypot(self._ground_dx, self._ground_dy).astype(np.float32)
-        self._haze_cache: dict[float, tuple[np.ndarray, ...]] = {}
+        self._haze_cache: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray,
+                                            np.ndarray]] = {}
 
     def _remap_flat(self, source: np.ndarray, map_x: np.ndarray,
                     map_y: np.ndarray) -> np.ndarray:
@@ -806,7 +807,7 @@ if __name__ == '__main__':  # python -m ltmap_ros.synth.render [--seed S] [--ste
     import argparse
     import json
 
-    parser = argparse.ArgumentParser(description=measure.__doc__.split('\n')[0])
+    parser = argparse.ArgumentParser(description=(measure.__doc__ or '').split('\n')[0])
     parser.add_argument('--seed', type=int, default=3)
     parser.add_argument('--camera', default=None)
     parser.add_argument('--step', type=float, default=2.0, help='frame spacing [m]')

@@ -351,8 +351,7 @@ def _blob_texture(rng: np.random.Generator, nx: int, ny: int, config: WorldConfi
         columns = max(1, int(round(math.sqrt(cells * nx / ny))))
         rows = max(1, int(round(cells / columns)))
         cell_w, cell_h = nx / columns, ny / rows
-        col, row = np.meshgrid(np.arange(columns), np.arange(rows))
-        col, row = col.ravel(), row.ravel()
+        col, row = (grid.ravel() for grid in np.meshgrid(np.arange(columns), np.arange(rows)))
         present = rng.random(len(col)) < keep
         low, high = config.blob_radius
         radii = np.minimum(rng.uniform(low, high, len(col)) * side,
@@ -561,7 +560,7 @@ class World:
         elevation = top - np.arange(rows) * resolution
         horizon_gray, zenith_gray = config.sky_gray
         sky = horizon_gray + (zenith_gray - horizon_gray) * np.sin(np.clip(elevation, 0, None))
-        image = np.repeat(sky[:, None], cols, axis=1).astype(np.float32)
+        image: np.ndarray = np.repeat(sky[:, None], cols, axis=1).astype(np.float32)
         horizon_row = int(round(top / resolution))  # row of elevation 0
         features: list[tuple[float, float]] = []
         highest_row = horizon_row
