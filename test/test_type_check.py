@@ -35,7 +35,7 @@ def test_type_check() -> None:
         f'{result.stdout}{result.stderr}'
     findings = [line for line in result.stdout.splitlines() if FINDING.match(line)]
     assert not findings, f'{len(findings)} type errors:\n' + '\n'.join(findings)
-    # A section of mypy.ini (the known-errors list) naming a module that is gone.
+    # A section of mypy.ini naming a module that is gone.
     assert 'unused section' not in result.stdout + result.stderr, result.stdout + result.stderr
     assert result.returncode == 0, result.stdout + result.stderr
 

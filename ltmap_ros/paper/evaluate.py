@@ -13,7 +13,7 @@ import math
 import os
 import sys
 import time
-from typing import Callable, Iterator, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
@@ -375,7 +375,7 @@ def parameters(config: EvaluationConfig) -> dict:
 # The tuned parameter set (the defaults of ``ltmap evaluate``)
 # --------------------------------------------------------------------------------------------
 
-def _p(default: object, help_text: str) -> object:
+def _p(default: Any, help_text: str) -> Any:
     return field(default=default, metadata={'help': help_text})
 
 
@@ -525,10 +525,8 @@ def _targets(config: EvaluationConfig, summary: dict) -> list[str]:
 
 def _plot_order(config: EvaluationConfig) -> list[int]:
     """Return the positions of the evaluated levels ordered coarse (level 1) to full."""
-    order = sorted(range(len(config.prune_levels)),
-                   key=lambda i: math.inf if config.prune_levels[i] is None
-                   else config.prune_levels[i])
-    return order
+    ranks = [math.inf if level is None else level for level in config.prune_levels]
+    return sorted(range(len(ranks)), key=ranks.__getitem__)
 
 
 def write_plots(config: EvaluationConfig, results: Sequence[SeedResult], out_dir,

@@ -87,9 +87,9 @@ def _catmull_rom(points: np.ndarray, samples_per_segment: int) -> np.ndarray:
     for i in range(len(points) - 1):
         p0, p1, p2, p3 = ends[i], ends[i + 1], ends[i + 2], ends[i + 3]
         t0 = 0.0
-        t1 = t0 + max(np.linalg.norm(p1 - p0), 1e-9) ** 0.5
-        t2 = t1 + max(np.linalg.norm(p2 - p1), 1e-9) ** 0.5
-        t3 = t2 + max(np.linalg.norm(p3 - p2), 1e-9) ** 0.5
+        t1 = t0 + max(float(np.linalg.norm(p1 - p0)), 1e-9) ** 0.5
+        t2 = t1 + max(float(np.linalg.norm(p2 - p1)), 1e-9) ** 0.5
+        t3 = t2 + max(float(np.linalg.norm(p3 - p2)), 1e-9) ** 0.5
         t = t1 + u * (t2 - t1)
         a1 = (t1 - t) / (t1 - t0) * p0 + (t - t0) / (t1 - t0) * p1
         a2 = (t2 - t) / (t2 - t1) * p1 + (t - t1) / (t2 - t1) * p2

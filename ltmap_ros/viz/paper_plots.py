@@ -11,9 +11,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Sequence, TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from ltmap_ros.paper.simulation import HomingField
 
 
 @dataclass(frozen=True, eq=False)
@@ -39,7 +42,7 @@ def _pyplot():
     return plt
 
 
-def plot_homing_fields(fields: Sequence[tuple[str, object]], path: str | Path) -> Path:
+def plot_homing_fields(fields: Sequence[tuple[str, HomingField]], path: str | Path) -> Path:
     """Draw Fig. 5: unit homing vectors on a grid, streamlines from the border, landmarks, goal.
 
     :param fields: ``(title, HomingField)`` per panel (see
