@@ -208,9 +208,14 @@ repeat:
     nav_skip_margin: 0.5
     # Navigator: after this many consecutive frames in which no viewframe near the target has
     # nav_relocalise_fraction of its landmarks matched (the robot was moved, or is far off the
-    # route), localise again; no motion until it knows. 0: off [frames]. (int, [0, 100000],
-    # restart)
+    # route), localise again; no motion until it knows. Stamped images count nav_relocalise_seconds
+    # instead. 0: off (both) [frames]. (int, [0, 100000], restart)
     nav_relocalise_frames: 2
+    # Navigator: the nav_relocalise_frames rule in time, for stamped images (the repeat node, the
+    # simulators): localise again once the stray frames have lasted this long (from the first stray
+    # image to the current one; 0.4 s = 2 frames at 2.5 Hz, 5 at 10 Hz). 0: count
+    # nav_relocalise_frames instead [s]. (float, [0.0, 3600.0], restart)
+    nav_relocalise_seconds: 0.4
     # Navigator: while following, a view of which fewer than this fraction of the landmarks match
     # the previous view is a jump (the robot was moved): it localises again on that frame. Driving,
     # consecutive views share about half or more. 0: off. (float, [0.0, 1.0], restart)

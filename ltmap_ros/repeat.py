@@ -366,7 +366,8 @@ class RepeatController:
                               self._matches, zero3, zero3, self._command, self.compass.yaw,
                               len(view))
         aligned, used_yaw, _ = self.compass.align(view, yaw, self._references())
-        step = self._navigator.step(aligned)
+        # the stamp: the navigator's stray-frame rule counts seconds, whatever the camera rate
+        step = self._navigator.step(aligned, float(stamp))
         correction = float(getattr(step, 'heading_correction', 0.0))
         if correction:
             # The localisation found the compass frame turned against the map's.
@@ -613,8 +614,15 @@ class RepeatParameters(CameraInputParameters):
     nav_relocalise_frames: int = parameter(
         2, 'Navigator: after this many consecutive frames in which no viewframe near the '
         'target has nav_relocalise_fraction of its landmarks matched (the robot was moved, '
-        'or is far off the route), localise again; no motion until it knows. 0: off.',
-        unit='frames', low=0, high=100000, runtime='restart')
+        'or is far off the route), localise again; no motion until it knows. Stamped images '
+        'count nav_relocalise_seconds instead. 0: off (both).', unit='frames', low=0,
+        high=100000, runtime='restart')
+    nav_relocalise_seconds: float = parameter(
+        0.4, 'Navigator: the nav_relocalise_frames rule in time, for stamped images (the repeat '
+        'node, the simulators): localise again once the stray frames have lasted this long '
+        '(from the first stray image to the current one; 0.4 s = 2 frames at 2.5 Hz, 5 at '
+        '10 Hz). 0: count nav_relocalise_frames instead.', unit='s', low=0.0, high=3600.0,
+        runtime='restart')
     nav_relocalise_continuity: float = parameter(
         0.25, 'Navigator: while following, a view of which fewer than this fraction of the '
         'landmarks match the previous view is a jump (the robot was moved): it localises '

@@ -547,6 +547,92 @@ def test_a_jump_along_the_route_relocalises_on_that_frame() -> None:
     assert count == 1
 
 
+def _kidnapped(rate: float | None, config: NavigatorConfig, turn: float = 0.0,
+               frames: int = 10) -> tuple[Navigator, list[int], Taught]:
+    """Drive 6 frames from home, then see the goal's place (turned by ``turn``) ``frames`` times.
+
+    :returns: the navigator, its localisation count after each of the kidnapped frames, and
+        the taught route. Stamps ``k / rate`` [s], none for ``rate`` None.
+    """
+    taught = teach(BearingWorld(seed=7, count=300, half_width=25.0), L_ROUTE)
+    navigator = Navigator(taught.tree, config, start=0)
+    position = taught.home.copy()
+    for k in range(6):
+        step = navigator.step(taught.world.view(position), None if rate is None else k / rate)
+        assert step.state == 'following' and np.any(step.homing)
+        position = position + STEP * step.homing / np.linalg.norm(step.homing)
+    counts = []
+    far = len(taught.places) - 1                   # 40 units along the route from the robot
+    for k in range(6, 6 + frames):
+        view = taught.world.view(taught.places[far]).rotated(yaw_rotation(turn))
+        navigator.step(view, None if rate is None else k / rate)
+        counts.append(navigator.localisations)
+    return navigator, counts, taught
+
+
+# the lost rule (max_weak_frames, in frames) must not end the run before 0.4 s at 10 Hz
+STRAY = replace(NAV, relocalise_continuity=0.0, max_weak_frames=20)
+
+
+@pytest.mark.parametrize('rate', [2.5, 10.0, 4.0])
+def test_stray_frames_relocalise_after_the_same_time_at_any_rate(rate: float) -> None:
+    # Kidnapped to the far end: the rule fires on the stray frame 0.4 s after the first
+    # (2.5 Hz: the second, exactly relocalise_frames = 2; 10 Hz: the fifth; 4 Hz the third,
+    # 0.5 s), not after 2 frames whatever the rate; the next frame localises.
+    assert STRAY.relocalise_frames == 2 and STRAY.relocalise_seconds == 0.4
+    navigator, counts, taught = _kidnapped(rate, STRAY)
+    fired = counts.index(1) - 1
+    assert fired == {2.5: 1, 4.0: 2, 10.0: 4}[rate]
+    assert fired / rate >= STRAY.relocalise_seconds - 1e-6 > (fired - 1) / rate
+    assert counts[fired + 1:] == [1] * (len(counts) - fired - 1)
+    assert abs(navigator.localised - (len(taught.places) - 1)) <= 1
+    assert navigator.jumps == 0
+
+
+@pytest.mark.parametrize('config', [STRAY, replace(STRAY, relocalise_seconds=0.0)])
+def test_stray_frames_without_stamps_count_frames(config: NavigatorConfig) -> None:
+    # No stamps, or relocalise_seconds 0: relocalise_frames = 2 frames, at any rate.
+    for rate in (None,) if config.relocalise_seconds else (None, 10.0, 2.5):
+        _, counts, _ = _kidnapped(rate, config)
+        assert counts.index(1) == config.relocalise_frames
+    # relocalise_frames 0 switches the rule off, stamped or not: homing on the old window
+    for rate in (None, 10.0):
+        navigator, counts, _ = _kidnapped(rate, replace(config, relocalise_frames=0))
+        assert counts == [0] * len(counts) and navigator.state == 'following'
+
+
+def test_a_stamp_must_be_a_number(taught: Taught) -> None:
+    navigator = Navigator(taught.tree, NAV, start=0)
+    for stamp in (math.nan, math.inf, '1.0'):
+        with pytest.raises(NavigationError):
+            navigator.step(taught.world.view(taught.home), stamp)  # type: ignore[arg-type]
+    with pytest.raises(ConfigError):
+        NavigatorConfig(relocalise_seconds=-0.1)
+
+
+def test_a_relocalisation_while_following_keeps_the_compass_when_it_can() -> None:
+    # The kidnap moves the robot but does not turn its compass: the plain localisation of the
+    # views as given is kept (no heading search), and it finds the same place the search
+    # finds. A compass that did turn meanwhile (90 deg; the views jump, continuity rule): the
+    # plain localisation finds nothing, the heading search runs and corrects it.
+    cheap, counts, taught = _kidnapped(2.5, STRAY)
+    assert counts[-1] == 1 and cheap.heading_searches == 0 and cheap.heading_corrections == 0
+    searched = Navigator(taught.tree, STRAY)
+    view = taught.world.view(taught.places[-1])
+    assert searched.localise_heading(view)[0] == cheap.localised
+    jumps = replace(STRAY, relocalise_continuity=NAV.relocalise_continuity)
+    turned, counts, _ = _kidnapped(2.5, jumps, turn=math.radians(90.0), frames=1)
+    assert counts[0] == 1 and turned.jumps == 1 and turned.heading_searches == 1
+    assert turned.heading_corrections == 1
+    # the first localisation (start not told) always searches
+    first = Navigator(taught.tree, STRAY)
+    assert first.step(view).state == 'following' and first.heading_searches == 1
+    # without localise_heading nothing is searched, the count stays 0
+    plain, counts, _ = _kidnapped(2.5, replace(jumps, localise_heading=False),
+                                  turn=math.radians(90.0), frames=1)
+    assert plain.heading_searches == 0 and plain.heading_corrections == 0
+
+
 def test_localising_until_lost_on_an_unrelated_view(taught: Taught) -> None:
     navigator = Navigator(taught.tree, NAV)
     for k in range(NAV.max_weak_frames - 1):

@@ -174,10 +174,13 @@ def test_a_sideways_start_is_brought_back_onto_the_taught_line(world, route, sta
     assert lateral[True] < 0.02 and lateral[True] < lateral[False] / 3.0
 
 
-def test_a_kidnapped_robot_stops_relocalises_and_goes_on(world, route):
+@pytest.mark.parametrize('seconds', [0.0, 0.4])
+def test_a_kidnapped_robot_stops_relocalises_and_goes_on(world, route, seconds):
     # A matched fraction of 0.5 tells following (first loop: never stray) from a view 13 m
     # further on in this noise-free world (the skyline and a few near landmarks match).
-    config = RepeatParameters(nav_relocalise_fraction=0.5).navigator_config()
+    # nav_relocalise_seconds 0: the rule counts 2 frames; 0.4 s: at this 10 Hz, 5 frames.
+    config = RepeatParameters(nav_relocalise_fraction=0.5,
+                              nav_relocalise_seconds=seconds).navigator_config()
     controller = RepeatController(route, config, RepeatConfig(image_timeout=1.0),
                                   compass=CompassConfig(mode='odometry'), start=0)
     controller.start()
@@ -190,13 +193,15 @@ def test_a_kidnapped_robot_stops_relocalises_and_goes_on(world, route):
     assert controller.localised_count == 0 and controller.state['target'] < 5
     pose = np.array([5.0, 0.1, 0.0])                     # kidnapped 13 m along the route
     states, commands = [], []
-    for k in range(10, 14):
+    stray = 1 if seconds == 0.0 else 4
+    for k in range(10, 14 + stray - 1):
         step = controller.add_viewframe(world.view(*pose), DT * k, 0.0)
         states.append(step.state)
         commands.append(controller.command_at(DT * k).is_zero)
-    # one stray frame (no homing), then localising (zero), then following from near x = 5
-    assert states[:2] == ['following', 'localising'] and states[2:] == ['following'] * 2
-    assert commands[:2] == [True, True] and commands[2:] == [False, False]
+    # stray frames (no homing), then localising (zero), then following from near x = 5
+    assert states[:stray + 1] == ['following'] * stray + ['localising']
+    assert states[stray + 1:] == ['following'] * 2
+    assert commands[:stray + 1] == [True] * (stray + 1) and commands[stray + 1:] == [False] * 2
     assert controller.localised_count == 1
     assert abs(route.viewframe(controller.localised).position[0] - 5.0) <= 1.0
     end, steps = drive(controller, world, pose)

@@ -150,14 +150,27 @@ class NavigatorConfig:
         viewframe's matches.
         When the correction exceeds ``localise_heading_tolerance``, the step carries it
         (:attr:`NavigationStep.heading_correction`) and the caller turns the following views
-        by it. False: views are trusted to be in the map frame (the paper's simulation).
+        by it. A relocalisation while following (after the robot knew where it was: a jump
+        or stray frames) tries the views as given first, since a kidnap moves the robot but
+        does not turn its compass; the heading search runs only when that plain localisation
+        finds no viewframe or matches fewer than ``relocalise_fraction`` of its entries (a
+        view that would be stray at once). False: views are trusted to be in the map frame
+        (the paper's simulation).
     :param localise_heading_tolerance: corrections up to this are ignored [rad], in [0, pi]
         (the localisation gate tolerates them; the views stay exactly as given).
     :param relocalise_frames: while following, a frame in which no viewframe of the window
         (target and lookahead) has ``relocalise_fraction`` of its entries matched is "stray":
         no homing from it; after this many consecutive stray frames the robot is nowhere near
         its target (moved, kidnapped) and localises again ('localising', no homing until it
-        knows). 0 switches the rule off; >= 0.
+        knows). Frames handed to :meth:`Navigator.step` with a stamp count time instead (see
+        ``relocalise_seconds``). 0 switches the rule off (with stamps too); >= 0.
+    :param relocalise_seconds: the stray-frame rule in time [s], for frames that come with a
+        stamp: the robot localises again on the stray frame whose stamp is at least this
+        (less 1 us, for rounding) after the stamp of the first stray frame of the run of
+        consecutive ones. So a camera at any rate waits the same time; the default 0.4 s
+        makes it exactly ``relocalise_frames`` = 2 at 2.5 Hz (the second stray frame, 0.4 s
+        after the first), at 10 Hz the fifth. It never fires on the first stray frame.
+        0: count ``relocalise_frames`` even when the frames are stamped; >= 0.
     :param relocalise_continuity: while following, a view of which fewer than this fraction
         of the landmarks match the previous view (within ``localise_max_angle`` and
         ``max_hamming``; counted against the smaller of the two views) is a jump: the robot
@@ -201,6 +214,7 @@ class NavigatorConfig:
     localise_heading: bool = True
     localise_heading_tolerance: float = math.radians(10.0)
     relocalise_frames: int = 2
+    relocalise_seconds: float = 0.4
     relocalise_continuity: float = 0.25
     relocalise_fraction: float = 0.15
     relocalise_drop: float = 0.5
@@ -261,6 +275,9 @@ class NavigatorConfig:
         _require(_is_int(self.relocalise_frames) and self.relocalise_frames >= 0,
                  f'relocalise_frames must be an integer >= 0 [frames], got '
                  f'{self.relocalise_frames}')
+        _require(_is_real(self.relocalise_seconds) and self.relocalise_seconds >= 0.0,
+                 f'relocalise_seconds must be a finite number >= 0 [s], got '
+                 f'{self.relocalise_seconds}')
         _require(_is_real(self.relocalise_continuity) and
                  0.0 <= self.relocalise_continuity <= 1.0,
                  f'relocalise_continuity must be in [0, 1], got {self.relocalise_continuity}')
@@ -402,8 +419,9 @@ class Navigator:
       one: the robot was moved; it localises again on this frame;
     - stray frame (``relocalise_frames``): no candidate has ``relocalise_fraction`` of its
       entries matched, and the best fraction fell below ``relocalise_drop`` times the last
-      steady one: no homing; after ``relocalise_frames`` in a row the robot localises again
-      (the target becomes -1, state ``localising``);
+      steady one: no homing; after ``relocalise_frames`` in a row (stamped frames: stray
+      for ``relocalise_seconds``) the robot localises again (the target becomes -1, state
+      ``localising``; the views as given first, see ``localise_heading``);
     - skip ahead: if a candidate further along matches better than the target (its coverage,
       the truncated similarity over all its entries, below ``skip_margin`` times the
       target's), or the target itself is weak, the best such candidate becomes the target;
@@ -472,6 +490,9 @@ class Navigator:
         self._jumps = 0
         self._previous: tuple[Viewframe, LandmarkIndex] | None = None
         self._stray_frames = 0
+        self._stray_since: float | None = None
+        self._stamp: float | None = None
+        self._heading_searches = 0
         self._steady_fraction = 1.0
         self._last_similarity = math.inf
         self._leaf_of = {id(leaf): i for i, leaf in enumerate(tree.leaves())}
@@ -529,6 +550,15 @@ class Navigator:
     def heading_corrections(self) -> int:
         """Return how many localisations of :meth:`step` corrected the heading of the views."""
         return self._heading_corrections
+
+    @property
+    def heading_searches(self) -> int:
+        """Return how many localisations of :meth:`step` searched the heading.
+
+        See ``localise_heading``: a relocalisation while following whose plain localisation
+        was good enough does not.
+        """
+        return self._heading_searches
 
     @property
     def localised_nodes(self) -> int:
@@ -687,12 +717,16 @@ class Navigator:
         """
         if self._tree.revision != self._revision:
             raise NavigationError('the map changed while navigating: make a new Navigator')
-        index, value, _ = self._localise_scored(current)
+        index, value, _, _ = self._localise_scored(current)
         return index, value
 
-    def _localise_scored(self, current: Viewframe) -> tuple[int | None, float, float]:
-        """Return :meth:`localise`'s ``(index, similarity)`` and the winner's truncated score."""
-        best: tuple[float, int, float] | None = None
+    def _localise_scored(self, current: Viewframe) -> tuple[int | None, float, float, float]:
+        """Return :meth:`localise`'s pick, its truncated score and matched fraction.
+
+        :returns: ``(index, similarity, score, fraction)``: the fraction of the winner's
+            entries matched (0 when there is no winner).
+        """
+        best: tuple[float, int, float, int] | None = None
         memo: dict[int, _Pairs] = {}
         candidates = self._candidate_leaves(current, memo)
         reached = set(candidates)
@@ -702,11 +736,11 @@ class Navigator:
             if matched < self._config.min_matches:
                 continue
             if best is None or score < best[0]:
-                best = (score, index, value)
+                best = (score, index, value, matched)
         self._localised_nodes = len(memo)
         if best is None:
-            return None, math.inf, math.inf
-        return best[1], best[2], best[0]
+            return None, math.inf, math.inf, 0.0
+        return best[1], best[2], best[0], best[3] / max(1, len(self._tree.viewframe(best[1])))
 
     def heading_vote(self, current: Viewframe) -> float | None:
         """Return the heading [rad] that turns ``current`` into the map frame, by a vote.
@@ -803,8 +837,14 @@ class Navigator:
         """
         if self._tree.revision != self._revision:
             raise NavigationError('the map changed while navigating: make a new Navigator')
+        return self._search_heading(current, self._localise_scored(current))
+
+    def _search_heading(self, current: Viewframe,
+                        scored: tuple[int | None, float, float, float]
+                        ) -> tuple[int | None, float, float]:
+        """Return :meth:`localise_heading` given ``scored``, :meth:`_localise_scored` of it."""
         config = self._config
-        index, value, score = self._localise_scored(current)
+        index, value, score, _ = scored
         if not config.localise_heading:
             return index, value, 0.0
         plain = (index, value, 0.0)
@@ -815,7 +855,7 @@ class Navigator:
             turned = current.rotated(yaw_rotation(vote))
             other = self._localise_scored(turned)
             if other[0] is not None and (index is None or other[2] < score):
-                (index, value, score), correction = other, vote
+                (index, value, score, _), correction = other, vote
         if index is None or correction == 0.0:
             return index, value, 0.0
         turned = current.rotated(yaw_rotation(correction))
@@ -949,15 +989,22 @@ class Navigator:
         """Return whether ``index`` lies further along the route than ``reference``."""
         return (index - reference) * self._direction > 0
 
-    def step(self, current: Viewframe) -> NavigationStep:
+    def step(self, current: Viewframe, stamp: float | None = None) -> NavigationStep:
         """Process one view and return the state, the target and the homing vector.
 
         :param current: the landmarks seen now, bearings rotated into the map frame.
+        :param stamp: when the view was taken [s] (any clock, increasing), or None. With a
+            stamp the stray-frame rule counts time (``relocalise_seconds``), without one
+            frames (``relocalise_frames``).
         :returns: see :class:`NavigationStep`.
-        :raises NavigationError: if the tree changed since the navigator was made.
+        :raises NavigationError: if the tree changed since the navigator was made, or the
+            stamp is not a finite number.
         """
         if self._tree.revision != self._revision:
             raise NavigationError('the map changed while navigating: make a new Navigator')
+        if stamp is not None and not _is_real(stamp):
+            raise NavigationError(f'stamp must be a finite number [s] or None, got {stamp!r}')
+        self._stamp = None if stamp is None else float(stamp)
         if self._state in (ARRIVED, LOST):
             return NavigationStep(self._state, self._target, self._goal, np.zeros(3),
                                   self._last_similarity, 0)
@@ -966,9 +1013,10 @@ class Navigator:
             # The view has little in common with the last one: moved, localise again now.
             self._jumps += 1
             self._stray_frames = 0
+            self._stray_since = None
             self._set_target(-1)
         if self._target < 0:
-            index, value, correction = self.localise_heading(current)
+            index, value, correction = self._localise_step(current)
             if index is None:
                 self._state = LOCALISING
                 self._last_similarity = value
@@ -990,6 +1038,23 @@ class Navigator:
         if correction:
             return dataclasses.replace(result, heading_correction=correction)
         return result
+
+    def _localise_step(self, current: Viewframe) -> tuple[int | None, float, float]:
+        """Return :meth:`localise_heading` of ``current`` as :meth:`step` runs it.
+
+        A relocalisation while following (the robot knew where it was: told its start, or
+        localised before) keeps the views as given when their plain localisation matches at
+        least ``relocalise_fraction`` of the viewframe's entries; the heading search runs
+        otherwise (and always at the first localisation).
+        """
+        config = self._config
+        scored = self._localise_scored(current)
+        known = self._localisations > 0 or self._start is not None
+        if known and scored[0] is not None and scored[3] >= config.relocalise_fraction:
+            return scored[0], scored[1], 0.0
+        if config.localise_heading:
+            self._heading_searches += 1
+        return self._search_heading(current, scored)
 
     def _jumped(self, current: Viewframe) -> bool:
         """Return whether ``current`` breaks the continuity of the views while following.
@@ -1032,9 +1097,13 @@ class Navigator:
             self._stray_frames = self._stray_frames + 1 if stray else 0
             if not stray:
                 self._steady_fraction = fraction
-            if self._stray_frames >= config.relocalise_frames:
+                self._stray_since = None
+            elif self._stray_frames == 1:
+                self._stray_since = self._stamp
+            if self._stray_long():
                 # Nowhere near the target any more (moved, kidnapped): localise again.
                 self._stray_frames = 0
+                self._stray_since = None
                 self._set_target(-1)
                 self._state = LOCALISING
                 return self._weak(None)
@@ -1071,6 +1140,20 @@ class Navigator:
         approach = self._approach(current, target)
         self._track(approach)
         return self._with_next(self._final_approach(approach), cache, approach)
+
+    def _stray_long(self) -> bool:
+        """Return whether the stray frames so far call for a relocalisation.
+
+        Stamped frames (this one and the first stray one): ``relocalise_seconds`` of them;
+        otherwise ``relocalise_frames`` of them.
+        """
+        config = self._config
+        if not self._stray_frames:
+            return False
+        if config.relocalise_seconds and self._stamp is not None and \
+                self._stray_since is not None:
+            return self._stamp - self._stray_since >= config.relocalise_seconds - 1e-6
+        return self._stray_frames >= config.relocalise_frames
 
     def _with_next(self, result: NavigationStep, evaluated: dict[int, _Evaluation],
                    homed: _Evaluation) -> NavigationStep:
