@@ -120,6 +120,13 @@ class NavigatorConfig:
         >= 1.
     :param lookahead: how many viewframes beyond the target are tested for skipping ahead
         each frame; >= 0.
+    :param skip_sparse: step over viewframes that hold fewer than ``min_matches`` entries: they
+        are never the target (the goal excepted) and do not count towards ``lookahead``. Such a
+        viewframe can never give a good frame, so a target that sparse, with the viewframes
+        after it out of reach, leaves the robot standing on weak frames until ``lost``. A
+        level-pruned map has them: the cut leaves a viewframe whose subtree was cut just below
+        it with the few entries of its upper nodes (3-4 of 500 in the paper's simulation at
+        level 3). False (the camera robot's default): every viewframe is a target in turn.
     :param skip_margin: skip to a viewframe further along when its coverage (the mean
         Pseudo-Huber cost over *all* its entries, an entry unmatched within the homing gate
         costing as much as one at the gate) is below ``skip_margin`` times the target's, in
@@ -192,6 +199,7 @@ class NavigatorConfig:
     min_matches: int = 12
     max_weak_frames: int = 20
     lookahead: int = 1
+    skip_sparse: bool = False
     recover_patience: int = 30
     recover_window: int = 8
     skip_margin: float = 0.5
@@ -245,6 +253,8 @@ class NavigatorConfig:
                  f'{self.recover_window}')
         _require(_is_int(self.lookahead) and self.lookahead >= 0,
                  f'lookahead must be an integer >= 0 [viewframes], got {self.lookahead}')
+        _require(isinstance(self.skip_sparse, bool),
+                 f'skip_sparse must be a bool, got {self.skip_sparse!r}')
         _require(_is_real(self.skip_margin) and 0.0 < self.skip_margin <= 1.0,
                  f'skip_margin must be in (0, 1], got {self.skip_margin}')
         _require(isinstance(self.goal_own_entries, bool),
@@ -475,6 +485,7 @@ class Navigator:
         self._steady_fraction = 1.0
         self._last_similarity = math.inf
         self._leaf_of = {id(leaf): i for i, leaf in enumerate(tree.leaves())}
+        self._path_entries: dict[int, int] = {}
 
     def _check_index(self, index: int, name: str) -> int:
         if not _is_int(index) or not 0 <= index < self._count:
@@ -1009,13 +1020,30 @@ class Navigator:
                                 config.localise_max_angle)
         return len(matches) < config.relocalise_continuity * size
 
+    def _sparse(self, index: int) -> bool:
+        """Return whether ``skip_sparse`` steps over viewframe ``index`` (never the goal)."""
+        if not self._config.skip_sparse or index == self._goal:
+            return False
+        if index not in self._path_entries:
+            self._path_entries[index] = sum(len(node) for node in self._tree.path(index))
+        return self._path_entries[index] < self._config.min_matches
+
+    def _after(self, index: int) -> int:
+        """Return the viewframe after ``index`` towards the goal (see ``skip_sparse``)."""
+        index += self._direction
+        while self._sparse(index):
+            index += self._direction
+        return index
+
     def _follow(self, current: Viewframe) -> NavigationStep:
         """Return the step of a frame while following (the target is known)."""
         config = self._config
 
+        if self._sparse(self._target):
+            self._set_target(self._after(self._target))
         window = [self._target]
         while len(window) <= config.lookahead and window[-1] != self._goal:
-            window.append(window[-1] + self._direction)
+            window.append(self._after(window[-1]))
         evaluations = self._evaluate_many(current, window)
         cache = {evaluation.index: evaluation for evaluation in evaluations}
 
@@ -1056,14 +1084,14 @@ class Navigator:
             target = self._recover(target, evaluate)
         # Advance past targets already reached by threshold.
         while target.index != self._goal and self._below(target, config.arrival_threshold):
-            target = evaluate(target.index + self._direction)
+            target = evaluate(self._after(target.index))
         self._set_target(target.index)
         if self._target != self._goal:
             self._track(target)
             if not self._circling(config.advance_patience):
                 return self._with_next(self._result(FOLLOWING, target), cache, target)
             # Converged on this target without reaching the threshold: move on.
-            target = evaluate(self._target + self._direction)
+            target = evaluate(self._after(self._target))
             self._set_target(target.index)
             if self._target != self._goal:
                 self._track(target)
@@ -1083,7 +1111,8 @@ class Navigator:
                 homed.seen is None:
             return result
         pairs = (homed.stored, homed.seen)
-        following = evaluated.get(self._target + self._direction)
+        following = evaluated.get(self._after(self._target)) \
+            if self._target != self._goal else None
         if self._target == self._goal or following is None or following.stored is None or \
                 following.seen is None or following.matches < self._config.min_matches:
             return NavigationStep(result.state, result.target, result.goal, result.homing,

@@ -410,6 +410,9 @@ class PaperParameters:
     max_weak_frames: int = _p(10, 'navigator: consecutive weak frames before lost')
     lookahead: int = _p(1, 'navigator: viewframes beyond the target tested for skipping')
     skip_margin: float = _p(0.5, 'navigator: skip when similarity < margin * target')
+    skip_sparse: bool = _p(
+        True, 'navigator: step over viewframes with fewer than min_matches entries (a level '
+        'cut leaves some with 3-4)')
     localise_max_angle_deg: float = _p(20.0, 'navigator: localisation gate [deg]')
     prune_levels: tuple[int | None, ...] = (None, 5, 3)
 
@@ -448,7 +451,7 @@ class PaperParameters:
             advance_patience=self.advance_patience, goal_patience=self.goal_patience,
             min_improvement=self.min_improvement, circling_resultant=self.circling_resultant,
             min_matches=self.min_matches, max_weak_frames=self.max_weak_frames,
-            lookahead=self.lookahead, skip_margin=self.skip_margin,
+            lookahead=self.lookahead, skip_margin=self.skip_margin, skip_sparse=self.skip_sparse,
             localise_max_angle=math.radians(self.localise_max_angle_deg))
         return tree, learning, navigator
 
