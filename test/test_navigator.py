@@ -599,6 +599,33 @@ def test_constructor_errors(taught: Taught) -> None:
     assert navigator.goal == 7 and navigator.target == 3
 
 
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_skip_sparse_steps_over_viewframes_too_small_to_home_on(seed: int) -> None:
+    # Viewframes 5-7 hold 3 entries (fewer than min_matches = 8), as a level cut leaves some:
+    # they never give a good frame, and with lookahead 1 the robot stands on weak frames.
+    world = BearingWorld(seed=seed)
+    places = polyline(np.array([[-20.0, -20.0, 0.0], [20.0, -20.0, 0.0]]), SPACING)
+    few = np.zeros(len(world.points), dtype=bool)
+    few[:3] = True
+    sparse = {5, 6, 7}
+    tree = LandmarkTree(TREE)
+    for i, place in enumerate(places):
+        tree.insert(world.view(place, few if i in sparse else None))
+    assert [i for i in range(len(tree)) if len(tree.viewframe(i)) < NAV.min_matches] == [5, 6, 7]
+    runs = {}
+    for on in (False, True):
+        world.rng = np.random.default_rng(7)
+        navigator = Navigator(tree, replace(NAV, lookahead=1, skip_sparse=on), start=0)
+        runs[on] = drive(world, navigator, places[0])
+    assert runs[False].final.state == 'lost' and runs[False].final.target == 5
+    on = runs[True]
+    assert on.final.state == 'arrived' and on.final.target == len(tree) - 1
+    assert np.linalg.norm(on.end - places[-1]) < GOAL_RADIUS
+    targets = {step.target for step in on.steps}
+    assert not targets & sparse and {4, 8} <= targets
+    assert NavigatorConfig().skip_sparse is False
+
+
 def test_a_changed_map_is_refused() -> None:
     world = BearingWorld(seed=9, count=80)
     taught = teach(world, np.array([[0.0, 0.0, 0.0], [9.0, 0.0, 0.0]]))
@@ -616,7 +643,7 @@ def test_a_changed_map_is_refused() -> None:
     ('min_improvement', 1.0), ('circling_resultant', 1.5), ('goal_own_entries', 1),
     ('min_matches', 0), ('max_weak_frames', 0), ('lookahead', -1), ('skip_margin', 0.0),
     ('skip_margin', 1.5), ('localise_max_angle', 0.0), ('localise_min_fraction', 1.5),
-    ('localise_beam_width', 0), ('localise_heading', 1),
+    ('localise_beam_width', 0), ('localise_heading', 1), ('skip_sparse', 1),
     ('localise_heading_tolerance', -0.1), ('localise_heading_tolerance', 4.0),
     ('relocalise_continuity', -0.1), ('relocalise_continuity', 1.5)])
 def test_config_validation(field: str, value: object) -> None:
