@@ -125,6 +125,9 @@ def test_cli_dim3_defaults_switch_to_the_papers_3d_scenario() -> None:
         assert config.learning.acquire_at_waypoints is value
     with pytest.raises(SystemExit):
         parser.parse_args(['--acquire-at-waypoints', 'maybe'])
+    assert config.navigator.skip_sparse is ev.PaperParameters().skip_sparse is True
+    config = evaluate_cli.build_config(parser.parse_args(['--skip-sparse', 'false']))
+    assert config.navigator.skip_sparse is False
 
 
 def test_ltmap_evaluate_writes_report_pictures_and_json(tmp_path: Path,
