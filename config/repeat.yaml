@@ -206,6 +206,10 @@ repeat:
     # Navigator: skip to a viewframe further along when its similarity is below this times the
     # target's. (float, [0.01, 1.0], restart)
     nav_skip_margin: 0.5
+    # Navigator: step over viewframes holding fewer than nav_min_matches entries (never the target,
+    # the goal excepted; not counted in nav_lookahead). On in the paper's simulation, where a level
+    # cut leaves some with 3-4 entries; off here. (bool, restart)
+    nav_skip_sparse: false
     # Navigator: after this many consecutive frames in which no viewframe near the target has
     # nav_relocalise_fraction of its landmarks matched (the robot was moved, or is far off the
     # route), localise again; no motion until it knows. 0: off [frames]. (int, [0, 100000],

@@ -610,6 +610,11 @@ class RepeatParameters(CameraInputParameters):
     nav_skip_margin: float = parameter(
         0.5, 'Navigator: skip to a viewframe further along when its similarity is below '
         "this times the target's.", low=0.01, high=1.0, runtime='restart')
+    nav_skip_sparse: bool = parameter(
+        False, 'Navigator: step over viewframes holding fewer than nav_min_matches entries '
+        '(never the target, the goal excepted; not counted in nav_lookahead). On in the '
+        "paper's simulation, where a level cut leaves some with 3-4 entries; off here.",
+        runtime='restart')
     nav_relocalise_frames: int = parameter(
         2, 'Navigator: after this many consecutive frames in which no viewframe near the '
         'target has nav_relocalise_fraction of its landmarks matched (the robot was moved, '
