@@ -406,6 +406,9 @@ class Navigator:
     Each frame (:meth:`step`) the current view, already rotated into the map frame, is matched
     against the target and up to ``lookahead`` viewframes after it (towards the goal):
 
+    - sparse viewframes (``skip_sparse``, off by default): viewframes holding fewer than
+      ``min_matches`` entries are stepped over, as the target, as a candidate and wherever the
+      next viewframe becomes the target; the goal is never stepped over;
     - weak frame: if no candidate has ``min_matches`` matches, the frame gives no homing;
       ``max_weak_frames`` consecutive weak frames -> ``lost`` (a good frame resets the count);
     - jump (``relocalise_continuity``): the view shares too few landmarks with the previous
