@@ -478,6 +478,18 @@ class RepeatParameters(CameraInputParameters):
     prune_level: int = parameter(
         0, 'Prune the loaded map to tree levels <= this before following it (root is 0). '
         '0: the whole map.', low=0, high=1000, runtime='never')
+    prune_max_gap_m: float = parameter(
+        0.0, 'Pruning by level (prune_level) keeps the route continuous: where kept viewframes '
+        'would lie more than this far apart along the route, it keeps the deeper nodes in '
+        'between (the tree rule prune_max_gap; needs positions on the viewframes). 0: as the '
+        'map was taught (tree_prune_max_gap_m, off unless set).', unit='m', low=0.0,
+        high=1000.0, runtime='never')
+    prune_min_landmarks: int = parameter(
+        0, 'Pruning by level (prune_level) keeps every kept viewframe strong enough to '
+        'follow: one holding fewer landmarks than this keeps deeper nodes of its own path '
+        '(the tree rule prune_min_landmarks). 0: as the map was taught '
+        '(tree_prune_min_landmarks, off unless set).', low=0, high=2 ** 31 - 1,
+        runtime='never')
     max_entries: int = parameter(
         0, 'Cut the loaded map by budget_strategy until it holds at most this many landmark '
         'entries (after prune_level). 0: no budget.', unit='entries', low=0, high=2 ** 31 - 1,
@@ -700,20 +712,27 @@ class RepeatParameters(CameraInputParameters):
         from ltmap_ros.core.tree import LandmarkTree
 
         tree = LandmarkTree.load(path or self.map_path)
-        return prepare_map(tree, self.prune_level, self.max_entries, self.budget_strategy)
+        return prepare_map(tree, self.prune_level, self.max_entries, self.budget_strategy,
+                           self.prune_max_gap_m, self.prune_min_landmarks)
 
 
 def prepare_map(tree: Any, prune_level: int = 0, max_entries: int = 0,
-                budget_strategy: str = 'mixed') -> Any:
+                budget_strategy: str = 'mixed', prune_max_gap: float = 0.0,
+                prune_min_landmarks: int = 0) -> Any:
     """Return ``tree`` pruned to ``prune_level`` (0: not) and then to ``max_entries`` (0: not).
 
     The tree is cut in place and returned.
 
     :param budget_strategy: how ``max_entries`` is met (``LandmarkTree.fit_budget``'s
         ``strategy``).
+    :param prune_max_gap: the level cut's gap rule [m] (``TreeConfig.prune_max_gap``); 0:
+        the map's own.
+    :param prune_min_landmarks: the level cut's weak-viewframe rule
+        (``TreeConfig.prune_min_landmarks``); 0: the map's own.
     """
     if prune_level:
-        tree.prune(prune_level)
+        tree.prune(prune_level, max_gap=prune_max_gap or None,
+                   min_landmarks=prune_min_landmarks or None)
     if max_entries:
         tree.fit_budget(max_entries, strategy=budget_strategy)
     return tree

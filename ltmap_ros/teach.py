@@ -440,6 +440,17 @@ class TeachParameters(CameraInputParameters):
         False, 'Tree: pruning by level (prune_level, budget_strategy: levels) keeps the whole '
         'first and last viewframe (start and goal). Stored in the map, so repeat honours it '
         'too. False: the paper.', runtime='never')
+    tree_prune_max_gap_m: float = parameter(
+        0.0, 'Tree: pruning by level (prune_level, budget_strategy: levels) keeps the route '
+        'continuous: where kept viewframes would lie more than this far apart along the '
+        'route, the cut goes deeper there (needs positions on the viewframes). Stored in the '
+        'map, so repeat honours it too. 0: off, the paper.', unit='m', low=0.0, high=1000.0,
+        runtime='never')
+    tree_prune_min_landmarks: int = parameter(
+        0, 'Tree: pruning by level keeps every kept viewframe strong enough to follow: one '
+        'holding fewer landmarks than this keeps deeper nodes of its own path. Stored in the '
+        'map, so repeat honours it too. 0: off, the paper.', low=0, high=2 ** 31 - 1,
+        runtime='never')
     tree_identity_max_angle_deg: float = parameter(
         0.0, 'Tree: a second bearing gate for landmarks with (nearly) identical descriptors: '
         'a tracked landmark keeps its first descriptor, so it stays one element of the tree '
@@ -507,7 +518,9 @@ class TeachParameters(CameraInputParameters):
                           push_down_fraction=self.tree_push_down_fraction,
                           prune_keeps_ends=self.tree_prune_keeps_ends,
                           identity_max_angle=math.radians(self.tree_identity_max_angle_deg),
-                          identity_max_hamming=self.tree_identity_max_hamming)
+                          identity_max_hamming=self.tree_identity_max_hamming,
+                          prune_max_gap=self.tree_prune_max_gap_m,
+                          prune_min_landmarks=self.tree_prune_min_landmarks)
 
 
 TEACH_NODE_NAME = 'teach'

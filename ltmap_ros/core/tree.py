@@ -86,6 +86,25 @@ class TreeConfig:
         other children are cut as by the level and stand as one empty leaf (that node's own
         viewframe, as the plain pruning would give). Costs the end paths' entries below the
         level.
+    :param prune_max_gap: pruning by level keeps the route continuous: where the kept
+        viewframes would lie more than this far apart along the route [m], it keeps whole
+        viewframes in between (their paths below the level, as ``prune_keeps_ends`` keeps the
+        ends'), in ``[0, inf)``. Default 0: off, the paper. On camera images a level cut
+        leaves gaps of several metres between kept viewframes, where a repeat loses the
+        route. Distances are arc lengths along the taught viewframes' positions (teach
+        order); the rule needs a position on every viewframe and is off for a map without
+        them. After each kept viewframe whose next kept one (or the route's last viewframe)
+        is farther than this, the farthest taught viewframe not farther than this is kept
+        whole (the next one when even that is farther), and the cut is made again, until no
+        gap is left that a taught viewframe could split. Costs the kept paths' entries below
+        the level.
+    :param prune_min_landmarks: pruning by level keeps every viewframe it keeps strong
+        enough to follow: a kept viewframe (not a whole taught one) holding fewer than this
+        many landmarks keeps one more node of its own path below the level (its first
+        child's entries are added to it), until it holds that many or is whole, in
+        ``[0, inf)``. Default 0: off, the paper. On camera images a level cut leaves
+        viewframes of 50-100 landmarks of a taught ~500, too few to follow in places. Costs
+        the added nodes' entries; with ``prune_max_gap`` both rules are applied together.
     :raises ConfigError: if a value is out of its range.
     """
 
@@ -97,6 +116,8 @@ class TreeConfig:
     prune_keeps_ends: bool = False
     identity_max_angle: float = 0.0
     identity_max_hamming: int = 0
+    prune_max_gap: float = 0.0
+    prune_min_landmarks: int = 0
 
     def __post_init__(self) -> None:
         if not _is_integer(self.max_hamming) or not 0 <= self.max_hamming <= 8 * DESCRIPTOR_BYTES:
@@ -137,6 +158,14 @@ class TreeConfig:
                               f'{self.identity_max_hamming!r}')
         object.__setattr__(self, 'identity_max_angle', float(self.identity_max_angle))
         object.__setattr__(self, 'identity_max_hamming', int(self.identity_max_hamming))
+        if not _is_real(self.prune_max_gap) or not 0.0 <= float(self.prune_max_gap) < math.inf:
+            raise ConfigError(f'TreeConfig.prune_max_gap must be a distance in [0, inf) m, got '
+                              f'{self.prune_max_gap!r}')
+        object.__setattr__(self, 'prune_max_gap', float(self.prune_max_gap))
+        if not _is_integer(self.prune_min_landmarks) or self.prune_min_landmarks < 0:
+            raise ConfigError(f'TreeConfig.prune_min_landmarks must be an integer >= 0, got '
+                              f'{self.prune_min_landmarks!r}')
+        object.__setattr__(self, 'prune_min_landmarks', int(self.prune_min_landmarks))
 
     @property
     def uses_identity_gate(self) -> bool:
@@ -156,7 +185,9 @@ class TreeConfig:
                 'push_down_fraction': self.push_down_fraction,
                 'prune_keeps_ends': self.prune_keeps_ends,
                 'identity_max_angle': self.identity_max_angle,
-                'identity_max_hamming': self.identity_max_hamming}
+                'identity_max_hamming': self.identity_max_hamming,
+                'prune_max_gap': self.prune_max_gap,
+                'prune_min_landmarks': self.prune_min_landmarks}
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> TreeConfig:
@@ -164,14 +195,16 @@ class TreeConfig:
 
         :param values: keys ``max_hamming``, ``max_angle`` [rad], ``dimension``,
             ``min_shared_view_fraction``, ``push_down_fraction``, ``prune_keeps_ends``,
-            ``identity_max_angle`` [rad], ``identity_max_hamming``; missing keys take their
+            ``identity_max_angle`` [rad], ``identity_max_hamming``, ``prune_max_gap`` [m],
+            ``prune_min_landmarks``;
+            missing keys take their
             defaults (maps written before these options existed were built as the paper, the
             defaults).
         :raises ConfigError: on an unknown key or a value out of range.
         """
         known = {'max_hamming', 'max_angle', 'dimension', 'min_shared_view_fraction',
                  'push_down_fraction', 'prune_keeps_ends', 'identity_max_angle',
-                 'identity_max_hamming'}
+                 'identity_max_hamming', 'prune_max_gap', 'prune_min_landmarks'}
         unknown = sorted(set(values) - known)
         if unknown:
             raise ConfigError(f'unknown TreeConfig keys {unknown}; known: {sorted(known)}')
@@ -600,7 +633,7 @@ class LandmarkTree:
         :returns: element ``k - 1`` is ``self.pruned(k).stats()`` for ``k = 1 .. depth`` (the
             last one is the full tree); empty for an empty tree.
         """
-        if self._config.prune_keeps_ends:
+        if self._keeps_paths(self._config.prune_max_gap, self._config.prune_min_landmarks):
             return [self.pruned(level).stats() for level in range(1, self.stats().depth + 1)]
         index = self._index
         full = self.stats()
@@ -805,7 +838,28 @@ class LandmarkTree:
             new += 1
         return [int(v) for v in mapping]
 
-    def prune(self, level: int) -> list[int]:
+    def _max_gap(self, max_gap: float | None) -> float:
+        """Return the gap rule's distance [m] of a pruning: ``max_gap`` or the config's."""
+        if max_gap is None:
+            return self._config.prune_max_gap
+        if not _is_real(max_gap) or not 0.0 <= float(max_gap) < math.inf:
+            raise ConfigError(f'max_gap must be a distance in [0, inf) m, got {max_gap!r}')
+        return float(max_gap)
+
+    def _min_landmarks(self, min_landmarks: int | None) -> int:
+        """Return the weak-viewframe rule's count of a pruning: the argument or the config's."""
+        if min_landmarks is None:
+            return self._config.prune_min_landmarks
+        if not _is_integer(min_landmarks) or min_landmarks < 0:
+            raise ConfigError(f'min_landmarks must be an integer >= 0, got {min_landmarks!r}')
+        return int(min_landmarks)
+
+    def _keeps_paths(self, max_gap: float, min_landmarks: int) -> bool:
+        """Return whether a pruning keeps nodes below the level (ends, gap or weak rule)."""
+        return self._config.prune_keeps_ends or max_gap > 0.0 or min_landmarks > 0
+
+    def prune(self, level: int, max_gap: float | None = None,
+              min_landmarks: int | None = None) -> list[int]:
         """Keep only the nodes of depth <= ``level`` (root depth 0), in place.
 
         The nodes of depth ``level`` become leaves; each takes the stamp and position of its
@@ -813,12 +867,18 @@ class LandmarkTree:
         were measured in that viewframe.
 
         :param level: deepest depth kept, >= 1. Level 3 keeps less than level 5.
+        :param max_gap: the gap rule's distance [m] (see :attr:`TreeConfig.prune_max_gap`),
+            0 off; ``None``: the configuration's.
+        :param min_landmarks: the weak-viewframe rule's count (see
+            :attr:`TreeConfig.prune_min_landmarks`), 0 off; ``None``: the configuration's.
         :returns: for each former viewframe index, its viewframe index after pruning.
-        :raises ConfigError: if ``level`` is not an integer >= 1.
+        :raises ConfigError: if ``level`` is not an integer >= 1, or ``max_gap`` or
+            ``min_landmarks`` is negative.
         """
         level = self._check_level(level)
-        if self._config.prune_keeps_ends:
-            pruned, mapping = self._copy_keeping_ends(level)
+        gap, least = self._max_gap(max_gap), self._min_landmarks(min_landmarks)
+        if self._keeps_paths(gap, least):
+            pruned, mapping = self._copy_keeping_paths(level, gap, least)
             if pruned.stats() != self.stats():
                 self._root = pruned._root
                 self._recount()
@@ -861,41 +921,125 @@ class LandmarkTree:
         """Return an independent duplicate; node arrays are read-only and shared."""
         return self._copy()
 
-    def pruned(self, level: int) -> LandmarkTree:
+    def pruned(self, level: int, max_gap: float | None = None,
+               min_landmarks: int | None = None) -> LandmarkTree:
         """Return a copy pruned at ``level`` (see :meth:`prune`); this tree is unchanged."""
         level = self._check_level(level)
-        if self._config.prune_keeps_ends:
-            return self._copy_keeping_ends(level)[0]
+        gap, least = self._max_gap(max_gap), self._min_landmarks(min_landmarks)
+        if self._keeps_paths(gap, least):
+            return self._copy_keeping_paths(level, gap, least)[0]
         return self._copy(level)
 
-    def pruned_with_mapping(self, level: int) -> tuple[LandmarkTree, list[int]]:
+    def pruned_with_mapping(self, level: int, max_gap: float | None = None,
+                            min_landmarks: int | None = None
+                            ) -> tuple[LandmarkTree, list[int]]:
         """Return :meth:`pruned` and, for each viewframe index here, its index in the copy."""
         level = self._check_level(level)
-        if self._config.prune_keeps_ends:
-            return self._copy_keeping_ends(level)
+        gap, least = self._max_gap(max_gap), self._min_landmarks(min_landmarks)
+        if self._keeps_paths(gap, least):
+            return self._copy_keeping_paths(level, gap, least)
         return self._copy(level), self._mapping(level)
 
-    def _copy_keeping_ends(self, level: int) -> tuple[LandmarkTree, list[int]]:
-        """Return the copy pruned at ``level`` keeping the end paths, and the mapping.
+    def _route_distances(self) -> np.ndarray | None:
+        """Return each leaf's arc length [m] along the leaves' positions, None if one lacks it."""
+        positions = [leaf._position for leaf in self._index.leaves]
+        if any(position is None for position in positions):
+            return None
+        points = np.array(positions, dtype=np.float64).reshape(-1, 3)
+        steps = np.linalg.norm(np.diff(points, axis=0), axis=1)
+        return np.concatenate([[0.0], np.cumsum(steps)])
 
-        See :attr:`TreeConfig.prune_keeps_ends`.
+    def _copy_keeping_paths(self, level: int, max_gap: float, min_landmarks: int
+                            ) -> tuple[LandmarkTree, list[int]]:
+        """Return the copy pruned at ``level`` keeping the ends and closing gaps; the mapping.
+
+        The end paths with :attr:`TreeConfig.prune_keeps_ends`; with ``max_gap`` [m] > 0
+        the gap rule of :attr:`TreeConfig.prune_max_gap`: after a kept viewframe followed by
+        a gap of more than ``max_gap`` along the route (to the next kept viewframe, or to the
+        route's last one), the node it stands for keeps one more child: the one holding the
+        farthest taught viewframe within ``max_gap`` of it (the next taught viewframe when
+        even that one is farther). That child stands as a leaf with its own entries, the
+        node's other children as empty leaves (the node's own viewframe), as on an end path.
+        With ``min_landmarks`` > 0 (:attr:`TreeConfig.prune_min_landmarks`), a kept
+        viewframe holding fewer landmarks keeps the child holding its own first viewframe.
+        Repeated until no gap is left that a deeper cut could split and no kept viewframe is
+        weak but for whole taught ones.
+        """
+        index = self._index
+        leaves = index.leaves
+        count = len(leaves)
+        on_path: set[int] = set()
+        if self._config.prune_keeps_ends and count:
+            for end in (leaves[0], leaves[-1]):
+                node: TreeNode | None = end
+                while node is not None:
+                    on_path.add(id(node))
+                    node = node._parent
+        tree, represented, sources = self._copy_cut(level, on_path)
+        distances = self._route_distances() if max_gap > 0.0 and count else None
+        while count and (distances is not None or min_landmarks > 0):
+            added = set()
+            bounds = represented + [count]
+            for k, source in enumerate(sources):
+                if source is None:
+                    continue
+                start, stop = bounds[k], bounds[k + 1]
+                # the gap to the next kept viewframe, or to the route's last viewframe
+                last = stop - 1 if stop < count else count - 1
+                target = None
+                if distances is not None and last > start:
+                    end_distance = distances[stop] if stop < count else distances[count - 1]
+                    if end_distance - distances[start] > max_gap:
+                        reach = int(np.searchsorted(distances, distances[start] + max_gap,
+                                                    side='right')) - 1
+                        target = min(max(reach, start + 1), last)
+                if target is None and min_landmarks > 0 and \
+                        sum(len(node) for node in tree.path(k)) < min_landmarks:
+                    target = start
+                if target is None:
+                    continue
+                for child in source._children:
+                    first, after = self.leaf_range(child)
+                    if first <= target < after:
+                        node = child
+                        while node is not None and id(node) not in on_path:
+                            added.add(id(node))
+                            node = node._parent
+                        break
+            if not added:
+                break
+            on_path |= added
+            tree, represented, sources = self._copy_cut(level, on_path)
+        mapping = np.searchsorted(np.asarray(represented), np.arange(count),
+                                  side='right') - 1
+        return tree, [int(v) for v in mapping]
+
+    def _copy_cut(self, level: int, on_path: set[int]
+                  ) -> tuple[LandmarkTree, list[int], list[TreeNode | None]]:
+        """Return the copy pruned at ``level``, keeping the nodes ``on_path`` beyond it.
+
+        :param on_path: ids of nodes kept beyond the level, with their ancestors. Beyond the
+            level such a node keeps its children on the path, and each run of its other
+            children stands as one empty leaf (the node's own viewframe); without a child on
+            the path it is a leaf (its first viewframe's pose).
+        :returns: the copy; for each of its leaves in order, the index of the first leaf here
+            that it stands for, and the node whose child the gap rule would keep to split it
+            (None for a leaf of this tree).
         """
         index = self._index
         tree = LandmarkTree(self._config)
-        leaves = index.leaves
-        if not leaves:
-            return tree, []
-        on_path: set[int] = set()
-        for end in (leaves[0], leaves[-1]):
-            node: TreeNode | None = end
-            while node is not None:
-                on_path.add(id(node))
-                node = node._parent
+        if not index.leaves:
+            return tree, [], []
         represented: list[int] = []  # first old leaf index of each new leaf, in order
+        sources: list[TreeNode | None] = []
 
         def pose_from(target: TreeNode, source: TreeNode) -> None:
             target._stamp, target._position = source._stamp, source._position
             target._sequence = source._sequence
+
+        def stands_for(source: TreeNode, opens: TreeNode) -> None:
+            represented.append(int(index.leaf_start[index.position[id(source)]]))
+            sources.append(opens)
 
         def cut_leaf(parent: TreeNode, source: TreeNode, empty: bool) -> None:
             """Append a leaf standing for ``source``'s subtree (its entries unless empty)."""
@@ -903,22 +1047,30 @@ class LandmarkTree:
             if not empty:
                 leaf._bearings, leaf._descriptors = source._bearings, source._descriptors
             pose_from(leaf, source._first_leaf())
-            represented.append(int(index.leaf_start[index.position[id(source)]]))
+            stands_for(source, source if not empty else parent_source[0])
+
+        parent_source: list[TreeNode] = []
 
         def copy(source: TreeNode, target: TreeNode, depth: int) -> None:
             if not source._children:
                 pose_from(target, source)
                 represented.append(index.leaf_index[id(source)])
+                sources.append(None)
                 return
             if depth >= level:
-                # an end path's node beyond the level: its path child goes on, each run of
-                # other children becomes one empty leaf (this node's own viewframe)
+                # a node on a kept path beyond the level: its path children go on, each run
+                # of other children becomes one empty leaf (this node's own viewframe)
+                if not any(id(child) in on_path for child in source._children):
+                    pose_from(target, source._first_leaf())
+                    stands_for(source, source)
+                    return
                 in_run = False
                 for child in source._children:
                     if id(child) in on_path:
                         copy(child, target._append(_copied(child)), depth + 1)
                         in_run = False
                     elif not in_run:
+                        parent_source[:] = [source]
                         cut_leaf(target, child, empty=True)
                         in_run = True
                 return
@@ -930,9 +1082,7 @@ class LandmarkTree:
 
         copy(self._root, tree._root, 0)
         tree._recount()
-        mapping = np.searchsorted(np.asarray(represented), np.arange(len(leaves)),
-                                  side='right') - 1
-        return tree, [int(v) for v in mapping]
+        return tree, represented, sources
 
     # ----------------------------------------------------------------- budgets
     # The policies live in ltmap_ros.core.budget; these methods are the stable API.

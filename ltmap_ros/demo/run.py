@@ -322,7 +322,8 @@ class Demo:
         tree = LandmarkTree.load(map_path)
         full = tree.stats()
         cut = prepare_map(tree.copy(), params.prune_level, params.max_entries,
-                          params.budget_strategy)
+                          params.budget_strategy, params.prune_max_gap_m,
+                          params.prune_min_landmarks)
         stats = cut.stats()
         teach_values = read_parameter_file(overlay, 'teach')
         self._phase('level_cut', started)
