@@ -318,6 +318,40 @@ def test_pruning_the_example(level, viewframes, entries, edges, mapping, stamps)
     assert len(in_place) == viewframes
 
 
+@pytest.mark.parametrize('level, gap, least, viewframes, entries, mapping, stamps', [
+    # V0 (x 0) to V3 (x 3) is a 3 m gap at level 1: A keeps B (V1, the farthest within 2.5 m)
+    (1, 2.5, 0, 3, 17, [0, 1, 1, 2], [0.0, 1.0, 3.0]),
+    # within 1.5 m: B, and then the V1 -> V3 gap (2 m) keeps C: the whole tree
+    (1, 1.5, 0, 4, 19, [0, 1, 2, 3], [0.0, 1.0, 2.0, 3.0]),
+    (1, 3.0, 0, 2, 15, [0, 0, 0, 1], [0.0, 3.0]),  # no gap wider than 3 m: the plain cut
+    (2, 1.5, 0, 4, 19, [0, 1, 2, 3], [0.0, 1.0, 2.0, 3.0]),
+    # V0 holds 10 < 12 landmarks: it goes whole (e1), V1 then gets B (12); D (5) is whole
+    (1, 0.0, 12, 3, 17, [0, 1, 1, 2], [0.0, 1.0, 3.0]),
+    (1, 0.0, 5, 2, 15, [0, 0, 0, 1], [0.0, 3.0]),
+])
+def test_the_gap_and_weak_rules_on_the_example(level, gap, least, viewframes, entries,
+                                               mapping, stamps):
+    tree = example()
+    pruned, got_mapping = tree.pruned_with_mapping(level, max_gap=gap, min_landmarks=least)
+    stats = pruned.stats()
+    assert (stats.viewframes, stats.entries) == (viewframes, entries)
+    assert got_mapping == mapping
+    assert [lf.stamp for lf in pruned.leaves()] == stamps
+    assert [lf.position[0] for lf in pruned.leaves()] == stamps
+    in_place = example()
+    assert in_place.prune(level, max_gap=gap, min_landmarks=least) == mapping
+    assert in_place.stats() == stats
+    configured = LandmarkTree(TreeConfig(**{**CONFIG.to_dict(), 'prune_max_gap': gap,
+                                            'prune_min_landmarks': least}))
+    for viewframe in example().viewframes():
+        configured.insert(viewframe)
+    assert configured.pruned(level).stats() == stats
+    with pytest.raises(ConfigError, match='max_gap'):
+        tree.pruned(level, max_gap=-1.0)
+    with pytest.raises(ConfigError, match='min_landmarks'):
+        tree.prune(level, min_landmarks=-2)
+
+
 def test_pruned_viewframes_are_prefixes_of_the_originals():
     tree = example()
     pruned, mapping = tree.pruned_with_mapping(2)
@@ -486,6 +520,10 @@ def test_push_down_below_its_fraction_splits_as_the_paper():
     ({'push_down_fraction': 0.0}, 'push_down_fraction'),
     ({'push_down_fraction': 1.01}, 'push_down_fraction'),
     ({'prune_keeps_ends': 1}, 'prune_keeps_ends'),
+    ({'prune_max_gap': -0.5}, 'prune_max_gap'), ({'prune_max_gap': math.inf}, 'prune_max_gap'),
+    ({'prune_max_gap': float('nan')}, 'prune_max_gap'), ({'prune_max_gap': '1'}, 'prune_max_gap'),
+    ({'prune_min_landmarks': -1}, 'prune_min_landmarks'),
+    ({'prune_min_landmarks': 2.5}, 'prune_min_landmarks'),
 ])
 def test_config_validation(values, message):
     with pytest.raises(ConfigError, match=message):
@@ -501,6 +539,10 @@ def test_config_round_trip_and_defaults():
     # the paper's Algorithm 1 unless asked; maps written before these options load as that
     assert TreeConfig().min_shared_view_fraction == 0.0
     assert TreeConfig().push_down_fraction == 1.0
+    assert (TreeConfig().prune_max_gap, TreeConfig().prune_min_landmarks) == (0.0, 0)
+    rules = TreeConfig(prune_max_gap=np.float32(2.5), prune_min_landmarks=np.int64(40))
+    assert type(rules.prune_max_gap) is float and type(rules.prune_min_landmarks) is int
+    assert TreeConfig.from_dict(rules.to_dict()) == rules
     assert TreeConfig.from_dict({'max_hamming': 30}) == TreeConfig(max_hamming=30)
     wide = TreeConfig(min_shared_view_fraction=0.1, push_down_fraction=0.5)
     assert TreeConfig.from_dict(wide.to_dict()) == wide

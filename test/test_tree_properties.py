@@ -466,6 +466,128 @@ def test_pruning_that_keeps_the_ends_keeps_start_and_goal_whole(scenario, rules)
         assert in_place.stats() == pruned.stats()
 
 
+# ----------------------------------------------------------------- gap and weak-viewframe rules
+
+@st.composite
+def placed_scenarios(draw):
+    """Draw a scenario and the route step [m] before each of its viewframes."""
+    scenario = draw(scenarios())
+    steps = draw(st.lists(st.floats(0.05, 3.0), min_size=len(scenario[2]),
+                          max_size=len(scenario[2])))
+    return scenario, steps
+
+
+def teach_placed(scenario, steps, **rules) -> tuple[World, LandmarkTree, list[Viewframe]]:
+    """Teach ``scenario`` with every viewframe placed along x, ``steps`` [m] apart."""
+    seed, dimension, views = scenario
+    world = World(seed, dimension)
+    tree = LandmarkTree(TreeConfig(max_hamming=MAX_HAMMING, max_angle=GATE,
+                                   dimension=dimension, **rules))
+    inserted = []
+    x = 0.0
+    for k, ((ids, moves), step) in enumerate(zip(views, steps)):
+        x += step
+        view = world.view(ids, moves, stamp=float(k))
+        viewframe = Viewframe(view.bearings, view.descriptors, stamp=float(k),
+                              position=[x, 0.0, 0.0])
+        assert tree.insert(viewframe) == k
+        inserted.append(viewframe)
+    return world, tree, inserted
+
+
+def assert_a_level_cut(world: World, tree: LandmarkTree, pruned: LandmarkTree,
+                       mapping: list[int], plain: LandmarkTree) -> list[int]:
+    """Check what every level cut gives; return the first taught viewframe of each kept one."""
+    assert_stats_recount(pruned)
+    assert mapping == sorted(mapping) and set(mapping) == set(range(len(pruned)))
+    assert plain.stats().entries <= pruned.stats().entries <= tree.stats().entries
+    for original, new in enumerate(mapping):  # a prefix of each taught path it stands for
+        kept = world.identify(pruned.viewframe(new).descriptors).tolist()
+        assert set(kept) <= set(world.identify(tree.viewframe(original).descriptors))
+    first = [mapping.index(new) for new in range(len(pruned))]
+    for new, original in enumerate(first):  # at the pose of the first one
+        assert pruned.viewframe(new).stamp == tree.viewframe(original).stamp
+    return first
+
+
+@SETTINGS
+@given(placed_scenarios(), wide_rules, st.sampled_from([0.3, 1.0, 2.5]), st.booleans())
+def test_the_gap_rule_leaves_no_gap_a_deeper_cut_could_split(placed, rules, gap, ends):
+    world, tree, inserted = teach_placed(*placed, prune_keeps_ends=ends, **rules)
+    x = np.array([v.position[0] for v in inserted])
+    for level in range(1, tree.stats().depth + 2):
+        pruned, mapping = tree.pruned_with_mapping(level, max_gap=gap)
+        plain = tree.pruned(level, max_gap=0.0)
+        first = assert_a_level_cut(world, tree, pruned, mapping, plain)
+        # a gap wider than the rule only between consecutive taught viewframes ...
+        for a, b in zip(first, first[1:]):
+            if x[b] - x[a] > gap:
+                assert b == a + 1, (level, a, b, x[b] - x[a])
+        # ... and to the route's last viewframe only when it is kept
+        if x[-1] - x[first[-1]] > gap:
+            assert first[-1] == len(inserted) - 1
+        if ends:
+            assert first[0] == 0 and first[-1] == len(inserted) - 1
+            for end in (0, -1):
+                assert len(pruned.viewframe(end)) == len(tree.viewframe(end))
+        in_place = tree.copy()
+        assert in_place.prune(level, max_gap=gap) == mapping
+        assert in_place.stats() == pruned.stats()
+        # a rule wider than the whole route changes nothing
+        wide = tree.pruned(level, max_gap=float(x[-1] - x[0]) + 1.0).to_arrays()
+        for key, array in plain.to_arrays().items():
+            np.testing.assert_array_equal(wide[key], array)
+
+
+@SETTINGS
+@given(placed_scenarios(), wide_rules, st.sampled_from([1, 3, 8]), st.booleans())
+def test_the_weak_rule_keeps_every_viewframe_strong_or_whole(placed, rules, least, ends):
+    world, tree, inserted = teach_placed(*placed, prune_keeps_ends=ends, **rules)
+    for level in range(1, tree.stats().depth + 2):
+        pruned, mapping = tree.pruned_with_mapping(level, min_landmarks=least)
+        first = assert_a_level_cut(world, tree, pruned, mapping, tree.pruned(level))
+        for new, original in enumerate(first):
+            size = len(pruned.viewframe(new))
+            assert size >= least or size == len(tree.viewframe(original)), (level, new)
+        in_place = tree.copy()
+        assert in_place.prune(level, min_landmarks=least) == mapping
+        assert in_place.stats() == pruned.stats()
+
+
+@SETTINGS
+@given(scenarios(), st.sampled_from([0.5, 2.0]))
+def test_the_gap_rule_is_off_without_positions(scenario, gap):
+    """World.view leaves viewframe 0 (and every third) without a position."""
+    _, tree, _ = teach(*scenario, **{'min_shared_view_fraction': 0.1, 'push_down_fraction': 0.7})
+    for level in range(1, tree.stats().depth + 1):
+        mine, theirs = tree.pruned(level, max_gap=gap).to_arrays(), tree.pruned(level).to_arrays()
+        for key in theirs:
+            np.testing.assert_array_equal(mine[key], theirs[key])
+
+
+@SETTINGS
+@given(placed_scenarios(), st.sampled_from([(0.8, 0), (0.0, 4), (1.5, 2)]))
+def test_the_rules_in_the_config_are_what_pruning_and_a_map_file_use(
+        tmp_path_factory, placed, rules):
+    gap, least = rules
+    _, tree, _ = teach_placed(*placed, min_shared_view_fraction=0.1, push_down_fraction=0.7,
+                              prune_max_gap=gap, prune_min_landmarks=least)
+    _, bare, _ = teach_placed(*placed, min_shared_view_fraction=0.1, push_down_fraction=0.7)
+    path = tmp_path_factory.mktemp('rules') / 'map.ltmap'
+    tree.save(path)
+    loaded = LandmarkTree.load(path)
+    assert loaded.config == tree.config
+    assert (loaded.config.prune_max_gap, loaded.config.prune_min_landmarks) == (gap, least)
+    levels = tree.level_stats()
+    for level in range(1, tree.stats().depth + 1):
+        cut = bare.pruned(level, max_gap=gap, min_landmarks=least)
+        assert tree.pruned(level).stats() == cut.stats() == loaded.pruned(level).stats()
+        assert levels[level - 1] == cut.stats()
+        # an explicit 0 switches the configured rules off
+        assert tree.pruned(level, max_gap=0.0, min_landmarks=0).stats() == \
+            bare.pruned(level).stats()
+
+
 # ----------------------------------------------------------------- the identity gate
 
 IDENTITY_GATE = 4.0 * GATE  # wider than every move of World.view (at most 3 gates)
