@@ -83,6 +83,16 @@ repeat:
     # Prune the loaded map to tree levels <= this before following it (root is 0). 0: the whole
     # map. (int, [0, 1000], read-only)
     prune_level: 0
+    # Pruning by level (prune_level) keeps the route continuous: where kept viewframes would lie
+    # more than this far apart along the route, it keeps the deeper nodes in between (the tree rule
+    # prune_max_gap; needs positions on the viewframes). 0: as the map was taught
+    # (tree_prune_max_gap_m, off unless set) [m]. (float, [0.0, 1000.0], read-only)
+    prune_max_gap_m: 0.0
+    # Pruning by level (prune_level) keeps every kept viewframe strong enough to follow: one
+    # holding fewer landmarks than this keeps deeper nodes of its own path (the tree rule
+    # prune_min_landmarks). 0: as the map was taught (tree_prune_min_landmarks, off unless set).
+    # (int, [0, 2147483647], read-only)
+    prune_min_landmarks: 0
     # Cut the loaded map by budget_strategy until it holds at most this many landmark entries
     # (after prune_level). 0: no budget [entries]. (int, [0, 2147483647], read-only)
     max_entries: 0

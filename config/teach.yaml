@@ -115,6 +115,15 @@ teach:
     # viewframe (start and goal). Stored in the map, so repeat honours it too. False: the paper.
     # (bool, read-only)
     tree_prune_keeps_ends: false
+    # Tree: pruning by level (prune_level, budget_strategy: levels) keeps the route continuous:
+    # where kept viewframes would lie more than this far apart along the route, the cut goes deeper
+    # there (needs positions on the viewframes). Stored in the map, so repeat honours it too. 0:
+    # off, the paper [m]. (float, [0.0, 1000.0], read-only)
+    tree_prune_max_gap_m: 0.0
+    # Tree: pruning by level keeps every kept viewframe strong enough to follow: one holding fewer
+    # landmarks than this keeps deeper nodes of its own path. Stored in the map, so repeat honours
+    # it too. 0: off, the paper. (int, [0, 2147483647], read-only)
+    tree_prune_min_landmarks: 0
     # Tree: a second bearing gate for landmarks with (nearly) identical descriptors: a tracked
     # landmark keeps its first descriptor, so it stays one element of the tree while its bearing
     # drifts up to this far (used when larger than tree_max_angle_deg). 0: off, the paper [deg].

@@ -79,7 +79,7 @@ def test_info_json_reports_the_size_against_the_route(map_path, capsys):
     assert main(['info', str(map_path)]) == 0
     table = capsys.readouterr().out
     assert 'tree rules: min_shared_view_fraction 0, push_down_fraction 1, prune_keeps_ends ' \
-        'false, identity gate 0 deg / 0 bits' in table
+        'false, identity gate 0 deg / 0 bits, prune_max_gap 0 m, prune_min_landmarks 0' in table
     assert 'flat list of the viewframes: 41 entries' in table
     assert 'route length 3.0 m' in table
 

@@ -334,6 +334,20 @@ def test_forward_and_reverse_reach_their_goals(world, route):
         assert controller.state['target'] == controller.state['goal']
 
 
+def test_prepare_map_passes_the_level_cut_rules_on(route):
+    plain = route.pruned(1).stats()
+    gap = prepare_map(route.copy(), prune_level=1, prune_max_gap=0.5)
+    assert gap.stats() == route.pruned(1, max_gap=0.5).stats()
+    assert gap.stats().viewframes > plain.viewframes   # the rule keeps more here
+    weak = prepare_map(route.copy(), prune_level=1, prune_min_landmarks=100)
+    assert weak.stats() == route.pruned(1, min_landmarks=100).stats()
+    assert weak.stats().entries > plain.entries
+    # 0: the map's own rules (off here): the plain cut
+    assert prepare_map(route.copy(), prune_level=1, prune_max_gap=0.0).stats() == plain
+    params = RepeatParameters(prune_level=1, prune_max_gap_m=0.5, prune_min_landmarks=100)
+    assert params.prune_max_gap_m == 0.5 and params.prune_min_landmarks == 30
+
+
 def test_pruned_map_and_visual_compass_still_arrive(world, route):
     pruned = prepare_map(route.copy(), prune_level=3)
     assert pruned.stats().depth == 3 and pruned.stats().entries < 0.5 * route.stats().entries

@@ -98,7 +98,9 @@ def format_report(report: dict[str, Any]) -> str:
         f'push_down_fraction {config["push_down_fraction"]:.3g}, prune_keeps_ends '
         f'{str(config["prune_keeps_ends"]).lower()}, identity gate '
         f'{math.degrees(config.get("identity_max_angle", 0.0)):.3g} deg / '
-        f'{config.get("identity_max_hamming", 0)} bits',
+        f'{config.get("identity_max_hamming", 0)} bits, prune_max_gap '
+        f'{config.get("prune_max_gap", 0.0):.3g} m, prune_min_landmarks '
+        f'{config.get("prune_min_landmarks", 0)}',
         f'viewframes {report["viewframes"]}, entries {report["entries"]}, edges '
         f'{report["edges"]}, depth {report["depth"]}, payload {report["nbytes"]} bytes',
         f'flat list of the viewframes: {report["flat_entries"]} entries (the tree holds '
