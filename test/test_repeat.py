@@ -345,7 +345,7 @@ def test_prepare_map_passes_the_level_cut_rules_on(route):
     # 0: the map's own rules (off here): the plain cut
     assert prepare_map(route.copy(), prune_level=1, prune_max_gap=0.0).stats() == plain
     params = RepeatParameters(prune_level=1, prune_max_gap_m=0.5, prune_min_landmarks=100)
-    assert params.prune_max_gap_m == 0.5 and params.prune_min_landmarks == 30
+    assert params.prune_max_gap_m == 0.5 and params.prune_min_landmarks == 100
 
 
 def test_pruned_map_and_visual_compass_still_arrive(world, route):
