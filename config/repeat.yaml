@@ -206,6 +206,12 @@ repeat:
     # Navigator: skip to a viewframe further along when its similarity is below this times the
     # target's. (float, [0.01, 1.0], restart)
     nav_skip_margin: 0.5
+    # Navigator: leave an intermediate target for the next viewframe (by nav_arrival_threshold or
+    # by skipping ahead) only once the robot has passed it: the direction to it no longer points
+    # forwards along the taught path there (from the viewframes' stored teach positions). Where the
+    # landmarks are far the similarity drops below the threshold metres early and the robot would
+    # cut the bends. (bool, restart)
+    nav_advance_when_passed: true
     # Navigator: after this many consecutive frames in which no viewframe near the target has
     # nav_relocalise_fraction of its landmarks matched (the robot was moved, or is far off the
     # route), localise again; no motion until it knows. 0: off [frames]. (int, [0, 100000],

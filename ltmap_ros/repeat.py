@@ -188,8 +188,10 @@ def steering_direction(homing: np.ndarray, pairs: tuple[np.ndarray, np.ndarray] 
     ``epipolar_homing``: the translation direction of the epipolar constraint
     (:func:`~ltmap_ros.core.homing.translation_homing`), unless it is ill-conditioned
     (above ``epipolar_max_conditioning``: the robot is too close to the viewframe for the
-    bearings to have moved); otherwise, and without pairs, the secant homing vector's
-    direction. Zeros when neither is defined.
+    bearings to have moved) or points more than 90 deg away from the secant homing vector (its
+    sign, voted by the bearing changes, is then noise: seen with the robot sitting on a taught
+    viewframe, where it turned the robot round); otherwise, and without pairs, the secant
+    homing vector's direction. Zeros when neither is defined.
 
     :param homing: (3,) secant homing vector (map frame).
     :param pairs: matched ``(stored, seen)`` bearings, two (M, 3) arrays, or None.
@@ -202,7 +204,10 @@ def steering_direction(homing: np.ndarray, pairs: tuple[np.ndarray, np.ndarray] 
     if config.epipolar_homing and pairs is not None:
         planar = config.drive == 'differential' or config.planar
         translation = translation_homing(pairs[0], pairs[1], planar=planar)
-        if translation.conditioning <= config.epipolar_max_conditioning:
+        # a direction more than 90 deg off the secant vector has the wrong sign: the votes
+        # that choose it are noise-level bearing differences (a robot on the viewframe)
+        if translation.conditioning <= config.epipolar_max_conditioning and \
+                float(translation.direction @ vector) >= 0.0:
             vector = translation.direction
     norm = float(np.linalg.norm(vector))
     if not math.isfinite(norm) or norm <= 1e-12:
@@ -610,6 +615,13 @@ class RepeatParameters(CameraInputParameters):
     nav_skip_margin: float = parameter(
         0.5, 'Navigator: skip to a viewframe further along when its similarity is below '
         "this times the target's.", low=0.01, high=1.0, runtime='restart')
+    nav_advance_when_passed: bool = parameter(
+        True, 'Navigator: leave an intermediate target for the next viewframe (by '
+        'nav_arrival_threshold or by skipping ahead) only once the robot has passed it: the '
+        'direction to it no longer points forwards along the taught path there (from the '
+        "viewframes' stored teach positions). Where the landmarks are far the similarity "
+        'drops below the threshold metres early and the robot would cut the bends.',
+        runtime='restart')
     nav_relocalise_frames: int = parameter(
         2, 'Navigator: after this many consecutive frames in which no viewframe near the '
         'target has nav_relocalise_fraction of its landmarks matched (the robot was moved, '

@@ -125,7 +125,7 @@ def test_repeat_sim_command_writes_json_and_png(small_world, tmp_path):
     assert summary['arrived'] and summary['goal_error_m'] <= 0.5
     assert set(summary) >= {'arrived', 'goal_error_m', 'mean_path_deviation_m', 'frames',
                             'lost_frames', 'lateral_rms_m', 'lateral_max_m', 'lateral_p95_m',
-                            'recovered_after_m'}
+                            'recovered_after_m', 'first_recovered_m'}
     assert out_png.stat().st_size > 10000
     tree = LandmarkTree.load(small_world['map'])
     stats = tree.stats()
@@ -204,6 +204,16 @@ def test_lateral_error_is_the_distance_to_the_taught_polyline():
     assert LateralError.of(route, np.column_stack([x, np.zeros_like(x)])).recovered_after() == 0.0
     drifting = np.column_stack([x, 0.02 * x])         # leaves the path for good
     assert LateralError.of(route, drifting).recovered_after(0.15) is None
+    # the first return into the band; on the path from the start: 0
+    assert lateral.first_recovered(0.15) == pytest.approx(recovered)
+    assert LateralError.of(route, drifting).first_recovered(0.15) == 0.0
+    assert LateralError.of(route, np.array([[0.0, 1.0], [1.0, 1.0]])).first_recovered() is None
+    # back in the band at x = 2.8 m, out again from x = 6 m to 8 m, back from x = 8 m on
+    excursion = np.where((x > 6.0) & (x < 8.0), 0.3, y)
+    wandering = LateralError.of(route, np.column_stack([x, excursion]))
+    assert wandering.first_recovered(0.15) == pytest.approx(recovered)
+    assert wandering.recovered_after(0.15) == pytest.approx(
+        float(wandering.travelled[np.flatnonzero(x >= 8.0)[0]]))
     # beyond the end of the taught path: the distance to its end point
     assert LateralError.of(route, np.array([[23.0, 4.0]])).errors[0] == pytest.approx(5.0)
 

@@ -15,7 +15,8 @@ import numpy as np
 
 from ltmap_ros.core.angles import yaw_rotation
 from ltmap_ros.core.errors import ConfigError, NavigationError
-from ltmap_ros.core.homing import estimate_rotation, pseudo_huber, RotationConfig, secant_homing
+from ltmap_ros.core.homing import (estimate_rotation, pseudo_huber, RotationConfig,
+                                   secant_homing, translation_homing)
 from ltmap_ros.core.matching import (gated_pairs, hamming_distances, LandmarkIndex,
                                      match_indexed, mutual_nearest_pairs)
 from ltmap_ros.core.tree import LandmarkTree, TreeNode
@@ -38,6 +39,10 @@ _HEADING_PEAKS = 3
 _HEADING_SEPARATION = math.radians(20.0)
 #: The heading found is refined by a robust yaw fit on the localised viewframe's matches.
 _HEADING_REFINE = RotationConfig(inlier_angle=math.radians(3.0), iterations=200)
+#: ``advance_when_passed`` judges the direction to the target by the epipolar constraint of
+#: its matched pairs while its conditioning is at most this (the repeat controller's default
+#: ``epipolar_max_conditioning``), else by the secant homing vector.
+_PASSED_CONDITIONING = 0.1
 
 IDLE = 'idle'
 LOCALISING = 'localising'
@@ -120,6 +125,16 @@ class NavigatorConfig:
         >= 1.
     :param lookahead: how many viewframes beyond the target are tested for skipping ahead
         each frame; >= 0.
+    :param advance_when_passed: an intermediate target is left for the next viewframe by the
+        arrival threshold or by skipping ahead only once the robot has passed it: the
+        direction to it (epipolar, as the controller steers, or the secant vector) points no
+        longer forwards along the taught path there (the direction from the viewframe before
+        it to the one after it, from the viewframes' stored teach positions, in the map
+        frame), or the robot is at it (similarity below ``goal_threshold``, where that
+        direction is noise). Where the landmarks are far the similarity drops below
+        ``arrival_threshold`` metres before a viewframe, and the robot, homing on the next one
+        from there, cuts the taught path's bends. Viewframes without a stored position, and the circling and recovery
+        rules, are not gated. False: no gate (the paper's simulation).
     :param skip_margin: skip to a viewframe further along when its coverage (the mean
         Pseudo-Huber cost over *all* its entries, an entry unmatched within the homing gate
         costing as much as one at the gate) is below ``skip_margin`` times the target's, in
@@ -195,6 +210,7 @@ class NavigatorConfig:
     recover_patience: int = 30
     recover_window: int = 8
     skip_margin: float = 0.5
+    advance_when_passed: bool = False
     localise_max_angle: float = math.radians(20.0)
     localise_min_fraction: float = 0.3
     localise_beam_width: int = 8
@@ -247,6 +263,8 @@ class NavigatorConfig:
                  f'lookahead must be an integer >= 0 [viewframes], got {self.lookahead}')
         _require(_is_real(self.skip_margin) and 0.0 < self.skip_margin <= 1.0,
                  f'skip_margin must be in (0, 1], got {self.skip_margin}')
+        _require(isinstance(self.advance_when_passed, bool),
+                 f'advance_when_passed must be True or False, got {self.advance_when_passed!r}')
         _require(isinstance(self.goal_own_entries, bool),
                  f'goal_own_entries must be True or False, got {self.goal_own_entries!r}')
         _require(isinstance(self.goal_stall_needs_circling, bool),
@@ -475,6 +493,9 @@ class Navigator:
         self._steady_fraction = 1.0
         self._last_similarity = math.inf
         self._leaf_of = {id(leaf): i for i, leaf in enumerate(tree.leaves())}
+        self._positions = [None if leaf.position is None else
+                           np.asarray(leaf.position, dtype=np.float64)[:2]
+                           for leaf in tree.leaves()]
 
     def _check_index(self, index: int, name: str) -> int:
         if not _is_int(index) or not 0 <= index < self._count:
@@ -1049,13 +1070,15 @@ class Navigator:
         ahead = [e for e in good if self._beyond(e.index, target.index)]
         if ahead:
             best = min(ahead, key=lambda e: e.coverage)
-            if target.matches < config.min_matches or \
-                    best.coverage < config.skip_margin * target.coverage:
+            if target.matches < config.min_matches or (
+                    best.coverage < config.skip_margin * target.coverage and
+                    self._passed(target)):
                 target = best
         if config.recover_patience and self._stall_frames >= config.recover_patience:
             target = self._recover(target, evaluate)
         # Advance past targets already reached by threshold.
-        while target.index != self._goal and self._below(target, config.arrival_threshold):
+        while target.index != self._goal and self._below(target, config.arrival_threshold) \
+                and self._passed(target):
             target = evaluate(target.index + self._direction)
         self._set_target(target.index)
         if self._target != self._goal:
@@ -1071,6 +1094,44 @@ class Navigator:
         approach = self._approach(current, target)
         self._track(approach)
         return self._with_next(self._final_approach(approach), cache, approach)
+
+    def _path_direction(self, index: int) -> np.ndarray | None:
+        """Return the (2,) unit direction of travel along the taught path at viewframe ``index``.
+
+        From the stored position of the viewframe before it to that of the one after it (in
+        the direction of travel; the viewframe itself stands in at the ends of the route).
+        None when a position is unknown or the two coincide.
+        """
+        last = self._count - 1
+        before = self._positions[min(max(index - self._direction, 0), last)]
+        after = self._positions[min(max(index + self._direction, 0), last)]
+        if before is None or after is None:
+            return None
+        step = after - before
+        norm = float(np.linalg.norm(step))
+        return step / norm if norm > 1e-9 else None
+
+    def _passed(self, evaluation: _Evaluation) -> bool:
+        """Return whether the robot may leave the target of ``evaluation`` behind.
+
+        See ``advance_when_passed``: True when the gate is off, the robot is at the target
+        (similarity below ``goal_threshold``: the direction to it is noise there), the path
+        direction there is unknown, or the direction to the target points no longer forwards
+        along it.
+        """
+        if not self._config.advance_when_passed or evaluation.stored is None or \
+                evaluation.seen is None or self._below(evaluation, self._config.goal_threshold):
+            return True
+        along = self._path_direction(evaluation.index)
+        if along is None:
+            return True
+        direction = evaluation.homing
+        translation = translation_homing(evaluation.stored, evaluation.seen, planar=True)
+        if translation.conditioning <= _PASSED_CONDITIONING:
+            direction = translation.direction
+        planar = np.asarray(direction, dtype=np.float64)[:2]
+        norm = float(np.linalg.norm(planar))
+        return norm <= 1e-12 or float(planar @ along) / norm <= 0.0
 
     def _with_next(self, result: NavigationStep, evaluated: dict[int, _Evaluation],
                    homed: _Evaluation) -> NavigationStep:

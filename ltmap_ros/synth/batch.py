@@ -331,8 +331,11 @@ def scenario_lines(results: list[dict[str, Any]], radius: float) -> list[str]:
         if any(r.get('start_offset_m') or r.get('start_yaw_deg') for r in runs):
             back = [r.get('recovered_after_m') for r in runs]
             done = [b for b in back if b is not None and b <= 5.0]
+            first = [r.get('first_recovered_m') for r in runs]
+            early = [f for f in first if f is not None and f <= 5.0]
             parts.append(f'back within 0.15 m after <= 5 m {len(done)}/{len(runs)} (median '
-                         f'{np.median(done) if done else float("nan"):.2f} m)')
+                         f'{np.median(done) if done else float("nan"):.2f} m), first back '
+                         f'within 5 m {len(early)}/{len(runs)}')
         starts = [r['start_at'] for r in runs if r.get('start_at') is not None]
         if starts:
             both = sum(1 for r, ok in zip(runs, arrived) if ok and localised_within(r))

@@ -84,6 +84,19 @@ class LateralError:
             return None
         return float(self.travelled[last + 1])
 
+    def first_recovered(self, tolerance: float = RECOVERY_TOLERANCE_M) -> float | None:
+        """Return the distance driven until the lateral error is first within ``tolerance``.
+
+        Unlike :meth:`recovered_after` the error may leave the band again later: this is how
+        long the start correction took, the later excursions aside.
+
+        :param tolerance: lateral error that counts as back on the path [m].
+        :returns: the distance driven [m] to the first position within ``tolerance`` (0 when
+            the start is); None when no position is.
+        """
+        inside = np.flatnonzero(self.errors <= tolerance)
+        return float(self.travelled[int(inside[0])]) if inside.size else None
+
 
 @dataclass(frozen=True)
 class RepeatSimConfig:
@@ -210,9 +223,10 @@ class RepeatSimResult:
     def summary(self) -> dict[str, Any]:
         """Return the JSON summary of ``ltmap repeat-sim --json``.
 
-        With ``lateral`` known it adds ``lateral_rms_m``, ``lateral_max_m``, ``lateral_p95_m``
-        and ``recovered_after_m`` (see :meth:`LateralError.recovered_after`; null if the robot
-        never stays within 0.15 m of the path); always ``localised_frames`` and
+        With ``lateral`` known it adds ``lateral_rms_m``, ``lateral_max_m``, ``lateral_p95_m``,
+        ``recovered_after_m`` (see :meth:`LateralError.recovered_after`; null if the robot
+        never stays within 0.15 m of the path) and ``first_recovered_m`` (its first return
+        into that band, :meth:`LateralError.first_recovered`); always ``localised_frames`` and
         ``localise_error_m`` (null unless the robot localised itself); and ``real_time``,
         ``frames_dropped``, ``answered_fraction`` (answered images / camera frames),
         ``latency_p50_ms`` / ``latency_p99_ms`` (simulated clock, image stamp to command; 0
@@ -233,7 +247,8 @@ class RepeatSimResult:
             summary.update({'lateral_rms_m': self.lateral.rms,
                             'lateral_max_m': self.lateral.peak,
                             'lateral_p95_m': self.lateral.p95,
-                            'recovered_after_m': self.lateral.recovered_after()})
+                            'recovered_after_m': self.lateral.recovered_after(),
+                            'first_recovered_m': self.lateral.first_recovered()})
         return summary
 
     def timing(self) -> dict[str, Any]:
