@@ -133,8 +133,8 @@ class NavigatorConfig:
         frame), or the robot is at it (similarity below ``goal_threshold``, where that
         direction is noise). Where the landmarks are far the similarity drops below
         ``arrival_threshold`` metres before a viewframe, and the robot, homing on the next one
-        from there, cuts the taught path's bends. Viewframes without a stored position, and the circling and recovery
-        rules, are not gated. False: no gate (the paper's simulation).
+        from there, cuts the taught path's bends. Viewframes without a stored position, and
+        the circling and recovery rules, are not gated. False: no gate (the paper's simulation).
     :param skip_margin: skip to a viewframe further along when its coverage (the mean
         Pseudo-Huber cost over *all* its entries, an entry unmatched within the homing gate
         costing as much as one at the gate) is below ``skip_margin`` times the target's, in
