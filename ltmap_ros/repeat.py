@@ -106,6 +106,14 @@ class RepeatConfig:
     :param path_blend: weight of the direction to the viewframe after the target in the
         steering direction, in [0, 1): the robot aims between the two, along the taught path,
         instead of at the target alone (0).
+    :param tangent_approach: arrive at the target along the taught path: steer by the
+        direction to the target mirrored about the path direction there (the navigator's
+        :attr:`~ltmap_ros.core.navigator.NavigationStep.path_direction`): a robot on a circular
+        arc through the target, tangent to the path there, stays on it, so a chord between
+        sparse viewframes on a bend is not cut and a robot beside the path turns back onto it
+        before the target. The mirroring is applied in full while the two directions differ
+        by at most this angle, fading out up to twice it [rad], in [0, pi/2]; 0: steer
+        straight at the target.
     """
 
     drive: str = 'differential'
@@ -121,6 +129,7 @@ class RepeatConfig:
     epipolar_homing: bool = True
     epipolar_max_conditioning: float = 0.1
     path_blend: float = 0.0
+    tangent_approach: float = math.radians(30.0)
 
     def __post_init__(self) -> None:
         if self.drive not in DRIVES:
@@ -142,6 +151,9 @@ class RepeatConfig:
                               ' allowed (0, 1]')
         if not 0.0 <= self.path_blend < 1.0:
             raise ConfigError(f'path_blend is {self.path_blend}; allowed [0, 1)')
+        if not 0.0 <= self.tangent_approach <= math.pi / 2:
+            raise ConfigError(f'tangent_approach is {self.tangent_approach}; allowed '
+                              '[0, pi/2] rad')
 
 
 def velocity_command(homing_base: np.ndarray, config: RepeatConfig,
@@ -179,6 +191,34 @@ def velocity_command(homing_base: np.ndarray, config: RepeatConfig,
         forward = sign * speed * max(0.0, math.cos(error)) ** 2
     return VelocityCommand(linear=np.array([forward, 0.0, 0.0]),
                            angular=np.array([0.0, 0.0, omega]))
+
+
+def tangent_direction(direction: np.ndarray, along: np.ndarray, angle: float) -> np.ndarray:
+    """Return the direction that arrives at a target along the path (``tangent_approach``).
+
+    :param direction: (3,) unit direction towards the target (map frame).
+    :param along: (3,) unit direction of the path at the target (map frame; zeros: unknown).
+    :param angle: the mirroring is in full up to this angle between the two, fading out up to
+        twice it [rad] (0: off).
+    :returns: (3,) unit direction: ``direction`` turned away from ``along`` by the angle
+        between them (the chord's angle to the arc's tangent at the robot, for the arc through
+        the target tangent to ``along`` there); ``direction`` itself when off, unknown, or
+        the two differ by twice ``angle`` or more.
+    """
+    vector = np.asarray(direction, dtype=np.float64).reshape(3)
+    path = np.asarray(along, dtype=np.float64).reshape(3)
+    if angle <= 0.0 or math.hypot(path[0], path[1]) <= 1e-12 or \
+            math.hypot(vector[0], vector[1]) <= 1e-12:
+        return vector
+    offset = math.atan2(vector[1], vector[0]) - math.atan2(path[1], path[0])
+    offset = math.atan2(math.sin(offset), math.cos(offset))
+    size = abs(offset)
+    turn = offset if size <= angle else math.copysign(max(0.0, 2.0 * angle - size), offset)
+    if turn == 0.0:
+        return vector
+    horizontal = math.hypot(vector[0], vector[1])
+    heading = math.atan2(vector[1], vector[0]) + turn
+    return np.array([horizontal * math.cos(heading), horizontal * math.sin(heading), vector[2]])
 
 
 def steering_direction(homing: np.ndarray, pairs: tuple[np.ndarray, np.ndarray] | None,
@@ -431,6 +471,9 @@ class RepeatController:
             norm = float(np.linalg.norm(blended))
             if norm > 1e-9:
                 direction = blended / norm
+        along = getattr(step, 'path_direction', None)
+        if along is not None and np.any(direction):
+            direction = tangent_direction(direction, along, self.config.tangent_approach)
         return direction
 
     def _smooth(self, homing_base: np.ndarray) -> np.ndarray:
@@ -540,6 +583,12 @@ class RepeatParameters(CameraInputParameters):
         0.0, 'Weight of the direction to the viewframe after the target: the robot aims '
         'between the two, along the taught path (0: at the target alone).', low=0.0,
         high=0.95)
+    tangent_approach_deg: float = parameter(
+        30.0, 'Arrive at the target along the taught path: steer by the direction to it '
+        'mirrored about the path direction there (from the stored teach positions), in full '
+        'while the two differ by at most this, fading out up to twice it; a chord between '
+        'sparse viewframes on a bend is not cut, a robot beside the path turns back onto it '
+        'before the target. 0: straight at the target.', unit='deg', low=0.0, high=90.0)
     stamped_cmd_vel: bool = parameter(
         True, 'Publish geometry_msgs/TwistStamped (as Jazzy Nav2 does) instead of '
         'geometry_msgs/Twist.', runtime='never')
@@ -700,7 +749,8 @@ class RepeatParameters(CameraInputParameters):
                             image_timeout=self.image_timeout,
                             epipolar_homing=self.epipolar_homing,
                             epipolar_max_conditioning=self.epipolar_max_conditioning,
-                            path_blend=self.path_blend)
+                            path_blend=self.path_blend,
+                            tangent_approach=math.radians(self.tangent_approach_deg))
 
     def load_map(self, path: str | None = None) -> Any:
         """Return the map at ``path``, pruned by ``prune_level`` and ``max_entries``.
