@@ -218,6 +218,10 @@ repeat:
     # landmarks are far the similarity drops below the threshold metres early and the robot would
     # cut the bends. (bool, restart)
     nav_advance_when_passed: true
+    # Navigator: home on the matched entries measured at the target viewframe itself (the next most
+    # recent ones added while fewer than nav_min_matches), not on entries shared from earlier
+    # viewframes, which point to where they were measured. (bool, restart)
+    nav_home_on_own_entries: true
     # Navigator: after this many consecutive frames in which no viewframe near the target has
     # nav_relocalise_fraction of its landmarks matched (the robot was moved, or is far off the
     # route), localise again; no motion until it knows. 0: off [frames]. (int, [0, 100000],

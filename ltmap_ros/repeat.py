@@ -671,6 +671,11 @@ class RepeatParameters(CameraInputParameters):
         "viewframes' stored teach positions). Where the landmarks are far the similarity "
         'drops below the threshold metres early and the robot would cut the bends.',
         runtime='restart')
+    nav_home_on_own_entries: bool = parameter(
+        True, 'Navigator: home on the matched entries measured at the target viewframe '
+        'itself (the next most recent ones added while fewer than nav_min_matches), not on '
+        'entries shared from earlier viewframes, which point to where they were measured.',
+        runtime='restart')
     nav_relocalise_frames: int = parameter(
         2, 'Navigator: after this many consecutive frames in which no viewframe near the '
         'target has nav_relocalise_fraction of its landmarks matched (the robot was moved, '

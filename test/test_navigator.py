@@ -235,6 +235,29 @@ def test_skip_ahead_when_a_later_viewframe_matches_better(taught: Taught) -> Non
     assert Navigator(taught.tree, config, start=0).step(view).target == 0
 
 
+def test_a_target_is_left_only_once_passed() -> None:
+    # A tree gate so tight that a viewframe's entries are (nearly all) its own: entries shared
+    # from earlier viewframes would pull the homing vector back to where they were measured.
+    taught = teach(BearingWorld(seed=1), L_ROUTE,
+                   config=replace(TREE, max_angle=math.radians(0.5)))
+    taught.world.rng = np.random.default_rng(5)
+    # A threshold every viewframe is "reached" by: without the gate the robot, 1.5 units short
+    # of viewframe 4 on the first leg, would home on the goal at once (cutting the corner).
+    loose = replace(NAV, arrival_threshold=1.0, lookahead=0)
+    place = taught.places[4]
+    before, after = place - np.array([1.5, 0.0, 0.0]), place + np.array([1.5, 0.0, 0.0])
+    ungated = Navigator(taught.tree, replace(loose, advance_when_passed=False), start=4)
+    assert ungated.step(taught.world.view(before)).target == len(taught.tree) - 1
+    waiting = Navigator(taught.tree, loose, start=4).step(taught.world.view(before))
+    assert waiting.state == 'following' and waiting.target == 4
+    # the step carries the taught path's direction at the target (+x on the first leg)
+    np.testing.assert_allclose(waiting.path_direction, [1.0, 0.0, 0.0], atol=1e-9)
+    assert Navigator(taught.tree, loose, start=4).step(taught.world.view(after)).target > 4
+    # standing on the target (similarity below goal_threshold) counts as passed
+    at = replace(loose, goal_threshold=1.0)
+    assert Navigator(taught.tree, at, start=4).step(taught.world.view(before)).target > 4
+
+
 def test_step_reports_the_target_match(taught: Taught) -> None:
     # The joint window matching gives exactly what matching the rebuilt viewframe gives.
     config = replace(NAV, arrival_threshold=1e-6, goal_threshold=1e-6, skip_margin=1e-6)

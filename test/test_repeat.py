@@ -15,7 +15,7 @@ from ltmap_ros.core.navigator import NavigatorConfig
 from ltmap_ros.core.tree import LandmarkTree, TreeConfig
 from ltmap_ros.repeat import (controller_from_parameters, prepare_map, RepeatConfig,
                               RepeatController, RepeatParameters, STATES, steering_direction,
-                              velocity_command, VelocityCommand)
+                              tangent_direction, velocity_command, VelocityCommand)
 from ltmap_ros.teach import CompassConfig, TeachConfig, TeachSession
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -149,6 +149,45 @@ def test_steering_follows_the_epipolar_direction_not_the_leaning_secant():
     np.testing.assert_allclose(steering_direction(secant, (stored, stored), RepeatConfig()),
                                leaning)
     assert not np.any(steering_direction(np.zeros(3), None, RepeatConfig()))
+    # an epipolar direction more than 90 deg off the secant vector has the wrong sign (its
+    # votes are noise at a viewframe): the secant vector's direction is used
+    np.testing.assert_allclose(steering_direction(-truth, (stored, seen), RepeatConfig()),
+                               -truth)
+    turned = np.array([truth[1], -truth[0], 0.0]) + 0.2 * truth    # 79 deg off: still used
+    np.testing.assert_allclose(steering_direction(turned, (stored, seen), RepeatConfig()), steer)
+
+
+def test_tangent_direction_keeps_the_robot_on_the_arc_into_the_target():
+    limit = math.radians(30.0)
+    along = np.array([1.0, 0.0, 0.0])
+
+    def heading(angle_deg):
+        return np.array([math.cos(math.radians(angle_deg)), math.sin(math.radians(angle_deg)),
+                         0.0])
+
+    # the circle through the target (origin) tangent to the path there (+x): a robot on it,
+    # seeing the target at the chord's direction, is steered along the circle's tangent
+    radius = 5.0
+    for arc_deg in (5.0, 20.0, 50.0):
+        arc = math.radians(arc_deg)
+        robot = np.array([-radius * math.sin(arc), radius * (1.0 - math.cos(arc)), 0.0])
+        chord = -robot / np.linalg.norm(robot)
+        tangent = heading(-arc_deg)         # the circle's tangent at the robot
+        np.testing.assert_allclose(tangent_direction(chord, along, limit), tangent, atol=1e-12)
+    # in full up to the limit, fading out to none at twice it, either side
+    np.testing.assert_allclose(tangent_direction(heading(10.0), along, limit), heading(20.0),
+                               atol=1e-12)
+    np.testing.assert_allclose(tangent_direction(heading(-45.0), along, limit),
+                               heading(-60.0), atol=1e-12)
+    for kept in (0.0, 60.0, 90.0, 170.0, -120.0):
+        np.testing.assert_allclose(tangent_direction(heading(kept), along, limit),
+                                   heading(kept), atol=1e-12)
+    # off, or the path direction unknown: unchanged
+    np.testing.assert_allclose(tangent_direction(heading(10.0), along, 0.0), heading(10.0))
+    np.testing.assert_allclose(tangent_direction(heading(10.0), np.zeros(3), limit),
+                               heading(10.0))
+    with pytest.raises(ConfigError):
+        RepeatConfig(tangent_approach=2.0)
 
 
 @pytest.mark.parametrize('start', [(-8.0, 0.5, 0.5), (-8.0, -0.5, 0.0)])

@@ -135,6 +135,13 @@ class NavigatorConfig:
         ``arrival_threshold`` metres before a viewframe, and the robot, homing on the next one
         from there, cuts the taught path's bends. Viewframes without a stored position, and
         the circling and recovery rules, are not gated. False: no gate (the paper's simulation).
+    :param home_on_own_entries: while following, the homing vector towards a viewframe (and
+        the matched pairs handed to the controller) come from the matched entries measured at
+        that viewframe itself, adding the next most recently measured ones while fewer than
+        ``min_matches`` are kept (``goal_own_entries`` for every target; the similarity and
+        the coverage still count every entry). Entries shared from earlier viewframes point
+        to where they were measured: they bend the direction by up to tens of degrees near
+        the target. False: every matched entry (the paper's simulation).
     :param skip_margin: skip to a viewframe further along when its coverage (the mean
         Pseudo-Huber cost over *all* its entries, an entry unmatched within the homing gate
         costing as much as one at the gate) is below ``skip_margin`` times the target's, in
@@ -211,6 +218,7 @@ class NavigatorConfig:
     recover_window: int = 8
     skip_margin: float = 0.5
     advance_when_passed: bool = True
+    home_on_own_entries: bool = True
     localise_max_angle: float = math.radians(20.0)
     localise_min_fraction: float = 0.3
     localise_beam_width: int = 8
@@ -263,6 +271,8 @@ class NavigatorConfig:
                  f'lookahead must be an integer >= 0 [viewframes], got {self.lookahead}')
         _require(_is_real(self.skip_margin) and 0.0 < self.skip_margin <= 1.0,
                  f'skip_margin must be in (0, 1], got {self.skip_margin}')
+        _require(isinstance(self.home_on_own_entries, bool),
+                 f'home_on_own_entries must be True or False, got {self.home_on_own_entries!r}')
         _require(isinstance(self.advance_when_passed, bool),
                  f'advance_when_passed must be True or False, got {self.advance_when_passed!r}')
         _require(isinstance(self.goal_own_entries, bool),
@@ -374,6 +384,9 @@ class _Window:
     :param index: the entries prepared for gated matching.
     :param positions: for each index, the (U,) position of each row in its viewframe (-1 for a
         row not on its path).
+    :param ages: for each index, the (N_i,) age of each entry of its rebuilt viewframe: how
+        many viewframes before it the entry was measured (0: at the viewframe itself; a node's
+        entries were measured at the first viewframe of its subtree).
     """
 
     key: tuple[int, ...]
@@ -382,6 +395,7 @@ class _Window:
     columns: dict[int, np.ndarray]
     index: LandmarkIndex
     positions: dict[int, np.ndarray]
+    ages: dict[int, np.ndarray] = field(default_factory=dict)
 
 
 @dataclass(frozen=True, eq=False)
@@ -882,9 +896,10 @@ class Navigator:
         offsets: dict[int, int] = {}
         nodes: list[TreeNode] = []
         columns: dict[int, np.ndarray] = {}
+        ages: dict[int, np.ndarray] = {}
         total = 0
         for index in indices:
-            parts = []
+            parts, age = [], []
             for node in self._tree.path(index):
                 start = offsets.get(id(node))
                 if start is None:
@@ -892,7 +907,10 @@ class Navigator:
                     nodes.append(node)
                     total += len(node)
                 parts.append(np.arange(start, start + len(node), dtype=np.intp))
+                age.append(np.full(len(node), index - self._tree.leaf_range(node)[0],
+                                   dtype=np.intp))
             columns[index] = np.concatenate(parts)
+            ages[index] = np.concatenate(age)
         bearings = np.concatenate([node.bearings for node in nodes])
         descriptors = np.concatenate([node.descriptors for node in nodes])
         positions = {}
@@ -901,7 +919,7 @@ class Navigator:
             position[rows] = np.arange(rows.size)
             positions[index] = position
         window = _Window(key, bearings, descriptors, columns,
-                         LandmarkIndex(bearings, descriptors), positions)
+                         LandmarkIndex(bearings, descriptors), positions, ages)
         if len(self._windows) >= 4:      # the window moves slowly: keep a few
             self._windows.pop(next(iter(self._windows)))
         self._windows[key] = window
@@ -928,18 +946,28 @@ class Navigator:
             matches = mutual_nearest_pairs(query[on_path], position[on_path],
                                            distance[on_path], config.max_hamming)
             results.append(self._assess(index, window.bearings[columns[matches.reference]],
-                                        current.bearings[matches.query], columns.size))
+                                        current.bearings[matches.query], columns.size,
+                                        window.ages[index][matches.reference]))
         return results
 
     def _assess(self, index: int, stored: np.ndarray, seen: np.ndarray,
-                entries: int) -> _Evaluation:
-        """Return the evaluation of matched pairs (stored, seen) of a viewframe of ``entries``."""
+                entries: int, ages: np.ndarray | None = None) -> _Evaluation:
+        """Return the evaluation of matched pairs (stored, seen) of a viewframe of ``entries``.
+
+        :param ages: (M,) age of each pair's stored entry (see :class:`_Window`); with
+            ``home_on_own_entries`` the homing vector and the pairs handed on are the most
+            recently measured pairs only (None: all).
+        """
         config = self._config
         costs = pseudo_huber(np.linalg.norm(seen - stored, axis=1), config.huber_b)
         gate = math.pi if config.homing_max_angle is None else config.homing_max_angle
         ceiling = float(pseudo_huber(np.array(2.0 * math.sin(gate / 2.0)), config.huber_b))
         coverage = ((float(np.sum(costs)) + ceiling * (entries - costs.size)) / entries
                     if entries else math.inf)
+        if config.home_on_own_entries and ages is not None and \
+                ages.size > config.min_matches:
+            keep = ages <= np.sort(ages)[config.min_matches - 1]
+            stored, seen = stored[keep], seen[keep]
         return _Evaluation(index, costs.size, float(np.mean(costs)) if costs.size else math.inf,
                            secant_homing(stored, seen), coverage, entries, stored, seen)
 
