@@ -139,9 +139,10 @@ repeat:
     # Arrive at the target along the taught path: steer by the direction to it mirrored about the
     # path direction there (from the stored teach positions), in full while the two differ by at
     # most this, fading out up to twice it; a chord between sparse viewframes on a bend is not cut,
-    # a robot beside the path turns back onto it before the target. 0: straight at the target
-    # [deg]. (float, [0.0, 90.0], live)
-    tangent_approach_deg: 30.0
+    # a robot beside the path turns back onto it before the target; but it doubles the error of the
+    # direction to the target (off by default: issue 11 measured more excursions with 30). 0:
+    # straight at the target [deg]. (float, [0.0, 90.0], live)
+    tangent_approach_deg: 0.0
     # Publish geometry_msgs/TwistStamped (as Jazzy Nav2 does) instead of geometry_msgs/Twist.
     # (bool, read-only)
     stamped_cmd_vel: true

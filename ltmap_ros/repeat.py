@@ -112,8 +112,9 @@ class RepeatConfig:
         arc through the target, tangent to the path there, stays on it, so a chord between
         sparse viewframes on a bend is not cut and a robot beside the path turns back onto it
         before the target. The mirroring is applied in full while the two directions differ
-        by at most this angle, fading out up to twice it [rad], in [0, pi/2]; 0: steer
-        straight at the target.
+        by at most this angle, fading out up to twice it [rad], in [0, pi/2]; 0 (the default:
+        the mirroring doubles the error of the direction to the target, and at 30 deg more
+        start-offset runs of issue 11 left the path than without): steer straight at it.
     """
 
     drive: str = 'differential'
@@ -129,7 +130,7 @@ class RepeatConfig:
     epipolar_homing: bool = True
     epipolar_max_conditioning: float = 0.1
     path_blend: float = 0.0
-    tangent_approach: float = math.radians(30.0)
+    tangent_approach: float = 0.0
 
     def __post_init__(self) -> None:
         if self.drive not in DRIVES:
@@ -584,11 +585,13 @@ class RepeatParameters(CameraInputParameters):
         'between the two, along the taught path (0: at the target alone).', low=0.0,
         high=0.95)
     tangent_approach_deg: float = parameter(
-        30.0, 'Arrive at the target along the taught path: steer by the direction to it '
+        0.0, 'Arrive at the target along the taught path: steer by the direction to it '
         'mirrored about the path direction there (from the stored teach positions), in full '
         'while the two differ by at most this, fading out up to twice it; a chord between '
         'sparse viewframes on a bend is not cut, a robot beside the path turns back onto it '
-        'before the target. 0: straight at the target.', unit='deg', low=0.0, high=90.0)
+        'before the target; but it doubles the error of the direction to the target (off '
+        'by default: issue 11 measured more excursions with 30). 0: straight at the '
+        'target.', unit='deg', low=0.0, high=90.0)
     stamped_cmd_vel: bool = parameter(
         True, 'Publish geometry_msgs/TwistStamped (as Jazzy Nav2 does) instead of '
         'geometry_msgs/Twist.', runtime='never')
