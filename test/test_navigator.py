@@ -279,8 +279,31 @@ def test_step_reports_the_target_match(taught: Taught) -> None:
         assert result.matches >= config.min_matches
 
 
-def test_step_carries_the_matched_pairs_and_the_next_homing(taught: Taught) -> None:
+def test_homing_uses_the_targets_most_recently_measured_entries(taught: Taught) -> None:
     config = replace(NAV, arrival_threshold=1e-6, goal_threshold=1e-6, skip_margin=1e-6)
+    index = 5
+    view = taught.world.view(taught.places[index] + np.array([0.7, -0.4, 0.0]))
+    result = Navigator(taught.tree, config, start=index).step(view)
+    assert result.state == 'following' and result.target == index and result.pairs is not None
+    stored, seen = result.pairs
+    assert config.min_matches <= len(stored) < result.matches
+    np.testing.assert_allclose(result.homing, (seen - stored).mean(axis=0), atol=1e-12)
+    # the age of each entry of the viewframe: viewframes since it was measured
+    path = taught.tree.path(index)
+    ages = np.concatenate([np.full(len(node), index - taught.tree.leaf_range(node)[0])
+                           for node in path])
+    reference = taught.tree.viewframe(index)
+    matches = match_viewframes(view, reference, config.max_hamming, config.homing_max_angle)
+    matched = ages[matches.reference]
+    cutoff = np.sort(matched)[config.min_matches - 1]
+    kept = reference.bearings[matches.reference[matched <= cutoff]]
+    np.testing.assert_array_equal(np.sort(stored, axis=0), np.sort(kept, axis=0))
+    assert cutoff < matched.max()      # shared older entries were left out
+
+
+def test_step_carries_the_matched_pairs_and_the_next_homing(taught: Taught) -> None:
+    config = replace(NAV, arrival_threshold=1e-6, goal_threshold=1e-6, skip_margin=1e-6,
+                     home_on_own_entries=False)
     index = 5
     view = taught.world.view(taught.places[index] + np.array([0.7, -0.4, 0.0]))
     result = Navigator(taught.tree, config, start=index).step(view)

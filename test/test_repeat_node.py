@@ -212,12 +212,10 @@ def test_each_image_is_answered_at_once_by_a_command_carrying_its_stamp(
         assert (t.linear.x, t.linear.y, t.linear.z) == tuple(expected.linear)
         assert (t.angular.x, t.angular.y, t.angular.z) == tuple(expected.angular)
         if index >= 1:
-            # driven (moving or turning); the images are the taught ones, so the robot sits
-            # on its viewframes: since the map's bearings are quantised (format 2, < 0.0025
-            # deg) frame 1 of this route turns in place (angular 1.0, linear 0), frame 1
-            # drove forwards on the format 1 map
-            assert state['state'] == 'following' and (t.linear.x > 0.0 or
-                                                      abs(t.angular.z) > 0.0), (state, t)
+            # driven forwards; the images are the taught ones, so the robot sits on its
+            # viewframes, where the epipolar direction's sign is noise (on the format 2 map it
+            # turned frame 1 round in place): the steering keeps the secant vector's sign
+            assert state['state'] == 'following' and t.linear.x > 0.0, (state, t)
         # ~/state: the images processed, and (node clock) the wait from the stamp to the
         # start of processing; the clock stood still while processing
         assert state['processed'] == index + 1
@@ -352,7 +350,8 @@ def test_node_parameters_are_the_repeat_table() -> None:
     assert {name for name, spec in by_name.items() if spec.runtime == 'live'} == {
         'max_linear_speed', 'max_angular_speed', 'heading_gain', 'turn_in_place_angle_deg',
         'allow_backwards', 'approach_speed_fraction', 'homing_smoothing', 'image_timeout',
-        'autostart', 'epipolar_homing', 'epipolar_max_conditioning', 'path_blend'}
+        'autostart', 'epipolar_homing', 'epipolar_max_conditioning', 'path_blend',
+        'tangent_approach_deg'}
     assert by_name['nav_max_hamming'].runtime == by_name['direction'].runtime == 'restart'
 
 

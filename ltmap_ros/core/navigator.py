@@ -371,6 +371,7 @@ class _Evaluation:
     entries: int = 0
     stored: np.ndarray | None = None
     seen: np.ndarray | None = None
+    whole: tuple[np.ndarray, np.ndarray] | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -964,12 +965,13 @@ class Navigator:
         ceiling = float(pseudo_huber(np.array(2.0 * math.sin(gate / 2.0)), config.huber_b))
         coverage = ((float(np.sum(costs)) + ceiling * (entries - costs.size)) / entries
                     if entries else math.inf)
+        whole = (stored, seen)
         if config.home_on_own_entries and ages is not None and \
                 ages.size > config.min_matches:
             keep = ages <= np.sort(ages)[config.min_matches - 1]
             stored, seen = stored[keep], seen[keep]
         return _Evaluation(index, costs.size, float(np.mean(costs)) if costs.size else math.inf,
-                           secant_homing(stored, seen), coverage, entries, stored, seen)
+                           secant_homing(stored, seen), coverage, entries, stored, seen, whole)
 
     def _below(self, evaluation: _Evaluation, threshold: float) -> bool:
         """Return whether the similarity is below ``threshold`` with enough entries matched."""
@@ -1147,7 +1149,8 @@ class Navigator:
     def _passed(self, evaluation: _Evaluation) -> bool:
         """Return whether the robot may leave the target of ``evaluation`` behind.
 
-        See ``advance_when_passed``: True when the gate is off, the robot is at the target
+        See ``advance_when_passed`` (judged on every matched pair, not only the target's own
+        entries): True when the gate is off, the robot is at the target
         (similarity below ``goal_threshold``: the direction to it is noise there), the path
         direction there is unknown, or the direction to the target points no longer forwards
         along it.
@@ -1158,8 +1161,9 @@ class Navigator:
         along = self._path_direction(evaluation.index)
         if along is None:
             return True
-        direction = evaluation.homing
-        translation = translation_homing(evaluation.stored, evaluation.seen, planar=True)
+        stored, seen = evaluation.whole or (evaluation.stored, evaluation.seen)
+        direction = secant_homing(stored, seen)
+        translation = translation_homing(stored, seen, planar=True)
         if translation.conditioning <= _PASSED_CONDITIONING:
             direction = translation.direction
         planar = np.asarray(direction, dtype=np.float64)[:2]
