@@ -146,6 +146,13 @@ repeat:
     # Weight of the direction to the viewframe after the target: the robot aims between the two,
     # along the taught path (0: at the target alone). (float, [0.0, 0.95], live)
     path_blend: 0.0
+    # Arrive at the target along the taught path: steer by the direction to it mirrored about the
+    # path direction there (from the stored teach positions), in full while the two differ by at
+    # most this, fading out up to twice it; a chord between sparse viewframes on a bend is not cut,
+    # a robot beside the path turns back onto it before the target; but it doubles the error of the
+    # direction to the target (off by default: issue 11 measured more excursions with 30). 0:
+    # straight at the target [deg]. (float, [0.0, 90.0], live)
+    tangent_approach_deg: 0.0
     # Publish geometry_msgs/TwistStamped (as Jazzy Nav2 does) instead of geometry_msgs/Twist.
     # (bool, read-only)
     stamped_cmd_vel: true
@@ -220,6 +227,16 @@ repeat:
     # the goal excepted; not counted in nav_lookahead). On in the paper's simulation, where a level
     # cut leaves some with 3-4 entries; off here. (bool, restart)
     nav_skip_sparse: false
+    # Navigator: leave an intermediate target for the next viewframe (by nav_arrival_threshold or
+    # by skipping ahead) only once the robot has passed it: the direction to it no longer points
+    # forwards along the taught path there (from the viewframes' stored teach positions). Where the
+    # landmarks are far the similarity drops below the threshold metres early and the robot would
+    # cut the bends. (bool, restart)
+    nav_advance_when_passed: true
+    # Navigator: home on the matched entries measured at the target viewframe itself (the next most
+    # recent ones added while fewer than nav_min_matches), not on entries shared from earlier
+    # viewframes, which point to where they were measured. (bool, restart)
+    nav_home_on_own_entries: true
     # Navigator: after this many consecutive frames in which no viewframe near the target has
     # nav_relocalise_fraction of its landmarks matched (the robot was moved, or is far off the
     # route), localise again; no motion until it knows. Stamped images count nav_relocalise_seconds

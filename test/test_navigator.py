@@ -235,6 +235,29 @@ def test_skip_ahead_when_a_later_viewframe_matches_better(taught: Taught) -> Non
     assert Navigator(taught.tree, config, start=0).step(view).target == 0
 
 
+def test_a_target_is_left_only_once_passed() -> None:
+    # A tree gate so tight that a viewframe's entries are (nearly all) its own: entries shared
+    # from earlier viewframes would pull the homing vector back to where they were measured.
+    taught = teach(BearingWorld(seed=1), L_ROUTE,
+                   config=replace(TREE, max_angle=math.radians(0.5)))
+    taught.world.rng = np.random.default_rng(5)
+    # A threshold every viewframe is "reached" by: without the gate the robot, 1.5 units short
+    # of viewframe 4 on the first leg, would home on the goal at once (cutting the corner).
+    loose = replace(NAV, arrival_threshold=1.0, lookahead=0)
+    place = taught.places[4]
+    before, after = place - np.array([1.5, 0.0, 0.0]), place + np.array([1.5, 0.0, 0.0])
+    ungated = Navigator(taught.tree, replace(loose, advance_when_passed=False), start=4)
+    assert ungated.step(taught.world.view(before)).target == len(taught.tree) - 1
+    waiting = Navigator(taught.tree, loose, start=4).step(taught.world.view(before))
+    assert waiting.state == 'following' and waiting.target == 4
+    # the step carries the taught path's direction at the target (+x on the first leg)
+    np.testing.assert_allclose(waiting.path_direction, [1.0, 0.0, 0.0], atol=1e-9)
+    assert Navigator(taught.tree, loose, start=4).step(taught.world.view(after)).target > 4
+    # standing on the target (similarity below goal_threshold) counts as passed
+    at = replace(loose, goal_threshold=1.0)
+    assert Navigator(taught.tree, at, start=4).step(taught.world.view(before)).target > 4
+
+
 def test_step_reports_the_target_match(taught: Taught) -> None:
     # The joint window matching gives exactly what matching the rebuilt viewframe gives.
     config = replace(NAV, arrival_threshold=1e-6, goal_threshold=1e-6, skip_margin=1e-6)
@@ -256,8 +279,31 @@ def test_step_reports_the_target_match(taught: Taught) -> None:
         assert result.matches >= config.min_matches
 
 
-def test_step_carries_the_matched_pairs_and_the_next_homing(taught: Taught) -> None:
+def test_homing_uses_the_targets_most_recently_measured_entries(taught: Taught) -> None:
     config = replace(NAV, arrival_threshold=1e-6, goal_threshold=1e-6, skip_margin=1e-6)
+    index = 5
+    view = taught.world.view(taught.places[index] + np.array([0.7, -0.4, 0.0]))
+    result = Navigator(taught.tree, config, start=index).step(view)
+    assert result.state == 'following' and result.target == index and result.pairs is not None
+    stored, seen = result.pairs
+    assert config.min_matches <= len(stored) < result.matches
+    np.testing.assert_allclose(result.homing, (seen - stored).mean(axis=0), atol=1e-12)
+    # the age of each entry of the viewframe: viewframes since it was measured
+    path = taught.tree.path(index)
+    ages = np.concatenate([np.full(len(node), index - taught.tree.leaf_range(node)[0])
+                           for node in path])
+    reference = taught.tree.viewframe(index)
+    matches = match_viewframes(view, reference, config.max_hamming, config.homing_max_angle)
+    matched = ages[matches.reference]
+    cutoff = np.sort(matched)[config.min_matches - 1]
+    kept = reference.bearings[matches.reference[matched <= cutoff]]
+    np.testing.assert_array_equal(np.sort(stored, axis=0), np.sort(kept, axis=0))
+    assert cutoff < matched.max()      # shared older entries were left out
+
+
+def test_step_carries_the_matched_pairs_and_the_next_homing(taught: Taught) -> None:
+    config = replace(NAV, arrival_threshold=1e-6, goal_threshold=1e-6, skip_margin=1e-6,
+                     home_on_own_entries=False)
     index = 5
     view = taught.world.view(taught.places[index] + np.array([0.7, -0.4, 0.0]))
     result = Navigator(taught.tree, config, start=index).step(view)

@@ -126,7 +126,7 @@ def test_repeat_sim_command_writes_json_and_png(small_world, tmp_path):
     assert summary['arrived'] and summary['goal_error_m'] <= 0.5
     assert set(summary) >= {'arrived', 'goal_error_m', 'mean_path_deviation_m', 'frames',
                             'lost_frames', 'lateral_rms_m', 'lateral_max_m', 'lateral_p95_m',
-                            'recovered_after_m'}
+                            'recovered_after_m', 'first_recovered_m'}
     assert out_png.stat().st_size > 10000
     tree = LandmarkTree.load(small_world['map'])
     stats = tree.stats()
@@ -205,6 +205,16 @@ def test_lateral_error_is_the_distance_to_the_taught_polyline():
     assert LateralError.of(route, np.column_stack([x, np.zeros_like(x)])).recovered_after() == 0.0
     drifting = np.column_stack([x, 0.02 * x])         # leaves the path for good
     assert LateralError.of(route, drifting).recovered_after(0.15) is None
+    # the first return into the band; on the path from the start: 0
+    assert lateral.first_recovered(0.15) == pytest.approx(recovered)
+    assert LateralError.of(route, drifting).first_recovered(0.15) == 0.0
+    assert LateralError.of(route, np.array([[0.0, 1.0], [1.0, 1.0]])).first_recovered() is None
+    # back in the band at x = 2.8 m, out again from x = 6 m to 8 m, back from x = 8 m on
+    excursion = np.where((x > 6.0) & (x < 8.0), 0.3, y)
+    wandering = LateralError.of(route, np.column_stack([x, excursion]))
+    assert wandering.first_recovered(0.15) == pytest.approx(recovered)
+    assert wandering.recovered_after(0.15) == pytest.approx(
+        float(wandering.travelled[np.flatnonzero(x >= 8.0)[0]]))
     # beyond the end of the taught path: the distance to its end point
     assert LateralError.of(route, np.array([[23.0, 4.0]])).errors[0] == pytest.approx(5.0)
 
@@ -497,14 +507,16 @@ def fresh_renderer(small_world):
 def test_non_real_time_run_is_unchanged(small_world):
     # Recorded with the code before real time existed (main at 5de8d71): the same paths. The
     # map is the format 1 copy: format 2 quantises bearings (< 0.0025 deg), and that alone
-    # moves a closed-loop path (by 2 frames here).
+    # moves a closed-loop path (by 2 frames here). The advance gate and homing on the
+    # target's own entries (issue 11) are switched off: they change the path on purpose.
     import hashlib
 
     for reverse, frames, digest in (
             (False, 95, '72640f50b1c7d1860946bc1006dc6e41e49f891cd5e85a7b202e681e423039d2'),
             (True, 107, '7b50ec6a430fe975494e754a883874b81ffd632e05f96b2bc7833100911d5554')):
         result, _ = run_once(dict(small_world, renderer=fresh_renderer(small_world),
-                                  map=small_world['map_v1']), reverse)
+                                  map=small_world['map_v1']), reverse,
+                             nav_advance_when_passed=False, nav_home_on_own_entries=False)
         assert result.frames == frames and result.state == 'arrived'
         assert hashlib.sha256(np.round(result.path, 9).tobytes()).hexdigest() == digest
 

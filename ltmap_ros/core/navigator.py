@@ -15,7 +15,8 @@ import numpy as np
 
 from ltmap_ros.core.angles import yaw_rotation
 from ltmap_ros.core.errors import ConfigError, NavigationError
-from ltmap_ros.core.homing import estimate_rotation, pseudo_huber, RotationConfig, secant_homing
+from ltmap_ros.core.homing import (estimate_rotation, pseudo_huber, RotationConfig,
+                                   secant_homing, translation_homing)
 from ltmap_ros.core.matching import (gated_pairs, hamming_distances, LandmarkIndex,
                                      match_indexed, mutual_nearest_pairs)
 from ltmap_ros.core.tree import LandmarkTree, TreeNode
@@ -38,6 +39,10 @@ _HEADING_PEAKS = 3
 _HEADING_SEPARATION = math.radians(20.0)
 #: The heading found is refined by a robust yaw fit on the localised viewframe's matches.
 _HEADING_REFINE = RotationConfig(inlier_angle=math.radians(3.0), iterations=200)
+#: ``advance_when_passed`` judges the direction to the target by the epipolar constraint of
+#: its matched pairs while its conditioning is at most this (the repeat controller's default
+#: ``epipolar_max_conditioning``), else by the secant homing vector.
+_PASSED_CONDITIONING = 0.1
 
 IDLE = 'idle'
 LOCALISING = 'localising'
@@ -127,6 +132,23 @@ class NavigatorConfig:
         level-pruned map has them: the cut leaves a viewframe whose subtree was cut just below
         it with the few entries of its upper nodes (3-4 of 500 in the paper's simulation at
         level 3). False (the camera robot's default): every viewframe is a target in turn.
+    :param advance_when_passed: an intermediate target is left for the next viewframe by the
+        arrival threshold or by skipping ahead only once the robot has passed it: the
+        direction to it (epipolar, as the controller steers, or the secant vector) points no
+        longer forwards along the taught path there (the direction from the viewframe before
+        it to the one after it, from the viewframes' stored teach positions, in the map
+        frame), or the robot is at it (similarity below ``goal_threshold``, where that
+        direction is noise). Where the landmarks are far the similarity drops below
+        ``arrival_threshold`` metres before a viewframe, and the robot, homing on the next one
+        from there, cuts the taught path's bends. Viewframes without a stored position, and
+        the circling and recovery rules, are not gated. False: no gate (the paper's simulation).
+    :param home_on_own_entries: while following, the homing vector towards a viewframe (and
+        the matched pairs handed to the controller) come from the matched entries measured at
+        that viewframe itself, adding the next most recently measured ones while fewer than
+        ``min_matches`` are kept (``goal_own_entries`` for every target; the similarity and
+        the coverage still count every entry). Entries shared from earlier viewframes point
+        to where they were measured: they bend the direction by up to tens of degrees near
+        the target. False: every matched entry (the paper's simulation).
     :param skip_margin: skip to a viewframe further along when its coverage (the mean
         Pseudo-Huber cost over *all* its entries, an entry unmatched within the homing gate
         costing as much as one at the gate) is below ``skip_margin`` times the target's, in
@@ -216,6 +238,8 @@ class NavigatorConfig:
     recover_patience: int = 30
     recover_window: int = 8
     skip_margin: float = 0.5
+    advance_when_passed: bool = True
+    home_on_own_entries: bool = True
     localise_max_angle: float = math.radians(20.0)
     localise_min_fraction: float = 0.3
     localise_beam_width: int = 8
@@ -271,6 +295,10 @@ class NavigatorConfig:
                  f'skip_sparse must be a bool, got {self.skip_sparse!r}')
         _require(_is_real(self.skip_margin) and 0.0 < self.skip_margin <= 1.0,
                  f'skip_margin must be in (0, 1], got {self.skip_margin}')
+        _require(isinstance(self.home_on_own_entries, bool),
+                 f'home_on_own_entries must be True or False, got {self.home_on_own_entries!r}')
+        _require(isinstance(self.advance_when_passed, bool),
+                 f'advance_when_passed must be True or False, got {self.advance_when_passed!r}')
         _require(isinstance(self.goal_own_entries, bool),
                  f'goal_own_entries must be True or False, got {self.goal_own_entries!r}')
         _require(isinstance(self.goal_stall_needs_circling, bool),
@@ -327,6 +355,10 @@ class NavigationStep:
     :param pairs: the matched bearings ``(stored, seen)``, two (M, 3) arrays in the map frame,
         that ``homing`` was computed from (None when not following or nothing to home on).
     :param next_pairs: the same for ``next_homing`` (None when it is zeros).
+    :param path_direction: (3,) unit direction of travel along the taught path at the target
+        (map frame; from the stored teach positions of the viewframes before and after it,
+        ``z`` = 0), for a controller that arrives at the target along the path; zeros when
+        unknown or not following.
     :param heading_correction: [rad] non-zero on the frame a localisation found the views
         turned against the map (``localise_heading``): this frame was used turned by it
         (``Rz(heading_correction) @ bearing``, so ``homing`` and ``pairs`` are in the map
@@ -344,6 +376,7 @@ class NavigationStep:
     pairs: tuple[np.ndarray, np.ndarray] | None = None
     next_pairs: tuple[np.ndarray, np.ndarray] | None = None
     heading_correction: float = 0.0
+    path_direction: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
 @dataclass(frozen=True, eq=False)
@@ -365,6 +398,7 @@ class _Evaluation:
     entries: int = 0
     stored: np.ndarray | None = None
     seen: np.ndarray | None = None
+    whole: tuple[np.ndarray, np.ndarray] | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -378,6 +412,9 @@ class _Window:
     :param index: the entries prepared for gated matching.
     :param positions: for each index, the (U,) position of each row in its viewframe (-1 for a
         row not on its path).
+    :param ages: for each index, the (N_i,) age of each entry of its rebuilt viewframe: how
+        many viewframes before it the entry was measured (0: at the viewframe itself; a node's
+        entries were measured at the first viewframe of its subtree).
     """
 
     key: tuple[int, ...]
@@ -386,6 +423,7 @@ class _Window:
     columns: dict[int, np.ndarray]
     index: LandmarkIndex
     positions: dict[int, np.ndarray]
+    ages: dict[int, np.ndarray] = field(default_factory=dict)
 
 
 @dataclass(frozen=True, eq=False)
@@ -510,6 +548,9 @@ class Navigator:
         self._last_similarity = math.inf
         self._leaf_of = {id(leaf): i for i, leaf in enumerate(tree.leaves())}
         self._path_entries: dict[int, int] = {}
+        self._positions = [None if leaf.position is None else
+                           np.asarray(leaf.position, dtype=np.float64)[:2]
+                           for leaf in tree.leaves()]
 
     def _check_index(self, index: int, name: str) -> int:
         if not _is_int(index) or not 0 <= index < self._count:
@@ -910,9 +951,10 @@ class Navigator:
         offsets: dict[int, int] = {}
         nodes: list[TreeNode] = []
         columns: dict[int, np.ndarray] = {}
+        ages: dict[int, np.ndarray] = {}
         total = 0
         for index in indices:
-            parts = []
+            parts, age = [], []
             for node in self._tree.path(index):
                 start = offsets.get(id(node))
                 if start is None:
@@ -920,7 +962,10 @@ class Navigator:
                     nodes.append(node)
                     total += len(node)
                 parts.append(np.arange(start, start + len(node), dtype=np.intp))
+                age.append(np.full(len(node), index - self._tree.leaf_range(node)[0],
+                                   dtype=np.intp))
             columns[index] = np.concatenate(parts)
+            ages[index] = np.concatenate(age)
         bearings = np.concatenate([node.bearings for node in nodes])
         descriptors = np.concatenate([node.descriptors for node in nodes])
         positions = {}
@@ -929,7 +974,7 @@ class Navigator:
             position[rows] = np.arange(rows.size)
             positions[index] = position
         window = _Window(key, bearings, descriptors, columns,
-                         LandmarkIndex(bearings, descriptors), positions)
+                         LandmarkIndex(bearings, descriptors), positions, ages)
         if len(self._windows) >= 4:      # the window moves slowly: keep a few
             self._windows.pop(next(iter(self._windows)))
         self._windows[key] = window
@@ -956,20 +1001,31 @@ class Navigator:
             matches = mutual_nearest_pairs(query[on_path], position[on_path],
                                            distance[on_path], config.max_hamming)
             results.append(self._assess(index, window.bearings[columns[matches.reference]],
-                                        current.bearings[matches.query], columns.size))
+                                        current.bearings[matches.query], columns.size,
+                                        window.ages[index][matches.reference]))
         return results
 
     def _assess(self, index: int, stored: np.ndarray, seen: np.ndarray,
-                entries: int) -> _Evaluation:
-        """Return the evaluation of matched pairs (stored, seen) of a viewframe of ``entries``."""
+                entries: int, ages: np.ndarray | None = None) -> _Evaluation:
+        """Return the evaluation of matched pairs (stored, seen) of a viewframe of ``entries``.
+
+        :param ages: (M,) age of each pair's stored entry (see :class:`_Window`); with
+            ``home_on_own_entries`` the homing vector and the pairs handed on are the most
+            recently measured pairs only (None: all).
+        """
         config = self._config
         costs = pseudo_huber(np.linalg.norm(seen - stored, axis=1), config.huber_b)
         gate = math.pi if config.homing_max_angle is None else config.homing_max_angle
         ceiling = float(pseudo_huber(np.array(2.0 * math.sin(gate / 2.0)), config.huber_b))
         coverage = ((float(np.sum(costs)) + ceiling * (entries - costs.size)) / entries
                     if entries else math.inf)
+        whole = (stored, seen)
+        if config.home_on_own_entries and ages is not None and \
+                ages.size > config.min_matches:
+            keep = ages <= np.sort(ages)[config.min_matches - 1]
+            stored, seen = stored[keep], seen[keep]
         return _Evaluation(index, costs.size, float(np.mean(costs)) if costs.size else math.inf,
-                           secant_homing(stored, seen), coverage, entries, stored, seen)
+                           secant_homing(stored, seen), coverage, entries, stored, seen, whole)
 
     def _below(self, evaluation: _Evaluation, threshold: float) -> bool:
         """Return whether the similarity is below ``threshold`` with enough entries matched."""
@@ -1149,13 +1205,15 @@ class Navigator:
         ahead = [e for e in good if self._beyond(e.index, target.index)]
         if ahead:
             best = min(ahead, key=lambda e: e.coverage)
-            if target.matches < config.min_matches or \
-                    best.coverage < config.skip_margin * target.coverage:
+            if target.matches < config.min_matches or (
+                    best.coverage < config.skip_margin * target.coverage and
+                    self._passed(target)):
                 target = best
         if config.recover_patience and self._stall_frames >= config.recover_patience:
             target = self._recover(target, evaluate)
         # Advance past targets already reached by threshold.
-        while target.index != self._goal and self._below(target, config.arrival_threshold):
+        while target.index != self._goal and self._below(target, config.arrival_threshold) \
+                and self._passed(target):
             target = evaluate(self._after(target.index))
         self._set_target(target.index)
         if self._target != self._goal:
@@ -1186,13 +1244,64 @@ class Navigator:
             return self._stamp - self._stray_since >= config.relocalise_seconds - 1e-6
         return self._stray_frames >= config.relocalise_frames
 
+    def _path_direction(self, index: int) -> np.ndarray | None:
+        """Return the (2,) unit direction of travel along the taught path at viewframe ``index``.
+
+        From the stored position of the viewframe before it to that of the one after it (in
+        the direction of travel; the viewframe itself stands in at the ends of the route).
+        None when a position is unknown or the two coincide.
+        """
+        last = self._count - 1
+        before = self._positions[min(max(index - self._direction, 0), last)]
+        after = self._positions[min(max(index + self._direction, 0), last)]
+        if before is None or after is None:
+            return None
+        step = after - before
+        norm = float(np.linalg.norm(step))
+        return step / norm if norm > 1e-9 else None
+
+    def _passed(self, evaluation: _Evaluation) -> bool:
+        """Return whether the robot may leave the target of ``evaluation`` behind.
+
+        See ``advance_when_passed`` (judged on every matched pair, not only the target's own
+        entries): True when the gate is off, the robot is at the target
+        (similarity below ``goal_threshold``: the direction to it is noise there), the path
+        direction there is unknown, or the direction to the target points no longer forwards
+        along it.
+        """
+        if not self._config.advance_when_passed or evaluation.stored is None or \
+                evaluation.seen is None or self._below(evaluation, self._config.goal_threshold):
+            return True
+        along = self._path_direction(evaluation.index)
+        if along is None:
+            return True
+        stored, seen = evaluation.whole or (evaluation.stored, evaluation.seen)
+        direction = secant_homing(stored, seen)
+        translation = translation_homing(stored, seen, planar=True)
+        if translation.conditioning <= _PASSED_CONDITIONING:
+            direction = translation.direction
+        planar = np.asarray(direction, dtype=np.float64)[:2]
+        norm = float(np.linalg.norm(planar))
+        return norm <= 1e-12 or float(planar @ along) / norm <= 0.0
+
     def _with_next(self, result: NavigationStep, evaluated: dict[int, _Evaluation],
                    homed: _Evaluation) -> NavigationStep:
         """Return ``result`` with the matched pairs and the homing vector to the next viewframe.
 
         ``homed`` is the evaluation ``result.homing`` came from. Only from what this frame
-        already evaluated (no extra matching); see :attr:`NavigationStep.next_homing`.
+        already evaluated (no extra matching); see :attr:`NavigationStep.next_homing`. The
+        step also carries the taught path's direction at the target
+        (:attr:`NavigationStep.path_direction`).
         """
+        step = self._with_next_homing(result, evaluated, homed)
+        along = self._path_direction(self._target) if step.state == FOLLOWING else None
+        if along is None:
+            return step
+        return dataclasses.replace(step, path_direction=np.array([along[0], along[1], 0.0]))
+
+    def _with_next_homing(self, result: NavigationStep, evaluated: dict[int, _Evaluation],
+                          homed: _Evaluation) -> NavigationStep:
+        """Return ``result`` with the matched pairs and the next viewframe's homing vector."""
         if result.state != FOLLOWING or not np.any(result.homing) or homed.stored is None or \
                 homed.seen is None:
             return result
