@@ -616,8 +616,12 @@ def _kidnapped(rate: float | None, config: NavigatorConfig, turn: float = 0.0,
     return navigator, counts, taught
 
 
-# the lost rule (max_weak_frames, in frames) must not end the run before 0.4 s at 10 Hz
-STRAY = replace(NAV, relocalise_continuity=0.0, max_weak_frames=20)
+# the lost rule (max_weak_frames, in frames) must not end the run before 0.4 s at 10 Hz; the
+# path-following gates of issue 11 off, so the stray run starts on the first kidnapped frame (with
+# them on, this bearing world's first two kidnapped frames still pass as steady: the rule under
+# test is the timing of the stray run, not when it starts)
+STRAY = replace(NAV, relocalise_continuity=0.0, max_weak_frames=20, advance_when_passed=False,
+                home_on_own_entries=False)
 
 
 @pytest.mark.parametrize('rate', [2.5, 10.0, 4.0])
