@@ -617,9 +617,10 @@ def _kidnapped(rate: float | None, config: NavigatorConfig, turn: float = 0.0,
 
 
 # the lost rule (max_weak_frames, in frames) must not end the run before 0.4 s at 10 Hz; the
-# path-following gates of issue 11 off, so the stray run starts on the first kidnapped frame (with
-# them on, this bearing world's first two kidnapped frames still pass as steady: the rule under
-# test is the timing of the stray run, not when it starts)
+# path-following gates of issue 11 off: with them on the robot is kidnapped while its target is
+# still viewframe 1 (the gate holds it there), and from there two of the kidnapped frames match no
+# window viewframe with min_matches, weak frames the stray rule does not count, so it fires two
+# frames later at 2.5 Hz; the rule under test is the timing of the stray run
 STRAY = replace(NAV, relocalise_continuity=0.0, max_weak_frames=20, advance_when_passed=False,
                 home_on_own_entries=False)
 
