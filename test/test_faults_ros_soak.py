@@ -63,6 +63,16 @@ def test_teaching_a_bag_with_bad_messages_gives_the_clean_map_and_counts_them(
                 return state['images'] == bags['readable_images'] and state['waiting'] <= 1
             last = states.wait_until(all_counted, DEADLINE_S)
             assert last is not None, (states.last(), teach.output(), replay.output())
+
+            def stamps_counted(msg: DiagnosticArray) -> bool:
+                return any(status.name == 'teach: teaching' and
+                           stamp_counts({kv.key: kv.value for kv in status.values}) ==
+                           injected.stamp_faults for status in msg.status)
+            # /diagnostics comes at its own period: wait for it (on a loaded machine the first
+            # one can come after ~/state has counted every image)
+            counted = diagnostics.wait_until(stamps_counted, DEADLINE_S)
+            assert counted is not None, (diagnostic_values(diagnostics, 'teach: teaching'),
+                                         teach.output())
             replay.stop()
             assert teach.stop() == 0, teach.output()
         values = diagnostic_values(diagnostics, 'teach: teaching')
