@@ -153,6 +153,11 @@ repeat:
     # direction to the target (off by default: issue 11 measured more excursions with 30). 0:
     # straight at the target [deg]. (float, [0.0, 90.0], live)
     tangent_approach_deg: 0.0
+    # Near the target, where the similarity to it is below this, steer along the taught path
+    # direction there (from the stored teach positions) instead of the direction to the target,
+    # which is noise within about 1 m of it (issue 11: off by 10-55 deg for a few frames). 0: off,
+    # always towards the target. (float, [0.0, 1.0], live)
+    near_path_similarity: 0.0
     # Publish geometry_msgs/TwistStamped (as Jazzy Nav2 does) instead of geometry_msgs/Twist.
     # (bool, read-only)
     stamped_cmd_vel: true

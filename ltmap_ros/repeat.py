@@ -115,6 +115,12 @@ class RepeatConfig:
         by at most this angle, fading out up to twice it [rad], in [0, pi/2]; 0 (the default:
         the mirroring doubles the error of the direction to the target, and at 30 deg more
         start-offset runs of issue 11 left the path than without): steer straight at it.
+    :param near_path_similarity: near the target, where the similarity to it is below this
+        (dimensionless, >= 0), steer along the taught path direction there (the navigator's
+        :attr:`~ltmap_ros.core.navigator.NavigationStep.path_direction`, when known) instead
+        of the direction to the target, which is noise within about 1 m of it (issue 11
+        target 2: 10-55 deg off for a few frames, leaning to the robot's own heading).
+        0 (the default): off, always towards the target.
     """
 
     drive: str = 'differential'
@@ -131,6 +137,7 @@ class RepeatConfig:
     epipolar_max_conditioning: float = 0.1
     path_blend: float = 0.0
     tangent_approach: float = 0.0
+    near_path_similarity: float = 0.0
 
     def __post_init__(self) -> None:
         if self.drive not in DRIVES:
@@ -155,6 +162,9 @@ class RepeatConfig:
         if not 0.0 <= self.tangent_approach <= math.pi / 2:
             raise ConfigError(f'tangent_approach is {self.tangent_approach}; allowed '
                               '[0, pi/2] rad')
+        if not (math.isfinite(self.near_path_similarity) and self.near_path_similarity >= 0.0):
+            raise ConfigError(f'near_path_similarity is {self.near_path_similarity}; allowed '
+                              'a finite number >= 0')
 
 
 def velocity_command(homing_base: np.ndarray, config: RepeatConfig,
@@ -461,7 +471,18 @@ class RepeatController:
 
     # -- helpers ------------------------------------------------------------------------------
     def _steer(self, homing_map: np.ndarray, step: Any) -> np.ndarray:
-        """Return the unit steering direction (map frame): target, blended with the next one."""
+        """Return the unit steering direction (map frame): target, blended with the next one.
+
+        Near the target (``near_path_similarity``), the taught path direction there instead.
+        """
+        along = getattr(step, 'path_direction', None)
+        threshold = self.config.near_path_similarity
+        if threshold > 0.0 and along is not None and \
+                float(getattr(step, 'similarity', math.inf)) < threshold:
+            planar = np.asarray(along, dtype=np.float64).reshape(3)
+            norm = float(np.linalg.norm(planar))
+            if norm > 1e-9:
+                return planar / norm
         direction = steering_direction(homing_map, getattr(step, 'pairs', None), self.config)
         following = np.asarray(getattr(step, 'next_homing', np.zeros(3)),
                                dtype=np.float64).reshape(3)
@@ -473,7 +494,6 @@ class RepeatController:
             norm = float(np.linalg.norm(blended))
             if norm > 1e-9:
                 direction = blended / norm
-        along = getattr(step, 'path_direction', None)
         if along is not None and np.any(direction):
             direction = tangent_direction(direction, along, self.config.tangent_approach)
         return direction
@@ -605,6 +625,12 @@ class RepeatParameters(CameraInputParameters):
         'before the target; but it doubles the error of the direction to the target (off '
         'by default: issue 11 measured more excursions with 30). 0: straight at the '
         'target.', unit='deg', low=0.0, high=90.0)
+    near_path_similarity: float = parameter(
+        0.0, 'Near the target, where the similarity to it is below this, steer along the '
+        'taught path direction there (from the stored teach positions) instead of the '
+        'direction to the target, which is noise within about 1 m of it (issue 11: off by '
+        '10-55 deg for a few frames). 0: off, always towards the target.', low=0.0,
+        high=1.0)
     stamped_cmd_vel: bool = parameter(
         True, 'Publish geometry_msgs/TwistStamped (as Jazzy Nav2 does) instead of '
         'geometry_msgs/Twist.', runtime='never')
@@ -783,7 +809,8 @@ class RepeatParameters(CameraInputParameters):
                             epipolar_homing=self.epipolar_homing,
                             epipolar_max_conditioning=self.epipolar_max_conditioning,
                             path_blend=self.path_blend,
-                            tangent_approach=math.radians(self.tangent_approach_deg))
+                            tangent_approach=math.radians(self.tangent_approach_deg),
+                            near_path_similarity=self.near_path_similarity)
 
     def load_map(self, path: str | None = None) -> Any:
         """Return the map at ``path``, pruned by ``prune_level`` and ``max_entries``.

@@ -6,6 +6,7 @@ import json
 import math
 from pathlib import Path
 import sys
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -188,6 +189,32 @@ def test_tangent_direction_keeps_the_robot_on_the_arc_into_the_target():
                                heading(10.0))
     with pytest.raises(ConfigError):
         RepeatConfig(tangent_approach=2.0)
+
+
+def test_near_the_target_the_robot_steers_along_the_taught_path(route):
+    # the direction to the target 50 deg off the path (+x), as within 1 m of a viewframe
+    homing = 2.0 * np.array([math.cos(math.radians(50.0)), math.sin(math.radians(50.0)), 0.0])
+    along = np.array([1.0, 0.0, 0.0])
+
+    def steered(config: RepeatConfig, similarity: float, path: np.ndarray = along) -> np.ndarray:
+        controller = RepeatController(route, NAV, config)
+        step = SimpleNamespace(similarity=similarity, path_direction=path, pairs=None,
+                               next_homing=np.zeros(3), next_pairs=None)
+        return controller._steer(homing, step)
+
+    toward = homing / np.linalg.norm(homing)
+    near = RepeatConfig(near_path_similarity=0.0015)
+    np.testing.assert_allclose(steered(near, 0.001), along, atol=1e-12)
+    # farther from the target (similarity above the threshold): towards the target
+    np.testing.assert_allclose(steered(near, 0.002), toward, atol=1e-12)
+    # the path direction unknown: towards the target
+    np.testing.assert_allclose(steered(near, 0.001, np.zeros(3)), toward, atol=1e-12)
+    # off by default: towards the target however near
+    assert RepeatConfig().near_path_similarity == 0.0
+    np.testing.assert_allclose(steered(RepeatConfig(), 0.0001), toward, atol=1e-12)
+    assert RepeatParameters(near_path_similarity=0.0015).repeat_config() == near
+    with pytest.raises(ConfigError):
+        RepeatConfig(near_path_similarity=-0.1)
 
 
 @pytest.mark.parametrize('start', [(-8.0, 0.5, 0.5), (-8.0, -0.5, 0.0)])
