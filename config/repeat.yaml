@@ -158,6 +158,11 @@ repeat:
     # which is noise within about 1 m of it (issue 11: off by 10-55 deg for a few frames). 0: off,
     # always towards the target. (float, [0.0, 1.0], live)
     near_path_similarity: 0.0
+    # Weight of the path direction near the target (near_path_similarity) against the direction to
+    # the target: 1 along the path alone (a robot beside the path keeps its offset up to the
+    # target); below 1 the two blended (it still turns back towards the path). (float, [0.01, 1.0],
+    # live)
+    near_path_weight: 1.0
     # Publish geometry_msgs/TwistStamped (as Jazzy Nav2 does) instead of geometry_msgs/Twist.
     # (bool, read-only)
     stamped_cmd_vel: true

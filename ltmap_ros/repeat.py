@@ -121,6 +121,10 @@ class RepeatConfig:
         of the direction to the target, which is noise within about 1 m of it (issue 11
         target 2: 10-55 deg off for a few frames, leaning to the robot's own heading).
         0 (the default): off, always towards the target.
+    :param near_path_weight: weight of the path direction there (``near_path_similarity``)
+        against the direction to the target, in (0, 1]: 1 along the path alone (a robot
+        beside the path keeps its offset up to the target), below 1 the two blended (it
+        still turns back towards the path, with a part of the error of the direction).
     """
 
     drive: str = 'differential'
@@ -138,6 +142,7 @@ class RepeatConfig:
     path_blend: float = 0.0
     tangent_approach: float = 0.0
     near_path_similarity: float = 0.0
+    near_path_weight: float = 1.0
 
     def __post_init__(self) -> None:
         if self.drive not in DRIVES:
@@ -165,6 +170,8 @@ class RepeatConfig:
         if not (math.isfinite(self.near_path_similarity) and self.near_path_similarity >= 0.0):
             raise ConfigError(f'near_path_similarity is {self.near_path_similarity}; allowed '
                               'a finite number >= 0')
+        if not 0.0 < self.near_path_weight <= 1.0:
+            raise ConfigError(f'near_path_weight is {self.near_path_weight}; allowed (0, 1]')
 
 
 def velocity_command(homing_base: np.ndarray, config: RepeatConfig,
@@ -475,6 +482,7 @@ class RepeatController:
 
         Near the target (``near_path_similarity``), the taught path direction there instead.
         """
+        direction = steering_direction(homing_map, getattr(step, 'pairs', None), self.config)
         along = getattr(step, 'path_direction', None)
         threshold = self.config.near_path_similarity
         if threshold > 0.0 and along is not None and \
@@ -482,8 +490,11 @@ class RepeatController:
             planar = np.asarray(along, dtype=np.float64).reshape(3)
             norm = float(np.linalg.norm(planar))
             if norm > 1e-9:
-                return planar / norm
-        direction = steering_direction(homing_map, getattr(step, 'pairs', None), self.config)
+                weight = self.config.near_path_weight
+                near = weight * planar / norm + (1.0 - weight) * direction
+                length = float(np.linalg.norm(near))
+                if length > 1e-9:
+                    return near / length
         following = np.asarray(getattr(step, 'next_homing', np.zeros(3)),
                                dtype=np.float64).reshape(3)
         weight = self.config.path_blend
@@ -631,6 +642,11 @@ class RepeatParameters(CameraInputParameters):
         'direction to the target, which is noise within about 1 m of it (issue 11: off by '
         '10-55 deg for a few frames). 0: off, always towards the target.', low=0.0,
         high=1.0)
+    near_path_weight: float = parameter(
+        1.0, 'Weight of the path direction near the target (near_path_similarity) against '
+        'the direction to the target: 1 along the path alone (a robot beside the path keeps '
+        'its offset up to the target); below 1 the two blended (it still turns back towards '
+        'the path).', low=0.01, high=1.0)
     stamped_cmd_vel: bool = parameter(
         True, 'Publish geometry_msgs/TwistStamped (as Jazzy Nav2 does) instead of '
         'geometry_msgs/Twist.', runtime='never')
@@ -810,7 +826,8 @@ class RepeatParameters(CameraInputParameters):
                             epipolar_max_conditioning=self.epipolar_max_conditioning,
                             path_blend=self.path_blend,
                             tangent_approach=math.radians(self.tangent_approach_deg),
-                            near_path_similarity=self.near_path_similarity)
+                            near_path_similarity=self.near_path_similarity,
+                            near_path_weight=self.near_path_weight)
 
     def load_map(self, path: str | None = None) -> Any:
         """Return the map at ``path``, pruned by ``prune_level`` and ``max_entries``.

@@ -212,9 +212,18 @@ def test_near_the_target_the_robot_steers_along_the_taught_path(route):
     # off by default: towards the target however near
     assert RepeatConfig().near_path_similarity == 0.0
     np.testing.assert_allclose(steered(RepeatConfig(), 0.0001), toward, atol=1e-12)
+    # blended half and half: half way (25 deg) between the path and the target
+    half = RepeatConfig(near_path_similarity=0.0015, near_path_weight=0.5)
+    np.testing.assert_allclose(steered(half, 0.001),
+                               [math.cos(math.radians(25.0)), math.sin(math.radians(25.0)), 0.0],
+                               atol=1e-12)
     assert RepeatParameters(near_path_similarity=0.0015).repeat_config() == near
+    assert RepeatParameters(near_path_similarity=0.0015,
+                            near_path_weight=0.5).repeat_config() == half
     with pytest.raises(ConfigError):
         RepeatConfig(near_path_similarity=-0.1)
+    with pytest.raises(ConfigError):
+        RepeatConfig(near_path_weight=0.0)
 
 
 @pytest.mark.parametrize('start', [(-8.0, 0.5, 0.5), (-8.0, -0.5, 0.0)])
