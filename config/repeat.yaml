@@ -155,8 +155,9 @@ repeat:
     tangent_approach_deg: 0.0
     # Near the target, where the similarity to it is below this, steer along the taught path
     # direction there (from the stored teach positions) instead of the direction to the target,
-    # which is noise within about 1 m of it (issue 11: off by 10-55 deg for a few frames). 0: off,
-    # always towards the target. (float, [0.0, 1.0], live)
+    # which is noise within about 1 m of it (issue 11: off by 10-55 deg for a few frames).
+    # Intermediate targets only, not the goal. 0: off, always towards the target. (float, [0.0,
+    # 1.0], live)
     near_path_similarity: 0.0
     # Weight of the path direction near the target (near_path_similarity) against the direction to
     # the target: 1 along the path alone (a robot beside the path keeps its offset up to the

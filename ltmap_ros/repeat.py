@@ -120,6 +120,8 @@ class RepeatConfig:
         :attr:`~ltmap_ros.core.navigator.NavigationStep.path_direction`, when known) instead
         of the direction to the target, which is noise within about 1 m of it (issue 11
         target 2: 10-55 deg off for a few frames, leaning to the robot's own heading).
+        Intermediate targets only: the goal is approached by the direction to it (along the
+        path, a robot beside it stayed beside it and left the 0.15 m band at the goal).
         0 (the default): off, always towards the target.
     :param near_path_weight: weight of the path direction there (``near_path_similarity``)
         against the direction to the target, in (0, 1]: 1 along the path alone (a robot
@@ -480,13 +482,15 @@ class RepeatController:
     def _steer(self, homing_map: np.ndarray, step: Any) -> np.ndarray:
         """Return the unit steering direction (map frame): target, blended with the next one.
 
-        Near the target (``near_path_similarity``), the taught path direction there instead.
+        Near an intermediate target (``near_path_similarity``), the taught path direction there
+        instead (or blended with it, ``near_path_weight``).
         """
         direction = steering_direction(homing_map, getattr(step, 'pairs', None), self.config)
         along = getattr(step, 'path_direction', None)
         threshold = self.config.near_path_similarity
         if threshold > 0.0 and along is not None and \
-                float(getattr(step, 'similarity', math.inf)) < threshold:
+                float(getattr(step, 'similarity', math.inf)) < threshold and \
+                int(getattr(step, 'target', -1)) != int(getattr(step, 'goal', -1)):
             planar = np.asarray(along, dtype=np.float64).reshape(3)
             norm = float(np.linalg.norm(planar))
             if norm > 1e-9:
@@ -640,7 +644,8 @@ class RepeatParameters(CameraInputParameters):
         0.0, 'Near the target, where the similarity to it is below this, steer along the '
         'taught path direction there (from the stored teach positions) instead of the '
         'direction to the target, which is noise within about 1 m of it (issue 11: off by '
-        '10-55 deg for a few frames). 0: off, always towards the target.', low=0.0,
+        '10-55 deg for a few frames). Intermediate targets only, not the goal. 0: off, '
+        'always towards the target.', low=0.0,
         high=1.0)
     near_path_weight: float = parameter(
         1.0, 'Weight of the path direction near the target (near_path_similarity) against '

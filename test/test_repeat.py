@@ -196,10 +196,12 @@ def test_near_the_target_the_robot_steers_along_the_taught_path(route):
     homing = 2.0 * np.array([math.cos(math.radians(50.0)), math.sin(math.radians(50.0)), 0.0])
     along = np.array([1.0, 0.0, 0.0])
 
-    def steered(config: RepeatConfig, similarity: float, path: np.ndarray = along) -> np.ndarray:
+    def steered(config: RepeatConfig, similarity: float, path: np.ndarray = along,
+                target: int = 3) -> np.ndarray:
         controller = RepeatController(route, NAV, config)
         step = SimpleNamespace(similarity=similarity, path_direction=path, pairs=None,
-                               next_homing=np.zeros(3), next_pairs=None)
+                               next_homing=np.zeros(3), next_pairs=None, target=target,
+                               goal=9)
         return controller._steer(homing, step)
 
     toward = homing / np.linalg.norm(homing)
@@ -207,6 +209,8 @@ def test_near_the_target_the_robot_steers_along_the_taught_path(route):
     np.testing.assert_allclose(steered(near, 0.001), along, atol=1e-12)
     # farther from the target (similarity above the threshold): towards the target
     np.testing.assert_allclose(steered(near, 0.002), toward, atol=1e-12)
+    # the target is the goal: towards it
+    np.testing.assert_allclose(steered(near, 0.001, target=9), toward, atol=1e-12)
     # the path direction unknown: towards the target
     np.testing.assert_allclose(steered(near, 0.001, np.zeros(3)), toward, atol=1e-12)
     # off by default: towards the target however near
