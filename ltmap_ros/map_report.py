@@ -13,7 +13,6 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
 
 from ltmap_ros.core.tree import LandmarkTree
 
@@ -32,11 +31,8 @@ def route_length(tree: LandmarkTree) -> float | None:
 
     :returns: None if a viewframe has no position or the tree has fewer than one viewframe.
     """
-    positions = [leaf.position for leaf in tree.leaves()]
-    if not positions or any(position is None for position in positions):
-        return None
-    points = np.array(positions, dtype=np.float64).reshape(-1, 3)
-    return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
+    steps = tree.route_steps() if tree.leaves() else None
+    return None if steps is None else float(steps.sum())
 
 
 def map_report(tree: LandmarkTree, route_length_m: float | None = None) -> dict[str, Any]:

@@ -940,14 +940,22 @@ class LandmarkTree:
             return self._copy_keeping_paths(level, gap, least)
         return self._copy(level), self._mapping(level)
 
-    def _route_distances(self) -> np.ndarray | None:
-        """Return each leaf's arc length [m] along the leaves' positions, None if one lacks it."""
+    def route_steps(self) -> np.ndarray | None:
+        """Return (L - 1,) the distances [m] between consecutive viewframes' positions.
+
+        In leaf order (teach order); None if a viewframe has no position.
+        """
         positions = [leaf._position for leaf in self._index.leaves]
         if any(position is None for position in positions):
             return None
         points = np.array(positions, dtype=np.float64).reshape(-1, 3)
-        steps = np.linalg.norm(np.diff(points, axis=0), axis=1)
-        return np.concatenate([[0.0], np.cumsum(steps)])
+        steps: np.ndarray = np.linalg.norm(np.diff(points, axis=0), axis=1)
+        return steps
+
+    def _route_distances(self) -> np.ndarray | None:
+        """Return each leaf's arc length [m] along the leaves' positions, None if one lacks it."""
+        steps = self.route_steps()
+        return None if steps is None else np.concatenate([[0.0], np.cumsum(steps)])
 
     def _copy_keeping_paths(self, level: int, max_gap: float, min_landmarks: int
                             ) -> tuple[LandmarkTree, list[int]]:
