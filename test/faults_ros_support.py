@@ -269,8 +269,8 @@ def soak(folder: Path, bag: Path, reference: Path, seconds: float, rate: float =
                 # teach gets every message (reliable): wait until it has read them all
                 def all_read() -> bool:
                     state = teach_state.state() or {}
+                    # ``images`` counts every decoded image, repeated stamps included
                     return (state.get('images', 0) + state.get('bad_images', 0)
-                            + state.get('stamp_faults', {}).get('image_repeated', 0)
                             >= per_pass * passes)
                 wait_for(all_read, 120.0)
                 if (time.monotonic() - started >= seconds and passes >= min_passes) or \
@@ -492,8 +492,8 @@ def soak_problems(result: SoakResult, injected: Injected) -> list[str]:
     # be exact when it saw every image; else nothing it counts may exceed what was injected
     # (a dropped or reordered odometry message is then counted as out of order).
     faults = stamp_counts(repeat)
-    seen = int(repeat.get('images', 0)) + int(repeat.get('bad_images', 0)) + \
-        faults.get('image_repeated', 0)
+    # ``images`` counts every decoded image, those with a repeated stamp too
+    seen = int(repeat.get('images', 0)) + int(repeat.get('bad_images', 0))
     if seen >= result.images_per_pass * loops:
         # every image seen: its image faults exactly; its odometry is best effort too, so a
         # compass fault may be lost or a late reading counted out of order (never more)
