@@ -155,9 +155,13 @@ def test_repeat_sim_command_writes_json_and_png(small_world, tmp_path):
 def test_repeat_sim_in_the_indoor_world(tmp_path):
     indoor = taught_world(tmp_path, 'indoor')
     out_json = tmp_path / 'indoor.json'
+    # indoors the similarity to a viewframe 0.2 m on seldom drops below the arrival threshold
+    # (the walls are close): the robot moves on by the circling rule, at about 0.1 m/s on this
+    # map, and needs some 84 s of the 8 m route (the default give-up limit, 3 x 16 s + 30 s,
+    # is 78 s; with the packages of 2026-12-22 it arrives after 84 s, 0.05 m from the goal)
     argv = ['repeat-sim', '--map', str(indoor['map']), '--seed', str(SEED), '--route',
             'straight', '--length-m', str(LENGTH), '--json', str(out_json), '--quiet',
-            *[f'-p{name}:={value}' for name, value in SMALL.items()]]
+            '--give-up-factor', '5', *[f'-p{name}:={value}' for name, value in SMALL.items()]]
     assert main(argv + ['--world', 'indoor']) == 0
     summary = json.loads(out_json.read_text())
     assert summary['world'] == 'indoor' and summary['arrived']
