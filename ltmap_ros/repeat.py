@@ -732,6 +732,13 @@ class RepeatParameters(CameraInputParameters):
         '(never the target, the goal excepted; not counted in nav_lookahead). On in the '
         "paper's simulation, where a level cut leaves some with 3-4 entries; off here.",
         runtime='restart')
+    nav_weak_viewframe_entries: int = parameter(
+        0, 'Navigator: an intermediate target holding fewer entries is not left by the '
+        'similarity thresholds (nav_arrival_threshold, nor nav_goal_threshold in '
+        'nav_advance_when_passed), only by passing it, circling or recovery. A level cut '
+        '(prune_level) leaves viewframes holding only far, shared landmarks that look reached '
+        'metres early. 0: off (whole maps hold 300 entries or more a viewframe).',
+        low=0, high=100000, runtime='restart')
     nav_advance_when_passed: bool = parameter(
         True, 'Navigator: leave an intermediate target for the next viewframe (by '
         'nav_arrival_threshold or by skipping ahead) only once the robot has passed it: the '

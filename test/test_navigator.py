@@ -763,6 +763,78 @@ def test_skip_sparse_steps_over_viewframes_too_small_to_home_on(seed: int) -> No
     assert NavigatorConfig().skip_sparse is False
 
 
+def _far_only_route(seed: int) -> tuple[BearingWorld, LandmarkTree, np.ndarray, set[int]]:
+    """A straight route whose viewframe 4 holds only 30 landmarks 2000 units away.
+
+    As a level cut leaves a viewframe with only the far entries its subtree shares: they
+    barely move over a spacing, so its similarity is below every threshold a spacing early.
+    """
+    world = BearingWorld(seed=seed, count=180)
+    world.points[150:] = world.points[150:] / np.linalg.norm(world.points[150:, :2], axis=1,
+                                                             keepdims=True) * 2000.0
+    places = polyline(np.array([[-15.0, -20.0, 0.0], [15.0, -20.0, 0.0]]), SPACING)
+    far = np.zeros(len(world.points), dtype=bool)
+    far[150:] = True
+    weak = {4}
+    tree = LandmarkTree(TREE)
+    for i, place in enumerate(places):
+        tree.insert(world.view(place, far if i in weak else None))
+    return world, tree, places, weak
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_weak_viewframe_is_not_left_by_the_thresholds(seed: int) -> None:
+    world, tree, places, weak = _far_only_route(seed)
+    sizes = [len(tree.viewframe(i)) for i in range(len(tree))]
+    assert [i for i, n in enumerate(sizes) if n < 40] == sorted(weak)
+    config = replace(NAV, lookahead=1, advance_patience=50, advance_when_passed=False,
+                     skip_margin=0.5)
+    for held in (0, 40):
+        navigator = Navigator(tree, replace(config, weak_viewframe_entries=held), start=4)
+        world.rng = np.random.default_rng(11)
+        # Two spacings before viewframe 4, the far entries already look reached ...
+        result = navigator.step(world.view(places[2]))
+        assert result.state == 'following'
+        if held:
+            # ... but the rule keeps the weak target
+            assert result.target == 4
+        else:
+            assert result.target >= 5
+    # Viewframes that hold enough entries are not held.
+    navigator = Navigator(tree, replace(config, weak_viewframe_entries=40), start=0)
+    assert [i for i in range(len(tree)) if navigator._holds_few(i)] == [4]
+    assert NavigatorConfig().weak_viewframe_entries == 0
+
+
+@pytest.mark.parametrize('seed', [0, 1])
+def test_weak_viewframe_rule_never_holds_the_goal(seed: int) -> None:
+    world, tree, places, _ = _far_only_route(seed)
+    config = replace(NAV, lookahead=1, weak_viewframe_entries=40)
+    assert len(tree.viewframe(4)) < config.weak_viewframe_entries
+    assert Navigator(tree, config, start=0)._holds_few(4)
+    navigator = Navigator(tree, config, start=2, goal=4)
+    assert not navigator._holds_few(4)
+    world.rng = np.random.default_rng(3)
+    run = drive(world, navigator, places[2])
+    assert run.final.state == 'arrived' and run.final.target == 4
+
+
+@pytest.mark.parametrize('seed', [3, 4, 5])
+def test_weak_viewframe_rule_changes_nothing_when_every_viewframe_holds_enough(
+        seed: int) -> None:
+    world = BearingWorld(seed=seed)
+    taught = teach(world, np.array([[-20.0, -20.0, 0.0], [20.0, -20.0, 0.0], [20.0, 10.0, 0.0]]))
+    fewest = min(len(taught.tree.viewframe(i)) for i in range(len(taught.tree)))
+    runs = []
+    for held in (0, fewest):
+        world.rng = np.random.default_rng(5)
+        navigator = Navigator(taught.tree, replace(NAV, weak_viewframe_entries=held), start=0)
+        runs.append(drive(world, navigator, taught.home))
+    assert np.array_equal(runs[0].trajectory, runs[1].trajectory)
+    assert [s.target for s in runs[0].steps] == [s.target for s in runs[1].steps]
+    assert runs[1].final.state == 'arrived'
+
+
 def test_a_changed_map_is_refused() -> None:
     world = BearingWorld(seed=9, count=80)
     taught = teach(world, np.array([[0.0, 0.0, 0.0], [9.0, 0.0, 0.0]]))
@@ -781,6 +853,7 @@ def test_a_changed_map_is_refused() -> None:
     ('min_matches', 0), ('max_weak_frames', 0), ('lookahead', -1), ('skip_margin', 0.0),
     ('skip_margin', 1.5), ('localise_max_angle', 0.0), ('localise_min_fraction', 1.5),
     ('localise_beam_width', 0), ('localise_heading', 1), ('skip_sparse', 1),
+    ('weak_viewframe_entries', -1), ('weak_viewframe_entries', 1.5),
     ('localise_heading_tolerance', -0.1), ('localise_heading_tolerance', 4.0),
     ('relocalise_continuity', -0.1), ('relocalise_continuity', 1.5)])
 def test_config_validation(field: str, value: object) -> None:

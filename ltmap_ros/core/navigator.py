@@ -132,6 +132,17 @@ class NavigatorConfig:
         level-pruned map has them: the cut leaves a viewframe whose subtree was cut just below
         it with the few entries of its upper nodes (3-4 of 500 in the paper's simulation at
         level 3). False (the camera robot's default): every viewframe is a target in turn.
+    :param weak_viewframe_entries: an intermediate target holding fewer than this many entries
+        is not left by the similarity thresholds: neither by ``arrival_threshold`` nor as
+        "at it" below ``goal_threshold`` in ``advance_when_passed``; it is left by the
+        direction test of ``advance_when_passed`` when skipping ahead, by circling
+        (``advance_patience``) or by the recovery rule. A level cut leaves such viewframes: a
+        node whose subtree was cut stands for its first viewframe with only the entries shared
+        by the whole subtree (40-250 of about 500 on camera maps), mostly far landmarks and
+        sky that barely move over metres, so its similarity falls below both thresholds metres
+        before it, the robot advances through it and homes from too far on the next one. 0 (the
+        default: the thresholds hold for every viewframe, the whole maps' have 300 entries or
+        more) switches the rule off; >= 0.
     :param advance_when_passed: an intermediate target is left for the next viewframe by the
         arrival threshold or by skipping ahead only once the robot has passed it: the
         direction to it (epipolar, as the controller steers, or the secant vector) points no
@@ -235,6 +246,7 @@ class NavigatorConfig:
     max_weak_frames: int = 20
     lookahead: int = 1
     skip_sparse: bool = False
+    weak_viewframe_entries: int = 0
     recover_patience: int = 30
     recover_window: int = 8
     skip_margin: float = 0.5
@@ -293,6 +305,9 @@ class NavigatorConfig:
                  f'lookahead must be an integer >= 0 [viewframes], got {self.lookahead}')
         _require(isinstance(self.skip_sparse, bool),
                  f'skip_sparse must be a bool, got {self.skip_sparse!r}')
+        _require(_is_int(self.weak_viewframe_entries) and self.weak_viewframe_entries >= 0,
+                 f'weak_viewframe_entries must be an integer >= 0, got '
+                 f'{self.weak_viewframe_entries}')
         _require(_is_real(self.skip_margin) and 0.0 < self.skip_margin <= 1.0,
                  f'skip_margin must be in (0, 1], got {self.skip_margin}')
         _require(isinstance(self.home_on_own_entries, bool),
@@ -1148,9 +1163,26 @@ class Navigator:
         """Return whether ``skip_sparse`` steps over viewframe ``index`` (never the goal)."""
         if not self._config.skip_sparse or index == self._goal:
             return False
+        return self._entries_of(index) < self._config.min_matches
+
+    def _entries_of(self, index: int) -> int:
+        """Return how many entries viewframe ``index`` holds (its path's, cached)."""
         if index not in self._path_entries:
             self._path_entries[index] = sum(len(node) for node in self._tree.path(index))
-        return self._path_entries[index] < self._config.min_matches
+        return self._path_entries[index]
+
+    def _holds_few(self, index: int) -> bool:
+        """Return whether ``weak_viewframe_entries`` keeps the thresholds from leaving ``index``.
+
+        Never the goal (the final approach has its own rules).
+        """
+        needed = self._config.weak_viewframe_entries
+        return bool(needed) and index != self._goal and self._entries_of(index) < needed
+
+    def _reached(self, evaluation: _Evaluation) -> bool:
+        """Return whether the arrival threshold leaves the target of ``evaluation`` behind."""
+        return self._below(evaluation, self._config.arrival_threshold) and \
+            self._passed(evaluation) and not self._holds_few(evaluation.index)
 
     def _after(self, index: int) -> int:
         """Return the viewframe after ``index`` towards the goal (see ``skip_sparse``)."""
@@ -1212,8 +1244,7 @@ class Navigator:
         if config.recover_patience and self._stall_frames >= config.recover_patience:
             target = self._recover(target, evaluate)
         # Advance past targets already reached by threshold.
-        while target.index != self._goal and self._below(target, config.arrival_threshold) \
-                and self._passed(target):
+        while target.index != self._goal and self._reached(target):
             target = evaluate(self._after(target.index))
         self._set_target(target.index)
         if self._target != self._goal:
@@ -1270,7 +1301,10 @@ class Navigator:
         along it.
         """
         if not self._config.advance_when_passed or evaluation.stored is None or \
-                evaluation.seen is None or self._below(evaluation, self._config.goal_threshold):
+                evaluation.seen is None:
+            return True
+        if self._below(evaluation, self._config.goal_threshold) and \
+                not self._holds_few(evaluation.index):
             return True
         along = self._path_direction(evaluation.index)
         if along is None:
