@@ -764,7 +764,7 @@ def test_skip_sparse_steps_over_viewframes_too_small_to_home_on(seed: int) -> No
 
 
 def _far_only_route(seed: int) -> tuple[BearingWorld, LandmarkTree, np.ndarray, set[int]]:
-    """A straight route whose viewframe 4 holds only 30 landmarks 2000 units away.
+    """Return a straight route whose viewframe 4 holds only 30 landmarks 2000 units away.
 
     As a level cut leaves a viewframe with only the far entries its subtree shares: they
     barely move over a spacing, so its similarity is below every threshold a spacing early.
