@@ -241,8 +241,9 @@ repeat:
     # Navigator: an intermediate target holding fewer entries is not left by the similarity
     # thresholds (nav_arrival_threshold, nor nav_goal_threshold in nav_advance_when_passed), only
     # by passing it, circling or recovery. A level cut (prune_level) leaves viewframes holding only
-    # far, shared landmarks that look reached metres early. 0: off (whole maps hold 300 entries or
-    # more a viewframe). (int, [0, 100000], restart)
+    # far, shared landmarks that look reached metres early. 0: off (250 did not arrive more often
+    # on level-2 cuts; whole camera maps hold 278 or more a viewframe, so it changes nothing
+    # there). (int, [0, 100000], restart)
     nav_weak_viewframe_entries: 0
     # Navigator: leave an intermediate target for the next viewframe (by nav_arrival_threshold or
     # by skipping ahead) only once the robot has passed it: the direction to it no longer points

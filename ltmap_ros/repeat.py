@@ -737,7 +737,8 @@ class RepeatParameters(CameraInputParameters):
         'similarity thresholds (nav_arrival_threshold, nor nav_goal_threshold in '
         'nav_advance_when_passed), only by passing it, circling or recovery. A level cut '
         '(prune_level) leaves viewframes holding only far, shared landmarks that look reached '
-        'metres early. 0: off (whole maps hold 300 entries or more a viewframe).',
+        'metres early. 0: off (250 did not arrive more often on level-2 cuts; whole camera '
+        'maps hold 278 or more a viewframe, so it changes nothing there).',
         low=0, high=100000, runtime='restart')
     nav_advance_when_passed: bool = parameter(
         True, 'Navigator: leave an intermediate target for the next viewframe (by '

@@ -140,9 +140,11 @@ class NavigatorConfig:
         node whose subtree was cut stands for its first viewframe with only the entries shared
         by the whole subtree (40-250 of about 500 on camera maps), mostly far landmarks and
         sky that barely move over metres, so its similarity falls below both thresholds metres
-        before it, the robot advances through it and homes from too far on the next one. 0 (the
-        default: the thresholds hold for every viewframe, the whole maps' have 300 entries or
-        more) switches the rule off; >= 0.
+        before it, the robot advances through it and homes from too far on the next one. Held,
+        the robot may instead converge where the shared bearings agree, metres short of it.
+        0 switches the rule off; >= 0. 0 is the default because 250 (below the smallest
+        viewframe of the whole camera maps measured, 278) did not arrive more often on level-2
+        cuts than the rule off (docs/hierarchy.md, phase 5); on whole maps 250 changes nothing.
     :param advance_when_passed: an intermediate target is left for the next viewframe by the
         arrival threshold or by skipping ahead only once the robot has passed it: the
         direction to it (epipolar, as the controller steers, or the secant vector) points no
