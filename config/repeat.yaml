@@ -194,6 +194,16 @@ repeat:
     # Navigator: an intermediate target also counts as reached after this many frames without a new
     # best similarity to it [frames]. (int, [1, 100000], restart)
     nav_advance_patience: 20
+    # Navigator: once the similarity to the goal is below nav_goal_threshold, keep homing until
+    # this many consecutive frames bring no new best similarity, then arrive (where the landmarks
+    # around the goal are far, the threshold is crossed up to half a metre short of it). 0: arrive
+    # on the first frame below the threshold. Stamped images count nav_goal_settle_seconds instead
+    # [frames]. (int, [0, 100000], restart)
+    nav_goal_settle_frames: 1
+    # Navigator: the same as nav_goal_settle_frames for stamped images: arrive once this long has
+    # passed since the last new best similarity to the goal (frames at a high rate would stop the
+    # robot earlier). 0: count nav_goal_settle_frames [s]. (float, [0.0, 3600.0], restart)
+    nav_goal_settle_seconds: 0.4
     # Navigator: near the goal, arrive after this many frames without a new best similarity
     # [frames]. (int, [1, 100000], restart)
     nav_goal_patience: 5

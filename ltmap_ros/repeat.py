@@ -685,6 +685,18 @@ class RepeatParameters(CameraInputParameters):
         20, 'Navigator: an intermediate target also counts as reached after this many frames '
         'without a new best similarity to it.', unit='frames', low=1, high=100000,
         runtime='restart')
+    nav_goal_settle_frames: int = parameter(
+        1, 'Navigator: once the similarity to the goal is below nav_goal_threshold, keep homing '
+        'until this many consecutive frames bring no new best similarity, then arrive (where '
+        'the landmarks around the goal are far, the threshold is crossed up to half a metre '
+        'short of it). 0: arrive on the first frame below the threshold. Stamped images count '
+        'nav_goal_settle_seconds instead.', unit='frames', low=0, high=100000,
+        runtime='restart')
+    nav_goal_settle_seconds: float = parameter(
+        0.4, 'Navigator: the same as nav_goal_settle_frames for stamped images: arrive once '
+        'this long has passed since the last new best similarity to the goal (frames at a '
+        'high rate would stop the robot earlier). 0: count nav_goal_settle_frames.',
+        unit='s', low=0.0, high=3600.0, runtime='restart')
     nav_goal_patience: int = parameter(
         5, 'Navigator: near the goal, arrive after this many frames without a new best '
         'similarity.', unit='frames', low=1, high=100000, runtime='restart')

@@ -792,3 +792,80 @@ def test_config_defaults_are_valid() -> None:
     config = NavigatorConfig()
     assert config.goal_threshold <= config.arrival_threshold
     assert NavigatorConfig(homing_max_angle=None).homing_max_angle is None
+
+
+def _quiet_goal() -> Taught:
+    """Return a two-viewframe route in a world with almost no sensor noise."""
+    world = BearingWorld(seed=11, count=150, half_width=30.0, sigma_deg=0.02, outliers=0.0)
+    return teach(world, np.array([[0.0, 0.0, 0.0], [3.0, 0.0, 0.0]]))
+
+
+def _settle_run(taught: Taught, config: NavigatorConfig, rate: float | None
+                ) -> tuple[list[NavigationStep], list[float]]:
+    """Walk up to the goal in 0.05-unit steps and stand there; return the steps, distances."""
+    goal = len(taught.tree) - 1
+    navigator = Navigator(taught.tree, config, start=goal)
+    back = np.array([1.0, 0.0, 0.0])
+    steps, distances = [], []
+    for k in range(80):
+        position = taught.goal - back * max(0.0, 2.0 - 0.05 * k)
+        step = navigator.step(taught.world.view(position), None if rate is None else k / rate)
+        steps.append(step)
+        distances.append(float(np.linalg.norm(position - taught.goal)))
+        if step.state == 'arrived':
+            break
+    return steps, distances
+
+
+def _last_best(similarities: list[float], improvement: float) -> list[int]:
+    """Return, per frame, the index of the frame that set the best similarity so far."""
+    best, at, out = math.inf, -1, []
+    for k, value in enumerate(similarities):
+        if value < best * (1.0 - improvement):
+            best, at = value, k
+        out.append(at)
+    return out
+
+
+# a threshold crossed well before the goal
+LOOSE = replace(NAV, goal_threshold=0.0008)
+
+
+def test_goal_settle_keeps_homing_until_the_similarity_stops_falling() -> None:
+    # The paper's rule (0 frames) arrives where the similarity first drops below the
+    # threshold; one frame of settling arrives on the first frame that is no new best,
+    # later and nearer the goal.
+    taught = _quiet_goal()
+    at_once, at_once_distances = _settle_run(taught, replace(LOOSE, goal_settle_frames=0), None)
+    settled, distances = _settle_run(taught, replace(LOOSE, goal_settle_frames=1), None)
+    assert at_once[-1].state == settled[-1].state == 'arrived'
+    crossing = next(k for k, s in enumerate(settled) if s.similarity < LOOSE.goal_threshold)
+    assert len(at_once) == crossing + 1 and at_once_distances[-1] > 0.3
+    assert distances[-1] < 0.2 < at_once_distances[-1]
+    best = _last_best([s.similarity for s in settled], LOOSE.min_improvement)
+    arrival = len(settled) - 1
+    assert best[arrival] == arrival - 1
+    assert all(best[k] == k for k in range(crossing, arrival))
+
+
+@pytest.mark.parametrize('rate', [2.5, 10.0])
+def test_stamped_goal_settle_counts_seconds(rate: float) -> None:
+    # Stamped frames: arrival on the first frame at least goal_settle_seconds after the last
+    # new best similarity (below goal_threshold), whatever the rate; 0 s counts frames again.
+    taught = _quiet_goal()
+    config = replace(LOOSE, goal_settle_frames=1, goal_settle_seconds=0.4)
+    steps, _ = _settle_run(taught, config, rate)
+    assert steps[-1].state == 'arrived'
+    best = _last_best([s.similarity for s in steps], config.min_improvement)
+    arrival = len(steps) - 1
+    waited = [(k - best[k]) / rate for k in range(len(steps))]
+    assert waited[arrival] >= 0.4 - 1e-6
+    crossing = next(k for k, s in enumerate(steps) if s.similarity < config.goal_threshold)
+    assert all(w < 0.4 - 1e-6 for w in waited[crossing:arrival])
+    frames, _ = _settle_run(taught, replace(config, goal_settle_seconds=0.0), rate)
+    best = _last_best([s.similarity for s in frames], config.min_improvement)
+    assert frames[-1].state == 'arrived' and best[len(frames) - 1] == len(frames) - 2
+    with pytest.raises(ConfigError, match='goal_settle_seconds'):
+        NavigatorConfig(goal_settle_seconds=-1.0)
+    with pytest.raises(ConfigError, match='goal_settle_frames'):
+        NavigatorConfig(goal_settle_frames=-1)

@@ -98,6 +98,20 @@ class NavigatorConfig:
         converged on the place the stored (partly shared, measured a little earlier along the
         route) bearings point to, where the similarity may stay above ``arrival_threshold``;
         >= 1 (1 switches the rule off: one direction never disagrees with itself).
+    :param goal_settle_frames: once the similarity to the goal has dropped below
+        ``goal_threshold``, keep homing on it until this many consecutive frames bring no new
+        best similarity (by ``min_improvement``), then arrive; >= 0. Where the landmarks
+        around the goal are far their bearings change little and the similarity falls below
+        ``goal_threshold`` up to half a metre before the goal, still dropping some 20 % per
+        0.1 m; waiting until it stops falling takes the robot the rest of the way, and it
+        stops a few frames' travel past the point where it was smallest. 0: arrive on the
+        first frame below ``goal_threshold`` (the paper's rule). Frames handed to
+        :meth:`Navigator.step` with a stamp count time instead (``goal_settle_seconds``).
+    :param goal_settle_seconds: the same for stamped frames: arrive on the first frame whose
+        stamp is at least this (less 1 us) after the last new best similarity [s], >= 0. At
+        0.25 m/s of final approach the similarity still falls by more than ``min_improvement``
+        every 0.4 s, but not always from one 10 Hz frame to the next: frames would stop the
+        robot earlier at a higher rate. 0: count ``goal_settle_frames`` even when stamped.
     :param goal_patience: final-approach stall rule: the robot has arrived after this many
         consecutive frames without a new best similarity to the goal, provided it is near the
         goal (similarity below ``arrival_threshold``, or the robot circles: the last
@@ -224,6 +238,8 @@ class NavigatorConfig:
     huber_b: float = 0.1
     arrival_threshold: float = 0.004
     goal_threshold: float = 0.0005
+    goal_settle_frames: int = 1
+    goal_settle_seconds: float = 0.4
     arrival_min_match_fraction: float = 0.25
     advance_patience: int = 20
     goal_patience: int = 5
@@ -273,6 +289,12 @@ class NavigatorConfig:
         _require(_is_int(self.advance_patience) and self.advance_patience >= 1,
                  f'advance_patience must be an integer >= 1 [frames], '
                  f'got {self.advance_patience}')
+        _require(_is_int(self.goal_settle_frames) and self.goal_settle_frames >= 0,
+                 f'goal_settle_frames must be an integer >= 0 [frames], got '
+                 f'{self.goal_settle_frames}')
+        _require(_is_real(self.goal_settle_seconds) and self.goal_settle_seconds >= 0.0,
+                 f'goal_settle_seconds must be a finite number >= 0 [s], got '
+                 f'{self.goal_settle_seconds}')
         _require(_is_int(self.goal_patience) and self.goal_patience >= 1,
                  f'goal_patience must be an integer >= 1 [frames], got {self.goal_patience}')
         _require(_is_real(self.min_improvement) and 0.0 <= self.min_improvement < 1.0,
@@ -528,6 +550,8 @@ class Navigator:
         self._weak_frames = 0
         self._best_similarity = math.inf
         self._stall_frames = 0
+        self._best_stamp: float | None = None
+        self._below_goal = False
         self._directions: list[np.ndarray] = []
         self._goal_recent: Viewframe | bool | None = None
         self._windows: dict[tuple[int, ...], _Window] = {}
@@ -1373,12 +1397,14 @@ class Navigator:
             self._target = index
             self._best_similarity = math.inf
             self._stall_frames = 0
+            self._below_goal = False
             self._directions = []
 
     def _track(self, evaluation: _Evaluation) -> None:
         """Update the best similarity, the stall count and the recent homing directions."""
         if evaluation.similarity < self._best_similarity * (1.0 - self._config.min_improvement):
             self._best_similarity = evaluation.similarity
+            self._best_stamp = self._stamp
             self._stall_frames = 0
         else:
             self._stall_frames += 1
@@ -1395,12 +1421,23 @@ class Navigator:
         resultant = float(np.linalg.norm(np.mean(self._directions[-frames:], axis=0)))
         return resultant < self._config.circling_resultant
 
+    def _settled(self) -> bool:
+        """Return whether the similarity to the goal has stopped falling (goal_settle_*)."""
+        config = self._config
+        if config.goal_settle_seconds and self._stamp is not None and \
+                self._best_stamp is not None:
+            return self._stall_frames > 0 and \
+                self._stamp - self._best_stamp >= config.goal_settle_seconds - 1e-6
+        return self._stall_frames >= config.goal_settle_frames
+
     def _final_approach(self, evaluation: _Evaluation) -> NavigationStep:
         """Decide between 'following' and 'arrived' while the target is the goal."""
         config = self._config
         if evaluation.matches < config.min_matches:
             return self._result(FOLLOWING, evaluation)
         if self._below(evaluation, config.goal_threshold):
+            self._below_goal = True
+        if self._below_goal and self._settled():
             return self._result(ARRIVED, evaluation)
         enough = evaluation.matches >= config.arrival_min_match_fraction * evaluation.entries
         near = enough and (self._circling(config.goal_patience) or (

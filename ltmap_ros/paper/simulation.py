@@ -36,7 +36,8 @@ _MIN_LANDMARK_DISTANCE = 1e-9
 PAPER_TREE = TreeConfig(max_hamming=50, max_angle=math.radians(5.0), dimension=2)
 PAPER_NAVIGATOR = NavigatorConfig(
     max_hamming=40, homing_max_angle=math.radians(30.0), huber_b=0.05, arrival_threshold=0.0025,
-    goal_threshold=0.002, arrival_min_match_fraction=0.0, advance_patience=3, goal_patience=5,
+    goal_threshold=0.002, goal_settle_frames=0, goal_settle_seconds=0.0,
+    arrival_min_match_fraction=0.0, advance_patience=3, goal_patience=5,
     goal_stall_needs_circling=False, min_improvement=0.02, circling_resultant=0.5,
     goal_own_entries=True, min_matches=8, max_weak_frames=10, lookahead=3, recover_patience=0,
     recover_window=8, skip_margin=0.5, skip_sparse=True, advance_when_passed=False,
