@@ -512,7 +512,8 @@ def test_non_real_time_run_is_unchanged(small_world):
     # Recorded with the code before real time existed (main at 5de8d71): the same paths. The
     # map is the format 1 copy: format 2 quantises bearings (< 0.0025 deg), and that alone
     # moves a closed-loop path (by 2 frames here). The advance gate and homing on the
-    # target's own entries (issue 11) are switched off: they change the path on purpose.
+    # target's own entries (issue 11) and settling at the goal (issue 10) are switched off:
+    # they change the path on purpose.
     import hashlib
 
     for reverse, frames, digest in (
@@ -520,7 +521,8 @@ def test_non_real_time_run_is_unchanged(small_world):
             (True, 107, '7b50ec6a430fe975494e754a883874b81ffd632e05f96b2bc7833100911d5554')):
         result, _ = run_once(dict(small_world, renderer=fresh_renderer(small_world),
                                   map=small_world['map_v1']), reverse,
-                             nav_advance_when_passed=False, nav_home_on_own_entries=False)
+                             nav_advance_when_passed=False, nav_home_on_own_entries=False,
+                             nav_goal_settle_frames=0, nav_goal_settle_seconds=0.0)
         assert result.frames == frames and result.state == 'arrived'
         assert hashlib.sha256(np.round(result.path, 9).tobytes()).hexdigest() == digest
 
