@@ -509,6 +509,19 @@ def fresh_renderer(small_world):
 
 
 def test_non_real_time_run_is_unchanged(small_world):
+    # The recording's float math: rendering, ORB and numpy's float64 functions differ in the
+    # last bit between CPUs (numpy uses SVML on AVX-512), and a closed loop amplifies that.
+    # The street world of seed 0 tells the two apart (test_world_kinds).
+    from test_world_kinds import _digest
+    from ltmap_ros.synth.route import RouteConfig
+    from ltmap_ros.synth.world import World
+
+    probe = _digest(World.from_seed(0, route_config=RouteConfig(length_m=100.0)))
+    if probe != 'ca5bff675d7c3a22':
+        pytest.skip(f'float64 math of this CPU differs from that of the recording machine '
+                    f'(street world digest {probe}); '
+                    'test_real_time_at_zero_cost_drives_the_same_path checks the same property '
+                    'here')
     # Recorded with the code before real time existed (main at 5de8d71): the same paths. The
     # map is the format 1 copy: format 2 quantises bearings (< 0.0025 deg), and that alone
     # moves a closed-loop path (by 2 frames here). The advance gate and homing on the

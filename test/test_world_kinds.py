@@ -39,13 +39,18 @@ def indoor() -> dict[int, World]:
             for seed in INDOOR_SEEDS}
 
 
-@pytest.mark.parametrize('seed, length, digest', [(0, 100.0, 'ca5bff675d7c3a22'),
-                                                  (3, 30.0, '3809105acf3ccb4f')])
-def test_street_worlds_are_the_same_as_before_world_kinds(seed: int, length: float,
-                                                          digest: str) -> None:
-    # The digests were computed on main at 5de8d71, before the indoor kind existed.
+# The digests of main at 5de8d71, before the indoor kind existed. numpy's float64 sin/cos/exp
+# differ in the last bit between CPUs (SVML on AVX-512, libm elsewhere), and a texture pixel
+# that lands on a rounding edge changes seed 0's digest: the second one is what 5de8d71 gives
+# on an AVX2 machine (AMD EPYC, numpy 2.4.6, checked on 2026-12-22).
+STREET_DIGESTS = {0: {'ca5bff675d7c3a22', 'ef2b669cd9a05c48'}, 3: {'3809105acf3ccb4f'}}
+
+
+@pytest.mark.parametrize('seed, length', [(0, 100.0), (3, 30.0)])
+def test_street_worlds_are_the_same_as_before_world_kinds(seed: int, length: float) -> None:
     route = RouteConfig(length_m=length)
-    assert _digest(World.from_seed(seed, route_config=route)) == digest
+    digest = _digest(World.from_seed(seed, route_config=route))
+    assert digest in STREET_DIGESTS[seed]
     assert _digest(World.from_seed(seed, world_config('street'), route)) == digest
 
 
