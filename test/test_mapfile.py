@@ -155,15 +155,21 @@ def test_file_holds_the_documented_arrays(tmp_path):
     tree.save(path)
     with np.load(path, allow_pickle=False) as npz:  # an ordinary .npz for numpy too
         names = set(npz.files)
-        assert names == {'header', *mapfile.ARRAY_SPECS}
+        # 13 entries of 11 distinct descriptors (split nodes share some): the descriptors once each
+        assert names == {'header', *mapfile.ARRAY_SPECS, 'descriptor_index'}
         assert npz['bearings_oct'].dtype == np.uint16 and npz['descriptors'].dtype == np.uint8
-        assert npz['bearings_oct'].shape == (13, 2)
+        assert npz['bearings_oct'].shape == (13, 2) and npz['descriptors'].shape == (11, 32)
+        assert npz['descriptor_index'].dtype == np.uint8
+        np.testing.assert_array_equal(npz['descriptors'][npz['descriptor_index']],
+                                      tree.to_arrays()['descriptors'])
         # 7 nodes, the deepest at depth 3, the largest of 6 entries: one byte each
         assert npz['node_depth'].dtype == np.uint8 and npz['node_count'].dtype == np.uint8
         np.testing.assert_array_equal(npz['node_depth'], [node.depth for node in tree.nodes()])
         np.testing.assert_array_equal(npz['node_count'], [len(node) for node in tree.nodes()])
-        payload = sum(npz[name].nbytes for name in mapfile.ARRAY_SPECS)
-    assert payload == tree.stats().nbytes == 2 * 7 + 36 * 13 + 32 * 4
+        payload = sum(npz[name].nbytes for name in npz.files if name != 'header')
+    assert payload == tree.stats().nbytes == 2 * 7 + 4 * 13 + (32 * 11 + 13) + 32 * 4
+    format_2 = sum(array.nbytes for array in mapfile.file_arrays(tree, 2).values())
+    assert format_2 == 2 * 7 + 36 * 13 + 32 * 4
 
 
 def test_saving_is_deterministic_and_overwrites(tmp_path):
@@ -282,13 +288,13 @@ def test_plain_npz_without_the_seal_is_refused(tmp_path):
 
 
 def test_newer_version_is_refused(tmp_path):
-    changes = {'version': 3, 'software': 'ltmap_ros 9.0.0'}
-    error = str(refused(craft(tmp_path / 'v3.ltmap', header_changes=changes), 'newer'))
+    changes = {'version': 4, 'software': 'ltmap_ros 9.0.0'}
+    error = str(refused(craft(tmp_path / 'v4.ltmap', header_changes=changes), 'newer'))
     # what version, what this build reads, what to do
-    assert 'map format version 3 (written by ltmap_ros 9.0.0)' in error
-    assert 'reads (format versions 1, 2)' in error and 'upgrade ltmap_ros' in error
+    assert 'map format version 4 (written by ltmap_ros 9.0.0)' in error
+    assert 'reads (format versions 1, 2, 3)' in error and 'upgrade ltmap_ros' in error
     error = str(refused(craft(tmp_path / 'v0.ltmap', header_changes={'version': 0}), 'invalid'))
-    assert 'invalid format version 0 (this ltmap_ros reads format versions 1, 2)' in error
+    assert 'invalid format version 0 (this ltmap_ros reads format versions 1, 2, 3)' in error
 
 
 @pytest.mark.parametrize('changes, match', [
@@ -370,8 +376,9 @@ def _cut(array: np.ndarray) -> np.ndarray:
     ('node_depth', lambda a: a[:0].copy(), 'no nodes'),
 ])
 def test_wrong_dtypes_shapes_and_sizes_are_refused(tmp_path, name, change, match):
-    arrays = mapfile.file_arrays(small_tree())
-    refused(craft(tmp_path / 'bad.ltmap', arrays={name: change(arrays[name])}), match)
+    arrays = mapfile.file_arrays(small_tree(), 2)
+    refused(craft(tmp_path / 'bad.ltmap', arrays={name: change(arrays[name])}, version=2),
+            match)
 
 
 @pytest.mark.parametrize('name, change, match', [
@@ -464,15 +471,15 @@ def test_inconsistent_depths_are_refused(tmp_path, depth, counts, match):
         arrays['bearings_oct'] = np.concatenate([arrays['bearings_oct'], [[0, 0]]]).astype(
             np.uint16)
         arrays['descriptors'] = np.zeros((3, 32), dtype=np.uint8)
-    refused(craft(tmp_path / 'bad.ltmap', arrays=arrays), match)
+    refused(craft(tmp_path / 'bad.ltmap', arrays=arrays, version=2), match)
 
 
 def test_a_valid_hand_made_structure_loads(tmp_path):
     for path, bearing in (
             (craft(tmp_path / 'ok1.ltmap', version=1,
                    arrays=_tree_arrays([-1, 0, 1, 1, 0], [0, 2, 1, 0, 1])), [1.0, 0.0, 0.0]),
-            (craft(tmp_path / 'ok2.ltmap', arrays=_depth_arrays([0, 1, 2, 2, 1],
-                                                                [0, 2, 1, 0, 1])),
+            (craft(tmp_path / 'ok2.ltmap', version=2,
+                   arrays=_depth_arrays([0, 1, 2, 2, 1], [0, 2, 1, 0, 1])),
              [0.0, 0.0, 1.0])):  # the centre of the octahedral square is the zenith
         tree = LandmarkTree.load(path)
         assert [len(node) for node in tree.nodes()] == [0, 2, 1, 0, 1]
@@ -530,8 +537,8 @@ def test_format_1_writer_round_trips_exactly(tmp_path):
             payload = sum(npz[name].nbytes for name in mapfile.ARRAY_SPECS_V1)
         assert payload == 8 * 7 + 44 * 13 + 32 * 4  # format 1: 44 bytes an entry, 8 a node
         assert_same_tree(tree, LandmarkTree.load(path))
-    with pytest.raises(ValueError, match='1 and 2, not 3'):
-        mapfile.encode_tree(tree, version=3)
+    with pytest.raises(ValueError, match='1, 2, 3, not 4'):
+        mapfile.encode_tree(tree, version=4)
 
 
 @pytest.mark.parametrize('path', sorted(V1_FILES))
@@ -542,8 +549,10 @@ def test_format_1_files_of_the_old_writer_still_load(tmp_path, path):
     loaded = LandmarkTree.load(path)
     assert_same_tree(tree, loaded)  # format 1 stores what the tree holds: exactly equal
     resaved = tmp_path / 'resaved.ltmap'
-    loaded.save(resaved)  # saving writes format 2
-    assert mapfile.read_header(resaved)['version'] == 2
+    loaded.save(resaved)  # saving writes format 3
+    assert mapfile.read_header(resaved)['version'] == 3
+    assert_same_tree(tree, LandmarkTree.load(resaved), exact=False)
+    mapfile.save_tree(loaded, resaved, version=2)  # (on this tiny map: format 3 adds a member)
     assert resaved.stat().st_size < path.stat().st_size
     assert_same_tree(tree, LandmarkTree.load(resaved), exact=False)
 
@@ -666,5 +675,5 @@ def test_header_is_readable_json_with_checksums(tmp_path):
         raw = np.lib.format.read_array(io.BytesIO(archive.read('header.npy')))
         assert archive.comment.startswith(mapfile.SEAL_PREFIX)
     header = json.loads(raw.tobytes().decode('utf-8'))
-    assert set(header['arrays']) == set(mapfile.ARRAY_SPECS)
+    assert set(header['arrays']) == {*mapfile.ARRAY_SPECS, 'descriptor_index'}
     assert all(len(entry['sha256']) == 64 for entry in header['arrays'].values())

@@ -1,7 +1,8 @@
 """The ``.ltmap`` map file: a sealed NumPy ``.npz`` of flat arrays plus a JSON header; no pickle.
 
-Layout (format version 2, written by default). A zip archive of uncompressed ``.npy`` members,
-read with ``allow_pickle=False``:
+Layout (format version 3, written by default; format 2 is the same without the optional
+``descriptor_index``). A zip archive of uncompressed ``.npy`` members, read with
+``allow_pickle=False``:
 
 - ``header``: uint8 UTF-8 JSON ``{"format": "ltmap", "version": 2, "dimension": 2|3,
   "config": TreeConfig.to_dict(), "arrays": {name: {"dtype", "shape", "sha256"}},
@@ -15,10 +16,19 @@ read with ``allow_pickle=False``:
 - ``bearings_oct`` (E, 2) uint16: each entry's unit bearing as an octahedral code (see
   :func:`encode_bearings`; within :data:`BEARING_MAX_ERROR_DEG` of the bearing), and
   ``descriptors`` (E, 32) uint8, node by node;
+- format 3 only, optional: ``descriptor_index`` (E,) uint8, uint16 or uint32 (the smallest
+  that holds the largest index). When present, ``descriptors`` is (U, 32): each distinct
+  descriptor once, in the order of its first entry, every row used by some entry, and entry
+  ``e``'s descriptor is ``descriptors[descriptor_index[e]]``. Written when that is smaller:
+  teach-time tracking gives every sighting of a landmark its track's first descriptor, so a
+  tracked landmark stored in several nodes (new branches, pushed-down copies) has one
+  descriptor; on the tracked maps of issue 9 half the entries share theirs. Lossless: the
+  tree loaded is the tree saved;
 - ``leaf_stamp`` (L,) float64 [s] and ``leaf_position`` (L, 3) float64 [m] per leaf (leaves in
   pre-order are the viewframes in teach order), NaN where unknown.
 
-An entry costs 36 bytes (4 of bearing, 32 of descriptor), a node 2 to 8 (3 in every map
+An entry costs 36 bytes (4 of bearing, 32 of descriptor; with a descriptor index 4, 1-4 of
+index and 32 per distinct descriptor), a node 2 to 8 (3 in every map
 measured: depth below 256, nodes of more than 255 entries), a viewframe 32, a file about 2.7 KB
 of JSON header, ``.npy`` headers and zip records.
 
@@ -63,12 +73,13 @@ import zlib
 import numpy as np
 
 from ltmap_ros.core.errors import ConfigError, MapFormatError
-from ltmap_ros.core.tree import LandmarkTree, TreeConfig
+from ltmap_ros.core.tree import descriptor_bytes, descriptor_table, LandmarkTree, TreeConfig
 from ltmap_ros.core.viewframe import DESCRIPTOR_BYTES, UNIT_TOLERANCE
 
 FORMAT_NAME = 'ltmap'
-FORMAT_VERSION = 2  # the version :func:`save_tree` writes
-READ_VERSIONS = (1, 2)  # the versions this build reads
+FORMAT_VERSION = 3  # the version :func:`save_tree` writes
+READ_VERSIONS = (1, 2, 3)  # the versions this build reads
+WRITE_VERSIONS = (1, 2, 3)  # the versions :func:`encode_tree` writes on request
 SEAL_PREFIX = b'ltmap-sha256:'
 SEAL_LENGTH = len(SEAL_PREFIX) + 64
 #: Octahedral grid steps from the centre of the unit square to its edge: a code's components
@@ -97,7 +108,13 @@ ARRAY_SPECS: dict[str, tuple[tuple[np.dtype, ...], tuple[int, ...]]] = {
     'leaf_stamp': ((np.dtype('<f8'),), ()),
     'leaf_position': ((np.dtype('<f8'),), (3,)),
 }
-_SPECS = {1: ARRAY_SPECS_V1, 2: ARRAY_SPECS}
+ARRAY_SPECS_V2 = dict(ARRAY_SPECS)
+# format 3: format 2's arrays, ``descriptors`` being the distinct descriptors when the optional
+# ``descriptor_index`` is present
+ARRAY_SPECS_V3: dict[str, tuple[tuple[np.dtype, ...], tuple[int, ...]]] = {
+    **ARRAY_SPECS_V2, 'descriptor_index': (_UNSIGNED, ())}
+OPTIONAL_ARRAYS: dict[int, frozenset[str]] = {3: frozenset({'descriptor_index'})}
+_SPECS = {1: ARRAY_SPECS_V1, 2: ARRAY_SPECS_V2, 3: ARRAY_SPECS_V3}
 _EOCD = b'PK\x05\x06'
 # Limits checked before anything is allocated (a 100 m map of 103014 entries takes 3.7 MB)
 MAX_FILE_BYTES = 2**31 - 1  # [bytes] larger archives would need zip64, which ltmap never writes
@@ -229,20 +246,25 @@ def smallest_unsigned(largest: int) -> np.dtype:
 def file_arrays(tree: LandmarkTree, version: int = FORMAT_VERSION) -> dict[str, np.ndarray]:
     """Return the arrays a map file of format ``version`` stores for ``tree``.
 
-    :param version: 2 (the default) or 1 (:meth:`LandmarkTree.to_arrays` as they are).
+    :param version: 3 (the default), 2 or 1 (:meth:`LandmarkTree.to_arrays` as they are).
+        Format 3 stores each distinct descriptor once (``descriptors``, in the order of first
+        appearance) with ``descriptor_index`` (E,) pointing each entry at its row, when that
+        is smaller than a descriptor per entry (:func:`~ltmap_ros.core.tree.descriptor_bytes`);
+        otherwise its arrays are format 2's.
     :raises ValueError: for another version.
     """
     arrays = tree.to_arrays()
     if version == 1:
         return arrays
-    if version != 2:
-        raise ValueError(f'ltmap_ros writes map format versions 1 and 2, not {version!r}')
+    if version not in WRITE_VERSIONS:
+        raise ValueError(f'ltmap_ros writes map format versions '
+                         f'{", ".join(map(str, WRITE_VERSIONS))}, not {version!r}')
     parents = arrays['node_parent'].tolist()
     depths = [0] * len(parents)
     for i in range(1, len(parents)):
         depths[i] = depths[parents[i]] + 1
     counts = arrays['node_count']
-    return {
+    result = {
         'node_depth': np.asarray(depths, dtype=smallest_unsigned(max(depths))),
         'node_count': counts.astype(smallest_unsigned(int(counts.max()))),
         'bearings_oct': encode_bearings(arrays['bearings']),
@@ -250,6 +272,13 @@ def file_arrays(tree: LandmarkTree, version: int = FORMAT_VERSION) -> dict[str, 
         'leaf_stamp': arrays['leaf_stamp'],
         'leaf_position': arrays['leaf_position'],
     }
+    if version == 3:
+        entries = len(arrays['descriptors'])
+        table, rows = descriptor_table(arrays['descriptors'])
+        if descriptor_bytes(entries, len(table)) < DESCRIPTOR_BYTES * entries:
+            result['descriptors'] = table
+            result['descriptor_index'] = rows.astype(smallest_unsigned(max(len(table) - 1, 0)))
+    return result
 
 
 def seal(archive: bytes) -> bytes:
@@ -301,7 +330,8 @@ def build_header(tree: LandmarkTree, arrays: Mapping[str, np.ndarray],
         'arrays': {name: {'dtype': array.dtype.str, 'shape': list(array.shape),
                           'sha256': array_sha256(array)} for name, array in arrays.items()},
         'counts': {'nodes': int(len(arrays['node_count'])),
-                   'entries': int(len(arrays['descriptors'])),
+                   'entries': int(len(arrays['descriptor_index'] if 'descriptor_index' in arrays
+                                      else arrays['descriptors'])),
                    'viewframes': int(len(arrays['leaf_stamp']))},
         'software': f'ltmap_ros {__version__}',
     }
@@ -310,8 +340,8 @@ def build_header(tree: LandmarkTree, arrays: Mapping[str, np.ndarray],
 def encode_tree(tree: LandmarkTree, version: int = FORMAT_VERSION) -> bytes:
     """Return the bytes of the map file of ``tree``.
 
-    :param version: the format version to write: 2 (the default), or 1 for a build of
-        ltmap_ros that reads only format 1.
+    :param version: the format version to write: 3 (the default), 2 for a build of
+        ltmap_ros that reads formats 1 and 2, or 1 for one that reads only format 1.
     :raises ValueError: for another version.
     """
     arrays = file_arrays(tree, version)
@@ -655,14 +685,17 @@ def _decode_header(arrays: Mapping[str, np.ndarray], source: str) -> dict[str, A
 def _check_arrays(arrays: Mapping[str, np.ndarray], header: Mapping[str, Any],
                   source: str) -> None:
     """Check the arrays of the header's format version: names, dtypes, shapes, checksums."""
-    specs = _SPECS[header['version']]
+    version = header['version']
+    optional = OPTIONAL_ARRAYS.get(version, frozenset())
     present = set(arrays) - {'header'}
+    specs = {name: spec for name, spec in _SPECS[version].items()
+             if name not in optional or name in present}
     missing = sorted(set(specs) - present)
     if missing:
         raise _fail(source, f'missing arrays {missing}')
     extra = sorted(present - set(specs))
     if extra:
-        raise _fail(source, f'unexpected arrays {extra} (format version {header["version"]})')
+        raise _fail(source, f'unexpected arrays {extra} (format version {version})')
     described = header.get('arrays')
     if not isinstance(described, dict):
         raise _fail(source, 'header has no array checksums')
@@ -683,7 +716,7 @@ def _check_arrays(arrays: Mapping[str, np.ndarray], header: Mapping[str, Any],
 
 
 def _tree_arrays_of_v2(arrays: Mapping[str, np.ndarray], source: str) -> dict[str, np.ndarray]:
-    """Return the :meth:`LandmarkTree.to_arrays` arrays of checked format 2 arrays.
+    """Return the :meth:`LandmarkTree.to_arrays` arrays of checked format 2 or 3 arrays.
 
     :raises MapFormatError: if the node depths are not those of a pre-order or a bearing code
         is out of the grid.
@@ -713,11 +746,24 @@ def _tree_arrays_of_v2(arrays: Mapping[str, np.ndarray], source: str) -> dict[st
         row = int(np.argmax(codes.max(axis=1) > 2 * OCT_STEPS))
         raise _fail(source, f'bearing code {row} {codes[row].tolist()} is out of the '
                             f'octahedral grid [0, {2 * OCT_STEPS}]')
+    descriptors = arrays['descriptors']
+    if 'descriptor_index' in arrays:  # format 3: each distinct descriptor once
+        rows = arrays['descriptor_index']
+        table = len(descriptors)
+        if rows.size and int(rows.max()) >= table:
+            entry = int(np.argmax(rows >= table))
+            raise _fail(source, f'descriptor index {int(rows[entry])} of entry {entry} is out '
+                                f'of the {table} stored descriptors')
+        unused = np.bincount(rows.astype(np.int64), minlength=table) == 0
+        if np.any(unused):
+            raise _fail(source, f'stored descriptor {int(np.argmax(unused))} is used by no '
+                                f'entry')
+        descriptors = descriptors[rows]
     return {
         'node_parent': np.asarray(parent, dtype=np.int32),
         'node_count': arrays['node_count'].astype(np.int64),
         'bearings': decode_bearings(codes, np.float32),  # what the tree holds
-        'descriptors': arrays['descriptors'],
+        'descriptors': descriptors,
         'leaf_stamp': arrays['leaf_stamp'],
         'leaf_position': arrays['leaf_position'],
     }
@@ -837,7 +883,7 @@ def decode_tree(data: bytes, source: str = '<bytes>') -> LandmarkTree:
 def _tree_from_arrays(arrays: Mapping[str, np.ndarray], source: str) -> LandmarkTree:
     header = _decode_header(arrays, source)
     _check_arrays(arrays, header, source)
-    if header['version'] == 2:
+    if header['version'] in (2, 3):
         arrays = _tree_arrays_of_v2(arrays, source)
     _check_structure(arrays, source)
     _check_values(arrays, source)

@@ -219,9 +219,12 @@ class TreeStats:
     :param entries: landmark entries stored over all nodes (a bearing + a descriptor each).
     :param edges: parent-child links (number of nodes minus one).
     :param depth: largest leaf depth (root depth 0; 0 for an empty tree).
-    :param nbytes: bytes of the arrays a map file (format 2) stores for this tree (the
+    :param nbytes: bytes of the arrays a map file (format 3) stores for this tree (the
         payload, without the JSON header and the zip container): :func:`payload_nbytes`,
-        ``36 * entries + 32 * viewframes`` plus 2 to 8 bytes a node.
+        ``36 * entries + 32 * viewframes`` plus 2 to 8 bytes a node when every entry has its
+        own descriptor, less when entries share descriptors (a tracked landmark stored in
+        several nodes: each distinct descriptor is stored once, see
+        :func:`descriptor_table`).
     :param entries_by_level: entries stored in the nodes of depth 0, 1, ..., depth.
     """
 
@@ -249,19 +252,59 @@ def _unsigned_bytes(largest: int) -> int:
     return 1 if largest < 1 << 8 else 2 if largest < 1 << 16 else 4
 
 
-def payload_nbytes(nodes: int, entries: int, viewframes: int, depth: int,
-                   largest_node: int) -> int:
-    """Return the bytes of the arrays a map file stores (format 2; see :class:`TreeStats`).
+def descriptor_bytes(entries: int, distinct: int | None = None) -> int:
+    """Return the bytes a map file (format 3) spends on the descriptors of ``entries`` entries.
 
-    Per entry a (2,) uint16 octahedral bearing and 32 descriptor bytes; per node its depth and
+    With ``distinct`` different descriptors among them, the file stores each distinct one once
+    (32 bytes) and an index per entry (uint8/16/32, the smallest that holds ``distinct - 1``)
+    when that is smaller than 32 bytes an entry; otherwise (and for ``distinct`` None) 32 bytes
+    an entry.
+
+    :param entries: the entries E.
+    :param distinct: the distinct descriptors among them U (``<= entries``), None: all distinct.
+    """
+    flat = DESCRIPTOR_BYTES * entries
+    if distinct is None or distinct >= entries:
+        return flat
+    tabled = DESCRIPTOR_BYTES * distinct + _unsigned_bytes(max(distinct - 1, 0)) * entries
+    return min(flat, tabled)
+
+
+def payload_nbytes(nodes: int, entries: int, viewframes: int, depth: int,
+                   largest_node: int, distinct: int | None = None) -> int:
+    """Return the bytes of the arrays a map file stores (format 3; see :class:`TreeStats`).
+
+    Per entry a (2,) uint16 octahedral bearing and its descriptor (:func:`descriptor_bytes`:
+    32 bytes, or each distinct descriptor once and an index per entry); per node its depth and
     its entry count, each in the smallest of uint8/16/32 that holds the tree's largest (see
     :mod:`ltmap_ros.core.mapfile`); per leaf a float64 stamp and a float64 (3,) position.
 
     :param depth: the tree's depth (the largest node depth).
     :param largest_node: the most entries a node of the tree holds.
+    :param distinct: the distinct descriptors among the entries (None: all distinct, the
+        bytes of format 2).
     """
     per_node = _unsigned_bytes(depth) + _unsigned_bytes(largest_node)
-    return per_node * nodes + (2 * 2 + DESCRIPTOR_BYTES) * entries + 4 * 8 * viewframes
+    return (per_node * nodes + 2 * 2 * entries + descriptor_bytes(entries, distinct)
+            + 4 * 8 * viewframes)
+
+
+def descriptor_table(descriptors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return the distinct rows of ``descriptors`` and, per row, the index of its distinct row.
+
+    :param descriptors: (E, 32) uint8.
+    :returns: ``(table, index)``: (U, 32) uint8, the distinct descriptors in the order of their
+        first appearance, and (E,) int64 with ``table[index] == descriptors``.
+    """
+    rows = np.ascontiguousarray(descriptors, dtype=np.uint8).reshape(-1, DESCRIPTOR_BYTES)
+    if not len(rows):
+        return rows.copy(), np.zeros(0, dtype=np.int64)
+    keys = rows.view(np.dtype((np.void, DESCRIPTOR_BYTES))).reshape(-1)
+    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind='stable')
+    rank = np.empty(len(order), dtype=np.int64)
+    rank[order] = np.arange(len(order))
+    return rows[first[order]], rank[inverse.reshape(-1)]
 
 
 def _stored_bearings(bearings: np.ndarray) -> np.ndarray:
@@ -448,6 +491,8 @@ class _Index:
                                   count=len(nodes))
         self.viewframes: dict[int, Viewframe] = {}
         self.stats: TreeStats | None = None
+        # distinct descriptors stored at depth <= d, for d = 0 .. depth (made on first use)
+        self.distinct_by_depth: np.ndarray | None = None
 
 
 #: A node's match index and the arrays it was built from: (node, bearings, descriptors, index).
@@ -623,9 +668,27 @@ class LandmarkTree:
             index.stats = TreeStats(
                 viewframes=len(index.leaves), entries=entries, edges=len(index.nodes) - 1,
                 depth=depth, nbytes=payload_nbytes(len(index.nodes), entries, len(index.leaves),
-                                                   depth, int(index.counts.max())),
+                                                   depth, int(index.counts.max()),
+                                                   int(self._distinct_by_depth()[-1])),
                 entries_by_level=tuple(int(round(v)) for v in by_level))
         return index.stats
+
+    def _distinct_by_depth(self) -> np.ndarray:
+        """Return, for d = 0 .. depth, how many distinct descriptors nodes of depth <= d hold.
+
+        A descriptor stored in several nodes (a tracked landmark keeps one descriptor) counts
+        once, at its shallowest node: what a level cut's map file stores (cached).
+        """
+        index = self._index
+        if index.distinct_by_depth is None:
+            depth = int(index.depths.max())
+            descriptors = np.concatenate([node._descriptors for node in index.nodes])
+            entry_depth = np.repeat(index.depths, index.counts)
+            table, rows = descriptor_table(descriptors)
+            shallowest = np.full(len(table), depth, dtype=np.int64)
+            np.minimum.at(shallowest, rows, entry_depth)
+            index.distinct_by_depth = np.cumsum(np.bincount(shallowest, minlength=depth + 1))
+        return index.distinct_by_depth
 
     def level_stats(self) -> list[TreeStats]:
         """Return the statistics the tree would have pruned at each level, without pruning.
@@ -644,6 +707,7 @@ class LandmarkTree:
         largest_by_depth = np.zeros(full.depth + 1, dtype=np.int64)
         np.maximum.at(largest_by_depth, index.depths, index.counts)
         largest_by_depth = np.maximum.accumulate(largest_by_depth)
+        distinct_by_depth = self._distinct_by_depth()
         result = []
         for level in range(1, full.depth + 1):
             nodes = int(nodes_by_depth[:level + 1].sum())
@@ -652,7 +716,8 @@ class LandmarkTree:
             result.append(TreeStats(viewframes=viewframes, entries=entries, edges=nodes - 1,
                                     depth=level,
                                     nbytes=payload_nbytes(nodes, entries, viewframes, level,
-                                                          int(largest_by_depth[level])),
+                                                          int(largest_by_depth[level]),
+                                                          int(distinct_by_depth[level])),
                                     entries_by_level=full.entries_by_level[:level + 1]))
         return result
 
