@@ -526,6 +526,110 @@ def test_bearings_keep_float32_precision_through_a_file(tmp_path):
     assert 0.0 < error.max() <= mapfile.BEARING_MAX_ERROR_DEG
 
 
+def tracked_tree(landmarks: int = 40, views: int = 12, seed: int = 5) -> LandmarkTree:
+    """Return a tree whose viewframes re-see landmarks with one descriptor each (as tracked).
+
+    Each view sees a window of the landmarks with bearings turned a little more each view, so
+    the 2 deg gate pairs some and new branches store others again: descriptors repeat.
+    """
+    rng = np.random.default_rng(seed)
+    descriptors = rng.integers(0, 256, (landmarks, 32), dtype=np.uint8)
+    base = rng.standard_normal((landmarks, 3))
+    tree = LandmarkTree(TreeConfig(min_shared_view_fraction=0.5))
+    for k in range(views):
+        ids = np.arange(2 * k, 2 * k + 16) % landmarks
+        turn = base[ids] + 0.02 * k * rng.standard_normal((len(ids), 3))
+        tree.insert(Viewframe(turn / np.linalg.norm(turn, axis=1, keepdims=True),
+                              descriptors[ids], stamp=float(k), position=[float(k), 0.0, 0.0]))
+    return tree
+
+
+def test_format_3_stores_each_distinct_descriptor_once(tmp_path):
+    tree = tracked_tree()
+    held = tree.to_arrays()['descriptors']
+    distinct = len(np.unique(held, axis=0))
+    assert distinct < len(held) // 2  # the example repeats descriptors
+    path = tmp_path / 'map.ltmap'
+    tree.save(path)
+    with np.load(path, allow_pickle=False) as npz:
+        assert npz['descriptors'].shape == (distinct, 32)
+        assert npz['descriptor_index'].shape == (len(held),)
+        # the order of first appearance, every row used
+        index = npz['descriptor_index'].astype(np.int64)
+        np.testing.assert_array_equal(np.unique(index, return_index=True)[1],
+                                      np.sort(np.unique(index, return_index=True)[1]))
+        first = [int(np.argmax(index == row)) for row in range(distinct)]
+        assert first == sorted(first)
+        payload = sum(npz[name].nbytes for name in npz.files if name != 'header')
+    assert payload == tree.stats().nbytes
+    format_2 = sum(array.nbytes for array in mapfile.file_arrays(tree, 2).values())
+    assert format_2 - payload == 32 * (len(held) - distinct) - len(held)  # uint8 index
+    loaded = LandmarkTree.load(path)
+    assert_same_tree(tree, loaded, exact=False)
+    again = tmp_path / 'again.ltmap'
+    loaded.save(again)
+    assert again.read_bytes() == path.read_bytes()
+    # written as format 2, it loads to the same tree
+    mapfile.save_tree(tree, tmp_path / 'v2.ltmap', version=2)
+    assert mapfile.read_header(tmp_path / 'v2.ltmap')['version'] == 2
+    assert_same_tree(loaded, LandmarkTree.load(tmp_path / 'v2.ltmap'))
+
+
+def test_format_3_without_repeated_descriptors_has_no_index(tmp_path):
+    rng = np.random.default_rng(1)
+    bearings = rng.standard_normal((30, 3))
+    tree = LandmarkTree()
+    tree.insert(Viewframe(bearings / np.linalg.norm(bearings, axis=1, keepdims=True),
+                          rng.integers(0, 256, (30, 32), dtype=np.uint8)))
+    arrays = mapfile.file_arrays(tree)
+    assert 'descriptor_index' not in arrays and arrays['descriptors'].shape == (30, 32)
+    assert tree.stats().nbytes == sum(array.nbytes for array in arrays.values())
+    path = tmp_path / 'map.ltmap'
+    tree.save(path)
+    assert mapfile.read_header(path)['version'] == 3
+    assert_same_tree(tree, LandmarkTree.load(path), exact=False)
+
+
+@pytest.mark.parametrize('change, match', [
+    (lambda index, table: (np.where(index == index.max(), table, index).astype(index.dtype),
+                           None), 'out of the'),
+    (lambda index, table: (np.where(index == 1, 0, index).astype(index.dtype), None),
+     'stored descriptor 1 is used by no entry'),
+    (lambda index, table: (index.astype(np.int16), None), 'dtype'),
+    (lambda index, table: (np.concatenate([index, index[:1]]), None), 'entries'),
+    (lambda index, table: (index.reshape(1, -1), None), 'shape'),
+])
+def test_a_bad_descriptor_index_is_refused(tmp_path, change, match):
+    arrays = mapfile.file_arrays(tracked_tree())
+    index, _ = change(arrays['descriptor_index'], len(arrays['descriptors']))
+    refused(craft(tmp_path / 'bad.ltmap', tree=tracked_tree(),
+                  arrays={'descriptor_index': index}), match)
+
+
+def test_a_descriptor_index_is_no_array_of_format_2(tmp_path):
+    arrays = mapfile.file_arrays(tracked_tree())
+    path = craft(tmp_path / 'bad.ltmap', tree=tracked_tree(), version=2,
+                 arrays={'descriptor_index': arrays['descriptor_index']})
+    refused(path, "unexpected arrays \\['descriptor_index'\\] \\(format version 2\\)")
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.integers(0, 5), min_size=0, max_size=40))
+def test_descriptor_table_round_trips(rows):
+    from ltmap_ros.core.tree import descriptor_table
+
+    rng = np.random.default_rng(0)
+    palette = rng.integers(0, 256, (6, 32), dtype=np.uint8)
+    descriptors = palette[np.asarray(rows, dtype=np.int64)].reshape(-1, 32)
+    table, index = descriptor_table(descriptors)
+    np.testing.assert_array_equal(table[index], descriptors)
+    assert len(table) == len(set(rows))
+    assert len(np.unique(table, axis=0)) == len(table)
+    # first-appearance order: row k of the table first appears before row k + 1
+    firsts = [int(np.argmax(index == k)) for k in range(len(table))]
+    assert firsts == sorted(firsts)
+
+
 def test_format_1_writer_round_trips_exactly(tmp_path):
     for dimension in (2, 3):
         tree = small_tree(dimension)
