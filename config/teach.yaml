@@ -145,6 +145,11 @@ teach:
     # Store only landmarks tracked through at least this many frames (needs track_max_angle_deg >
     # 0; frames are decided that many frames late). 1: all. (int, [1, 1000], read-only)
     min_track_frames: 1
+    # The route's first and final viewframes keep every tracked landmark, however short its track
+    # (min_track_frames applies to the others): they are the goals of a repeat, and a view of
+    # long-tracked, mostly far landmarks changes too little near them to stop on. False:
+    # min_track_frames applies to every viewframe. (bool, read-only)
+    min_track_keeps_ends: false
     # Acquire a new viewframe when the similarity (Pseudo-Huber cost) to the last one exceeds this.
     # (float, [1e-09, 100.0], live)
     acquire_threshold: 0.004

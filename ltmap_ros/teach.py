@@ -341,6 +341,11 @@ class TeachConfig:
         track, up to ``min_track_frames - 1`` frames after the one taught) are not stored:
         they are not repeatable. 1 keeps all. Frames are decided that many frames late
         (:meth:`TeachSession.finish` decides the last ones).
+    :param min_track_keeps_ends: the route's first viewframe and its final one (acquired by
+        :meth:`TeachSession.finish`) keep every tracked landmark, however short its track:
+        they are the goals of a repeat (home and forward), where a view of only long-tracked
+        (mostly far) landmarks changes too little with the position to stop on. Default
+        False: ``min_track_frames`` applies to every viewframe.
     """
 
     acquire_threshold: float = 0.004
@@ -355,6 +360,7 @@ class TeachConfig:
     track_max_hamming: int = 50
     track_max_gap: int = 0
     min_track_frames: int = 1
+    min_track_keeps_ends: bool = False
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.track_max_angle) and 0.0 <= self.track_max_angle <= math.pi):
@@ -475,6 +481,12 @@ class TeachParameters(CameraInputParameters):
         1, 'Store only landmarks tracked through at least this many frames (needs '
         'track_max_angle_deg > 0; frames are decided that many frames late). 1: all.',
         low=1, high=1000, runtime='never')
+    min_track_keeps_ends: bool = parameter(
+        False, "The route's first and final viewframes keep every tracked landmark, however "
+        'short its track (min_track_frames applies to the others): they are the goals of a '
+        'repeat, and a view of long-tracked, mostly far landmarks changes too little near '
+        'them to stop on. False: min_track_frames applies to every viewframe.',
+        runtime='never')
     acquire_threshold: float = parameter(
         0.004, 'Acquire a new viewframe when the similarity (Pseudo-Huber cost) to the last '
         'one exceeds this.', low=1e-9, high=100.0)
@@ -506,7 +518,8 @@ class TeachParameters(CameraInputParameters):
                            track_max_angle=math.radians(self.track_max_angle_deg),
                            track_max_hamming=self.track_max_hamming,
                            track_max_gap=self.track_max_gap,
-                           min_track_frames=self.min_track_frames)
+                           min_track_frames=self.min_track_frames,
+                           min_track_keeps_ends=self.min_track_keeps_ends)
 
     def tree_config(self) -> Any:
         """Return the ``TreeConfig`` these parameters describe."""
@@ -586,6 +599,8 @@ class TeachSession:
         self._last_acquired: Viewframe | None = None
         # the last frame not acquired: (aligned view, yaw, similarity, matches, landmarks, frame)
         self._pending: tuple[Viewframe, float, float, int, int, int] | None = None
+        # min_track_keeps_ends: the pending frame with all its tracked landmarks
+        self._pending_whole: Viewframe | None = None
         self._indexed: tuple[Viewframe, LandmarkIndex] | None = None   # the last one's index
         self.on_acquired: Callable[[TeachFrame], None] | None = None
 
@@ -639,6 +654,7 @@ class TeachSession:
     def _decide_delayed(self) -> TeachFrame:
         """Decide the oldest delayed frame, keeping its landmarks of long enough tracks."""
         tracked, ids, frame, used_yaw, landmarks = self._delayed.popleft()
+        whole = tracked
         keep = self._tracker.seen(ids) >= self.config.min_track_frames
         if not np.all(keep):
             tracked = tracked.subset(np.flatnonzero(keep))
@@ -646,7 +662,14 @@ class TeachSession:
         for _, other, *_ in self._delayed:
             waiting.update(other.tolist())
         self._tracker.forget(ids, waiting)
-        return self._decide(tracked, frame, used_yaw, landmarks)
+        if not self.config.min_track_keeps_ends:
+            return self._decide(tracked, frame, used_yaw, landmarks)
+        if self._last_acquired is None and len(whole):  # the route's first viewframe
+            return self._acquire(whole, frame, used_yaw, math.inf, 0, landmarks, 'first')
+        result = self._decide(tracked, frame, used_yaw, landmarks)
+        pending = self._pending
+        self._pending_whole = whole if pending is not None and pending[5] == frame else None
+        return result
 
     def _decide(self, aligned: Viewframe, frame: int, used_yaw: float,
                 landmarks: int) -> TeachFrame:
@@ -725,6 +748,8 @@ class TeachSession:
         if self._pending is None:
             return None
         aligned, yaw, similarity, matches, landmarks, frame = self._pending
+        if self._pending_whole is not None:  # min_track_keeps_ends
+            aligned = self._pending_whole
         return self._acquire(aligned, frame, yaw, similarity, matches, landmarks, 'final')
 
     def prune(self, level: int) -> None:
