@@ -500,6 +500,27 @@ def test_landmarks_seen_in_too_few_frames_are_not_stored_and_frames_are_decided_
     assert len(everything.tree.viewframe(0)) == 21
 
 
+def test_the_ends_keep_their_short_tracks_with_min_track_keeps_ends():
+    views, _ = _tracked_views(8)
+    session, results = _teach_views(views, track_max_angle=math.radians(2.0),
+                                    min_track_frames=3, min_track_keeps_ends=True)
+    assert [r.reason for r in results if r is not None and r.acquired] == ['first', 'final']
+    # the first and the final viewframe keep the flickering landmark, as without the filter
+    assert [len(session.tree.viewframe(k)) for k in range(len(session.tree))] == [21, 21]
+    plain, _ = _teach_views(views, track_max_angle=math.radians(2.0), min_track_frames=3)
+    assert [len(plain.tree.viewframe(k)) for k in range(len(plain.tree))] == [20, 20]
+    # every frame acquired (for lack of matches): only the first keeps everything, the last
+    # is acquired by the rules (no final frame is left for finish)
+    every = TeachSession(None, TREE, TeachConfig(min_matches=25, track_max_angle=math.radians(
+        2.0), min_track_frames=3, min_track_keeps_ends=True), CompassConfig(mode='none'))
+    for k, view in enumerate(views):
+        every.add_viewframe(view, 0.1 * k)
+    assert every.finish() is None
+    assert [len(every.tree.viewframe(k)) for k in range(len(every.tree))] == [21] + [20] * 7
+    assert TeachParameters(track_max_angle_deg=8.0, min_track_frames=3,
+                           min_track_keeps_ends=True).teach_config().min_track_keeps_ends
+
+
 def test_tracking_configuration_is_checked():
     with pytest.raises(ConfigError, match='min_track_frames'):
         TeachConfig(min_track_frames=3)  # needs tracking
