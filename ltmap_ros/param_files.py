@@ -5,7 +5,8 @@
 range, when a running node takes a change) and its default, the teach and repeat files headed
 by which budget strategy they use and why (:func:`strategy_note`), and the overlay
 ``demo_pruned.yaml`` (:data:`LEVEL_PRUNING`: the paper's level pruning, which ``ltmap demo``
-repeats); ``test_teach.py`` checks that the files in ``config/`` are exactly what this writes,
+repeats) and the teach overlay ``teach_compact.yaml`` (:data:`COMPACT_MAP`: a smaller map);
+``test_teach.py`` checks that the files in ``config/`` are exactly what this writes,
 so edit the tables
 (:class:`ltmap_ros.teach.TeachParameters`, :class:`ltmap_ros.repeat.RepeatParameters`,
 :class:`ltmap_ros.node_params.SimulateParameters`,
@@ -94,6 +95,30 @@ kept 85-97 % of the entries and arrived 12/12, level 2 kept 44-54 % and arrived 
 arrived 6/6, level 2 kept 26-52 % and arrived 4/6. So prune_level is 3, a small cut. The teach
 options change the map, so teach with this file too; the repeat node cuts the loaded map to
 prune_level."""
+
+
+#: A small map (issue 9, points 3-4): ``config/teach_compact.yaml``, a teach overlay given after
+#: teach.yaml. ``(node, {parameter: value})`` per section.
+COMPACT_MAP: tuple[tuple[str, dict[str, Any]], ...] = (
+    ('teach', {'track_max_angle_deg': 8.0, 'min_track_frames': 3,
+               'tree_min_shared_view_fraction': 0.1, 'tree_push_down_fraction': 0.7,
+               'tree_prune_keeps_ends': True, 'tree_identity_max_angle_deg': 30.0}),
+)
+COMPACT_MAP_FILE = 'teach_compact.yaml'
+
+COMPACT_MAP_HEADER = """\
+A smaller map of the same route (issue 9; docs/hierarchy.md, phase 5). A teach overlay: give it
+after teach.yaml, e.g.
+  ros2 run ltmap_ros teach --ros-args --params-file <share>/config/teach.yaml \\
+      --params-file <share>/config/teach_compact.yaml -p map_path:=route.ltmap
+  ltmap teach BAG --params <share>/config/teach_compact.yaml --out route.ltmap
+(the later file wins; what it does not set keeps its default). The repeat node needs nothing:
+the map file carries its tree options. Why these values: tracking landmarks through the teach
+frames gives each one descriptor (its identity), storing only those seen in 3 frames or more
+drops the unrepeatable ones, the identity gate (30 deg) shares a tracked landmark across
+viewframes although its bearing drifts, and the two tree rules keep the tree wide; the map file
+(format 3) then stores each distinct descriptor once. On 100 m routes (seeds 0-9, 2.5 Hz bags)
+this gives MEASURED."""
 
 
 def parse_overrides(items: list[str]) -> dict[str, Any]:
@@ -217,6 +242,16 @@ def level_pruning_file() -> str:
                                      for node, values in LEVEL_PRUNING], LEVEL_PRUNING_HEADER)
 
 
+def compact_map_file() -> str:
+    """Return the text of ``config/teach_compact.yaml`` (:data:`COMPACT_MAP`)."""
+    from ltmap_ros.params import render_parameter_overlay
+    from ltmap_ros.teach import TEACH_NODE_NAME, TeachParameters
+
+    tables = {TEACH_NODE_NAME: TeachParameters}
+    return render_parameter_overlay([(tables[node], node, values)
+                                     for node, values in COMPACT_MAP], COMPACT_MAP_HEADER)
+
+
 def write_config_files(folder: str | Path) -> list[Path]:
     """Write every node parameter file into ``folder`` atomically; return the paths."""
     folder = Path(folder)
@@ -227,11 +262,13 @@ def write_config_files(folder: str | Path) -> list[Path]:
         temporary.write_text(render_parameter_file(cls, node, header), encoding='utf-8')
         os.replace(temporary, path)
         written.append(path)
-    path = folder / LEVEL_PRUNING_FILE
-    temporary = path.with_suffix('.yaml.tmp')
-    temporary.write_text(level_pruning_file(), encoding='utf-8')
-    os.replace(temporary, path)
-    written.append(path)
+    for name, text in ((LEVEL_PRUNING_FILE, level_pruning_file()),
+                       (COMPACT_MAP_FILE, compact_map_file())):
+        path = folder / name
+        temporary = path.with_suffix('.yaml.tmp')
+        temporary.write_text(text, encoding='utf-8')
+        os.replace(temporary, path)
+        written.append(path)
     return written
 
 

@@ -308,6 +308,24 @@ def test_level_pruning_overlay_sets_the_paper_pruning_and_the_tree_options(tmp_p
     assert from_mapping(RepeatParameters, merged).prune_level == 3
 
 
+def test_compact_map_overlay_sets_the_tracking_and_tree_options():
+    from ltmap_ros.param_files import COMPACT_MAP, COMPACT_MAP_FILE
+
+    path = REPO / 'config' / COMPACT_MAP_FILE
+    sections = dict(COMPACT_MAP)
+    assert set(sections) == {'teach'}
+    assert read_parameter_file(path, 'teach') == sections['teach']
+    teach = load_parameters(TeachParameters, path, 'teach')
+    assert teach.teach_config().track_max_angle > 0.0
+    assert teach.tree_config().uses_identity_gate
+    # layered after teach.yaml, it wins; what it does not set keeps teach.yaml's value
+    merged = {**read_parameter_file(REPO / 'config' / 'teach.yaml', 'teach'),
+              **read_parameter_file(path, 'teach')}
+    params = from_mapping(TeachParameters, merged)
+    assert params.min_track_frames == sections['teach']['min_track_frames']
+    assert params.budget_strategy == TeachParameters().budget_strategy
+
+
 def test_overlay_renders_only_its_rows_and_refuses_unknown_ones(tmp_path):
     from ltmap_ros.params import render_parameter_overlay
 
