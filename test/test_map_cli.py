@@ -42,7 +42,7 @@ def test_info_json(map_path, capsys):
     assert report['viewframes'] == 4 and report['entries'] == 19 and report['edges'] == 6
     assert report['depth'] == 3 and report['entries_by_level'] == [0, 15, 2, 2]
     assert report['file_bytes'] == map_path.stat().st_size
-    assert report['format_version'] == 2 and report['dimension'] == 2
+    assert report['format_version'] == 3 and report['dimension'] == 2
     with np.load(map_path, allow_pickle=False) as npz:  # the payload the file holds
         assert report['nbytes'] == sum(npz[name].nbytes for name in npz.files
                                        if name != 'header') == 2 * 7 + 36 * 19 + 32 * 4
@@ -63,9 +63,9 @@ def test_info_on_a_format_1_map_reports_its_version_and_the_payload_saving_write
     assert main(['info', str(path), '--json']) == 0
     report = json.loads(capsys.readouterr().out)
     assert report['format_version'] == 1 and report['file_bytes'] == path.stat().st_size
-    assert report['nbytes'] == 2 * 7 + 36 * 19 + 32 * 4  # in format 2 (format 1: 8 * 7 + ...)
+    assert report['nbytes'] == 2 * 7 + 36 * 19 + 32 * 4  # in format 3 (format 1: 8 * 7 + ...)
     assert main(['info', str(path)]) == 0
-    assert 'format version 1 (saved again, it is written in format 2' in capsys.readouterr().out
+    assert 'format version 1 (saved again, it is written in format 3' in capsys.readouterr().out
 
 
 def test_info_json_reports_the_size_against_the_route(map_path, capsys):

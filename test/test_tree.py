@@ -424,6 +424,9 @@ def test_level_stats_match_pruned_trees():
     assert levels[-1] == tree.stats()
     for level, stats in enumerate(levels, start=1):
         assert tree.pruned(level).stats() == stats
+        # the payload a file of the cut stores (format 3: repeated descriptors once)
+        assert stats.nbytes == sum(array.nbytes
+                                   for array in mapfile.file_arrays(tree.pruned(level)).values())
     assert LandmarkTree(CONFIG).level_stats() == []
 
 
