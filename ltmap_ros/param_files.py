@@ -100,9 +100,9 @@ prune_level."""
 #: A small map (issue 9, points 3-4): ``config/teach_compact.yaml``, a teach overlay given after
 #: teach.yaml. ``(node, {parameter: value})`` per section.
 COMPACT_MAP: tuple[tuple[str, dict[str, Any]], ...] = (
-    ('teach', {'track_max_angle_deg': 8.0, 'min_track_frames': 3,
+    ('teach', {'track_max_angle_deg': 8.0, 'min_track_frames': 5,
                'tree_min_shared_view_fraction': 0.1, 'tree_push_down_fraction': 0.7,
-               'tree_prune_keeps_ends': True, 'tree_identity_max_angle_deg': 30.0}),
+               'tree_prune_keeps_ends': True}),
 )
 COMPACT_MAP_FILE = 'teach_compact.yaml'
 
