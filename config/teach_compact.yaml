@@ -5,11 +5,12 @@
 #   ltmap teach BAG --params <share>/config/teach_compact.yaml --out route.ltmap
 # (the later file wins; what it does not set keeps its default). The repeat node needs nothing:
 # the map file carries its tree options. Why these values: tracking landmarks through the teach
-# frames gives each one descriptor (its identity), storing only those seen in 3 frames or more
-# drops the unrepeatable ones, the identity gate (30 deg) shares a tracked landmark across
-# viewframes although its bearing drifts, and the two tree rules keep the tree wide; the map file
-# (format 3) then stores each distinct descriptor once. On 100 m routes (seeds 0-9, 2.5 Hz bags)
-# this gives MEASURED.
+# frames gives each one descriptor (its identity), storing only those seen in 5 frames or more
+# drops the unrepeatable ones (30 % fewer entries than 3), the two tree rules keep the tree wide
+# (depth 5), and the map file (format 3) stores each distinct descriptor once (half the entries
+# share theirs). No identity gate (tree_identity_max_angle_deg): it shares more, but its biased
+# bearings failed home runs. On 100 m routes (seeds 0-9, 2.5 Hz bags; docs/hierarchy.md, phase
+# 5): RESULTS.
 # live: a running node applies a change at once; restart: it takes the change and rebuilds what
 # uses it; read-only: fixed once the node runs.
 teach:
@@ -20,7 +21,7 @@ teach:
     track_max_angle_deg: 8.0
     # Store only landmarks tracked through at least this many frames (needs track_max_angle_deg >
     # 0; frames are decided that many frames late). 1: all. (int, [1, 1000], read-only)
-    min_track_frames: 3
+    min_track_frames: 5
     # Tree: a latest child sharing fewer landmarks than this fraction of the view's remaining ones
     # counts as sharing nothing (a new sibling, keeps the tree wide). 0: the paper (one shared
     # landmark splits the child). (float, [0.0, 1.0], read-only)
@@ -33,8 +34,3 @@ teach:
     # viewframe (start and goal). Stored in the map, so repeat honours it too. False: the paper.
     # (bool, read-only)
     tree_prune_keeps_ends: true
-    # Tree: a second bearing gate for landmarks with (nearly) identical descriptors: a tracked
-    # landmark keeps its first descriptor, so it stays one element of the tree while its bearing
-    # drifts up to this far (used when larger than tree_max_angle_deg). 0: off, the paper [deg].
-    # (float, [0.0, 180.0], read-only)
-    tree_identity_max_angle_deg: 30.0

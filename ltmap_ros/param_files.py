@@ -114,11 +114,12 @@ after teach.yaml, e.g.
   ltmap teach BAG --params <share>/config/teach_compact.yaml --out route.ltmap
 (the later file wins; what it does not set keeps its default). The repeat node needs nothing:
 the map file carries its tree options. Why these values: tracking landmarks through the teach
-frames gives each one descriptor (its identity), storing only those seen in 3 frames or more
-drops the unrepeatable ones, the identity gate (30 deg) shares a tracked landmark across
-viewframes although its bearing drifts, and the two tree rules keep the tree wide; the map file
-(format 3) then stores each distinct descriptor once. On 100 m routes (seeds 0-9, 2.5 Hz bags)
-this gives MEASURED."""
+frames gives each one descriptor (its identity), storing only those seen in 5 frames or more
+drops the unrepeatable ones (30 % fewer entries than 3), the two tree rules keep the tree wide
+(depth 5), and the map file (format 3) stores each distinct descriptor once (half the entries
+share theirs). No identity gate (tree_identity_max_angle_deg): it shares more, but its biased
+bearings failed home runs. On 100 m routes (seeds 0-9, 2.5 Hz bags; docs/hierarchy.md, phase
+5): RESULTS."""
 
 
 def parse_overrides(items: list[str]) -> dict[str, Any]:
