@@ -155,15 +155,21 @@ def test_file_holds_the_documented_arrays(tmp_path):
     tree.save(path)
     with np.load(path, allow_pickle=False) as npz:  # an ordinary .npz for numpy too
         names = set(npz.files)
-        assert names == {'header', *mapfile.ARRAY_SPECS}
+        # 13 entries of 11 distinct descriptors (split nodes share some): the descriptors once each
+        assert names == {'header', *mapfile.ARRAY_SPECS, 'descriptor_index'}
         assert npz['bearings_oct'].dtype == np.uint16 and npz['descriptors'].dtype == np.uint8
-        assert npz['bearings_oct'].shape == (13, 2)
+        assert npz['bearings_oct'].shape == (13, 2) and npz['descriptors'].shape == (11, 32)
+        assert npz['descriptor_index'].dtype == np.uint8
+        np.testing.assert_array_equal(npz['descriptors'][npz['descriptor_index']],
+                                      tree.to_arrays()['descriptors'])
         # 7 nodes, the deepest at depth 3, the largest of 6 entries: one byte each
         assert npz['node_depth'].dtype == np.uint8 and npz['node_count'].dtype == np.uint8
         np.testing.assert_array_equal(npz['node_depth'], [node.depth for node in tree.nodes()])
         np.testing.assert_array_equal(npz['node_count'], [len(node) for node in tree.nodes()])
-        payload = sum(npz[name].nbytes for name in mapfile.ARRAY_SPECS)
-    assert payload == tree.stats().nbytes == 2 * 7 + 36 * 13 + 32 * 4
+        payload = sum(npz[name].nbytes for name in npz.files if name != 'header')
+    assert payload == tree.stats().nbytes == 2 * 7 + 4 * 13 + (32 * 11 + 13) + 32 * 4
+    format_2 = sum(array.nbytes for array in mapfile.file_arrays(tree, 2).values())
+    assert format_2 == 2 * 7 + 36 * 13 + 32 * 4
 
 
 def test_saving_is_deterministic_and_overwrites(tmp_path):
@@ -282,13 +288,13 @@ def test_plain_npz_without_the_seal_is_refused(tmp_path):
 
 
 def test_newer_version_is_refused(tmp_path):
-    changes = {'version': 3, 'software': 'ltmap_ros 9.0.0'}
-    error = str(refused(craft(tmp_path / 'v3.ltmap', header_changes=changes), 'newer'))
+    changes = {'version': 4, 'software': 'ltmap_ros 9.0.0'}
+    error = str(refused(craft(tmp_path / 'v4.ltmap', header_changes=changes), 'newer'))
     # what version, what this build reads, what to do
-    assert 'map format version 3 (written by ltmap_ros 9.0.0)' in error
-    assert 'reads (format versions 1, 2)' in error and 'upgrade ltmap_ros' in error
+    assert 'map format version 4 (written by ltmap_ros 9.0.0)' in error
+    assert 'reads (format versions 1, 2, 3)' in error and 'upgrade ltmap_ros' in error
     error = str(refused(craft(tmp_path / 'v0.ltmap', header_changes={'version': 0}), 'invalid'))
-    assert 'invalid format version 0 (this ltmap_ros reads format versions 1, 2)' in error
+    assert 'invalid format version 0 (this ltmap_ros reads format versions 1, 2, 3)' in error
 
 
 @pytest.mark.parametrize('changes, match', [
@@ -370,8 +376,9 @@ def _cut(array: np.ndarray) -> np.ndarray:
     ('node_depth', lambda a: a[:0].copy(), 'no nodes'),
 ])
 def test_wrong_dtypes_shapes_and_sizes_are_refused(tmp_path, name, change, match):
-    arrays = mapfile.file_arrays(small_tree())
-    refused(craft(tmp_path / 'bad.ltmap', arrays={name: change(arrays[name])}), match)
+    arrays = mapfile.file_arrays(small_tree(), 2)
+    refused(craft(tmp_path / 'bad.ltmap', arrays={name: change(arrays[name])}, version=2),
+            match)
 
 
 @pytest.mark.parametrize('name, change, match', [
@@ -464,15 +471,15 @@ def test_inconsistent_depths_are_refused(tmp_path, depth, counts, match):
         arrays['bearings_oct'] = np.concatenate([arrays['bearings_oct'], [[0, 0]]]).astype(
             np.uint16)
         arrays['descriptors'] = np.zeros((3, 32), dtype=np.uint8)
-    refused(craft(tmp_path / 'bad.ltmap', arrays=arrays), match)
+    refused(craft(tmp_path / 'bad.ltmap', arrays=arrays, version=2), match)
 
 
 def test_a_valid_hand_made_structure_loads(tmp_path):
     for path, bearing in (
             (craft(tmp_path / 'ok1.ltmap', version=1,
                    arrays=_tree_arrays([-1, 0, 1, 1, 0], [0, 2, 1, 0, 1])), [1.0, 0.0, 0.0]),
-            (craft(tmp_path / 'ok2.ltmap', arrays=_depth_arrays([0, 1, 2, 2, 1],
-                                                                [0, 2, 1, 0, 1])),
+            (craft(tmp_path / 'ok2.ltmap', version=2,
+                   arrays=_depth_arrays([0, 1, 2, 2, 1], [0, 2, 1, 0, 1])),
              [0.0, 0.0, 1.0])):  # the centre of the octahedral square is the zenith
         tree = LandmarkTree.load(path)
         assert [len(node) for node in tree.nodes()] == [0, 2, 1, 0, 1]
@@ -519,6 +526,110 @@ def test_bearings_keep_float32_precision_through_a_file(tmp_path):
     assert 0.0 < error.max() <= mapfile.BEARING_MAX_ERROR_DEG
 
 
+def tracked_tree(landmarks: int = 40, views: int = 12, seed: int = 5) -> LandmarkTree:
+    """Return a tree whose viewframes re-see landmarks with one descriptor each (as tracked).
+
+    Each view sees a window of the landmarks with bearings turned a little more each view, so
+    the 2 deg gate pairs some and new branches store others again: descriptors repeat.
+    """
+    rng = np.random.default_rng(seed)
+    descriptors = rng.integers(0, 256, (landmarks, 32), dtype=np.uint8)
+    base = rng.standard_normal((landmarks, 3))
+    tree = LandmarkTree(TreeConfig(min_shared_view_fraction=0.5))
+    for k in range(views):
+        ids = np.arange(2 * k, 2 * k + 16) % landmarks
+        turn = base[ids] + 0.02 * k * rng.standard_normal((len(ids), 3))
+        tree.insert(Viewframe(turn / np.linalg.norm(turn, axis=1, keepdims=True),
+                              descriptors[ids], stamp=float(k), position=[float(k), 0.0, 0.0]))
+    return tree
+
+
+def test_format_3_stores_each_distinct_descriptor_once(tmp_path):
+    tree = tracked_tree()
+    held = tree.to_arrays()['descriptors']
+    distinct = len(np.unique(held, axis=0))
+    assert distinct < len(held) // 2  # the example repeats descriptors
+    path = tmp_path / 'map.ltmap'
+    tree.save(path)
+    with np.load(path, allow_pickle=False) as npz:
+        assert npz['descriptors'].shape == (distinct, 32)
+        assert npz['descriptor_index'].shape == (len(held),)
+        # the order of first appearance, every row used
+        index = npz['descriptor_index'].astype(np.int64)
+        np.testing.assert_array_equal(np.unique(index, return_index=True)[1],
+                                      np.sort(np.unique(index, return_index=True)[1]))
+        first = [int(np.argmax(index == row)) for row in range(distinct)]
+        assert first == sorted(first)
+        payload = sum(npz[name].nbytes for name in npz.files if name != 'header')
+    assert payload == tree.stats().nbytes
+    format_2 = sum(array.nbytes for array in mapfile.file_arrays(tree, 2).values())
+    assert format_2 - payload == 32 * (len(held) - distinct) - len(held)  # uint8 index
+    loaded = LandmarkTree.load(path)
+    assert_same_tree(tree, loaded, exact=False)
+    again = tmp_path / 'again.ltmap'
+    loaded.save(again)
+    assert again.read_bytes() == path.read_bytes()
+    # written as format 2, it loads to the same tree
+    mapfile.save_tree(tree, tmp_path / 'v2.ltmap', version=2)
+    assert mapfile.read_header(tmp_path / 'v2.ltmap')['version'] == 2
+    assert_same_tree(loaded, LandmarkTree.load(tmp_path / 'v2.ltmap'))
+
+
+def test_format_3_without_repeated_descriptors_has_no_index(tmp_path):
+    rng = np.random.default_rng(1)
+    bearings = rng.standard_normal((30, 3))
+    tree = LandmarkTree()
+    tree.insert(Viewframe(bearings / np.linalg.norm(bearings, axis=1, keepdims=True),
+                          rng.integers(0, 256, (30, 32), dtype=np.uint8)))
+    arrays = mapfile.file_arrays(tree)
+    assert 'descriptor_index' not in arrays and arrays['descriptors'].shape == (30, 32)
+    assert tree.stats().nbytes == sum(array.nbytes for array in arrays.values())
+    path = tmp_path / 'map.ltmap'
+    tree.save(path)
+    assert mapfile.read_header(path)['version'] == 3
+    assert_same_tree(tree, LandmarkTree.load(path), exact=False)
+
+
+@pytest.mark.parametrize('change, match', [
+    (lambda index, table: (np.where(index == index.max(), table, index).astype(index.dtype),
+                           None), 'out of the'),
+    (lambda index, table: (np.where(index == 1, 0, index).astype(index.dtype), None),
+     'stored descriptor 1 is used by no entry'),
+    (lambda index, table: (index.astype(np.int16), None), 'dtype'),
+    (lambda index, table: (np.concatenate([index, index[:1]]), None), 'entries'),
+    (lambda index, table: (index.reshape(1, -1), None), 'shape'),
+])
+def test_a_bad_descriptor_index_is_refused(tmp_path, change, match):
+    arrays = mapfile.file_arrays(tracked_tree())
+    index, _ = change(arrays['descriptor_index'], len(arrays['descriptors']))
+    refused(craft(tmp_path / 'bad.ltmap', tree=tracked_tree(),
+                  arrays={'descriptor_index': index}), match)
+
+
+def test_a_descriptor_index_is_no_array_of_format_2(tmp_path):
+    arrays = mapfile.file_arrays(tracked_tree())
+    path = craft(tmp_path / 'bad.ltmap', tree=tracked_tree(), version=2,
+                 arrays={'descriptor_index': arrays['descriptor_index']})
+    refused(path, "unexpected arrays \\['descriptor_index'\\] \\(format version 2\\)")
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.integers(0, 5), min_size=0, max_size=40))
+def test_descriptor_table_round_trips(rows):
+    from ltmap_ros.core.tree import descriptor_table
+
+    rng = np.random.default_rng(0)
+    palette = rng.integers(0, 256, (6, 32), dtype=np.uint8)
+    descriptors = palette[np.asarray(rows, dtype=np.int64)].reshape(-1, 32)
+    table, index = descriptor_table(descriptors)
+    np.testing.assert_array_equal(table[index], descriptors)
+    assert len(table) == len(set(rows))
+    assert len(np.unique(table, axis=0)) == len(table)
+    # first-appearance order: row k of the table first appears before row k + 1
+    firsts = [int(np.argmax(index == k)) for k in range(len(table))]
+    assert firsts == sorted(firsts)
+
+
 def test_format_1_writer_round_trips_exactly(tmp_path):
     for dimension in (2, 3):
         tree = small_tree(dimension)
@@ -530,8 +641,8 @@ def test_format_1_writer_round_trips_exactly(tmp_path):
             payload = sum(npz[name].nbytes for name in mapfile.ARRAY_SPECS_V1)
         assert payload == 8 * 7 + 44 * 13 + 32 * 4  # format 1: 44 bytes an entry, 8 a node
         assert_same_tree(tree, LandmarkTree.load(path))
-    with pytest.raises(ValueError, match='1 and 2, not 3'):
-        mapfile.encode_tree(tree, version=3)
+    with pytest.raises(ValueError, match='1, 2, 3, not 4'):
+        mapfile.encode_tree(tree, version=4)
 
 
 @pytest.mark.parametrize('path', sorted(V1_FILES))
@@ -542,8 +653,10 @@ def test_format_1_files_of_the_old_writer_still_load(tmp_path, path):
     loaded = LandmarkTree.load(path)
     assert_same_tree(tree, loaded)  # format 1 stores what the tree holds: exactly equal
     resaved = tmp_path / 'resaved.ltmap'
-    loaded.save(resaved)  # saving writes format 2
-    assert mapfile.read_header(resaved)['version'] == 2
+    loaded.save(resaved)  # saving writes format 3
+    assert mapfile.read_header(resaved)['version'] == 3
+    assert_same_tree(tree, LandmarkTree.load(resaved), exact=False)
+    mapfile.save_tree(loaded, resaved, version=2)  # (on this tiny map: format 3 adds a member)
     assert resaved.stat().st_size < path.stat().st_size
     assert_same_tree(tree, LandmarkTree.load(resaved), exact=False)
 
@@ -666,5 +779,5 @@ def test_header_is_readable_json_with_checksums(tmp_path):
         raw = np.lib.format.read_array(io.BytesIO(archive.read('header.npy')))
         assert archive.comment.startswith(mapfile.SEAL_PREFIX)
     header = json.loads(raw.tobytes().decode('utf-8'))
-    assert set(header['arrays']) == set(mapfile.ARRAY_SPECS)
+    assert set(header['arrays']) == {*mapfile.ARRAY_SPECS, 'descriptor_index'}
     assert all(len(entry['sha256']) == 64 for entry in header['arrays'].values())

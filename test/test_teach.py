@@ -308,6 +308,24 @@ def test_level_pruning_overlay_sets_the_paper_pruning_and_the_tree_options(tmp_p
     assert from_mapping(RepeatParameters, merged).prune_level == 3
 
 
+def test_compact_map_overlay_sets_the_tracking_and_tree_options():
+    from ltmap_ros.param_files import COMPACT_MAP, COMPACT_MAP_FILE
+
+    path = REPO / 'config' / COMPACT_MAP_FILE
+    sections = dict(COMPACT_MAP)
+    assert set(sections) == {'teach'}
+    assert read_parameter_file(path, 'teach') == sections['teach']
+    teach = load_parameters(TeachParameters, path, 'teach')
+    assert teach.teach_config().track_max_angle > 0.0
+    assert not teach.tree_config().uses_identity_gate  # its bearing bias fails home runs
+    # layered after teach.yaml, it wins; what it does not set keeps teach.yaml's value
+    merged = {**read_parameter_file(REPO / 'config' / 'teach.yaml', 'teach'),
+              **read_parameter_file(path, 'teach')}
+    params = from_mapping(TeachParameters, merged)
+    assert params.min_track_frames == sections['teach']['min_track_frames']
+    assert params.budget_strategy == TeachParameters().budget_strategy
+
+
 def test_overlay_renders_only_its_rows_and_refuses_unknown_ones(tmp_path):
     from ltmap_ros.params import render_parameter_overlay
 
@@ -498,6 +516,27 @@ def test_landmarks_seen_in_too_few_frames_are_not_stored_and_frames_are_decided_
         assert len(session.tree.viewframe(k)) == 20  # the flickering landmark is dropped
     everything, _ = _teach_views(views, track_max_angle=math.radians(2.0))
     assert len(everything.tree.viewframe(0)) == 21
+
+
+def test_the_ends_keep_their_short_tracks_with_min_track_keeps_ends():
+    views, _ = _tracked_views(8)
+    session, results = _teach_views(views, track_max_angle=math.radians(2.0),
+                                    min_track_frames=3, min_track_keeps_ends=True)
+    assert [r.reason for r in results if r is not None and r.acquired] == ['first', 'final']
+    # the first and the final viewframe keep the flickering landmark, as without the filter
+    assert [len(session.tree.viewframe(k)) for k in range(len(session.tree))] == [21, 21]
+    plain, _ = _teach_views(views, track_max_angle=math.radians(2.0), min_track_frames=3)
+    assert [len(plain.tree.viewframe(k)) for k in range(len(plain.tree))] == [20, 20]
+    # every frame acquired (for lack of matches): only the first keeps everything, the last
+    # is acquired by the rules (no final frame is left for finish)
+    every = TeachSession(None, TREE, TeachConfig(min_matches=25, track_max_angle=math.radians(
+        2.0), min_track_frames=3, min_track_keeps_ends=True), CompassConfig(mode='none'))
+    for k, view in enumerate(views):
+        every.add_viewframe(view, 0.1 * k)
+    assert every.finish() is None
+    assert [len(every.tree.viewframe(k)) for k in range(len(every.tree))] == [21] + [20] * 7
+    assert TeachParameters(track_max_angle_deg=8.0, min_track_frames=3,
+                           min_track_keeps_ends=True).teach_config().min_track_keeps_ends
 
 
 def test_tracking_configuration_is_checked():
