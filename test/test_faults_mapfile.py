@@ -116,7 +116,7 @@ def test_a_deeply_nested_json_header_is_refused_without_recursion_error(tmp_path
         error = refused(path, 'nested')
         assert f'nested {depth + 1} deep' in str(error)
     # brackets inside strings are no nesting: this header is refused for its content only
-    text = json.dumps({'format': 'ltmap', 'version': 2, 'note': '[' * 1000})
+    text = json.dumps({'format': 'ltmap', 'version': mapfile.FORMAT_VERSION, 'note': '[' * 1000})
     members['header'] = mapfile._npy_bytes(np.frombuffer(text.encode(), dtype=np.uint8))
     path = tmp_path / 'brackets.ltmap'
     path.write_bytes(sealed(members))
@@ -137,7 +137,7 @@ def test_an_archive_claiming_many_members_is_refused(tmp_path: Path) -> None:
     members.update({f'pad{k}': mapfile._npy_bytes(np.zeros(1)) for k in range(20)})
     path = tmp_path / 'many.ltmap'
     path.write_bytes(sealed(members))
-    refused(path, 'claims 27 members; an ltmap map has at most 16')
+    refused(path, f'claims {len(members)} members; an ltmap map has at most 16')
 
 
 def overlapping_archive(inner: dict[str, bytes], outer: int) -> bytes:
