@@ -143,6 +143,12 @@ repeat:
     # constraint) is at most this; above (too close to the viewframe for the bearings to have
     # moved), the secant vector. (float, [0.001, 1.0], live)
     epipolar_max_conditioning: 0.1
+    # What steers while the epipolar direction to the target is ill-conditioned (close to it):
+    # secant (the secant homing vector, 15-30 deg off there), next (the epipolar direction to the
+    # viewframe after the target, along the taught path, when well conditioned; else secant), hold
+    # (the last well-conditioned epipolar direction to the same target; else as next). (string, one
+    # of secant|next|hold, live)
+    epipolar_fallback: secant
     # Weight of the direction to the viewframe after the target: the robot aims between the two,
     # along the taught path (0: at the target alone). (float, [0.0, 0.95], live)
     path_blend: 0.0

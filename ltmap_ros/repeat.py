@@ -32,6 +32,9 @@ from ltmap_ros.teach import CameraInputParameters, Compass, CompassConfig
 
 DRIVES = ('differential', 'holonomic')
 DIRECTIONS = ('forward', 'reverse')
+#: ``RepeatConfig.epipolar_fallback``: what steers while the target's epipolar direction is
+#: ill-conditioned (the robot is close to the target).
+EPIPOLAR_FALLBACKS = ('secant', 'next', 'hold')
 STATES = ('idle', 'localising', 'following', 'arrived', 'lost', 'stopped')
 REPEAT_NODE_NAME = 'repeat'
 
@@ -103,6 +106,16 @@ class RepeatConfig:
         :func:`steering_direction`).
     :param epipolar_max_conditioning: the epipolar direction is used while its conditioning
         (smallest / largest eigenvalue) is at most this, in (0, 1]; above, the secant vector.
+    :param epipolar_fallback: what steers while the epipolar direction to the target is
+        ill-conditioned (above ``epipolar_max_conditioning``: within about 0.5-0.7 m of it,
+        where the bearings have barely moved): ``secant``, the secant homing vector to the
+        target, which leans towards near landmarks by 15-30 deg there (issue 11, target 2:
+        these frames put a robot that was back on the path 0.15-0.2 m off it again, once per
+        viewframe); ``next``, the epipolar direction to the viewframe after the target when
+        that one is well conditioned (it lies 0.3-3 m further along the taught path, so the
+        robot aims along the path through the target), else the secant vector; ``hold``, the
+        last well-conditioned epipolar direction to the same target (straight on through
+        it), else as ``next``.
     :param path_blend: weight of the direction to the viewframe after the target in the
         steering direction, in [0, 1): the robot aims between the two, along the taught path,
         instead of at the target alone (0).
@@ -141,6 +154,7 @@ class RepeatConfig:
     image_timeout: float = 0.5
     epipolar_homing: bool = True
     epipolar_max_conditioning: float = 0.1
+    epipolar_fallback: str = 'secant'
     path_blend: float = 0.0
     tangent_approach: float = 0.0
     near_path_similarity: float = 0.0
@@ -164,6 +178,9 @@ class RepeatConfig:
         if not 0.0 < self.epipolar_max_conditioning <= 1.0:
             raise ConfigError(f'epipolar_max_conditioning is {self.epipolar_max_conditioning};'
                               ' allowed (0, 1]')
+        if self.epipolar_fallback not in EPIPOLAR_FALLBACKS:
+            raise ConfigError(f'epipolar_fallback is {self.epipolar_fallback!r}; allowed: '
+                              f'{"|".join(EPIPOLAR_FALLBACKS)}')
         if not 0.0 <= self.path_blend < 1.0:
             raise ConfigError(f'path_blend is {self.path_blend}; allowed [0, 1)')
         if not 0.0 <= self.tangent_approach <= math.pi / 2:
@@ -241,17 +258,16 @@ def tangent_direction(direction: np.ndarray, along: np.ndarray, angle: float) ->
     return np.array([horizontal * math.cos(heading), horizontal * math.sin(heading), vector[2]])
 
 
-def steering_direction(homing: np.ndarray, pairs: tuple[np.ndarray, np.ndarray] | None,
-                       config: RepeatConfig) -> np.ndarray:
-    """Return the (3,) unit direction (map frame) towards a viewframe, from its matched pairs.
+def epipolar_direction(homing: np.ndarray, pairs: tuple[np.ndarray, np.ndarray] | None,
+                       config: RepeatConfig) -> np.ndarray | None:
+    """Return the (3,) unit epipolar direction towards a viewframe, or None when unusable.
 
-    ``epipolar_homing``: the translation direction of the epipolar constraint
-    (:func:`~ltmap_ros.core.homing.translation_homing`), unless it is ill-conditioned
-    (above ``epipolar_max_conditioning``: the robot is too close to the viewframe for the
-    bearings to have moved) or points more than 90 deg away from the secant homing vector (its
-    sign, voted by the bearing changes, is then noise: seen with the robot sitting on a taught
-    viewframe, where it turned the robot round); otherwise, and without pairs, the secant
-    homing vector's direction. Zeros when neither is defined.
+    The translation direction of the epipolar constraint of the matched pairs
+    (:func:`~ltmap_ros.core.homing.translation_homing`); None without ``epipolar_homing``,
+    without pairs, when it is ill-conditioned (above ``epipolar_max_conditioning``: the robot
+    is too close to the viewframe for the bearings to have moved) or when it points more than
+    90 deg away from the secant homing vector (its sign, voted by the bearing changes, is then
+    noise: seen with the robot sitting on a taught viewframe, where it turned the robot round).
 
     :param homing: (3,) secant homing vector (map frame).
     :param pairs: matched ``(stored, seen)`` bearings, two (M, 3) arrays, or None.
@@ -260,15 +276,39 @@ def steering_direction(homing: np.ndarray, pairs: tuple[np.ndarray, np.ndarray] 
     """
     from ltmap_ros.core.homing import translation_homing
 
+    if not config.epipolar_homing or pairs is None:
+        return None
     vector = np.asarray(homing, dtype=np.float64).reshape(3)
-    if config.epipolar_homing and pairs is not None:
-        planar = config.drive == 'differential' or config.planar
-        translation = translation_homing(pairs[0], pairs[1], planar=planar)
-        # a direction more than 90 deg off the secant vector has the wrong sign: the votes
-        # that choose it are noise-level bearing differences (a robot on the viewframe)
-        if translation.conditioning <= config.epipolar_max_conditioning and \
-                float(translation.direction @ vector) >= 0.0:
-            vector = translation.direction
+    planar = config.drive == 'differential' or config.planar
+    translation = translation_homing(pairs[0], pairs[1], planar=planar)
+    # a direction more than 90 deg off the secant vector has the wrong sign: the votes
+    # that choose it are noise-level bearing differences (a robot on the viewframe)
+    if translation.conditioning > config.epipolar_max_conditioning or \
+            float(translation.direction @ vector) < 0.0:
+        return None
+    norm = float(np.linalg.norm(translation.direction))
+    if not math.isfinite(norm) or norm <= 1e-12:
+        return None
+    return np.asarray(translation.direction / norm, dtype=np.float64)
+
+
+def steering_direction(homing: np.ndarray, pairs: tuple[np.ndarray, np.ndarray] | None,
+                       config: RepeatConfig) -> np.ndarray:
+    """Return the (3,) unit direction (map frame) towards a viewframe, from its matched pairs.
+
+    ``epipolar_homing``: the translation direction of the epipolar constraint
+    (:func:`epipolar_direction`) where it is usable; otherwise, and without pairs, the secant
+    homing vector's direction. Zeros when neither is defined.
+
+    :param homing: (3,) secant homing vector (map frame).
+    :param pairs: matched ``(stored, seen)`` bearings, two (M, 3) arrays, or None.
+    :param config: ``epipolar_homing``, ``epipolar_max_conditioning``, ``drive`` and
+        ``planar`` (a 3D holonomic robot solves for a 3D direction).
+    """
+    epipolar = epipolar_direction(homing, pairs, config)
+    if epipolar is not None:
+        return epipolar
+    vector = np.asarray(homing, dtype=np.float64).reshape(3)
     norm = float(np.linalg.norm(vector))
     if not math.isfinite(norm) or norm <= 1e-12:
         return np.zeros(3)
@@ -344,6 +384,7 @@ class RepeatController:
         self._command = VelocityCommand.zero()
         self._last_image: float | None = None
         self._smoothed: np.ndarray | None = None
+        self._held: tuple[int, np.ndarray] | None = None
         self._upper: list[Viewframe] | None = None
 
     # -- life cycle -------------------------------------------------------------------------
@@ -364,6 +405,7 @@ class RepeatController:
         self._matches = 0
         self._command = VelocityCommand.zero()
         self._smoothed = None
+        self._held = None
         self.compass.reset()
 
     def stop(self) -> None:
@@ -485,7 +527,7 @@ class RepeatController:
         Near an intermediate target (``near_path_similarity``), the taught path direction there
         instead (or blended with it, ``near_path_weight``).
         """
-        direction = steering_direction(homing_map, getattr(step, 'pairs', None), self.config)
+        direction = self._towards_target(homing_map, step)
         along = getattr(step, 'path_direction', None)
         threshold = self.config.near_path_similarity
         if threshold > 0.0 and along is not None and \
@@ -512,6 +554,33 @@ class RepeatController:
         if along is not None and np.any(direction):
             direction = tangent_direction(direction, along, self.config.tangent_approach)
         return direction
+
+    def _towards_target(self, homing_map: np.ndarray, step: Any) -> np.ndarray:
+        """Return the unit direction (map frame) towards the target (``epipolar_fallback``).
+
+        The epipolar direction to the target where usable; where not (close to the target),
+        by ``epipolar_fallback``: the held last epipolar direction to the same target
+        (``hold``), the epipolar direction to the viewframe after it (``next``, and ``hold``
+        with nothing held), else the secant vector.
+        """
+        config = self.config
+        target = int(getattr(step, 'target', -1))
+        direction = epipolar_direction(homing_map, getattr(step, 'pairs', None), config)
+        if direction is not None:
+            self._held = (target, direction)
+            return direction
+        if config.epipolar_fallback == 'hold' and self._held is not None and \
+                self._held[0] == target:
+            return self._held[1]
+        if config.epipolar_fallback in ('next', 'hold'):
+            following = np.asarray(getattr(step, 'next_homing', np.zeros(3)),
+                                   dtype=np.float64).reshape(3)
+            if np.any(following):
+                ahead = epipolar_direction(following, getattr(step, 'next_pairs', None),
+                                           config)
+                if ahead is not None:
+                    return ahead
+        return steering_direction(homing_map, None, config)
 
     def _smooth(self, homing_base: np.ndarray) -> np.ndarray:
         norm = float(np.linalg.norm(homing_base))
@@ -628,6 +697,12 @@ class RepeatParameters(CameraInputParameters):
         0.1, 'Use the epipolar direction while its conditioning (smallest / largest '
         'eigenvalue of the constraint) is at most this; above (too close to the viewframe '
         'for the bearings to have moved), the secant vector.', low=0.001, high=1.0)
+    epipolar_fallback: str = parameter(
+        'secant', 'What steers while the epipolar direction to the target is '
+        'ill-conditioned (close to it): secant (the secant homing vector, 15-30 deg off '
+        'there), next (the epipolar direction to the viewframe after the target, along the '
+        'taught path, when well conditioned; else secant), hold (the last well-conditioned '
+        'epipolar direction to the same target; else as next).', choices=EPIPOLAR_FALLBACKS)
     path_blend: float = parameter(
         0.0, 'Weight of the direction to the viewframe after the target: the robot aims '
         'between the two, along the taught path (0: at the target alone).', low=0.0,
@@ -829,6 +904,7 @@ class RepeatParameters(CameraInputParameters):
                             image_timeout=self.image_timeout,
                             epipolar_homing=self.epipolar_homing,
                             epipolar_max_conditioning=self.epipolar_max_conditioning,
+                            epipolar_fallback=self.epipolar_fallback,
                             path_blend=self.path_blend,
                             tangent_approach=math.radians(self.tangent_approach_deg),
                             near_path_similarity=self.near_path_similarity,

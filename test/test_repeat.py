@@ -230,6 +230,59 @@ def test_near_the_target_the_robot_steers_along_the_taught_path(route):
         RepeatConfig(near_path_weight=0.0)
 
 
+
+def test_close_to_the_target_the_fallback_steers_along_the_path_not_by_the_secant(route):
+    rng = np.random.default_rng(5)
+    # near landmarks crowd on one side (+y): the secant vector leans towards them
+    points = np.vstack([np.column_stack([rng.uniform(-1, 4, 100), rng.uniform(0.8, 2, 100),
+                                         rng.uniform(0, 2, 100)]),
+                        rng.uniform(-30, 30, (200, 3))])
+
+    def bearings(position):
+        offsets = points - np.asarray(position)
+        return offsets / np.linalg.norm(offsets, axis=1, keepdims=True)
+
+    robot, target, following = [0.0, 0.0, 0.5], [0.0, 0.0, 0.5], [1.5, 0.0, 0.5]
+    # the robot at the target: its bearings have not moved (ill-conditioned)
+    close = (bearings(target), bearings(target))
+    ahead = (bearings(following), bearings(robot))
+    leaning = np.array([0.6, 0.8, 0.0])         # a secant vector 53 deg off the path (+x)
+
+    def steered(config, pairs=close, target_index=3, next_pairs=ahead):
+        controller = RepeatController(route, NAV, config)
+        step = SimpleNamespace(similarity=0.001, path_direction=np.zeros(3), pairs=pairs,
+                               next_homing=(ahead[1] - ahead[0]).mean(axis=0),
+                               next_pairs=next_pairs, target=target_index, goal=9)
+        return controller, controller._steer(leaning, step)
+
+    assert RepeatConfig().epipolar_fallback == 'secant'
+    np.testing.assert_allclose(steered(RepeatConfig())[1], leaning, atol=1e-12)
+    # next: the epipolar direction to the viewframe after the target, along the path
+    _, direction = steered(RepeatConfig(epipolar_fallback='next'))
+    assert abs(math.degrees(math.atan2(direction[1], direction[0]))) < 0.5
+    # ... unless that one is unusable too: the secant vector
+    _, direction = steered(RepeatConfig(epipolar_fallback='next'), next_pairs=None)
+    np.testing.assert_allclose(direction, leaning, atol=1e-12)
+    # hold: the last well-conditioned direction to the same target, not to another one
+    held = RepeatConfig(epipolar_fallback='hold')
+    controller, _ = steered(held)
+    aside = (bearings(target), bearings([-0.8, -0.3, 0.5]))
+    step = SimpleNamespace(similarity=0.003, path_direction=np.zeros(3), pairs=aside,
+                           next_homing=np.zeros(3), next_pairs=None, target=3, goal=9)
+    before = controller._steer((aside[1] - aside[0]).mean(axis=0), step)
+    truth = np.array([0.8, 0.3, 0.0]) / math.hypot(0.8, 0.3)
+    assert math.degrees(math.acos(min(1.0, before @ truth))) < 0.5
+    step = SimpleNamespace(similarity=0.001, path_direction=np.zeros(3), pairs=close,
+                           next_homing=np.zeros(3), next_pairs=None, target=3, goal=9)
+    np.testing.assert_allclose(controller._steer(leaning, step), before, atol=1e-12)
+    step.target = 4
+    np.testing.assert_allclose(controller._steer(leaning, step), leaning, atol=1e-12)
+    assert RepeatParameters(epipolar_fallback='next').repeat_config() == \
+        RepeatConfig(epipolar_fallback='next')
+    with pytest.raises(ConfigError):
+        RepeatConfig(epipolar_fallback='path')
+
+
 @pytest.mark.parametrize('start', [(-8.0, 0.5, 0.5), (-8.0, -0.5, 0.0)])
 def test_a_sideways_start_is_brought_back_onto_the_taught_line(world, route, start):
     lateral = {}
