@@ -230,7 +230,6 @@ def test_near_the_target_the_robot_steers_along_the_taught_path(route):
         RepeatConfig(near_path_weight=0.0)
 
 
-
 def test_close_to_the_target_the_fallback_steers_along_the_path_not_by_the_secant(route):
     rng = np.random.default_rng(5)
     # near landmarks crowd on one side (+y): the secant vector leans towards them
