@@ -116,6 +116,14 @@ class RepeatConfig:
         robot aims along the path through the target), else the secant vector; ``hold``, the
         last well-conditioned epipolar direction to the same target (straight on through
         it), else as ``next``.
+    :param epipolar_max_secant: an epipolar direction more than this off the secant homing
+        vector is not used (``epipolar_fallback`` steers instead) [rad], in (0, pi]. The
+        default pi/2 rejects only a direction whose sign is wrong (the votes that choose it
+        are noise-level bearing differences, as with the robot sitting on a viewframe); a
+        smaller value also rejects a well-conditioned direction far off the secant vector
+        (issue 11 target 2, seed 0: two viewframes 0.4 m apart gave one 50-120 deg wrong whose
+        sign flipped every frame, about 90 deg off the secant vector, and the robot turned in
+        place for ~15 frames), at the cost of the secant vector's lean near the target.
     :param path_blend: weight of the direction to the viewframe after the target in the
         steering direction, in [0, 1): the robot aims between the two, along the taught path,
         instead of at the target alone (0).
@@ -155,6 +163,7 @@ class RepeatConfig:
     epipolar_homing: bool = True
     epipolar_max_conditioning: float = 0.1
     epipolar_fallback: str = 'secant'
+    epipolar_max_secant: float = math.pi / 2
     path_blend: float = 0.0
     tangent_approach: float = 0.0
     near_path_similarity: float = 0.0
@@ -181,6 +190,9 @@ class RepeatConfig:
         if self.epipolar_fallback not in EPIPOLAR_FALLBACKS:
             raise ConfigError(f'epipolar_fallback is {self.epipolar_fallback!r}; allowed: '
                               f'{"|".join(EPIPOLAR_FALLBACKS)}')
+        if not 0.0 < self.epipolar_max_secant <= math.pi:
+            raise ConfigError(f'epipolar_max_secant is {self.epipolar_max_secant}; allowed '
+                              '(0, pi] rad')
         if not 0.0 <= self.path_blend < 1.0:
             raise ConfigError(f'path_blend is {self.path_blend}; allowed [0, 1)')
         if not 0.0 <= self.tangent_approach <= math.pi / 2:
@@ -266,13 +278,15 @@ def epipolar_direction(homing: np.ndarray, pairs: tuple[np.ndarray, np.ndarray] 
     (:func:`~ltmap_ros.core.homing.translation_homing`); None without ``epipolar_homing``,
     without pairs, when it is ill-conditioned (above ``epipolar_max_conditioning``: the robot
     is too close to the viewframe for the bearings to have moved) or when it points more than
-    90 deg away from the secant homing vector (its sign, voted by the bearing changes, is then
-    noise: seen with the robot sitting on a taught viewframe, where it turned the robot round).
+    ``epipolar_max_secant`` (default 90 deg) away from the secant homing vector (its sign,
+    voted by the bearing changes, is then noise: seen with the robot sitting on a taught
+    viewframe, where it turned the robot round).
 
     :param homing: (3,) secant homing vector (map frame).
     :param pairs: matched ``(stored, seen)`` bearings, two (M, 3) arrays, or None.
-    :param config: ``epipolar_homing``, ``epipolar_max_conditioning``, ``drive`` and
-        ``planar`` (a 3D holonomic robot solves for a 3D direction).
+    :param config: ``epipolar_homing``, ``epipolar_max_conditioning``,
+        ``epipolar_max_secant``, ``drive`` and ``planar`` (a 3D holonomic robot solves for a
+        3D direction).
     """
     from ltmap_ros.core.homing import translation_homing
 
@@ -283,8 +297,14 @@ def epipolar_direction(homing: np.ndarray, pairs: tuple[np.ndarray, np.ndarray] 
     translation = translation_homing(pairs[0], pairs[1], planar=planar)
     # a direction more than 90 deg off the secant vector has the wrong sign: the votes
     # that choose it are noise-level bearing differences (a robot on the viewframe)
-    if translation.conditioning > config.epipolar_max_conditioning or \
-            float(translation.direction @ vector) < 0.0:
+    if translation.conditioning > config.epipolar_max_conditioning:
+        return None
+    # (epipolar_max_secant: optionally closer to it); at 90 deg exactly the sign test alone
+    limit = 0.0
+    if config.epipolar_max_secant != math.pi / 2:
+        limit = math.cos(config.epipolar_max_secant) * float(
+            np.linalg.norm(translation.direction) * np.linalg.norm(vector))
+    if float(translation.direction @ vector) < limit:
         return None
     norm = float(np.linalg.norm(translation.direction))
     if not math.isfinite(norm) or norm <= 1e-12:
@@ -703,6 +723,12 @@ class RepeatParameters(CameraInputParameters):
         'there), next (the epipolar direction to the viewframe after the target, along the '
         'taught path, when well conditioned; else secant), hold (the last well-conditioned '
         'epipolar direction to the same target; else as next).', choices=EPIPOLAR_FALLBACKS)
+    epipolar_max_secant_deg: float = parameter(
+        90.0, 'An epipolar direction more than this off the secant homing vector is not used '
+        '(epipolar_fallback steers instead). 90: only a direction of the wrong sign (noise '
+        'votes, a robot on the viewframe); smaller also rejects a well-conditioned direction '
+        'far off (two viewframes close together), at the cost of the secant lean.',
+        unit='deg', low=1.0, high=180.0)
     path_blend: float = parameter(
         0.0, 'Weight of the direction to the viewframe after the target: the robot aims '
         'between the two, along the taught path (0: at the target alone).', low=0.0,
@@ -925,6 +951,7 @@ class RepeatParameters(CameraInputParameters):
                             epipolar_homing=self.epipolar_homing,
                             epipolar_max_conditioning=self.epipolar_max_conditioning,
                             epipolar_fallback=self.epipolar_fallback,
+                            epipolar_max_secant=math.radians(self.epipolar_max_secant_deg),
                             path_blend=self.path_blend,
                             tangent_approach=math.radians(self.tangent_approach_deg),
                             near_path_similarity=self.near_path_similarity,

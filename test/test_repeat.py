@@ -156,6 +156,21 @@ def test_steering_follows_the_epipolar_direction_not_the_leaning_secant():
                                -truth)
     turned = np.array([truth[1], -truth[0], 0.0]) + 0.2 * truth    # 79 deg off: still used
     np.testing.assert_allclose(steering_direction(turned, (stored, seen), RepeatConfig()), steer)
+    # epipolar_max_secant: a tighter guard rejects that one, the secant vector steers
+    tight = RepeatConfig(epipolar_max_secant=math.radians(60.0))
+    np.testing.assert_allclose(steering_direction(turned, (stored, seen), tight),
+                               turned / np.linalg.norm(turned))
+    closer = np.array([truth[1], -truth[0], 0.0]) + 2.0 * truth     # 27 deg off: used
+    np.testing.assert_allclose(steering_direction(closer, (stored, seen), tight), steer)
+    wide = RepeatConfig(epipolar_max_secant=math.radians(120.0))
+    np.testing.assert_allclose(steering_direction(-turned, (stored, seen), RepeatConfig()),
+                               -turned / np.linalg.norm(turned))       # 101 deg off
+    np.testing.assert_allclose(steering_direction(-turned, (stored, seen), wide), steer)
+    assert RepeatConfig().epipolar_max_secant == math.pi / 2
+    assert RepeatParameters(epipolar_max_secant_deg=60.0).repeat_config() == tight
+    for bad in (0.0, -0.1, 3.2):
+        with pytest.raises(ConfigError):
+            RepeatConfig(epipolar_max_secant=bad)
 
 
 def test_tangent_direction_keeps_the_robot_on_the_arc_into_the_target():
