@@ -1294,12 +1294,21 @@ class Navigator:
         otherwise ``relocalise_frames`` of them.
         """
         config = self._config
-        if not self._stray_frames:
-            return False
-        if config.relocalise_seconds and self._stamp is not None and \
-                self._stray_since is not None:
-            return self._stamp - self._stray_since >= config.relocalise_seconds - 1e-6
-        return self._stray_frames >= config.relocalise_frames
+        return self._stray_frames > 0 and self._lasted(
+            self._stray_frames, self._stray_since, config.relocalise_frames,
+            config.relocalise_seconds)
+
+    def _lasted(self, frames: int, since: float | None, needed_frames: int,
+                needed_seconds: float) -> bool:
+        """Return whether a run of ``frames`` frames (0: none) has lasted long enough.
+
+        Stamped (this frame, and ``since``, the stamp where the run's clock started) with
+        ``needed_seconds`` > 0: at least that long (less 1 us, for rounding); otherwise at least
+        ``needed_frames`` frames.
+        """
+        if needed_seconds and self._stamp is not None and since is not None:
+            return frames > 0 and self._stamp - since >= needed_seconds - 1e-6
+        return frames >= needed_frames
 
     def _path_direction(self, index: int) -> np.ndarray | None:
         """Return the (2,) unit direction of travel along the taught path at viewframe ``index``.
@@ -1460,11 +1469,8 @@ class Navigator:
     def _settled(self) -> bool:
         """Return whether the similarity to the goal has stopped falling (goal_settle_*)."""
         config = self._config
-        if config.goal_settle_seconds and self._stamp is not None and \
-                self._best_stamp is not None:
-            return self._stall_frames > 0 and \
-                self._stamp - self._best_stamp >= config.goal_settle_seconds - 1e-6
-        return self._stall_frames >= config.goal_settle_frames
+        return self._lasted(self._stall_frames, self._best_stamp, config.goal_settle_frames,
+                            config.goal_settle_seconds)
 
     def _final_approach(self, evaluation: _Evaluation) -> NavigationStep:
         """Decide between 'following' and 'arrived' while the target is the goal."""
