@@ -148,12 +148,12 @@ repeat:
     # viewframe after the target, along the taught path, when well conditioned; else secant), hold
     # (the last well-conditioned epipolar direction to the same target; else as next). (string, one
     # of secant|next|hold, live)
-    epipolar_fallback: secant
+    epipolar_fallback: next
     # An epipolar direction more than this off the secant homing vector is not used
     # (epipolar_fallback steers instead). 90: only a direction of the wrong sign (noise votes, a
     # robot on the viewframe); smaller also rejects a well-conditioned direction far off (two
     # viewframes close together), at the cost of the secant lean [deg]. (float, [1.0, 180.0], live)
-    epipolar_max_secant_deg: 90.0
+    epipolar_max_secant_deg: 60.0
     # Weight of the direction to the viewframe after the target: the robot aims between the two,
     # along the taught path (0: at the target alone). (float, [0.0, 0.95], live)
     path_blend: 0.0

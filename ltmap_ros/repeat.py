@@ -162,8 +162,8 @@ class RepeatConfig:
     image_timeout: float = 0.5
     epipolar_homing: bool = True
     epipolar_max_conditioning: float = 0.1
-    epipolar_fallback: str = 'secant'
-    epipolar_max_secant: float = math.pi / 2
+    epipolar_fallback: str = 'next'
+    epipolar_max_secant: float = math.radians(60.0)
     path_blend: float = 0.0
     tangent_approach: float = 0.0
     near_path_similarity: float = 0.0
@@ -718,13 +718,13 @@ class RepeatParameters(CameraInputParameters):
         'eigenvalue of the constraint) is at most this; above (too close to the viewframe '
         'for the bearings to have moved), the secant vector.', low=0.001, high=1.0)
     epipolar_fallback: str = parameter(
-        'secant', 'What steers while the epipolar direction to the target is '
+        'next', 'What steers while the epipolar direction to the target is '
         'ill-conditioned (close to it): secant (the secant homing vector, 15-30 deg off '
         'there), next (the epipolar direction to the viewframe after the target, along the '
         'taught path, when well conditioned; else secant), hold (the last well-conditioned '
         'epipolar direction to the same target; else as next).', choices=EPIPOLAR_FALLBACKS)
     epipolar_max_secant_deg: float = parameter(
-        90.0, 'An epipolar direction more than this off the secant homing vector is not used '
+        60.0, 'An epipolar direction more than this off the secant homing vector is not used '
         '(epipolar_fallback steers instead). 90: only a direction of the wrong sign (noise '
         'votes, a robot on the viewframe); smaller also rejects a well-conditioned direction '
         'far off (two viewframes close together), at the cost of the secant lean.',

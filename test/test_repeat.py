@@ -152,12 +152,14 @@ def test_steering_follows_the_epipolar_direction_not_the_leaning_secant():
     assert not np.any(steering_direction(np.zeros(3), None, RepeatConfig()))
     # an epipolar direction more than 90 deg off the secant vector has the wrong sign (its
     # votes are noise at a viewframe): the secant vector's direction is used
-    np.testing.assert_allclose(steering_direction(-truth, (stored, seen), RepeatConfig()),
-                               -truth)
+    square = RepeatConfig(epipolar_max_secant=math.pi / 2)
+    np.testing.assert_allclose(steering_direction(-truth, (stored, seen), square), -truth)
     turned = np.array([truth[1], -truth[0], 0.0]) + 0.2 * truth    # 79 deg off: still used
-    np.testing.assert_allclose(steering_direction(turned, (stored, seen), RepeatConfig()), steer)
-    # epipolar_max_secant: a tighter guard rejects that one, the secant vector steers
+    np.testing.assert_allclose(steering_direction(turned, (stored, seen), square), steer)
+    # epipolar_max_secant: the default 60 deg rejects that one, the secant vector steers
     tight = RepeatConfig(epipolar_max_secant=math.radians(60.0))
+    np.testing.assert_allclose(steering_direction(turned, (stored, seen), RepeatConfig()),
+                               turned / np.linalg.norm(turned))
     np.testing.assert_allclose(steering_direction(turned, (stored, seen), tight),
                                turned / np.linalg.norm(turned))
     closer = np.array([truth[1], -truth[0], 0.0]) + 2.0 * truth     # 27 deg off: used
@@ -166,7 +168,7 @@ def test_steering_follows_the_epipolar_direction_not_the_leaning_secant():
     np.testing.assert_allclose(steering_direction(-turned, (stored, seen), RepeatConfig()),
                                -turned / np.linalg.norm(turned))       # 101 deg off
     np.testing.assert_allclose(steering_direction(-turned, (stored, seen), wide), steer)
-    assert RepeatConfig().epipolar_max_secant == math.pi / 2
+    assert RepeatConfig().epipolar_max_secant == math.radians(60.0)
     assert RepeatParameters(epipolar_max_secant_deg=60.0).repeat_config() == tight
     for bad in (0.0, -0.1, 3.2):
         with pytest.raises(ConfigError):
@@ -269,8 +271,9 @@ def test_close_to_the_target_the_fallback_steers_along_the_path_not_by_the_secan
                                next_pairs=next_pairs, target=target_index, goal=9)
         return controller, controller._steer(leaning, step)
 
-    assert RepeatConfig().epipolar_fallback == 'secant'
-    np.testing.assert_allclose(steered(RepeatConfig())[1], leaning, atol=1e-12)
+    assert RepeatConfig().epipolar_fallback == 'next'
+    np.testing.assert_allclose(steered(RepeatConfig(epipolar_fallback='secant'))[1], leaning,
+                               atol=1e-12)
     # next: the epipolar direction to the viewframe after the target, along the path
     _, direction = steered(RepeatConfig(epipolar_fallback='next'))
     assert abs(math.degrees(math.atan2(direction[1], direction[0]))) < 0.5
