@@ -154,6 +154,12 @@ repeat:
     # robot on the viewframe); smaller also rejects a well-conditioned direction far off (two
     # viewframes close together), at the cost of the secant lean [deg]. (float, [1.0, 180.0], live)
     epipolar_max_secant_deg: 60.0
+    # An epipolar direction to the target that epipolar_max_secant_deg rejects is used all the same
+    # when the well-conditioned epipolar direction of the previous frame to the same target lies
+    # within this angle of it (steady, unlike the sign-flipping direction the guard is for; the
+    # secant vector can itself be 60-140 deg off a few metres from a target on a pruned map). 0:
+    # off [deg]. (float, [0.0, 90.0], live)
+    epipolar_steady_deg: 0.0
     # Weight of the direction to the viewframe after the target: the robot aims between the two,
     # along the taught path (0: at the target alone). (float, [0.0, 0.95], live)
     path_blend: 0.0

@@ -124,6 +124,15 @@ class RepeatConfig:
         (issue 11 target 2, seed 0: two viewframes 0.4 m apart gave one 50-120 deg wrong whose
         sign flipped every frame, about 90 deg off the secant vector, and the robot turned in
         place for ~15 frames), at the cost of the secant vector's lean near the target.
+    :param epipolar_steady: an epipolar direction to the target that ``epipolar_max_secant``
+        rejects is used all the same when the previous frame's well-conditioned epipolar
+        direction to the same target (used or not) lies within this angle of it [rad], in
+        [0, pi/2]; 0 (the default): off. The guard is for a direction whose sign flips from
+        frame to frame (two consecutive ones then differ by about 180 deg); a steady one is
+        the geometry, and the secant vector it is compared with can itself be 60-140 deg off
+        1.5-3.5 m from a target on a map cut to 35 % (issue 11: seed 15 forward steered by
+        it at the goal and strayed 1.79 m, seed 17 forward turned in place and strayed
+        0.52 m, each with the epipolar direction within 1-8 deg of the true one).
     :param path_blend: weight of the direction to the viewframe after the target in the
         steering direction, in [0, 1): the robot aims between the two, along the taught path,
         instead of at the target alone (0).
@@ -164,6 +173,7 @@ class RepeatConfig:
     epipolar_max_conditioning: float = 0.1
     epipolar_fallback: str = 'next'
     epipolar_max_secant: float = math.radians(60.0)
+    epipolar_steady: float = 0.0
     path_blend: float = 0.0
     tangent_approach: float = 0.0
     near_path_similarity: float = 0.0
@@ -193,6 +203,9 @@ class RepeatConfig:
         if not 0.0 < self.epipolar_max_secant <= math.pi:
             raise ConfigError(f'epipolar_max_secant is {self.epipolar_max_secant}; allowed '
                               '(0, pi] rad')
+        if not 0.0 <= self.epipolar_steady <= math.pi / 2:
+            raise ConfigError(f'epipolar_steady is {self.epipolar_steady}; allowed '
+                              '[0, pi/2] rad')
         if not 0.0 <= self.path_blend < 1.0:
             raise ConfigError(f'path_blend is {self.path_blend}; allowed [0, 1)')
         if not 0.0 <= self.tangent_approach <= math.pi / 2:
@@ -270,6 +283,42 @@ def tangent_direction(direction: np.ndarray, along: np.ndarray, angle: float) ->
     return np.array([horizontal * math.cos(heading), horizontal * math.sin(heading), vector[2]])
 
 
+def epipolar_candidate(homing: np.ndarray, pairs: tuple[np.ndarray, np.ndarray] | None,
+                       config: RepeatConfig) -> tuple[np.ndarray | None, bool]:
+    """Return the well-conditioned epipolar direction towards a viewframe and its secant test.
+
+    See :func:`epipolar_direction`, which uses the direction only when the test passes.
+
+    :param homing: (3,) secant homing vector (map frame).
+    :param pairs: matched ``(stored, seen)`` bearings, two (M, 3) arrays, or None.
+    :param config: as for :func:`epipolar_direction`.
+    :returns: ``(direction, agrees)``: the (3,) unit direction (map frame), None without
+        ``epipolar_homing``, without pairs or when ill-conditioned (or undefined); ``agrees``
+        is True when it lies within ``epipolar_max_secant`` of the secant vector.
+    """
+    from ltmap_ros.core.homing import translation_homing
+
+    if not config.epipolar_homing or pairs is None:
+        return None, False
+    vector = np.asarray(homing, dtype=np.float64).reshape(3)
+    planar = config.drive == 'differential' or config.planar
+    translation = translation_homing(pairs[0], pairs[1], planar=planar)
+    if translation.conditioning > config.epipolar_max_conditioning:
+        return None, False
+    # a direction more than 90 deg off the secant vector has the wrong sign: the votes
+    # that choose it are noise-level bearing differences (a robot on the viewframe)
+    # (epipolar_max_secant: optionally closer to it); at 90 deg exactly the sign test alone
+    limit = 0.0
+    if config.epipolar_max_secant != math.pi / 2:
+        limit = math.cos(config.epipolar_max_secant) * float(
+            np.linalg.norm(translation.direction) * np.linalg.norm(vector))
+    agrees = float(translation.direction @ vector) >= limit
+    norm = float(np.linalg.norm(translation.direction))
+    if not math.isfinite(norm) or norm <= 1e-12:
+        return None, False
+    return np.asarray(translation.direction / norm, dtype=np.float64), agrees
+
+
 def epipolar_direction(homing: np.ndarray, pairs: tuple[np.ndarray, np.ndarray] | None,
                        config: RepeatConfig) -> np.ndarray | None:
     """Return the (3,) unit epipolar direction towards a viewframe, or None when unusable.
@@ -278,9 +327,9 @@ def epipolar_direction(homing: np.ndarray, pairs: tuple[np.ndarray, np.ndarray] 
     (:func:`~ltmap_ros.core.homing.translation_homing`); None without ``epipolar_homing``,
     without pairs, when it is ill-conditioned (above ``epipolar_max_conditioning``: the robot
     is too close to the viewframe for the bearings to have moved) or when it points more than
-    ``epipolar_max_secant`` (default 90 deg) away from the secant homing vector (its sign,
-    voted by the bearing changes, is then noise: seen with the robot sitting on a taught
-    viewframe, where it turned the robot round).
+    ``epipolar_max_secant`` (default 60 deg) away from the secant homing vector (at 90 deg:
+    its sign, voted by the bearing changes, is then noise, seen with the robot sitting on a
+    taught viewframe, where it turned the robot round).
 
     :param homing: (3,) secant homing vector (map frame).
     :param pairs: matched ``(stored, seen)`` bearings, two (M, 3) arrays, or None.
@@ -288,28 +337,8 @@ def epipolar_direction(homing: np.ndarray, pairs: tuple[np.ndarray, np.ndarray] 
         ``epipolar_max_secant``, ``drive`` and ``planar`` (a 3D holonomic robot solves for a
         3D direction).
     """
-    from ltmap_ros.core.homing import translation_homing
-
-    if not config.epipolar_homing or pairs is None:
-        return None
-    vector = np.asarray(homing, dtype=np.float64).reshape(3)
-    planar = config.drive == 'differential' or config.planar
-    translation = translation_homing(pairs[0], pairs[1], planar=planar)
-    # a direction more than 90 deg off the secant vector has the wrong sign: the votes
-    # that choose it are noise-level bearing differences (a robot on the viewframe)
-    if translation.conditioning > config.epipolar_max_conditioning:
-        return None
-    # (epipolar_max_secant: optionally closer to it); at 90 deg exactly the sign test alone
-    limit = 0.0
-    if config.epipolar_max_secant != math.pi / 2:
-        limit = math.cos(config.epipolar_max_secant) * float(
-            np.linalg.norm(translation.direction) * np.linalg.norm(vector))
-    if float(translation.direction @ vector) < limit:
-        return None
-    norm = float(np.linalg.norm(translation.direction))
-    if not math.isfinite(norm) or norm <= 1e-12:
-        return None
-    return np.asarray(translation.direction / norm, dtype=np.float64)
+    direction, agrees = epipolar_candidate(homing, pairs, config)
+    return direction if agrees else None
 
 
 def steering_direction(homing: np.ndarray, pairs: tuple[np.ndarray, np.ndarray] | None,
@@ -405,6 +434,7 @@ class RepeatController:
         self._last_image: float | None = None
         self._smoothed: np.ndarray | None = None
         self._held: tuple[int, np.ndarray] | None = None
+        self._previous_epipolar: tuple[int, np.ndarray] | None = None
         self._upper: list[Viewframe] | None = None
 
     # -- life cycle -------------------------------------------------------------------------
@@ -426,6 +456,7 @@ class RepeatController:
         self._command = VelocityCommand.zero()
         self._smoothed = None
         self._held = None
+        self._previous_epipolar = None
         self.compass.reset()
 
     def stop(self) -> None:
@@ -511,6 +542,8 @@ class RepeatController:
         steer_map = np.zeros(3)
         if self._state == 'following' and np.any(homing_map):
             steer_map = self._steer(homing_map, step)
+        else:
+            self._previous_epipolar = None    # epipolar_steady compares consecutive frames
         homing_base = yaw_rotation(used_yaw).T @ homing_map
         if self._state in ('arrived', 'lost'):
             self._running = False
@@ -585,8 +618,15 @@ class RepeatController:
         """
         config = self.config
         target = int(getattr(step, 'target', -1))
-        direction = epipolar_direction(homing_map, getattr(step, 'pairs', None), config)
-        if direction is not None:
+        direction, agrees = epipolar_candidate(homing_map, getattr(step, 'pairs', None),
+                                               config)
+        previous = self._previous_epipolar
+        self._previous_epipolar = None if direction is None else (target, direction)
+        if direction is not None and not agrees and config.epipolar_steady > 0.0 and \
+                previous is not None and previous[0] == target and \
+                float(direction @ previous[1]) >= math.cos(config.epipolar_steady):
+            agrees = True     # steady from frame to frame: the secant vector is what is off
+        if direction is not None and agrees:
             self._held = (target, direction)
             return direction
         if config.epipolar_fallback == 'hold' and self._held is not None and \
@@ -729,6 +769,12 @@ class RepeatParameters(CameraInputParameters):
         'votes, a robot on the viewframe); smaller also rejects a well-conditioned direction '
         'far off (two viewframes close together), at the cost of the secant lean.',
         unit='deg', low=1.0, high=180.0)
+    epipolar_steady_deg: float = parameter(
+        0.0, 'An epipolar direction to the target that epipolar_max_secant_deg rejects is '
+        'used all the same when the well-conditioned epipolar direction of the previous frame to '
+        'the same target lies within this angle of it (steady, unlike the sign-flipping '
+        'direction the guard is for; the secant vector can itself be 60-140 deg off a few '
+        'metres from a target on a pruned map). 0: off.', unit='deg', low=0.0, high=90.0)
     path_blend: float = parameter(
         0.0, 'Weight of the direction to the viewframe after the target: the robot aims '
         'between the two, along the taught path (0: at the target alone).', low=0.0,
@@ -952,6 +998,7 @@ class RepeatParameters(CameraInputParameters):
                             epipolar_max_conditioning=self.epipolar_max_conditioning,
                             epipolar_fallback=self.epipolar_fallback,
                             epipolar_max_secant=math.radians(self.epipolar_max_secant_deg),
+                            epipolar_steady=math.radians(self.epipolar_steady_deg),
                             path_blend=self.path_blend,
                             tangent_approach=math.radians(self.tangent_approach_deg),
                             near_path_similarity=self.near_path_similarity,

@@ -300,6 +300,60 @@ def test_close_to_the_target_the_fallback_steers_along_the_path_not_by_the_secan
         RepeatConfig(epipolar_fallback='path')
 
 
+def test_a_steady_epipolar_direction_overrides_a_secant_vector_far_off(route):
+    rng = np.random.default_rng(7)
+    points = np.vstack([np.column_stack([rng.uniform(-1, 4, 100), rng.uniform(0.8, 2, 100),
+                                         rng.uniform(0, 2, 100)]),
+                        rng.uniform(-30, 30, (200, 3))])
+
+    def bearings(position):
+        offsets = points - np.asarray(position)
+        return offsets / np.linalg.norm(offsets, axis=1, keepdims=True)
+
+    target = [3.0, 0.0, 0.5]
+    # the secant vector 80 deg off the true direction (+x): epipolar_max_secant (60) rejects
+    # the right epipolar direction, and the goal has no viewframe after it (secant steers)
+    wrong = np.array([math.cos(math.radians(80.0)), math.sin(math.radians(80.0)), 0.0])
+
+    def step_at(x, target_index=9, flip=False):
+        seen = bearings([x, 0.0, 0.5])
+        stored = bearings(target)
+        pairs = (stored, seen) if not flip else (seen, stored)    # flipped: the sign turns
+        return SimpleNamespace(similarity=0.008, path_direction=np.zeros(3), pairs=pairs,
+                               next_homing=np.zeros(3), next_pairs=None, target=target_index,
+                               goal=9)
+
+    def along_x(direction):
+        return abs(math.degrees(math.atan2(direction[1], direction[0]))) < 1.0
+
+    assert RepeatConfig().epipolar_steady == 0.0
+    steady = RepeatConfig(epipolar_steady=math.radians(20.0))
+    for config, expect in ((RepeatConfig(), False), (steady, True)):
+        controller = RepeatController(route, NAV, config)
+        # the first frame on that target: nothing to compare with, the secant vector steers
+        np.testing.assert_allclose(controller._steer(wrong, step_at(0.0)), wrong, atol=1e-12)
+        # the next frames agree with it: used with epipolar_steady, not without
+        for x in (0.2, 0.4):
+            direction = controller._steer(wrong, step_at(x))
+            assert along_x(direction) == expect
+            if not expect:
+                np.testing.assert_allclose(direction, wrong, atol=1e-12)
+    # a direction whose sign flips from frame to frame is never steady
+    controller = RepeatController(route, NAV, steady)
+    controller._steer(wrong, step_at(0.0))
+    for k, x in enumerate((0.2, 0.4, 0.6, 0.8)):
+        np.testing.assert_allclose(controller._steer(wrong, step_at(x, flip=k % 2 == 0)),
+                                   wrong, atol=1e-12)
+    # nor one compared with the previous frame's direction to another target
+    controller = RepeatController(route, NAV, steady)
+    controller._steer(wrong, step_at(0.0, target_index=8))
+    np.testing.assert_allclose(controller._steer(wrong, step_at(0.2)), wrong, atol=1e-12)
+    assert RepeatParameters(epipolar_steady_deg=20.0).repeat_config() == steady
+    for bad in (-0.1, 1.6):
+        with pytest.raises(ConfigError):
+            RepeatConfig(epipolar_steady=bad)
+
+
 @pytest.mark.parametrize('start', [(-8.0, 0.5, 0.5), (-8.0, -0.5, 0.0)])
 def test_a_sideways_start_is_brought_back_onto_the_taught_line(world, route, start):
     lateral = {}
