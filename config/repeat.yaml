@@ -145,9 +145,8 @@ repeat:
     epipolar_max_conditioning: 0.1
     # What steers while the epipolar direction to the target is ill-conditioned (close to it):
     # secant (the secant homing vector, 15-30 deg off there), next (the epipolar direction to the
-    # viewframe after the target, along the taught path, when well conditioned; else secant), hold
-    # (the last well-conditioned epipolar direction to the same target; else as next). (string, one
-    # of secant|next|hold, live)
+    # viewframe after the target, along the taught path, when well conditioned; else secant).
+    # (string, one of secant|next, live)
     epipolar_fallback: next
     # An epipolar direction more than this off the secant homing vector is not used
     # (epipolar_fallback steers instead). 90: only a direction of the wrong sign (noise votes, a
@@ -160,27 +159,6 @@ repeat:
     # secant vector can itself be 60-140 deg off a few metres from a target on a pruned map). 0:
     # off [deg]. (float, [0.0, 90.0], live)
     epipolar_steady_deg: 0.0
-    # Weight of the direction to the viewframe after the target: the robot aims between the two,
-    # along the taught path (0: at the target alone). (float, [0.0, 0.95], live)
-    path_blend: 0.0
-    # Arrive at the target along the taught path: steer by the direction to it mirrored about the
-    # path direction there (from the stored teach positions), in full while the two differ by at
-    # most this, fading out up to twice it; a chord between sparse viewframes on a bend is not cut,
-    # a robot beside the path turns back onto it before the target; but it doubles the error of the
-    # direction to the target (off by default: issue 11 measured more excursions with 30). 0:
-    # straight at the target [deg]. (float, [0.0, 90.0], live)
-    tangent_approach_deg: 0.0
-    # Near the target, where the similarity to it is below this, steer along the taught path
-    # direction there (from the stored teach positions) instead of the direction to the target,
-    # which is noise within about 1 m of it (issue 11: off by 10-55 deg for a few frames).
-    # Intermediate targets only, not the goal. 0: off, always towards the target. (float, [0.0,
-    # 1.0], live)
-    near_path_similarity: 0.0
-    # Weight of the path direction near the target (near_path_similarity) against the direction to
-    # the target: 1 along the path alone (a robot beside the path keeps its offset up to the
-    # target); below 1 the two blended (it still turns back towards the path). (float, [0.01, 1.0],
-    # live)
-    near_path_weight: 1.0
     # Publish geometry_msgs/TwistStamped (as Jazzy Nav2 does) instead of geometry_msgs/Twist.
     # (bool, read-only)
     stamped_cmd_vel: true

@@ -34,7 +34,7 @@ DRIVES = ('differential', 'holonomic')
 DIRECTIONS = ('forward', 'reverse')
 #: ``RepeatConfig.epipolar_fallback``: what steers while the target's epipolar direction is
 #: ill-conditioned (the robot is close to the target).
-EPIPOLAR_FALLBACKS = ('secant', 'next', 'hold')
+EPIPOLAR_FALLBACKS = ('secant', 'next')
 STATES = ('idle', 'localising', 'following', 'arrived', 'lost', 'stopped')
 REPEAT_NODE_NAME = 'repeat'
 
@@ -113,17 +113,16 @@ class RepeatConfig:
         these frames put a robot that was back on the path 0.15-0.2 m off it again, once per
         viewframe); ``next``, the epipolar direction to the viewframe after the target when
         that one is well conditioned (it lies 0.3-3 m further along the taught path, so the
-        robot aims along the path through the target), else the secant vector; ``hold``, the
-        last well-conditioned epipolar direction to the same target (straight on through
-        it), else as ``next``.
+        robot aims along the path through the target), else the secant vector.
     :param epipolar_max_secant: an epipolar direction more than this off the secant homing
-        vector is not used (``epipolar_fallback`` steers instead) [rad], in (0, pi]. The
-        default pi/2 rejects only a direction whose sign is wrong (the votes that choose it
+        vector is not used (``epipolar_fallback`` steers instead) [rad], in (0, pi]. At
+        pi/2 it rejects only a direction whose sign is wrong (the votes that choose it
         are noise-level bearing differences, as with the robot sitting on a viewframe); a
         smaller value also rejects a well-conditioned direction far off the secant vector
         (issue 11 target 2, seed 0: two viewframes 0.4 m apart gave one 50-120 deg wrong whose
         sign flipped every frame, about 90 deg off the secant vector, and the robot turned in
-        place for ~15 frames), at the cost of the secant vector's lean near the target.
+        place for ~15 frames), at the cost of the secant vector's lean near the target; the
+        default is 60 deg.
     :param epipolar_steady: an epipolar direction to the target that ``epipolar_max_secant``
         rejects is used all the same when the previous frame's well-conditioned epipolar
         direction to the same target (used or not) lies within this angle of it [rad], in
@@ -133,30 +132,6 @@ class RepeatConfig:
         1.5-3.5 m from a target on a map cut to 35 % (issue 11: seed 15 forward steered by
         it at the goal and strayed 1.79 m, seed 17 forward turned in place and strayed
         0.52 m, each with the epipolar direction within 1-8 deg of the true one).
-    :param path_blend: weight of the direction to the viewframe after the target in the
-        steering direction, in [0, 1): the robot aims between the two, along the taught path,
-        instead of at the target alone (0).
-    :param tangent_approach: arrive at the target along the taught path: steer by the
-        direction to the target mirrored about the path direction there (the navigator's
-        :attr:`~ltmap_ros.core.navigator.NavigationStep.path_direction`): a robot on a circular
-        arc through the target, tangent to the path there, stays on it, so a chord between
-        sparse viewframes on a bend is not cut and a robot beside the path turns back onto it
-        before the target. The mirroring is applied in full while the two directions differ
-        by at most this angle, fading out up to twice it [rad], in [0, pi/2]; 0 (the default:
-        the mirroring doubles the error of the direction to the target, and at 30 deg more
-        start-offset runs of issue 11 left the path than without): steer straight at it.
-    :param near_path_similarity: near the target, where the similarity to it is below this
-        (dimensionless, >= 0), steer along the taught path direction there (the navigator's
-        :attr:`~ltmap_ros.core.navigator.NavigationStep.path_direction`, when known) instead
-        of the direction to the target, which is noise within about 1 m of it (issue 11
-        target 2: 10-55 deg off for a few frames, leaning to the robot's own heading).
-        Intermediate targets only: the goal is approached by the direction to it (along the
-        path, a robot beside it stayed beside it and left the 0.15 m band at the goal).
-        0 (the default): off, always towards the target.
-    :param near_path_weight: weight of the path direction there (``near_path_similarity``)
-        against the direction to the target, in (0, 1]: 1 along the path alone (a robot
-        beside the path keeps its offset up to the target), below 1 the two blended (it
-        still turns back towards the path, with a part of the error of the direction).
     """
 
     drive: str = 'differential'
@@ -174,10 +149,6 @@ class RepeatConfig:
     epipolar_fallback: str = 'next'
     epipolar_max_secant: float = math.radians(60.0)
     epipolar_steady: float = 0.0
-    path_blend: float = 0.0
-    tangent_approach: float = 0.0
-    near_path_similarity: float = 0.0
-    near_path_weight: float = 1.0
 
     def __post_init__(self) -> None:
         if self.drive not in DRIVES:
@@ -206,16 +177,6 @@ class RepeatConfig:
         if not 0.0 <= self.epipolar_steady <= math.pi / 2:
             raise ConfigError(f'epipolar_steady is {self.epipolar_steady}; allowed '
                               '[0, pi/2] rad')
-        if not 0.0 <= self.path_blend < 1.0:
-            raise ConfigError(f'path_blend is {self.path_blend}; allowed [0, 1)')
-        if not 0.0 <= self.tangent_approach <= math.pi / 2:
-            raise ConfigError(f'tangent_approach is {self.tangent_approach}; allowed '
-                              '[0, pi/2] rad')
-        if not (math.isfinite(self.near_path_similarity) and self.near_path_similarity >= 0.0):
-            raise ConfigError(f'near_path_similarity is {self.near_path_similarity}; allowed '
-                              'a finite number >= 0')
-        if not 0.0 < self.near_path_weight <= 1.0:
-            raise ConfigError(f'near_path_weight is {self.near_path_weight}; allowed (0, 1]')
 
 
 def velocity_command(homing_base: np.ndarray, config: RepeatConfig,
@@ -253,34 +214,6 @@ def velocity_command(homing_base: np.ndarray, config: RepeatConfig,
         forward = sign * speed * max(0.0, math.cos(error)) ** 2
     return VelocityCommand(linear=np.array([forward, 0.0, 0.0]),
                            angular=np.array([0.0, 0.0, omega]))
-
-
-def tangent_direction(direction: np.ndarray, along: np.ndarray, angle: float) -> np.ndarray:
-    """Return the direction that arrives at a target along the path (``tangent_approach``).
-
-    :param direction: (3,) unit direction towards the target (map frame).
-    :param along: (3,) unit direction of the path at the target (map frame; zeros: unknown).
-    :param angle: the mirroring is in full up to this angle between the two, fading out up to
-        twice it [rad] (0: off).
-    :returns: (3,) unit direction: ``direction`` turned away from ``along`` by the angle
-        between them (the chord's angle to the arc's tangent at the robot, for the arc through
-        the target tangent to ``along`` there); ``direction`` itself when off, unknown, or
-        the two differ by twice ``angle`` or more.
-    """
-    vector = np.asarray(direction, dtype=np.float64).reshape(3)
-    path = np.asarray(along, dtype=np.float64).reshape(3)
-    if angle <= 0.0 or math.hypot(path[0], path[1]) <= 1e-12 or \
-            math.hypot(vector[0], vector[1]) <= 1e-12:
-        return vector
-    offset = math.atan2(vector[1], vector[0]) - math.atan2(path[1], path[0])
-    offset = math.atan2(math.sin(offset), math.cos(offset))
-    size = abs(offset)
-    turn = offset if size <= angle else math.copysign(max(0.0, 2.0 * angle - size), offset)
-    if turn == 0.0:
-        return vector
-    horizontal = math.hypot(vector[0], vector[1])
-    heading = math.atan2(vector[1], vector[0]) + turn
-    return np.array([horizontal * math.cos(heading), horizontal * math.sin(heading), vector[2]])
 
 
 def epipolar_candidate(homing: np.ndarray, pairs: tuple[np.ndarray, np.ndarray] | None,
@@ -433,7 +366,6 @@ class RepeatController:
         self._command = VelocityCommand.zero()
         self._last_image: float | None = None
         self._smoothed: np.ndarray | None = None
-        self._held: tuple[int, np.ndarray] | None = None
         self._previous_epipolar: tuple[int, np.ndarray] | None = None
         self._upper: list[Viewframe] | None = None
 
@@ -455,7 +387,6 @@ class RepeatController:
         self._matches = 0
         self._command = VelocityCommand.zero()
         self._smoothed = None
-        self._held = None
         self._previous_epipolar = None
         self.compass.reset()
 
@@ -575,46 +506,15 @@ class RepeatController:
 
     # -- helpers ------------------------------------------------------------------------------
     def _steer(self, homing_map: np.ndarray, step: Any) -> np.ndarray:
-        """Return the unit steering direction (map frame): target, blended with the next one.
-
-        Near an intermediate target (``near_path_similarity``), the taught path direction there
-        instead (or blended with it, ``near_path_weight``).
-        """
-        direction = self._towards_target(homing_map, step)
-        along = getattr(step, 'path_direction', None)
-        threshold = self.config.near_path_similarity
-        if threshold > 0.0 and along is not None and \
-                float(getattr(step, 'similarity', math.inf)) < threshold and \
-                int(getattr(step, 'target', -1)) != int(getattr(step, 'goal', -1)):
-            planar = np.asarray(along, dtype=np.float64).reshape(3)
-            norm = float(np.linalg.norm(planar))
-            if norm > 1e-9:
-                weight = self.config.near_path_weight
-                near = weight * planar / norm + (1.0 - weight) * direction
-                length = float(np.linalg.norm(near))
-                if length > 1e-9:
-                    return near / length
-        following = np.asarray(getattr(step, 'next_homing', np.zeros(3)),
-                               dtype=np.float64).reshape(3)
-        weight = self.config.path_blend
-        if weight > 0.0 and np.any(following) and np.any(direction):
-            ahead = steering_direction(following, getattr(step, 'next_pairs', None),
-                                       self.config)
-            blended = (1.0 - weight) * direction + weight * ahead
-            norm = float(np.linalg.norm(blended))
-            if norm > 1e-9:
-                direction = blended / norm
-        if along is not None and np.any(direction):
-            direction = tangent_direction(direction, along, self.config.tangent_approach)
-        return direction
+        """Return the unit steering direction (map frame): towards the target."""
+        return self._towards_target(homing_map, step)
 
     def _towards_target(self, homing_map: np.ndarray, step: Any) -> np.ndarray:
         """Return the unit direction (map frame) towards the target (``epipolar_fallback``).
 
-        The epipolar direction to the target where usable; where not (close to the target),
-        by ``epipolar_fallback``: the held last epipolar direction to the same target
-        (``hold``), the epipolar direction to the viewframe after it (``next``, and ``hold``
-        with nothing held), else the secant vector.
+        The epipolar direction to the target where usable (``epipolar_max_secant``,
+        ``epipolar_steady``); where not (close to the target), by ``epipolar_fallback``: the
+        epipolar direction to the viewframe after it (``next``), else the secant vector.
         """
         config = self.config
         target = int(getattr(step, 'target', -1))
@@ -627,12 +527,8 @@ class RepeatController:
                 float(direction @ previous[1]) >= math.cos(config.epipolar_steady):
             agrees = True     # steady from frame to frame: the secant vector is what is off
         if direction is not None and agrees:
-            self._held = (target, direction)
             return direction
-        if config.epipolar_fallback == 'hold' and self._held is not None and \
-                self._held[0] == target:
-            return self._held[1]
-        if config.epipolar_fallback in ('next', 'hold'):
+        if config.epipolar_fallback == 'next':
             following = np.asarray(getattr(step, 'next_homing', np.zeros(3)),
                                    dtype=np.float64).reshape(3)
             if np.any(following):
@@ -761,8 +657,7 @@ class RepeatParameters(CameraInputParameters):
         'next', 'What steers while the epipolar direction to the target is '
         'ill-conditioned (close to it): secant (the secant homing vector, 15-30 deg off '
         'there), next (the epipolar direction to the viewframe after the target, along the '
-        'taught path, when well conditioned; else secant), hold (the last well-conditioned '
-        'epipolar direction to the same target; else as next).', choices=EPIPOLAR_FALLBACKS)
+        'taught path, when well conditioned; else secant).', choices=EPIPOLAR_FALLBACKS)
     epipolar_max_secant_deg: float = parameter(
         60.0, 'An epipolar direction more than this off the secant homing vector is not used '
         '(epipolar_fallback steers instead). 90: only a direction of the wrong sign (noise '
@@ -775,30 +670,6 @@ class RepeatParameters(CameraInputParameters):
         'the same target lies within this angle of it (steady, unlike the sign-flipping '
         'direction the guard is for; the secant vector can itself be 60-140 deg off a few '
         'metres from a target on a pruned map). 0: off.', unit='deg', low=0.0, high=90.0)
-    path_blend: float = parameter(
-        0.0, 'Weight of the direction to the viewframe after the target: the robot aims '
-        'between the two, along the taught path (0: at the target alone).', low=0.0,
-        high=0.95)
-    tangent_approach_deg: float = parameter(
-        0.0, 'Arrive at the target along the taught path: steer by the direction to it '
-        'mirrored about the path direction there (from the stored teach positions), in full '
-        'while the two differ by at most this, fading out up to twice it; a chord between '
-        'sparse viewframes on a bend is not cut, a robot beside the path turns back onto it '
-        'before the target; but it doubles the error of the direction to the target (off '
-        'by default: issue 11 measured more excursions with 30). 0: straight at the '
-        'target.', unit='deg', low=0.0, high=90.0)
-    near_path_similarity: float = parameter(
-        0.0, 'Near the target, where the similarity to it is below this, steer along the '
-        'taught path direction there (from the stored teach positions) instead of the '
-        'direction to the target, which is noise within about 1 m of it (issue 11: off by '
-        '10-55 deg for a few frames). Intermediate targets only, not the goal. 0: off, '
-        'always towards the target.', low=0.0,
-        high=1.0)
-    near_path_weight: float = parameter(
-        1.0, 'Weight of the path direction near the target (near_path_similarity) against '
-        'the direction to the target: 1 along the path alone (a robot beside the path keeps '
-        'its offset up to the target); below 1 the two blended (it still turns back towards '
-        'the path).', low=0.01, high=1.0)
     stamped_cmd_vel: bool = parameter(
         True, 'Publish geometry_msgs/TwistStamped (as Jazzy Nav2 does) instead of '
         'geometry_msgs/Twist.', runtime='never')
@@ -998,11 +869,7 @@ class RepeatParameters(CameraInputParameters):
                             epipolar_max_conditioning=self.epipolar_max_conditioning,
                             epipolar_fallback=self.epipolar_fallback,
                             epipolar_max_secant=math.radians(self.epipolar_max_secant_deg),
-                            epipolar_steady=math.radians(self.epipolar_steady_deg),
-                            path_blend=self.path_blend,
-                            tangent_approach=math.radians(self.tangent_approach_deg),
-                            near_path_similarity=self.near_path_similarity,
-                            near_path_weight=self.near_path_weight)
+                            epipolar_steady=math.radians(self.epipolar_steady_deg))
 
     def load_map(self, path: str | None = None) -> Any:
         """Return the map at ``path``, pruned by ``prune_level`` and ``max_entries``.

@@ -16,7 +16,7 @@ from ltmap_ros.core.navigator import NavigatorConfig
 from ltmap_ros.core.tree import LandmarkTree, TreeConfig
 from ltmap_ros.repeat import (controller_from_parameters, prepare_map, RepeatConfig,
                               RepeatController, RepeatParameters, STATES, steering_direction,
-                              tangent_direction, velocity_command, VelocityCommand)
+                              velocity_command, VelocityCommand)
 from ltmap_ros.teach import CompassConfig, TeachConfig, TeachSession
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -114,7 +114,7 @@ def test_config_and_command_validation():
     for bad in ({'drive': 'tracked'}, {'max_linear_speed': 0.0}, {'image_timeout': -1.0},
                 {'approach_speed_fraction': 1.5}, {'homing_smoothing': 1.0},
                 {'turn_in_place_angle': 4.0}, {'max_angular_speed': math.nan},
-                {'epipolar_max_conditioning': 0.0}, {'path_blend': 1.0}):
+                {'epipolar_max_conditioning': 0.0}, {'epipolar_steady': 2.0}):
         with pytest.raises(ConfigError):
             RepeatConfig(**bad)
     with pytest.raises(LtmapError):
@@ -175,78 +175,6 @@ def test_steering_follows_the_epipolar_direction_not_the_leaning_secant():
             RepeatConfig(epipolar_max_secant=bad)
 
 
-def test_tangent_direction_keeps_the_robot_on_the_arc_into_the_target():
-    limit = math.radians(30.0)
-    along = np.array([1.0, 0.0, 0.0])
-
-    def heading(angle_deg):
-        return np.array([math.cos(math.radians(angle_deg)), math.sin(math.radians(angle_deg)),
-                         0.0])
-
-    # the circle through the target (origin) tangent to the path there (+x): a robot on it,
-    # seeing the target at the chord's direction, is steered along the circle's tangent
-    radius = 5.0
-    for arc_deg in (5.0, 20.0, 50.0):
-        arc = math.radians(arc_deg)
-        robot = np.array([-radius * math.sin(arc), radius * (1.0 - math.cos(arc)), 0.0])
-        chord = -robot / np.linalg.norm(robot)
-        tangent = heading(-arc_deg)         # the circle's tangent at the robot
-        np.testing.assert_allclose(tangent_direction(chord, along, limit), tangent, atol=1e-12)
-    # in full up to the limit, fading out to none at twice it, either side
-    np.testing.assert_allclose(tangent_direction(heading(10.0), along, limit), heading(20.0),
-                               atol=1e-12)
-    np.testing.assert_allclose(tangent_direction(heading(-45.0), along, limit),
-                               heading(-60.0), atol=1e-12)
-    for kept in (0.0, 60.0, 90.0, 170.0, -120.0):
-        np.testing.assert_allclose(tangent_direction(heading(kept), along, limit),
-                                   heading(kept), atol=1e-12)
-    # off, or the path direction unknown: unchanged
-    np.testing.assert_allclose(tangent_direction(heading(10.0), along, 0.0), heading(10.0))
-    np.testing.assert_allclose(tangent_direction(heading(10.0), np.zeros(3), limit),
-                               heading(10.0))
-    with pytest.raises(ConfigError):
-        RepeatConfig(tangent_approach=2.0)
-
-
-def test_near_the_target_the_robot_steers_along_the_taught_path(route):
-    # the direction to the target 50 deg off the path (+x), as within 1 m of a viewframe
-    homing = 2.0 * np.array([math.cos(math.radians(50.0)), math.sin(math.radians(50.0)), 0.0])
-    along = np.array([1.0, 0.0, 0.0])
-
-    def steered(config: RepeatConfig, similarity: float, path: np.ndarray = along,
-                target: int = 3) -> np.ndarray:
-        controller = RepeatController(route, NAV, config)
-        step = SimpleNamespace(similarity=similarity, path_direction=path, pairs=None,
-                               next_homing=np.zeros(3), next_pairs=None, target=target,
-                               goal=9)
-        return controller._steer(homing, step)
-
-    toward = homing / np.linalg.norm(homing)
-    near = RepeatConfig(near_path_similarity=0.0015)
-    np.testing.assert_allclose(steered(near, 0.001), along, atol=1e-12)
-    # farther from the target (similarity above the threshold): towards the target
-    np.testing.assert_allclose(steered(near, 0.002), toward, atol=1e-12)
-    # the target is the goal: towards it
-    np.testing.assert_allclose(steered(near, 0.001, target=9), toward, atol=1e-12)
-    # the path direction unknown: towards the target
-    np.testing.assert_allclose(steered(near, 0.001, np.zeros(3)), toward, atol=1e-12)
-    # off by default: towards the target however near
-    assert RepeatConfig().near_path_similarity == 0.0
-    np.testing.assert_allclose(steered(RepeatConfig(), 0.0001), toward, atol=1e-12)
-    # blended half and half: half way (25 deg) between the path and the target
-    half = RepeatConfig(near_path_similarity=0.0015, near_path_weight=0.5)
-    np.testing.assert_allclose(steered(half, 0.001),
-                               [math.cos(math.radians(25.0)), math.sin(math.radians(25.0)), 0.0],
-                               atol=1e-12)
-    assert RepeatParameters(near_path_similarity=0.0015).repeat_config() == near
-    assert RepeatParameters(near_path_similarity=0.0015,
-                            near_path_weight=0.5).repeat_config() == half
-    with pytest.raises(ConfigError):
-        RepeatConfig(near_path_similarity=-0.1)
-    with pytest.raises(ConfigError):
-        RepeatConfig(near_path_weight=0.0)
-
-
 def test_close_to_the_target_the_fallback_steers_along_the_path_not_by_the_secant(route):
     rng = np.random.default_rng(5)
     # near landmarks crowd on one side (+y): the secant vector leans towards them
@@ -280,24 +208,11 @@ def test_close_to_the_target_the_fallback_steers_along_the_path_not_by_the_secan
     # ... unless that one is unusable too: the secant vector
     _, direction = steered(RepeatConfig(epipolar_fallback='next'), next_pairs=None)
     np.testing.assert_allclose(direction, leaning, atol=1e-12)
-    # hold: the last well-conditioned direction to the same target, not to another one
-    held = RepeatConfig(epipolar_fallback='hold')
-    controller, _ = steered(held)
-    aside = (bearings(target), bearings([-0.8, -0.3, 0.5]))
-    step = SimpleNamespace(similarity=0.003, path_direction=np.zeros(3), pairs=aside,
-                           next_homing=np.zeros(3), next_pairs=None, target=3, goal=9)
-    before = controller._steer((aside[1] - aside[0]).mean(axis=0), step)
-    truth = np.array([0.8, 0.3, 0.0]) / math.hypot(0.8, 0.3)
-    assert math.degrees(math.acos(min(1.0, before @ truth))) < 0.5
-    step = SimpleNamespace(similarity=0.001, path_direction=np.zeros(3), pairs=close,
-                           next_homing=np.zeros(3), next_pairs=None, target=3, goal=9)
-    np.testing.assert_allclose(controller._steer(leaning, step), before, atol=1e-12)
-    step.target = 4
-    np.testing.assert_allclose(controller._steer(leaning, step), leaning, atol=1e-12)
     assert RepeatParameters(epipolar_fallback='next').repeat_config() == \
         RepeatConfig(epipolar_fallback='next')
-    with pytest.raises(ConfigError):
-        RepeatConfig(epipolar_fallback='path')
+    for removed in ('path', 'hold'):       # hold: built, measured, removed (issue 11)
+        with pytest.raises(ConfigError):
+            RepeatConfig(epipolar_fallback=removed)
 
 
 def test_a_steady_epipolar_direction_overrides_a_secant_vector_far_off(route):

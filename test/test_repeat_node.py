@@ -351,9 +351,7 @@ def test_node_parameters_are_the_repeat_table() -> None:
         'max_linear_speed', 'max_angular_speed', 'heading_gain', 'turn_in_place_angle_deg',
         'allow_backwards', 'approach_speed_fraction', 'homing_smoothing', 'image_timeout',
         'autostart', 'epipolar_homing', 'epipolar_max_conditioning', 'epipolar_fallback',
-        'epipolar_max_secant_deg', 'path_blend',
-        'tangent_approach_deg', 'near_path_similarity',
-        'near_path_weight'}
+        'epipolar_max_secant_deg', 'epipolar_steady_deg'}
     assert by_name['nav_max_hamming'].runtime == by_name['direction'].runtime == 'restart'
 
 
