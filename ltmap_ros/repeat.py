@@ -367,6 +367,7 @@ class RepeatController:
         self._last_image: float | None = None
         self._smoothed: np.ndarray | None = None
         self._previous_epipolar: tuple[int, np.ndarray] | None = None
+        self._steady_frames = 0
         self._upper: list[Viewframe] | None = None
 
     # -- life cycle -------------------------------------------------------------------------
@@ -388,6 +389,7 @@ class RepeatController:
         self._command = VelocityCommand.zero()
         self._smoothed = None
         self._previous_epipolar = None
+        self._steady_frames = 0
         self.compass.reset()
 
     def stop(self) -> None:
@@ -416,6 +418,11 @@ class RepeatController:
         """Return how often a localisation turned the compass frame since :meth:`start`."""
         return 0 if self._navigator is None else int(
             getattr(self._navigator, 'heading_corrections', 0))
+
+    @property
+    def steady_frames(self) -> int:
+        """Return on how many frames since :meth:`start` ``epipolar_steady`` overrode the guard."""
+        return self._steady_frames
 
     @property
     def running(self) -> bool:
@@ -526,6 +533,7 @@ class RepeatController:
                 previous is not None and previous[0] == target and \
                 float(direction @ previous[1]) >= math.cos(config.epipolar_steady):
             agrees = True     # steady from frame to frame: the secant vector is what is off
+            self._steady_frames += 1
         if direction is not None and agrees:
             return direction
         if config.epipolar_fallback == 'next':

@@ -251,6 +251,7 @@ def test_a_steady_epipolar_direction_overrides_a_secant_vector_far_off(route):
         for x in (0.2, 0.4):
             direction = controller._steer(wrong, step_at(x))
             assert along_x(direction) == expect
+            assert controller.steady_frames == (2 if x > 0.3 else 1) * expect
             if not expect:
                 np.testing.assert_allclose(direction, wrong, atol=1e-12)
     # a direction whose sign flips from frame to frame is never steady
