@@ -352,6 +352,42 @@ def test_batch_runs_the_level_pruned_variants(small_world, tmp_path):
     assert len(row) == 1 and f'| {tree.stats().depth} | {len(tree)} |' in row[0]
 
 
+def test_batch_prune_level_alone_repeats_the_level_cut(small_world, tmp_path):
+    # --prune-level K in batch mode: the pruned variants are level K, not level K cut further
+    # to the default 35 % of the entries (it was both, the docstring said "instead").
+    from ltmap_ros.cli import build_parser
+    from ltmap_ros.cli.repeat_sim import batch_config
+
+    def parsed(*options: str) -> BatchConfig:
+        return batch_config(build_parser().parse_args(['repeat-sim', '--seeds', '0', *options]))
+
+    assert parsed('--prune-level', '1') == BatchConfig(prune_level=1, entries_fraction=None)
+    assert parsed('--prune-level', '1', '--entries-fraction', '0.5') == \
+        BatchConfig(prune_level=1, entries_fraction=0.5)
+    assert parsed('--entries-fraction', '0.2') == BatchConfig(entries_fraction=0.2)
+    with pytest.raises(ConfigError, match='prune_level or entries_fraction'):
+        BatchConfig(entries_fraction=None)
+    assert BatchConfig(entries_fraction=None, maps='whole').maps == 'whole'
+    tree = LandmarkTree.load(small_world['map'])
+    whole = tree.stats().entries
+    # the shallowest level that keeps more than 40 % (more than a 35 % cut would)
+    level = next(k for k, stats in enumerate(tree.level_stats(), 1) if stats.entries > 0.4 * whole)
+    pruned = tree.pruned(level).stats()
+    assert pruned.entries < whole
+    (tmp_path / f'bag_{SEED}').mkdir()
+    (tmp_path / f'route_{SEED}.ltmap').write_bytes(small_world['map'].read_bytes())
+    config = BatchConfig(length_m=LENGTH, route='straight', overrides=dict(SMALL),
+                         camera=str(small_world['camera_yaml']), prune_level=level,
+                         entries_fraction=None, maps='pruned',
+                         repeat=RepeatSimConfig(rate=5.0, time_factor=1.0))
+    assert run_batch([SEED], tmp_path, config) == 0
+    results = json.loads((tmp_path / 'results.json').read_text())
+    assert sorted(r['variant'] for r in results) == ['forward, pruned', 'reverse, pruned']
+    for run in results:
+        assert run['prune_level'] == level and run['entries'] == pruned.entries
+        assert run['map_bytes'] == pruned.nbytes
+
+
 def test_batch_table_orders_levels_numerically():
     runs = [{'seed': 0, 'variant': name, 'arrived': True, 'goal_error_m': 0.1, 'state': 'arrived',
              'mean_path_deviation_m': 0.2, 'entries_fraction': fraction, 'viewframes': 3,

@@ -55,11 +55,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--out', type=Path, default=None,
                         help='PNG of the taught route vs the repeated path')
     parser.add_argument('--prune-level', type=int, default=None,
-                        help='prune the map to this tree level first (overrides prune_level)')
+                        help='prune the map to this tree level first (overrides prune_level; '
+                             'batch mode: the pruned variants are this level, cut further only '
+                             'if --entries-fraction is given)')
     parser.add_argument('--entries-fraction', type=float, default=None,
                         help='cut the map to at most this fraction of its entries, in (0, 1], '
                              'the way budget_strategy says (default: forget whole viewframes '
-                             'evenly; -p budget_strategy:=levels cuts the deepest levels)')
+                             'evenly; -p budget_strategy:=levels cuts the deepest levels; '
+                             'batch mode: 0.35 unless --prune-level is given)')
     parser.add_argument('--params', type=Path, default=None,
                         help="ROS parameter file with a repeat section (default: the package's "
                              'config/repeat.yaml)')
@@ -184,12 +187,15 @@ def batch_config(args: argparse.Namespace) -> Any:
         raise ConfigError(f'--prune-levels {args.prune_levels!r}: levels are >= 1')
     if args.whole_only and levels:
         raise ConfigError('--whole-only repeats the whole map only: drop --prune-levels')
+    # --prune-level alone: the pruned variants are the level cut (no 35 % cut after it)
+    fraction = args.entries_fraction if args.entries_fraction is not None else \
+        None if args.prune_level else 0.35
     return BatchConfig(
         length_m=args.length_m, route=args.route, world=args.world, bag_rate=args.bag_rate,
         bag_speed=args.bag_speed, teach_params=args.teach_params,
         teach_overrides=list(args.teach_overrides), params=args.params,
         overrides=parse_overrides(args.overrides), prune_level=args.prune_level,
-        entries_fraction=args.entries_fraction or 0.35, prune_levels=levels,
+        entries_fraction=fraction, prune_levels=levels,
         camera=args.camera, repeat=repeat_config(args, batch=True),
         random_start=args.start_at == 'random',
         maps='whole' if args.whole_only else args.maps)

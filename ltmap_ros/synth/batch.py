@@ -106,8 +106,11 @@ class BatchConfig:
     :param teach_overrides: teach parameter overrides, ``NAME:=VALUE`` strings.
     :param params: repeat parameter file (None: the package's config/repeat.yaml).
     :param overrides: repeat parameter overrides ``{name: value}``.
-    :param prune_level: the pruned variants: prune to this level instead of a fraction.
-    :param entries_fraction: the pruned variants: fraction of the map's entries kept, (0, 1].
+    :param prune_level: the pruned variants: prune to this level (then cut to
+        ``entries_fraction`` if that is not None).
+    :param entries_fraction: the pruned variants: fraction of the map's entries kept, (0, 1];
+        None: no fraction cut (with ``prune_level``: the level cut alone; without: the
+        pruned variants are refused).
     :param prune_levels: also run the map pruned to each of these levels (>= 1), both ways.
     :param camera: camera YAML of the repeat (None: the bag's camera.yaml).
     :param repeat: how every run is simulated (rate, give-up factor, start, odometry offset,
@@ -130,7 +133,7 @@ class BatchConfig:
     params: Path | None = None
     overrides: dict[str, Any] = field(default_factory=dict)
     prune_level: int | None = None
-    entries_fraction: float = 0.35
+    entries_fraction: float | None = 0.35
     prune_levels: tuple[int, ...] = ()
     camera: str | None = None
     repeat: RepeatSimConfig = DEFAULT_REPEAT
@@ -140,6 +143,8 @@ class BatchConfig:
     def __post_init__(self) -> None:
         if self.maps not in MAPS:
             raise ConfigError(f'maps is {self.maps!r}; allowed: {"|".join(MAPS)}')
+        if self.entries_fraction is None and self.prune_level is None and self.maps != 'whole':
+            raise ConfigError('the pruned variants need prune_level or entries_fraction')
         if self.random_start and self.repeat.start_at is not None:
             raise ConfigError('random_start and start_at exclude each other')
         for name in _NOT_SIMULATED:
