@@ -250,8 +250,6 @@ def test_a_target_is_left_only_once_passed() -> None:
     assert ungated.step(taught.world.view(before)).target == len(taught.tree) - 1
     waiting = Navigator(taught.tree, loose, start=4).step(taught.world.view(before))
     assert waiting.state == 'following' and waiting.target == 4
-    # the step carries the taught path's direction at the target (+x on the first leg)
-    np.testing.assert_allclose(waiting.path_direction, [1.0, 0.0, 0.0], atol=1e-9)
     assert Navigator(taught.tree, loose, start=4).step(taught.world.view(after)).target > 4
     # standing on the target (similarity below goal_threshold) counts as passed
     at = replace(loose, goal_threshold=1.0)

@@ -194,7 +194,7 @@ def test_close_to_the_target_the_fallback_steers_along_the_path_not_by_the_secan
 
     def steered(config, pairs=close, target_index=3, next_pairs=ahead):
         controller = RepeatController(route, NAV, config)
-        step = SimpleNamespace(similarity=0.001, path_direction=np.zeros(3), pairs=pairs,
+        step = SimpleNamespace(similarity=0.001, pairs=pairs,
                                next_homing=(ahead[1] - ahead[0]).mean(axis=0),
                                next_pairs=next_pairs, target=target_index, goal=9)
         return controller, controller._steer(leaning, step)
@@ -234,7 +234,7 @@ def test_a_steady_epipolar_direction_overrides_a_secant_vector_far_off(route):
         seen = bearings([x, 0.0, 0.5])
         stored = bearings(target)
         pairs = (stored, seen) if not flip else (seen, stored)    # flipped: the sign turns
-        return SimpleNamespace(similarity=0.008, path_direction=np.zeros(3), pairs=pairs,
+        return SimpleNamespace(similarity=0.008, pairs=pairs,
                                next_homing=np.zeros(3), next_pairs=None, target=target_index,
                                goal=9)
 

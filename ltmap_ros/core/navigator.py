@@ -394,10 +394,6 @@ class NavigationStep:
     :param pairs: the matched bearings ``(stored, seen)``, two (M, 3) arrays in the map frame,
         that ``homing`` was computed from (None when not following or nothing to home on).
     :param next_pairs: the same for ``next_homing`` (None when it is zeros).
-    :param path_direction: (3,) unit direction of travel along the taught path at the target
-        (map frame; from the stored teach positions of the viewframes before and after it,
-        ``z`` = 0), for a controller that arrives at the target along the path; zeros when
-        unknown or not following.
     :param heading_correction: [rad] non-zero on the frame a localisation found the views
         turned against the map (``localise_heading``): this frame was used turned by it
         (``Rz(heading_correction) @ bearing``, so ``homing`` and ``pairs`` are in the map
@@ -415,7 +411,6 @@ class NavigationStep:
     pairs: tuple[np.ndarray, np.ndarray] | None = None
     next_pairs: tuple[np.ndarray, np.ndarray] | None = None
     heading_correction: float = 0.0
-    path_direction: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
 @dataclass(frozen=True, eq=False)
@@ -1358,19 +1353,8 @@ class Navigator:
         """Return ``result`` with the matched pairs and the homing vector to the next viewframe.
 
         ``homed`` is the evaluation ``result.homing`` came from. Only from what this frame
-        already evaluated (no extra matching); see :attr:`NavigationStep.next_homing`. The
-        step also carries the taught path's direction at the target
-        (:attr:`NavigationStep.path_direction`).
+        already evaluated (no extra matching); see :attr:`NavigationStep.next_homing`.
         """
-        step = self._with_next_homing(result, evaluated, homed)
-        along = self._path_direction(self._target) if step.state == FOLLOWING else None
-        if along is None:
-            return step
-        return dataclasses.replace(step, path_direction=np.array([along[0], along[1], 0.0]))
-
-    def _with_next_homing(self, result: NavigationStep, evaluated: dict[int, _Evaluation],
-                          homed: _Evaluation) -> NavigationStep:
-        """Return ``result`` with the matched pairs and the next viewframe's homing vector."""
         if result.state != FOLLOWING or not np.any(result.homing) or homed.stored is None or \
                 homed.seen is None:
             return result
