@@ -831,6 +831,7 @@ def simulate(map_path: Path, seed: int, reverse: bool = False, params_file: Path
                     'localisations': int(controller.localised_count),
                     'heading_corrections': int(controller.heading_corrections),
                     'jumps': int(controller.jumps),
+                    'steady_frames': int(controller.steady_frames),
                     'compass_offset_deg': math.degrees(controller.compass.offset),
                     'odom_yaw_offset_deg': math.degrees(odom_yaw_offset),
                     'start_offset_m': start_offset, 'start_yaw_deg': math.degrees(start_yaw),
