@@ -158,7 +158,7 @@ repeat:
     # within this angle of it (steady, unlike the sign-flipping direction the guard is for; the
     # secant vector can itself be 60-140 deg off a few metres from a target on a pruned map). 0:
     # off [deg]. (float, [0.0, 90.0], live)
-    epipolar_steady_deg: 0.0
+    epipolar_steady_deg: 15.0
     # Publish geometry_msgs/TwistStamped (as Jazzy Nav2 does) instead of geometry_msgs/Twist.
     # (bool, read-only)
     stamped_cmd_vel: true

@@ -126,12 +126,14 @@ class RepeatConfig:
     :param epipolar_steady: an epipolar direction to the target that ``epipolar_max_secant``
         rejects is used all the same when the previous frame's well-conditioned epipolar
         direction to the same target (used or not) lies within this angle of it [rad], in
-        [0, pi/2]; 0 (the default): off. The guard is for a direction whose sign flips from
+        [0, pi/2]; default 15 deg, 0: off. The guard is for a direction whose sign flips from
         frame to frame (two consecutive ones then differ by about 180 deg); a steady one is
         the geometry, and the secant vector it is compared with can itself be 60-140 deg off
         1.5-3.5 m from a target on a map cut to 35 % (issue 11: seed 15 forward steered by
         it at the goal and strayed 1.79 m, seed 17 forward turned in place and strayed
-        0.52 m, each with the epipolar direction within 1-8 deg of the true one).
+        0.52 m, each with the epipolar direction within 1-8 deg of the true one; at 15 deg
+        they hold 0.52 and 0.10 m, and the 2.5 Hz table holds the path in 79/80 runs
+        instead of 78).
     """
 
     drive: str = 'differential'
@@ -148,7 +150,7 @@ class RepeatConfig:
     epipolar_max_conditioning: float = 0.1
     epipolar_fallback: str = 'next'
     epipolar_max_secant: float = math.radians(60.0)
-    epipolar_steady: float = 0.0
+    epipolar_steady: float = math.radians(15.0)
 
     def __post_init__(self) -> None:
         if self.drive not in DRIVES:
@@ -673,7 +675,7 @@ class RepeatParameters(CameraInputParameters):
         'far off (two viewframes close together), at the cost of the secant lean.',
         unit='deg', low=1.0, high=180.0)
     epipolar_steady_deg: float = parameter(
-        0.0, 'An epipolar direction to the target that epipolar_max_secant_deg rejects is '
+        15.0, 'An epipolar direction to the target that epipolar_max_secant_deg rejects is '
         'used all the same when the well-conditioned epipolar direction of the previous frame to '
         'the same target lies within this angle of it (steady, unlike the sign-flipping '
         'direction the guard is for; the secant vector can itself be 60-140 deg off a few '

@@ -241,9 +241,10 @@ def test_a_steady_epipolar_direction_overrides_a_secant_vector_far_off(route):
     def along_x(direction):
         return abs(math.degrees(math.atan2(direction[1], direction[0]))) < 1.0
 
-    assert RepeatConfig().epipolar_steady == 0.0
+    assert RepeatConfig().epipolar_steady == pytest.approx(math.radians(15.0))
     steady = RepeatConfig(epipolar_steady=math.radians(20.0))
-    for config, expect in ((RepeatConfig(), False), (steady, True)):
+    off = RepeatConfig(epipolar_steady=0.0)
+    for config, expect in ((off, False), (steady, True), (RepeatConfig(), True)):
         controller = RepeatController(route, NAV, config)
         # the first frame on that target: nothing to compare with, the secant vector steers
         np.testing.assert_allclose(controller._steer(wrong, step_at(0.0)), wrong, atol=1e-12)

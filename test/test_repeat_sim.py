@@ -287,7 +287,7 @@ def test_start_anywhere_and_a_kidnap_report_in_the_rendered_world(small_world, t
     assert summary['localise_error_m'] <= 1.0
     assert summary['kidnap'] is None
     assert summary['heading_corrections'] == 0 and summary['compass_offset_deg'] == 0.0
-    assert summary['jumps'] == 0 and summary['steady_frames'] == 0    # epipolar_steady is off
+    assert summary['jumps'] == 0 and summary['steady_frames'] == 0    # a straight route
     # the repeat's odometry frame turned by 90 deg: the localisation turns the compass back
     main(common + ['--start-at', '0.4', '--odom-yaw-offset-deg', '90'])
     summary = json.loads(out_json.read_text())
