@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_mapfile import tracked_tree
 
 from ltmap_ros.cli import main
 from ltmap_ros.core import LandmarkTree, mapfile, TreeConfig, Viewframe
@@ -244,25 +245,6 @@ def test_tree_layout_and_drawing(tmp_path):
     assert empty.stat().st_size > 0
 
 
-def tracked_route_tree(landmarks: int = 60, views: int = 20, seed: int = 7) -> LandmarkTree:
-    """Return a tree whose viewframes re-see landmarks with one descriptor each (as tracked).
-
-    Each view sees a sliding window of the landmarks, bearings turned a little more each view,
-    so shared nodes and re-stored copies repeat descriptors (what format 3 stores once);
-    viewframes 1 m apart along x.
-    """
-    rng = np.random.default_rng(seed)
-    descriptors = rng.integers(0, 256, (landmarks, 32), dtype=np.uint8)
-    base = rng.standard_normal((landmarks, 3))
-    tree = LandmarkTree(TreeConfig(min_shared_view_fraction=0.5))
-    for k in range(views):
-        ids = np.arange(2 * k, 2 * k + 16) % landmarks
-        turn = base[ids] + 0.02 * k * rng.standard_normal((len(ids), 3))
-        tree.insert(Viewframe(turn / np.linalg.norm(turn, axis=1, keepdims=True),
-                              descriptors[ids], stamp=float(k), position=[float(k), 0.0, 0.0]))
-    return tree
-
-
 @pytest.mark.parametrize('strategy', ['mixed', 'viewframes', 'levels', 'landmarks'])
 def test_a_cut_map_reports_the_bytes_of_its_own_file(tmp_path, capsys, strategy):
     # repeat-sim --entries-fraction cuts the loaded map in memory and reports map_bytes and
@@ -270,10 +252,10 @@ def test_a_cut_map_reports_the_bytes_of_its_own_file(tmp_path, capsys, strategy)
     # its own distinct descriptors), not the whole map's, against the whole route's length.
     from ltmap_ros.map_report import repeated_map_report, route_length
 
-    full = tracked_route_tree()
+    full = tracked_tree(landmarks=60, views=20, seed=7)
     whole = full.stats()
     assert len(np.unique(full.to_arrays()['descriptors'], axis=0)) < whole.entries
-    cut = tracked_route_tree()
+    cut = tracked_tree(landmarks=60, views=20, seed=7)
     cut.fit_budget(int(0.4 * whole.entries), strategy=strategy)
     assert cut.stats().entries < whole.entries  # levels may not reach the budget
     report = repeated_map_report(cut, full, 0)

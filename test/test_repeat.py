@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 import sys
 from types import SimpleNamespace
+from typing import Any, Callable
 
 import numpy as np
 import pytest
@@ -175,17 +176,26 @@ def test_steering_follows_the_epipolar_direction_not_the_leaning_secant():
             RepeatConfig(epipolar_max_secant=bad)
 
 
-def test_close_to_the_target_the_fallback_steers_along_the_path_not_by_the_secant(route):
-    rng = np.random.default_rng(5)
-    # near landmarks crowd on one side (+y): the secant vector leans towards them
+def crowded_bearings(seed: int) -> Callable[[Any], np.ndarray]:
+    """Return ``bearings(position)``, (N, 3) unit vectors to fixed landmarks.
+
+    100 near landmarks crowd on the +y side, 200 far ones all round, drawn with ``seed``.
+    """
+    rng = np.random.default_rng(seed)
     points = np.vstack([np.column_stack([rng.uniform(-1, 4, 100), rng.uniform(0.8, 2, 100),
                                          rng.uniform(0, 2, 100)]),
                         rng.uniform(-30, 30, (200, 3))])
 
-    def bearings(position):
+    def bearings(position: Any) -> np.ndarray:
         offsets = points - np.asarray(position)
         return offsets / np.linalg.norm(offsets, axis=1, keepdims=True)
 
+    return bearings
+
+
+def test_close_to_the_target_the_fallback_steers_along_the_path_not_by_the_secant(route):
+    # near landmarks crowd on one side (+y): the secant vector leans towards them
+    bearings = crowded_bearings(5)
     robot, target, following = [0.0, 0.0, 0.5], [0.0, 0.0, 0.5], [1.5, 0.0, 0.5]
     # the robot at the target: its bearings have not moved (ill-conditioned)
     close = (bearings(target), bearings(target))
@@ -216,15 +226,7 @@ def test_close_to_the_target_the_fallback_steers_along_the_path_not_by_the_secan
 
 
 def test_a_steady_epipolar_direction_overrides_a_secant_vector_far_off(route):
-    rng = np.random.default_rng(7)
-    points = np.vstack([np.column_stack([rng.uniform(-1, 4, 100), rng.uniform(0.8, 2, 100),
-                                         rng.uniform(0, 2, 100)]),
-                        rng.uniform(-30, 30, (200, 3))])
-
-    def bearings(position):
-        offsets = points - np.asarray(position)
-        return offsets / np.linalg.norm(offsets, axis=1, keepdims=True)
-
+    bearings = crowded_bearings(7)
     target = [3.0, 0.0, 0.5]
     # the secant vector 80 deg off the true direction (+x): epipolar_max_secant (60) rejects
     # the right epipolar direction, and the goal has no viewframe after it (secant steers)
