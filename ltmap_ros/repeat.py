@@ -515,11 +515,7 @@ class RepeatController:
 
     # -- helpers ------------------------------------------------------------------------------
     def _steer(self, homing_map: np.ndarray, step: Any) -> np.ndarray:
-        """Return the unit steering direction (map frame): towards the target."""
-        return self._towards_target(homing_map, step)
-
-    def _towards_target(self, homing_map: np.ndarray, step: Any) -> np.ndarray:
-        """Return the unit direction (map frame) towards the target (``epipolar_fallback``).
+        """Return the unit steering direction (map frame) towards the target.
 
         The epipolar direction to the target where usable (``epipolar_max_secant``,
         ``epipolar_steady``); where not (close to the target), by ``epipolar_fallback``: the
