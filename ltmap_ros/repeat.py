@@ -783,6 +783,13 @@ class RepeatParameters(CameraInputParameters):
         "viewframes' stored teach positions). Where the landmarks are far the similarity "
         'drops below the threshold metres early and the robot would cut the bends.',
         runtime='restart')
+    nav_passed_own_entries: bool = parameter(
+        False, 'Navigator: nav_advance_when_passed also counts the target as passed when the '
+        'direction to its own entries (those measured at the target, as nav_home_on_own_entries '
+        'homes on) no longer points forwards, not only the direction to all its matched '
+        'entries. Entries shared from other viewframes point to where they were measured, '
+        'which lies ahead when the route is driven against the teach direction.',
+        runtime='restart')
     nav_home_on_own_entries: bool = parameter(
         True, 'Navigator: home on the matched entries measured at the target viewframe '
         'itself (the next most recent ones added while fewer than nav_min_matches), not on '

@@ -269,6 +269,7 @@ class NavigatorConfig:
     recover_window: int = 8
     skip_margin: float = 0.5
     advance_when_passed: bool = True
+    passed_own_entries: bool = False
     home_on_own_entries: bool = True
     localise_max_angle: float = math.radians(20.0)
     localise_min_fraction: float = 0.3
@@ -338,6 +339,8 @@ class NavigatorConfig:
                  f'home_on_own_entries must be True or False, got {self.home_on_own_entries!r}')
         _require(isinstance(self.advance_when_passed, bool),
                  f'advance_when_passed must be True or False, got {self.advance_when_passed!r}')
+        _require(isinstance(self.passed_own_entries, bool),
+                 f'passed_own_entries must be True or False, got {self.passed_own_entries!r}')
         _require(isinstance(self.goal_own_entries, bool),
                  f'goal_own_entries must be True or False, got {self.goal_own_entries!r}')
         _require(isinstance(self.goal_stall_needs_circling, bool),
@@ -481,6 +484,24 @@ class _Partial:
     node: TreeNode
     matched: int
     entries: int
+
+
+def _behind(pairs: tuple[np.ndarray, np.ndarray], along: np.ndarray) -> bool:
+    """Return whether the direction to a viewframe no longer points forwards along the path.
+
+    :param pairs: its matched ``(stored, seen)`` bearings, two (M, 3) arrays (map frame).
+    :param along: (2,) unit direction of travel along the taught path there.
+    :returns: True when the direction (epipolar while its conditioning is at most
+        ``_PASSED_CONDITIONING``, else the secant homing vector) has no forward component.
+    """
+    stored, seen = pairs
+    direction = secant_homing(stored, seen)
+    translation = translation_homing(stored, seen, planar=True)
+    if translation.conditioning <= _PASSED_CONDITIONING:
+        direction = translation.direction
+    planar = np.asarray(direction, dtype=np.float64)[:2]
+    norm = float(np.linalg.norm(planar))
+    return norm <= 1e-12 or float(planar @ along) / norm <= 0.0
 
 
 class Navigator:
@@ -1339,14 +1360,12 @@ class Navigator:
         along = self._path_direction(evaluation.index)
         if along is None:
             return True
-        stored, seen = evaluation.whole or (evaluation.stored, evaluation.seen)
-        direction = secant_homing(stored, seen)
-        translation = translation_homing(stored, seen, planar=True)
-        if translation.conditioning <= _PASSED_CONDITIONING:
-            direction = translation.direction
-        planar = np.asarray(direction, dtype=np.float64)[:2]
-        norm = float(np.linalg.norm(planar))
-        return norm <= 1e-12 or float(planar @ along) / norm <= 0.0
+        whole = evaluation.whole or (evaluation.stored, evaluation.seen)
+        if _behind(whole, along):
+            return True
+        return self._config.passed_own_entries and evaluation.whole is not None and \
+            len(evaluation.stored) < len(whole[0]) and \
+            _behind((evaluation.stored, evaluation.seen), along)
 
     def _with_next(self, result: NavigationStep, evaluated: dict[int, _Evaluation],
                    homed: _Evaluation) -> NavigationStep:
