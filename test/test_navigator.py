@@ -256,6 +256,29 @@ def test_a_target_is_left_only_once_passed() -> None:
     assert Navigator(taught.tree, at, start=4).step(taught.world.view(before)).target > 4
 
 
+@pytest.mark.parametrize('seed', [1, 2, 3])
+def test_passed_own_entries_leaves_a_target_overshot_against_the_teach_direction(
+        seed: int) -> None:
+    # Driven home, a viewframe's path holds entries shared from viewframes taught before it,
+    # which lie ahead: their direction still points forwards after the robot has passed it.
+    taught = teach(BearingWorld(seed=seed), L_ROUTE)
+    loose = replace(NAV, arrival_threshold=1.0, lookahead=0)
+    place = taught.places[4]
+    past, short = place - np.array([1.0, 0.0, 0.0]), place + np.array([1.0, 0.0, 0.0])
+
+    def target(config: NavigatorConfig, position: np.ndarray) -> int:
+        taught.world.rng = np.random.default_rng(5)
+        step = Navigator(taught.tree, config, start=4, reverse=True).step(
+            taught.world.view(position))
+        assert step.state == 'following'
+        return step.target
+
+    own = replace(loose, passed_own_entries=True)
+    assert target(loose, past) == 4
+    assert target(own, past) == 3
+    assert target(own, short) == 4
+
+
 def test_step_reports_the_target_match(taught: Taught) -> None:
     # The joint window matching gives exactly what matching the rebuilt viewframe gives.
     config = replace(NAV, arrival_threshold=1e-6, goal_threshold=1e-6, skip_margin=1e-6)
@@ -853,7 +876,8 @@ def test_a_changed_map_is_refused() -> None:
     ('localise_beam_width', 0), ('localise_heading', 1), ('skip_sparse', 1),
     ('weak_viewframe_entries', -1), ('weak_viewframe_entries', 1.5),
     ('localise_heading_tolerance', -0.1), ('localise_heading_tolerance', 4.0),
-    ('relocalise_continuity', -0.1), ('relocalise_continuity', 1.5)])
+    ('relocalise_continuity', -0.1), ('relocalise_continuity', 1.5),
+    ('passed_own_entries', 1)])
 def test_config_validation(field: str, value: object) -> None:
     with pytest.raises(ConfigError, match=field):
         NavigatorConfig(**{field: value})
