@@ -256,6 +256,13 @@ repeat:
     # landmarks are far the similarity drops below the threshold metres early and the robot would
     # cut the bends. (bool, restart)
     nav_advance_when_passed: true
+    # Navigator: nav_advance_when_passed also counts the target as passed when the direction to its
+    # own entries (those measured at the target, as nav_home_on_own_entries homes on) no longer
+    # points forwards, not only the direction to all its matched entries. Entries shared from other
+    # viewframes point to where they were measured, which lies ahead when the route is driven
+    # against the teach direction (tracked, identity-gated maps stalled on the way home without it:
+    # 6/20 arrived, 20/20 with it). False: all the matched entries only. (bool, restart)
+    nav_passed_own_entries: true
     # Navigator: home on the matched entries measured at the target viewframe itself (the next most
     # recent ones added while fewer than nav_min_matches), not on entries shared from earlier
     # viewframes, which point to where they were measured. (bool, restart)

@@ -784,11 +784,13 @@ class RepeatParameters(CameraInputParameters):
         'drops below the threshold metres early and the robot would cut the bends.',
         runtime='restart')
     nav_passed_own_entries: bool = parameter(
-        False, 'Navigator: nav_advance_when_passed also counts the target as passed when the '
+        True, 'Navigator: nav_advance_when_passed also counts the target as passed when the '
         'direction to its own entries (those measured at the target, as nav_home_on_own_entries '
         'homes on) no longer points forwards, not only the direction to all its matched '
         'entries. Entries shared from other viewframes point to where they were measured, '
-        'which lies ahead when the route is driven against the teach direction.',
+        'which lies ahead when the route is driven against the teach direction (tracked, '
+        'identity-gated maps stalled on the way home without it: 6/20 arrived, 20/20 with '
+        'it). False: all the matched entries only.',
         runtime='restart')
     nav_home_on_own_entries: bool = parameter(
         True, 'Navigator: home on the matched entries measured at the target viewframe '

@@ -273,10 +273,9 @@ def test_passed_own_entries_leaves_a_target_overshot_against_the_teach_direction
         assert step.state == 'following'
         return step.target
 
-    own = replace(loose, passed_own_entries=True)
-    assert target(loose, past) == 4
-    assert target(own, past) == 3
-    assert target(own, short) == 4
+    assert target(replace(loose, passed_own_entries=False), past) == 4
+    assert target(loose, past) == 3
+    assert target(loose, short) == 4
 
 
 def test_step_reports_the_target_match(taught: Taught) -> None:

@@ -169,6 +169,16 @@ class NavigatorConfig:
         ``arrival_threshold`` metres before a viewframe, and the robot, homing on the next one
         from there, cuts the taught path's bends. Viewframes without a stored position, and
         the circling and recovery rules, are not gated. False: no gate (the paper's simulation).
+    :param passed_own_entries: ``advance_when_passed`` also counts the target as passed when
+        the direction to its own entries (those measured at the target itself, as
+        ``home_on_own_entries`` homes on) no longer points forwards, not only when the
+        direction to all its matched entries does. Entries shared from other viewframes point
+        to where they were measured; driven against the teach direction, those viewframes lie
+        ahead, and the direction to all the entries still pointed forwards after the robot had
+        passed the target: it turned back, overshot again and stalled there (issue 9: the
+        tracked, identity-gated 100 m maps arrived home 6/20 without this, 20/20 with it;
+        the default maps' 80 runs of the 2.5 Hz batch are unchanged in 77, and arrive and
+        hold the path as often). False: all the matched entries only.
     :param home_on_own_entries: while following, the homing vector towards a viewframe (and
         the matched pairs handed to the controller) come from the matched entries measured at
         that viewframe itself, adding the next most recently measured ones while fewer than
@@ -269,7 +279,7 @@ class NavigatorConfig:
     recover_window: int = 8
     skip_margin: float = 0.5
     advance_when_passed: bool = True
-    passed_own_entries: bool = False
+    passed_own_entries: bool = True
     home_on_own_entries: bool = True
     localise_max_angle: float = math.radians(20.0)
     localise_min_fraction: float = 0.3
@@ -1345,11 +1355,11 @@ class Navigator:
     def _passed(self, evaluation: _Evaluation) -> bool:
         """Return whether the robot may leave the target of ``evaluation`` behind.
 
-        See ``advance_when_passed`` (judged on every matched pair, not only the target's own
-        entries): True when the gate is off, the robot is at the target
-        (similarity below ``goal_threshold``: the direction to it is noise there), the path
-        direction there is unknown, or the direction to the target points no longer forwards
-        along it.
+        See ``advance_when_passed`` (judged on every matched pair, and with
+        ``passed_own_entries`` on the target's own entries too): True when the gate is off,
+        the robot is at the target (similarity below ``goal_threshold``: the direction to it is
+        noise there), the path direction there is unknown, or the direction to the target
+        points no longer forwards along it.
         """
         if not self._config.advance_when_passed or evaluation.stored is None or \
                 evaluation.seen is None:
