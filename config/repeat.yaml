@@ -233,6 +233,11 @@ repeat:
     # Navigator: viewframes on each side of the target tested by the recovery rule [viewframes].
     # (int, [1, 1000], restart)
     nav_recover_window: 8
+    # Navigator: when the recovery rule (nav_recover_patience) finds the target itself the
+    # best-covered viewframe near it, the robot is at the target but the similarity does not fall
+    # below nav_arrival_threshold there: the viewframe after it becomes the target. False: the
+    # target stays. (bool, restart)
+    nav_recover_advances: false
     # Navigator: viewframes beyond the target tested each frame for skipping ahead. (int, [0,
     # 1000], restart)
     nav_lookahead: 1

@@ -137,6 +137,11 @@ class NavigatorConfig:
         again. 0 switches the rule off; >= 0.
     :param recover_window: viewframes on each side of the target tested by the recovery rule;
         >= 1.
+    :param recover_advances: when the recovery rule finds the target itself the viewframe
+        of its window that the view covers best, the robot has stopped improving at the
+        target without reaching the thresholds (the similarity to it has a floor above
+        ``arrival_threshold``, and the homing directions agree, so the circling rule does not
+        fire): the viewframe after it becomes the target. False: the target stays.
     :param lookahead: how many viewframes beyond the target are tested for skipping ahead
         each frame; >= 0.
     :param skip_sparse: step over viewframes that hold fewer than ``min_matches`` entries: they
@@ -277,6 +282,7 @@ class NavigatorConfig:
     weak_viewframe_entries: int = 0
     recover_patience: int = 30
     recover_window: int = 8
+    recover_advances: bool = False
     skip_margin: float = 0.5
     advance_when_passed: bool = True
     passed_own_entries: bool = True
@@ -333,6 +339,8 @@ class NavigatorConfig:
         _require(_is_int(self.recover_patience) and self.recover_patience >= 0,
                  f'recover_patience must be an integer >= 0 [frames], got '
                  f'{self.recover_patience}')
+        _require(isinstance(self.recover_advances, bool),
+                 f'recover_advances must be True or False, got {self.recover_advances!r}')
         _require(_is_int(self.recover_window) and self.recover_window >= 1,
                  f'recover_window must be an integer >= 1 [viewframes], got '
                  f'{self.recover_window}')
@@ -1294,7 +1302,11 @@ class Navigator:
                     self._passed(target)):
                 target = best
         if config.recover_patience and self._stall_frames >= config.recover_patience:
-            target = self._recover(target, evaluate)
+            recovered = self._recover(target, evaluate)
+            if config.recover_advances and recovered.index == target.index and \
+                    target.index != self._goal:
+                recovered = evaluate(self._after(target.index))
+            target = recovered
         # Advance past targets already reached by threshold.
         while target.index != self._goal and self._reached(target):
             target = evaluate(self._after(target.index))
