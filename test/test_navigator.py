@@ -406,6 +406,25 @@ def test_recovery_brings_back_a_target_set_too_far_ahead(taught: Taught) -> None
             replace(NAV, **{field: value})
 
 
+@pytest.mark.parametrize('index', [4, 6])
+def test_recover_advances_past_a_target_the_robot_stands_on(taught: Taught, index: int) -> None:
+    # The robot stands on the target, whose similarity never falls below a threshold this
+    # tight (nor does it circle: advance_patience 1 is off); the recovery rule finds it best.
+    config = replace(NAV, lookahead=0, advance_patience=1, recover_patience=4,
+                     arrival_threshold=1e-9, goal_threshold=1e-9, advance_when_passed=False,
+                     min_improvement=0.5)
+
+    def targets(recover_advances: bool) -> list[int]:
+        taught.world.rng = np.random.default_rng(3)
+        navigator = Navigator(taught.tree, replace(config, recover_advances=recover_advances),
+                              start=index)
+        return [navigator.step(taught.world.view(taught.places[index])).target
+                for _ in range(8)]
+
+    assert set(targets(False)) == {index}
+    assert targets(True) == [index] * 5 + [index + 1] * 3
+
+
 # ---------------------------------------------------------------- localisation -----------
 
 def test_localise_picks_the_right_leaf_mid_route(taught: Taught) -> None:
@@ -876,7 +895,7 @@ def test_a_changed_map_is_refused() -> None:
     ('weak_viewframe_entries', -1), ('weak_viewframe_entries', 1.5),
     ('localise_heading_tolerance', -0.1), ('localise_heading_tolerance', 4.0),
     ('relocalise_continuity', -0.1), ('relocalise_continuity', 1.5),
-    ('passed_own_entries', 1)])
+    ('passed_own_entries', 1), ('recover_advances', 1)])
 def test_config_validation(field: str, value: object) -> None:
     with pytest.raises(ConfigError, match=field):
         NavigatorConfig(**{field: value})
