@@ -5,7 +5,8 @@
 range, when a running node takes a change) and its default, the teach and repeat files headed
 by which budget strategy they use and why (:func:`strategy_note`), and the overlay
 ``demo_pruned.yaml`` (:data:`LEVEL_PRUNING`: the paper's level pruning, which ``ltmap demo``
-repeats) and the teach overlay ``teach_compact.yaml`` (:data:`COMPACT_MAP`: a smaller map);
+repeats), the teach overlay ``teach_compact.yaml`` (:data:`COMPACT_MAP`: a smaller map) and
+the overlay ``levels.yaml`` (:data:`LEVEL_MAP`: level pruning that keeps the route);
 ``test_teach.py`` checks that the files in ``config/`` are exactly what this writes,
 so edit the tables
 (:class:`ltmap_ros.teach.TeachParameters`, :class:`ltmap_ros.repeat.RepeatParameters`,
@@ -123,6 +124,38 @@ bearings failed home runs. On 100 m routes (seeds 0-9, 2.5 Hz bags; docs/hierarc
 with the identity-gate options of phase 3 (seed 0), depth 4-5, 82-87 % of a flat list."""
 
 
+#: The LT-Map's level pruning on camera images (issue 9, point 1): ``config/levels.yaml``, an
+#: overlay given after teach.yaml / repeat.yaml. ``(node, {parameter: value})`` per section.
+LEVEL_MAP: tuple[tuple[str, dict[str, Any]], ...] = (
+    ('teach', {'track_max_angle_deg': 8.0, 'min_track_frames': 3,
+               'tree_min_shared_view_fraction': 0.095, 'tree_push_down_fraction': 0.7,
+               'tree_prune_keeps_ends': True, 'tree_identity_max_angle_deg': 30.0,
+               'budget_strategy': 'levels'}),
+    ('repeat', {'prune_level': 2, 'budget_strategy': 'levels'}),
+)
+LEVEL_MAP_FILE = 'levels.yaml'
+
+LEVEL_MAP_HEADER = """\
+The LT-Map's level pruning on camera images (issue 9; docs/hierarchy.md, phases 8-9): a map
+whose level 2 keeps about 30 % of the entries and still finds the route. An overlay: give it
+after the node's own file, e.g.
+  ros2 run ltmap_ros teach --ros-args --params-file <share>/config/teach.yaml \\
+      --params-file <share>/config/levels.yaml -p map_path:=route.ltmap
+  ros2 run ltmap_ros repeat --ros-args --params-file <share>/config/repeat.yaml \\
+      --params-file <share>/config/levels.yaml -p map_path:=route.ltmap
+(the later file wins; `ltmap teach BAG --params` and `ltmap repeat-sim --params` read it alone:
+what it does not set keeps its default). Why these values: landmarks tracked through the teach
+frames and stored once per identity (tree_identity_max_angle_deg: one landmark shared by the
+viewframes that see it within 30 deg), the two tree rules (a node stops being a parent once new
+views share less than 9.5 % of it) and the kept route ends make the tree 5-7 deep with the
+shared, far landmarks high. On 100 m routes (seeds 0-19, 2.5 Hz bags, both ways; phase 9) level 2
+kept 22.6-34.9 % of the entries (337-573 kB per 100 m) and arrived 20/20 forward and 19/20 home;
+the whole maps (1.0-1.4 MB per 100 m) 20/20 and 20/20, which needs the repeat default
+nav_passed_own_entries: true (6/20 home without it); level 1 (about 5 %) gets lost. The teach
+options change the map, so teach with this file too; the repeat node cuts the loaded map to
+prune_level."""
+
+
 def parse_overrides(items: list[str]) -> dict[str, Any]:
     """Return ``{name: value}`` from ``NAME:=VALUE`` (or ``NAME=VALUE``) strings, YAML values.
 
@@ -233,25 +266,34 @@ def config_tables() -> list[tuple[str, type, str, str]]:
             ('replay.yaml', ReplayParameters, '/**', REPLAY_HEADER)]
 
 
-def level_pruning_file() -> str:
-    """Return the text of ``config/demo_pruned.yaml`` (:data:`LEVEL_PRUNING`)."""
+def overlay_file(sections: tuple[tuple[str, dict[str, Any]], ...], header: str) -> str:
+    """Return the text of an overlay file: ``(node, {parameter: value})`` per section.
+
+    :param sections: e.g. :data:`LEVEL_PRUNING`, :data:`COMPACT_MAP`, :data:`LEVEL_MAP`.
+    :param header: the comment that heads the file.
+    """
     from ltmap_ros.params import render_parameter_overlay
     from ltmap_ros.repeat import REPEAT_NODE_NAME, RepeatParameters
     from ltmap_ros.teach import TEACH_NODE_NAME, TeachParameters
 
     tables = {TEACH_NODE_NAME: TeachParameters, REPEAT_NODE_NAME: RepeatParameters}
     return render_parameter_overlay([(tables[node], node, values)
-                                     for node, values in LEVEL_PRUNING], LEVEL_PRUNING_HEADER)
+                                     for node, values in sections], header)
+
+
+def level_pruning_file() -> str:
+    """Return the text of ``config/demo_pruned.yaml`` (:data:`LEVEL_PRUNING`)."""
+    return overlay_file(LEVEL_PRUNING, LEVEL_PRUNING_HEADER)
 
 
 def compact_map_file() -> str:
     """Return the text of ``config/teach_compact.yaml`` (:data:`COMPACT_MAP`)."""
-    from ltmap_ros.params import render_parameter_overlay
-    from ltmap_ros.teach import TEACH_NODE_NAME, TeachParameters
+    return overlay_file(COMPACT_MAP, COMPACT_MAP_HEADER)
 
-    tables = {TEACH_NODE_NAME: TeachParameters}
-    return render_parameter_overlay([(tables[node], node, values)
-                                     for node, values in COMPACT_MAP], COMPACT_MAP_HEADER)
+
+def level_map_file() -> str:
+    """Return the text of ``config/levels.yaml`` (:data:`LEVEL_MAP`)."""
+    return overlay_file(LEVEL_MAP, LEVEL_MAP_HEADER)
 
 
 def write_config_files(folder: str | Path) -> list[Path]:
@@ -265,7 +307,8 @@ def write_config_files(folder: str | Path) -> list[Path]:
         os.replace(temporary, path)
         written.append(path)
     for name, text in ((LEVEL_PRUNING_FILE, level_pruning_file()),
-                       (COMPACT_MAP_FILE, compact_map_file())):
+                       (COMPACT_MAP_FILE, compact_map_file()),
+                       (LEVEL_MAP_FILE, level_map_file())):
         path = folder / name
         temporary = path.with_suffix('.yaml.tmp')
         temporary.write_text(text, encoding='utf-8')

@@ -326,6 +326,23 @@ def test_compact_map_overlay_sets_the_tracking_and_tree_options():
     assert params.budget_strategy == TeachParameters().budget_strategy
 
 
+def test_level_map_overlay_sets_the_identity_gate_and_prune_level_2():
+    from ltmap_ros.param_files import LEVEL_MAP, LEVEL_MAP_FILE
+
+    path = REPO / 'config' / LEVEL_MAP_FILE
+    sections = dict(LEVEL_MAP)
+    assert set(sections) == {'teach', 'repeat'}
+    assert read_parameter_file(path, 'teach') == sections['teach']
+    teach = load_parameters(TeachParameters, path, 'teach')
+    assert teach.teach_config().track_max_angle > 0.0
+    assert teach.tree_config().uses_identity_gate
+    assert teach.tree_config().prune_keeps_ends
+    repeat = load_parameters(RepeatParameters, path, 'repeat')
+    assert (repeat.prune_level, repeat.budget_strategy) == (2, 'levels')
+    # the navigator rule these maps need on the way home is the repeat default
+    assert repeat.navigator_config().passed_own_entries
+
+
 def test_overlay_renders_only_its_rows_and_refuses_unknown_ones(tmp_path):
     from ltmap_ros.params import render_parameter_overlay
 
