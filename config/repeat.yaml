@@ -235,9 +235,9 @@ repeat:
     nav_recover_window: 8
     # Navigator: when the recovery rule (nav_recover_patience) finds the target itself the
     # best-covered viewframe near it, the robot is at the target but the similarity does not fall
-    # below nav_arrival_threshold there: the viewframe after it becomes the target. False: the
-    # target stays. (bool, restart)
-    nav_recover_advances: false
+    # below nav_arrival_threshold there: the viewframe after it becomes the target (tracked maps
+    # stood on a viewframe for 200 frames without it). False: the target stays. (bool, restart)
+    nav_recover_advances: true
     # Navigator: viewframes beyond the target tested each frame for skipping ahead. (int, [0,
     # 1000], restart)
     nav_lookahead: 1

@@ -758,10 +758,11 @@ class RepeatParameters(CameraInputParameters):
         8, 'Navigator: viewframes on each side of the target tested by the recovery rule.',
         unit='viewframes', low=1, high=1000, runtime='restart')
     nav_recover_advances: bool = parameter(
-        False, 'Navigator: when the recovery rule (nav_recover_patience) finds the target '
+        True, 'Navigator: when the recovery rule (nav_recover_patience) finds the target '
         'itself the best-covered viewframe near it, the robot is at the target but the '
         'similarity does not fall below nav_arrival_threshold there: the viewframe after it '
-        'becomes the target. False: the target stays.', runtime='restart')
+        'becomes the target (tracked maps stood on a viewframe for 200 frames without it). '
+        'False: the target stays.', runtime='restart')
     nav_lookahead: int = parameter(
         1, 'Navigator: viewframes beyond the target tested each frame for skipping ahead.',
         low=0, high=1000, runtime='restart')

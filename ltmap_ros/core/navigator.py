@@ -141,7 +141,11 @@ class NavigatorConfig:
         of its window that the view covers best, the robot has stopped improving at the
         target without reaching the thresholds (the similarity to it has a floor above
         ``arrival_threshold``, and the homing directions agree, so the circling rule does not
-        fire): the viewframe after it becomes the target. False: the target stays.
+        fire): the viewframe after it becomes the target. Seen on tracked maps with 150-250
+        entries a viewframe: the robot stood on a viewframe for 200 frames, the recovery
+        picking it again every 30 (issue 9: whole maps of landmarks tracked through 5 frames
+        arrived home 20/20 with it, 15/20 without; the default maps' 2.5 Hz batch is the same
+        run for run either way). False: the target stays.
     :param lookahead: how many viewframes beyond the target are tested for skipping ahead
         each frame; >= 0.
     :param skip_sparse: step over viewframes that hold fewer than ``min_matches`` entries: they
@@ -282,7 +286,7 @@ class NavigatorConfig:
     weak_viewframe_entries: int = 0
     recover_patience: int = 30
     recover_window: int = 8
-    recover_advances: bool = False
+    recover_advances: bool = True
     skip_margin: float = 0.5
     advance_when_passed: bool = True
     passed_own_entries: bool = True

@@ -40,7 +40,8 @@ PAPER_NAVIGATOR = NavigatorConfig(
     arrival_min_match_fraction=0.0, advance_patience=3, goal_patience=5,
     goal_stall_needs_circling=False, min_improvement=0.02, circling_resultant=0.5,
     goal_own_entries=True, min_matches=8, max_weak_frames=10, lookahead=3, recover_patience=0,
-    recover_window=8, skip_margin=0.5, skip_sparse=True, advance_when_passed=False,
+    recover_window=8, recover_advances=False, skip_margin=0.5, skip_sparse=True,
+    advance_when_passed=False, passed_own_entries=False,
     home_on_own_entries=False, localise_max_angle=math.radians(20.0),
     localise_min_fraction=0.3, localise_beam_width=8, localise_heading=False,
     relocalise_frames=0, relocalise_continuity=0.0, relocalise_fraction=0.15, relocalise_drop=0.5)
