@@ -118,8 +118,10 @@ the map file carries its tree options. Why these values: tracking landmarks thro
 frames gives each one descriptor (its identity), storing only those seen in 5 frames or more
 drops the unrepeatable ones (30 % fewer entries than 3), the two tree rules keep the tree wide
 (depth 5), and the map file (format 3) stores each distinct descriptor once (half the entries
-share theirs). No identity gate (tree_identity_max_angle_deg): it shares more, but its biased
-bearings failed home runs. On 100 m routes (seeds 0-9, 2.5 Hz bags; docs/hierarchy.md, phase
+share theirs). No identity gate (tree_identity_max_angle_deg): with 5-frame tracks it gives no
+smaller map (709-895 kB per 100 m, seeds 0-19; the home runs it once failed were the navigator's,
+mended by nav_passed_own_entries and nav_recover_advances, phase 9; config/levels.yaml uses the
+gate for level pruning). On 100 m routes (seeds 0-9, 2.5 Hz bags; docs/hierarchy.md, phase
 5): whole maps arrived 20/20 (10 forward, 10 home), 736-875 kB per 100 m against 1.37-1.76 MB
 with the identity-gate options of phase 3 (seed 0), depth 4-5, 82-87 % of a flat list."""
 

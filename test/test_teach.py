@@ -317,7 +317,7 @@ def test_compact_map_overlay_sets_the_tracking_and_tree_options():
     assert read_parameter_file(path, 'teach') == sections['teach']
     teach = load_parameters(TeachParameters, path, 'teach')
     assert teach.teach_config().track_max_angle > 0.0
-    assert not teach.tree_config().uses_identity_gate  # its bearing bias fails home runs
+    assert not teach.tree_config().uses_identity_gate  # levels.yaml has the gate
     # layered after teach.yaml, it wins; what it does not set keeps teach.yaml's value
     merged = {**read_parameter_file(REPO / 'config' / 'teach.yaml', 'teach'),
               **read_parameter_file(path, 'teach')}
