@@ -508,19 +508,23 @@ class _Partial:
     entries: int
 
 
-def _behind(pairs: tuple[np.ndarray, np.ndarray], along: np.ndarray) -> bool:
+def _behind(pairs: tuple[np.ndarray, np.ndarray], along: np.ndarray,
+            secant: np.ndarray | None = None) -> bool:
     """Return whether the direction to a viewframe no longer points forwards along the path.
 
     :param pairs: its matched ``(stored, seen)`` bearings, two (M, 3) arrays (map frame).
     :param along: (2,) unit direction of travel along the taught path there.
+    :param secant: (3,) the secant homing vector of ``pairs`` if already computed (None:
+        computed here).
     :returns: True when the direction (epipolar while its conditioning is at most
         ``_PASSED_CONDITIONING``, else the secant homing vector) has no forward component.
     """
     stored, seen = pairs
-    direction = secant_homing(stored, seen)
     translation = translation_homing(stored, seen, planar=True)
     if translation.conditioning <= _PASSED_CONDITIONING:
         direction = translation.direction
+    else:
+        direction = secant_homing(stored, seen) if secant is None else secant
     planar = np.asarray(direction, dtype=np.float64)[:2]
     norm = float(np.linalg.norm(planar))
     return norm <= 1e-12 or float(planar @ along) / norm <= 0.0
@@ -1391,7 +1395,7 @@ class Navigator:
             return True
         return self._config.passed_own_entries and evaluation.whole is not None and \
             len(evaluation.stored) < len(whole[0]) and \
-            _behind((evaluation.stored, evaluation.seen), along)
+            _behind((evaluation.stored, evaluation.seen), along, evaluation.homing)
 
     def _with_next(self, result: NavigationStep, evaluated: dict[int, _Evaluation],
                    homed: _Evaluation) -> NavigationStep:
