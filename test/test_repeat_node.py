@@ -303,6 +303,32 @@ def test_holonomic_drive_with_plain_twist_commands(route: dict[str, Any],
     assert speeds <= {0.4, 0.2}, speeds
 
 
+class CountingRepeatNode(RepeatNode):
+    """A repeat node that counts the states it publishes."""
+
+    states_published = 0
+
+    def _publish_state(self) -> None:
+        self.states_published += 1
+        super()._publish_state()
+
+
+def test_the_first_state_comes_from_the_spinning_node(route: dict[str, Any],
+                                                      ros: RosTestContext) -> None:
+    # the process test below signals once the first state has arrived; published by the
+    # constructor, a signal right after it could interrupt the construction and no zero
+    # command would follow
+    node = CountingRepeatNode(context=ros.context, parameter_overrides=[
+        Parameter('map_path', value=str(route['map'])),
+        Parameter('camera_yaml', value=str(route['camera'])), Parameter('autostart', value=False)])
+    assert node.states_published == 0
+    states = Collector(ros.node('repeat_state_probe'), String, '/repeat/state', latched_qos())
+    ros.add(node)
+    assert states.wait(1, DEADLINE_S)
+    assert parse_json_message(states.last())['state'] == 'idle'
+    assert node.states_published >= 1
+
+
 @pytest.mark.parametrize('signum, stamped', [(signal.SIGINT, True), (signal.SIGTERM, False)],
                          ids=['sigint-twist-stamped', 'sigterm-twist'])
 def test_a_signal_to_the_repeat_process_publishes_a_last_zero_command(

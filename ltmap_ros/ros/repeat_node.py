@@ -166,7 +166,14 @@ class RepeatNode(Node):
             f'{params.prune_level}, max_entries {params.max_entries}); direction '
             f'{params.direction}, goal {self._controller.state["goal"]}, '
             f'{"started" if params.autostart else "waiting for ~/start"}')
-        self._publish_state()
+        # The first state says the node is up; published once it spins, not here: a signal
+        # that follows it then always finds the node built and able to publish its last zero.
+        self._first_state_timer = self.create_timer(0.0, self._publish_first_state)
+
+    def _publish_first_state(self) -> None:
+        self.destroy_timer(self._first_state_timer)
+        with self._lock:
+            self._publish_state()
 
     def _make_controller(self, params: RepeatParameters) -> RepeatController:
         return controller_from_parameters(params, self._tree, self._extractor)
