@@ -150,6 +150,14 @@ teach:
     # long-tracked, mostly far landmarks changes too little near them to stop on. False:
     # min_track_frames applies to every viewframe. (bool, read-only)
     min_track_keeps_ends: false
+    # A landmark whose bearing has moved less than this since its track began (far, or seen too
+    # briefly to tell) is stored only if tracked through at least min_steady_track_frames frames:
+    # drops far landmarks whose track broke and came back as a new identity (needs
+    # track_max_angle_deg > 0). 0: off [deg]. (float, [0.0, 180.0], read-only)
+    steady_track_angle_deg: 0.0
+    # Frames a steady track (steady_track_angle_deg) must have been seen in, counted as for
+    # min_track_frames. (int, [1, 1000], read-only)
+    min_steady_track_frames: 1
     # Acquire a new viewframe when the similarity (Pseudo-Huber cost) to the last one exceeds this.
     # (float, [1e-09, 100.0], live)
     acquire_threshold: 0.004

@@ -341,6 +341,14 @@ class TeachConfig:
         track, up to ``min_track_frames - 1`` frames after the one taught) are not stored:
         they are not repeatable. 1 keeps all. Frames are decided that many frames late
         (:meth:`TeachSession.finish` decides the last ones).
+    :param steady_track_angle: a landmark whose bearing has moved less than this [rad] since
+        its track began (little parallax: far, or seen too briefly to tell) is stored only if
+        its track is at least ``min_steady_track_frames`` long; 0: off. A far landmark whose
+        track broke (ORB re-detects a landmark in the next frame about two times in three)
+        comes back as a new identity in a later viewframe and is stored in that leaf again.
+    :param min_steady_track_frames: frames a steady track (above) must have been seen in,
+        counted as ``min_track_frames`` is (up to ``min_track_frames - 1`` frames after the
+        one taught, so a far landmark is stored once its track is established).
     :param min_track_keeps_ends: the route's first viewframe and its final one (acquired by
         :meth:`TeachSession.finish`) keep every tracked landmark, however short its track:
         they are the goals of a repeat (home and forward), where a view of only long-tracked
@@ -365,6 +373,8 @@ class TeachConfig:
     min_track_frames: int = 1
     min_track_keeps_ends: bool = False
     descriptor_bits: int = 256
+    steady_track_angle: float = 0.0
+    min_steady_track_frames: int = 1
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.track_max_angle) and 0.0 <= self.track_max_angle <= math.pi):
@@ -378,6 +388,15 @@ class TeachConfig:
             raise ConfigError(f'min_track_frames is {self.min_track_frames}; allowed >= 1')
         if self.min_track_frames > 1 and self.track_max_angle <= 0.0:
             raise ConfigError('min_track_frames > 1 needs tracking (track_max_angle > 0)')
+        if not (math.isfinite(self.steady_track_angle) and
+                0.0 <= self.steady_track_angle <= math.pi):
+            raise ConfigError(f'steady_track_angle is {self.steady_track_angle}; allowed '
+                              '[0, pi] rad (0: off)')
+        if self.min_steady_track_frames < 1:
+            raise ConfigError(f'min_steady_track_frames is {self.min_steady_track_frames}; '
+                              'allowed >= 1')
+        if self.steady_track_angle > 0.0 and self.track_max_angle <= 0.0:
+            raise ConfigError('steady_track_angle > 0 needs tracking (track_max_angle > 0)')
         if not (math.isfinite(self.acquire_threshold) and self.acquire_threshold > 0.0):
             raise ConfigError(f'acquire_threshold is {self.acquire_threshold}; allowed > 0')
         if not (math.isfinite(self.huber_b) and self.huber_b > 0.0):
@@ -492,6 +511,15 @@ class TeachParameters(CameraInputParameters):
         'repeat, and a view of long-tracked, mostly far landmarks changes too little near '
         'them to stop on. False: min_track_frames applies to every viewframe.',
         runtime='never')
+    steady_track_angle_deg: float = parameter(
+        0.0, 'A landmark whose bearing has moved less than this since its track began (far, '
+        'or seen too briefly to tell) is stored only if tracked through at least '
+        'min_steady_track_frames frames: drops far landmarks whose track broke and came back '
+        'as a new identity (needs track_max_angle_deg > 0). 0: off.', unit='deg', low=0.0,
+        high=180.0, runtime='never')
+    min_steady_track_frames: int = parameter(
+        1, 'Frames a steady track (steady_track_angle_deg) must have been seen in, counted '
+        'as for min_track_frames.', low=1, high=1000, runtime='never')
     acquire_threshold: float = parameter(
         0.004, 'Acquire a new viewframe when the similarity (Pseudo-Huber cost) to the last '
         'one exceeds this.', low=1e-9, high=100.0)
@@ -535,7 +563,9 @@ class TeachParameters(CameraInputParameters):
                            track_max_gap=self.track_max_gap,
                            min_track_frames=self.min_track_frames,
                            min_track_keeps_ends=self.min_track_keeps_ends,
-                           descriptor_bits=self.map_descriptor_bits)
+                           descriptor_bits=self.map_descriptor_bits,
+                           steady_track_angle=math.radians(self.steady_track_angle_deg),
+                           min_steady_track_frames=self.min_steady_track_frames)
 
     def tree_config(self) -> Any:
         """Return the ``TreeConfig`` these parameters describe."""
@@ -670,7 +700,11 @@ class TeachSession:
         """Decide the oldest delayed frame, keeping its landmarks of long enough tracks."""
         tracked, ids, frame, used_yaw, landmarks = self._delayed.popleft()
         whole = tracked
-        keep = self._tracker.seen(ids) >= self.config.min_track_frames
+        seen = self._tracker.seen(ids)
+        keep = seen >= self.config.min_track_frames
+        if self.config.steady_track_angle > 0.0:
+            steady = self._tracker.spans(ids) < self.config.steady_track_angle
+            keep &= ~steady | (seen >= self.config.min_steady_track_frames)
         if not np.all(keep):
             tracked = tracked.subset(np.flatnonzero(keep))
         waiting = set()

@@ -670,3 +670,76 @@ def test_bridged_tracks_never_swap_identities(seed, gap, seen):
         frames = [k for k in range(len(seen)) if seen[k][landmark]]
         breaks = sum(1 for a, b in zip(frames, frames[1:]) if b - a - 1 > gap)
         assert len(tracks) == breaks + 1
+
+
+def test_a_track_span_is_how_far_its_bearing_moved_since_its_first_sighting():
+    from ltmap_ros.vision.tracking import LandmarkTracker
+
+    seen = [[True] * 20 for _ in range(8)]
+    for k in (2, 3):          # landmark 0 missed in frames 2-3
+        seen[k][0] = False
+    views = _gappy_views(seen)  # every landmark drifts 0.5 deg a frame
+    for gap, first_frame in ((2, 0), (0, 4)):
+        tracker = LandmarkTracker(math.radians(3.0), 50, gap)
+        ids = [tracker.add(view)[1] for view in views]
+        spans = np.degrees(tracker.spans(ids[-1]))
+        # bridged, landmark 0 keeps its first sighting's bearing; else its track began anew
+        assert spans[0] == pytest.approx(0.5 * (7 - first_frame), abs=1e-4)
+        np.testing.assert_allclose(spans[1:], 3.5, atol=1e-4)
+        assert tracker.spans(np.array([10 ** 6]))[0] == 0.0      # an unknown track
+        old = ids[0][:1] if gap == 0 else np.zeros(0, dtype=np.int64)
+        tracker.forget(old, set())
+        if len(old):          # an ended track's span goes with its count
+            assert tracker.spans(old)[0] == 0.0 and tracker.seen(old)[0] == 0
+
+
+def _two_speed_views(count: int, seed: int = 5):
+    """Return views of landmarks 0-9 drifting 0.2 deg a frame (far) and 10-19 3 deg (near)."""
+    from ltmap_ros.core.viewframe import Viewframe
+
+    rng = np.random.default_rng(seed)
+    descriptors = rng.integers(0, 256, (20, 32), dtype=np.uint8)
+    drift = np.radians(np.where(np.arange(20) < 10, 0.2, 3.0))
+    views = []
+    for k in range(count):
+        azimuths = np.arange(20) * 0.3 + drift * k
+        bearings = np.stack([np.cos(azimuths), np.sin(azimuths), np.zeros(20)], 1)
+        views.append(Viewframe(bearings, descriptors))
+    return views
+
+
+def test_steady_landmarks_are_stored_once_their_track_is_established():
+    views = _two_speed_views(8)
+    rules = {'track_max_angle': math.radians(5.0), 'min_track_frames': 3}
+    session, _ = _teach_views(views, steady_track_angle=math.radians(2.0),
+                              min_steady_track_frames=6, **rules)
+    assert [leaf.stamp for leaf in session.tree.leaves()] == pytest.approx([0.0, 0.7])
+    first, final = session.tree.viewframe(0), session.tree.viewframe(1)
+    # frame 0, decided at frame 2: the far landmarks have moved 0.4 deg in 3 frames (< 6)
+    assert len(first) == 10
+    near = np.arange(10, 20) * 0.3      # their azimuths in frame 0 [rad]
+    np.testing.assert_allclose(first.bearings[:, :2], np.stack([np.cos(near), np.sin(near)], 1),
+                               atol=1e-5)
+    assert len(final) == 20   # frame 7: every track 8 frames long
+    plain, _ = _teach_views(views, **rules)
+    assert [len(plain.tree.viewframe(k)) for k in range(2)] == [20, 20]
+    # spans are measured up to the decision: with 7 deg the near landmarks of frame 0 (6 deg
+    # by frame 2) are steady too, nothing is left of it; frame 1's have moved 9 deg by frame 3
+    wide, _ = _teach_views(views, steady_track_angle=math.radians(7.0),
+                           min_steady_track_frames=6, **rules)
+    assert [leaf.stamp for leaf in wide.tree.leaves()] == pytest.approx([0.1, 0.7])
+    assert [len(wide.tree.viewframe(k)) for k in range(2)] == [10, 20]
+
+
+def test_the_steady_track_rule_is_checked_and_taken_from_the_parameters():
+    with pytest.raises(ConfigError, match='steady_track_angle'):
+        TeachConfig(steady_track_angle=math.radians(2.0))   # needs tracking
+    with pytest.raises(ConfigError, match='steady_track_angle'):
+        TeachConfig(track_max_angle=0.1, steady_track_angle=-0.1)
+    with pytest.raises(ConfigError, match='min_steady_track_frames'):
+        TeachConfig(track_max_angle=0.1, min_steady_track_frames=0)
+    config = TeachParameters(track_max_angle_deg=8.0, min_track_frames=3,
+                             steady_track_angle_deg=3.0, min_steady_track_frames=6).teach_config()
+    assert config.steady_track_angle == pytest.approx(math.radians(3.0))
+    assert config.min_steady_track_frames == 6
+    assert TeachParameters().teach_config().steady_track_angle == 0.0      # off by default
