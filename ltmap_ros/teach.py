@@ -348,7 +348,9 @@ class TeachConfig:
         comes back as a new identity in a later viewframe and is stored in that leaf again.
     :param min_steady_track_frames: frames a steady track (above) must have been seen in,
         counted as ``min_track_frames`` is (up to ``min_track_frames - 1`` frames after the
-        one taught, so a far landmark is stored once its track is established).
+        one taught, so a far landmark is stored once its track is established), or in every
+        frame since the route began (the landmarks in view at its start, the goal of a
+        repeat home, are kept).
     :param min_track_keeps_ends: the route's first viewframe and its final one (acquired by
         :meth:`TeachSession.finish`) keep every tracked landmark, however short its track:
         they are the goals of a repeat (home and forward), where a view of only long-tracked
@@ -703,8 +705,11 @@ class TeachSession:
         seen = self._tracker.seen(ids)
         keep = seen >= self.config.min_track_frames
         if self.config.steady_track_angle > 0.0:
-            steady = self._tracker.spans(ids) < self.config.steady_track_angle
-            keep &= ~steady | (seen >= self.config.min_steady_track_frames)
+            # established: seen in min_steady_track_frames frames, or in every frame so far
+            # (a landmark in view since the route began, e.g. near its start: the goal home)
+            established = seen >= min(self.config.min_steady_track_frames,
+                                      self._tracker.frames)
+            keep &= (self._tracker.spans(ids) >= self.config.steady_track_angle) | established
         if not np.all(keep):
             tracked = tracked.subset(np.flatnonzero(keep))
         waiting = set()

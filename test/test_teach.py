@@ -13,7 +13,7 @@ import pytest
 
 from ltmap_ros.core.angles import wrap_angle
 from ltmap_ros.core.errors import ConfigError, LtmapError
-from ltmap_ros.core.tree import TreeConfig
+from ltmap_ros.core.tree import LandmarkTree, TreeConfig
 from ltmap_ros.node_params import ReplayParameters, SimulateParameters
 from ltmap_ros.params import (from_mapping, load_parameters, parameter_specs,
                               read_parameter_file, render_parameter_file)
@@ -694,7 +694,10 @@ def test_a_track_span_is_how_far_its_bearing_moved_since_its_first_sighting():
 
 
 def _two_speed_views(count: int, seed: int = 5):
-    """Return views of landmarks 0-9 drifting 0.2 deg a frame (far) and 10-19 3 deg (near)."""
+    """Return views of far landmarks (0.2 deg a frame) and near ones (10-19, 3 deg a frame).
+
+    Far landmarks 0-4 are in view from the first frame, 5-9 from frame 3 on (new tracks).
+    """
     from ltmap_ros.core.viewframe import Viewframe
 
     rng = np.random.default_rng(seed)
@@ -702,33 +705,39 @@ def _two_speed_views(count: int, seed: int = 5):
     drift = np.radians(np.where(np.arange(20) < 10, 0.2, 3.0))
     views = []
     for k in range(count):
-        azimuths = np.arange(20) * 0.3 + drift * k
-        bearings = np.stack([np.cos(azimuths), np.sin(azimuths), np.zeros(20)], 1)
-        views.append(Viewframe(bearings, descriptors))
+        ids = np.array([i for i in range(20) if not (5 <= i < 10 and k < 3)])
+        azimuths = ids * 0.3 + drift[ids] * k
+        bearings = np.stack([np.cos(azimuths), np.sin(azimuths), np.zeros(len(ids))], 1)
+        views.append(Viewframe(bearings, descriptors[ids]))
     return views
 
 
+def _every_frame(views, **config) -> LandmarkTree:
+    """Teach with every frame acquired (too few matches for the rules) and return the map."""
+    session = TeachSession(None, TREE, TeachConfig(min_matches=25, **config),
+                           CompassConfig(mode='none'))
+    for k, view in enumerate(views):
+        session.add_viewframe(view, 0.1 * k)
+    session.finish()
+    return session.tree
+
+
 def test_steady_landmarks_are_stored_once_their_track_is_established():
-    views = _two_speed_views(8)
+    views = _two_speed_views(10)
     rules = {'track_max_angle': math.radians(5.0), 'min_track_frames': 3}
-    session, _ = _teach_views(views, steady_track_angle=math.radians(2.0),
-                              min_steady_track_frames=6, **rules)
-    assert [leaf.stamp for leaf in session.tree.leaves()] == pytest.approx([0.0, 0.7])
-    first, final = session.tree.viewframe(0), session.tree.viewframe(1)
-    # frame 0, decided at frame 2: the far landmarks have moved 0.4 deg in 3 frames (< 6)
-    assert len(first) == 10
-    near = np.arange(10, 20) * 0.3      # their azimuths in frame 0 [rad]
-    np.testing.assert_allclose(first.bearings[:, :2], np.stack([np.cos(near), np.sin(near)], 1),
-                               atol=1e-5)
-    assert len(final) == 20   # frame 7: every track 8 frames long
-    plain, _ = _teach_views(views, **rules)
-    assert [len(plain.tree.viewframe(k)) for k in range(2)] == [20, 20]
-    # spans are measured up to the decision: with 7 deg the near landmarks of frame 0 (6 deg
-    # by frame 2) are steady too, nothing is left of it; frame 1's have moved 9 deg by frame 3
-    wide, _ = _teach_views(views, steady_track_angle=math.radians(7.0),
-                           min_steady_track_frames=6, **rules)
-    assert [leaf.stamp for leaf in wide.tree.leaves()] == pytest.approx([0.1, 0.7])
-    assert [len(wide.tree.viewframe(k)) for k in range(2)] == [10, 20]
+    tree = _every_frame(views, steady_track_angle=math.radians(2.0),
+                        min_steady_track_frames=6, **rules)
+    assert [leaf.stamp for leaf in tree.leaves()] == pytest.approx([0.1 * k for k in range(10)])
+    # far 5-9, new at frame 3: frame f is decided at f + 2, their track is f frames long then,
+    # established (6) from frame 6 on; far 0-4 have been in view since the route began
+    assert [len(tree.viewframe(k)) for k in range(10)] == [15] * 6 + [20] * 4
+    plain = _every_frame(views, **rules)
+    assert [len(plain.viewframe(k)) for k in range(10)] == [15] * 3 + [20] * 7
+    # frame 4 keeps the far landmarks in view since the start and the near ones (moving, never
+    # steady), not the far ones whose tracks began at frame 3
+    descriptors = np.random.default_rng(5).integers(0, 256, (20, 32), dtype=np.uint8)
+    kept = {bytes(d) for d in tree.viewframe(4).descriptors}
+    assert kept == {bytes(descriptors[i]) for i in [*range(5), *range(10, 20)]}
 
 
 def test_the_steady_track_rule_is_checked_and_taken_from_the_parameters():

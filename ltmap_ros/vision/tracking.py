@@ -148,6 +148,11 @@ class LandmarkTracker:
                 self._spans.pop(track, None)
 
     @property
+    def frames(self) -> int:
+        """Return how many frames were tracked."""
+        return self._frame
+
+    @property
     def tracks(self) -> int:
         """Return how many tracks were started."""
         return self._next_id
