@@ -752,3 +752,25 @@ def test_the_steady_track_rule_is_checked_and_taken_from_the_parameters():
     assert config.steady_track_angle == pytest.approx(math.radians(3.0))
     assert config.min_steady_track_frames == 6
     assert TeachParameters().teach_config().steady_track_angle == 0.0      # off by default
+
+
+@settings(max_examples=40, deadline=None, derandomize=True)
+@given(st.integers(0, 2 ** 16), st.integers(0, 3),
+       st.lists(st.lists(st.booleans(), min_size=20, max_size=20), min_size=2, max_size=10))
+def test_a_track_span_is_the_drift_from_its_first_sighting(seed, gap, seen):
+    """Landmarks drift 0.5 deg a frame: a track's span is 0.5 deg per frame since it began."""
+    from ltmap_ros.vision.tracking import LandmarkTracker
+
+    views = _gappy_views(seen, seed)
+    tracker = LandmarkTracker(math.radians(3.0), 50, gap)
+    began: dict[int, int] = {}
+    last: dict[int, int] = {}
+    for k, view in enumerate(views):
+        _, ids = tracker.add(view)
+        for track in ids.tolist():
+            began.setdefault(track, k)
+            last[track] = k
+    assert tracker.frames == len(views)
+    tracks = np.array(sorted(last), dtype=np.int64)
+    expected = [0.5 * (last[t] - began[t]) for t in tracks.tolist()]
+    np.testing.assert_allclose(np.degrees(tracker.spans(tracks)), expected, atol=1e-4)
