@@ -654,22 +654,33 @@ def test_a_track_missed_in_a_few_frames_keeps_its_identity_with_a_gap():
 @given(st.integers(0, 2 ** 16), st.integers(0, 3),
        st.lists(st.lists(st.booleans(), min_size=20, max_size=20), min_size=2, max_size=10))
 def test_bridged_tracks_never_swap_identities(seed, gap, seen):
-    """Whatever is missed, a track is one landmark, and gaps up to max_gap keep it one track."""
+    """Whatever is missed, a track is one landmark, and gaps up to max_gap keep it one track.
+
+    Landmarks drift 0.5 deg a frame, so a track's span is 0.5 deg per frame since it began.
+    """
     from ltmap_ros.vision.tracking import LandmarkTracker
 
     views = _gappy_views(seen, seed)
     tracker = LandmarkTracker(math.radians(3.0), 50, gap)
     owner: dict[int, int] = {}
     tracks_of: dict[int, set[int]] = {}
+    began: dict[int, int] = {}
+    last: dict[int, int] = {}
     for k, view in enumerate(views):
         _, ids = tracker.add(view)
         for landmark, track in zip(np.flatnonzero(seen[k]).tolist(), ids.tolist()):
             assert owner.setdefault(track, landmark) == landmark
             tracks_of.setdefault(landmark, set()).add(track)
+            began.setdefault(track, k)
+            last[track] = k
     for landmark, tracks in tracks_of.items():
         frames = [k for k in range(len(seen)) if seen[k][landmark]]
         breaks = sum(1 for a, b in zip(frames, frames[1:]) if b - a - 1 > gap)
         assert len(tracks) == breaks + 1
+    assert tracker.frames == len(views)
+    tracks = np.array(sorted(last), dtype=np.int64)
+    expected = [0.5 * (last[t] - began[t]) for t in tracks.tolist()]
+    np.testing.assert_allclose(np.degrees(tracker.spans(tracks)), expected, atol=1e-4)
 
 
 def test_a_track_span_is_how_far_its_bearing_moved_since_its_first_sighting():
@@ -697,6 +708,7 @@ def _two_speed_views(count: int, seed: int = 5):
     """Return views of far landmarks (0.2 deg a frame) and near ones (10-19, 3 deg a frame).
 
     Far landmarks 0-4 are in view from the first frame, 5-9 from frame 3 on (new tracks).
+    Also returns the (20, 32) descriptors, landmark by landmark.
     """
     from ltmap_ros.core.viewframe import Viewframe
 
@@ -709,7 +721,7 @@ def _two_speed_views(count: int, seed: int = 5):
         azimuths = ids * 0.3 + drift[ids] * k
         bearings = np.stack([np.cos(azimuths), np.sin(azimuths), np.zeros(len(ids))], 1)
         views.append(Viewframe(bearings, descriptors[ids]))
-    return views
+    return views, descriptors
 
 
 def _every_frame(views, **config) -> LandmarkTree:
@@ -723,7 +735,7 @@ def _every_frame(views, **config) -> LandmarkTree:
 
 
 def test_steady_landmarks_are_stored_once_their_track_is_established():
-    views = _two_speed_views(10)
+    views, descriptors = _two_speed_views(10)
     rules = {'track_max_angle': math.radians(5.0), 'min_track_frames': 3}
     tree = _every_frame(views, steady_track_angle=math.radians(2.0),
                         min_steady_track_frames=6, **rules)
@@ -735,7 +747,6 @@ def test_steady_landmarks_are_stored_once_their_track_is_established():
     assert [len(plain.viewframe(k)) for k in range(10)] == [15] * 3 + [20] * 7
     # frame 4 keeps the far landmarks in view since the start and the near ones (moving, never
     # steady), not the far ones whose tracks began at frame 3
-    descriptors = np.random.default_rng(5).integers(0, 256, (20, 32), dtype=np.uint8)
     kept = {bytes(d) for d in tree.viewframe(4).descriptors}
     assert kept == {bytes(descriptors[i]) for i in [*range(5), *range(10, 20)]}
 
@@ -752,25 +763,3 @@ def test_the_steady_track_rule_is_checked_and_taken_from_the_parameters():
     assert config.steady_track_angle == pytest.approx(math.radians(3.0))
     assert config.min_steady_track_frames == 6
     assert TeachParameters().teach_config().steady_track_angle == 0.0      # off by default
-
-
-@settings(max_examples=40, deadline=None, derandomize=True)
-@given(st.integers(0, 2 ** 16), st.integers(0, 3),
-       st.lists(st.lists(st.booleans(), min_size=20, max_size=20), min_size=2, max_size=10))
-def test_a_track_span_is_the_drift_from_its_first_sighting(seed, gap, seen):
-    """Landmarks drift 0.5 deg a frame: a track's span is 0.5 deg per frame since it began."""
-    from ltmap_ros.vision.tracking import LandmarkTracker
-
-    views = _gappy_views(seen, seed)
-    tracker = LandmarkTracker(math.radians(3.0), 50, gap)
-    began: dict[int, int] = {}
-    last: dict[int, int] = {}
-    for k, view in enumerate(views):
-        _, ids = tracker.add(view)
-        for track in ids.tolist():
-            began.setdefault(track, k)
-            last[track] = k
-    assert tracker.frames == len(views)
-    tracks = np.array(sorted(last), dtype=np.int64)
-    expected = [0.5 * (last[t] - began[t]) for t in tracks.tolist()]
-    np.testing.assert_allclose(np.degrees(tracker.spans(tracks)), expected, atol=1e-4)
